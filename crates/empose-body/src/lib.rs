@@ -1,0 +1,23 @@
+//! The parametric body model of empose: loading SMPL-layout `.npz` files and the
+//! open default model, forward kinematics over a generic kinematic tree, linear
+//! blend skinning of the whole mesh or of only the vertices a caller needs, and
+//! the reverse-mode derivatives of those vertices with respect to root
+//! orientation, every joint rotation, translation and shape. It knows nothing
+//! about sensors: the sensor crate asks it for a few vertices and hands back
+//! dL/dv, and this crate turns that into dL/dOmega.
+
+pub mod kinematics;
+mod load;
+pub mod mesh;
+pub mod model;
+pub mod rotation;
+pub mod skinning;
+
+pub use kinematics::{Kinematics, Pose, PoseGradient};
+pub use model::{BodyModel, ModelError, UpAxis, OPEN_MODEL_ID};
+pub use skinning::{pose_bodies, pose_body, PosedBody, SubsetState, VertexSubset};
+
+/// 3-vector in f64.
+pub type Vec3 = nalgebra::Vector3<f64>;
+/// 3x3 matrix in f64.
+pub type Mat3 = nalgebra::Matrix3<f64>;

@@ -1,0 +1,196 @@
+//! Rotation parameterisations and their derivatives: axis-angle (the exponential
+//! map), rotation matrices and the continuous 6D representation.
+
+use crate::{Mat3, Vec3};
+
+/// Below this angle the closed forms lose precision; Taylor series take over.
+const SMALL_ANGLE: f64 = 1e-4;
+
+/// The cross-product matrix `[v]x`, so that `[v]x w = v x w`.
+pub fn skew(v: &Vec3) -> Mat3 {
+    Mat3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Axis-angle to rotation matrix (Rodrigues' formula, the exponential map).
+pub fn exp(r: &Vec3) -> Mat3 {
+    let t2 = r.norm_squared();
+    let (a, b) = if t2 < SMALL_ANGLE * SMALL_ANGLE {
+        (1.0 - t2 / 6.0, 0.5 - t2 / 24.0)
+    } else {
+        let t = t2.sqrt();
+        (t.sin() / t, (1.0 - t.cos()) / t2)
+    };
+    let k = skew(r);
+    Mat3::identity() + k * a + k * k * b
+}
+
+/// Rotation matrix to axis-angle (the logarithm), with angle in [0, pi].
+pub fn log(m: &Mat3) -> Vec3 {
+    let c = ((m.trace() - 1.0) * 0.5).clamp(-1.0, 1.0);
+    let v = Vec3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]);
+    let angle = c.acos();
+    if angle < SMALL_ANGLE {
+        return v * 0.5;
+    }
+    if angle > std::f64::consts::PI - 1e-3 {
+        // sin(angle) ~ 0: recover the axis from the symmetric part, R + R^T = 2cI + 2(1-c) a a^T.
+        let s = (m + m.transpose()) * 0.5 - Mat3::identity() * c;
+        let col = (0..3).max_by(|&i, &j| s[(i, i)].total_cmp(&s[(j, j)])).unwrap_or(0);
+        let mut axis = Vec3::new(s[(0, col)], s[(1, col)], s[(2, col)]);
+        axis /= axis.norm().max(f64::MIN_POSITIVE);
+        if axis.dot(&v) < 0.0 {
+            axis = -axis;
+        }
+        return axis * angle;
+    }
+    v * (angle / (2.0 * angle.sin()))
+}
+
+/// Right Jacobian of the exponential map: `exp(r + d) ~ exp(r) exp([J_r(r) d]x)`.
+pub fn right_jacobian(r: &Vec3) -> Mat3 {
+    let t2 = r.norm_squared();
+    let (a, b) = if t2 < SMALL_ANGLE * SMALL_ANGLE {
+        (0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0)
+    } else {
+        let t = t2.sqrt();
+        ((1.0 - t.cos()) / t2, (t - t.sin()) / (t2 * t))
+    };
+    let k = skew(r);
+    Mat3::identity() - k * a + k * k * b
+}
+
+/// The body-frame rotation gradient of a matrix gradient: with `dL/dR = g`, the
+/// vector `w` such that `dL = w . d` for the perturbation `R exp([d]x)`.
+pub fn local_gradient(r: &Mat3, g: &Mat3) -> Vec3 {
+    let m = r.transpose() * g;
+    Vec3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)])
+}
+
+/// Chain rule from `dL/dR` (R = exp(r)) to `dL/dr`.
+pub fn exp_backward(r: &Vec3, rot: &Mat3, g: &Mat3) -> Vec3 {
+    right_jacobian(r).transpose() * local_gradient(rot, g)
+}
+
+/// Continuous 6D representation (Zhou et al. 2019) to a rotation matrix: the two
+/// 3-vectors are Gram-Schmidt orthonormalised into the first two columns.
+pub fn from_6d(a: &[f64; 6]) -> Mat3 {
+    let (b1, b2, _, _) = gram_schmidt(a);
+    Mat3::from_columns(&[b1, b2, b1.cross(&b2)])
+}
+
+/// A rotation matrix's 6D representation: its first two columns.
+pub fn to_6d(m: &Mat3) -> [f64; 6] {
+    [m[(0, 0)], m[(1, 0)], m[(2, 0)], m[(0, 1)], m[(1, 1)], m[(2, 1)]]
+}
+
+fn gram_schmidt(a: &[f64; 6]) -> (Vec3, Vec3, f64, f64) {
+    let a1 = Vec3::new(a[0], a[1], a[2]);
+    let a2 = Vec3::new(a[3], a[4], a[5]);
+    let n1 = a1.norm();
+    let b1 = a1 / n1;
+    let u2 = a2 - b1 * b1.dot(&a2);
+    let n2 = u2.norm();
+    (b1, u2 / n2, n1, n2)
+}
+
+/// Chain rule from `dL/dR` to the 6D representation `a` with `R = from_6d(a)`.
+pub fn from_6d_backward(a: &[f64; 6], g: &Mat3) -> [f64; 6] {
+    let (b1, b2, n1, n2) = gram_schmidt(a);
+    let a2 = Vec3::new(a[3], a[4], a[5]);
+    let (g1, g2, g3) = (g.column(0).into_owned(), g.column(1).into_owned(), g.column(2).into_owned());
+    // b3 = b1 x b2
+    let gb1 = g1 + b2.cross(&g3);
+    let gb2 = g2 + g3.cross(&b1);
+    // b2 = u2/|u2|, u2 = a2 - b1 (b1.a2)
+    let gu2 = (gb2 - b2 * b2.dot(&gb2)) / n2;
+    let ga2 = gu2 - b1 * b1.dot(&gu2);
+    let gb1_total = gb1 - (a2 * b1.dot(&gu2) + b1 * a2.dot(&gu2));
+    // b1 = a1/|a1|
+    let ga1 = (gb1_total - b1 * b1.dot(&gb1_total)) / n1;
+    [ga1.x, ga1.y, ga1.z, ga2.x, ga2.y, ga2.z]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random_vec(rng: &mut impl Rng, scale: f64) -> Vec3 {
+        Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * scale
+    }
+
+    fn test_angles() -> Vec<Vec3> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let mut v = vec![Vec3::zeros(), Vec3::new(1e-9, -2e-9, 0.0), Vec3::new(3e-5, 0.0, -1e-5)];
+        for _ in 0..20 {
+            v.push(random_vec(&mut rng, 2.0));
+        }
+        let axis = Vec3::new(0.3, -0.5, 0.8).normalize();
+        v.push(axis * (std::f64::consts::PI - 1e-6));
+        v.push(axis * (std::f64::consts::PI - 1e-3));
+        v.push(axis * std::f64::consts::PI);
+        v
+    }
+
+    #[test]
+    fn exp_is_a_rotation_and_log_inverts_it() {
+        for r in test_angles() {
+            let m = exp(&r);
+            assert!((m.transpose() * m - Mat3::identity()).norm() < 1e-12);
+            assert!((m.determinant() - 1.0).abs() < 1e-12);
+            let back = exp(&log(&m));
+            assert!((back - m).norm() < 1e-9, "r = {r:?}");
+        }
+    }
+
+    #[test]
+    fn exp_matches_nalgebra() {
+        for r in test_angles() {
+            let reference = nalgebra::Rotation3::new(r).into_inner();
+            assert!((exp(&r) - reference).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn exp_backward_matches_finite_differences() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        for r in test_angles() {
+            // L = <W, exp(r)> for a random W
+            let w = Mat3::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            let g = exp_backward(&r, &exp(&r), &w);
+            let h = 1e-6;
+            for k in 0..3 {
+                let mut rp = r;
+                rp[k] += h;
+                let mut rm = r;
+                rm[k] -= h;
+                let fd = (exp(&rp).dot(&w) - exp(&rm).dot(&w)) / (2.0 * h);
+                assert!((fd - g[k]).abs() < 1e-6, "r = {r:?} k = {k}: fd {fd} analytic {}", g[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn six_d_round_trip_and_backward() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        for r in test_angles() {
+            let m = exp(&r);
+            assert!((from_6d(&to_6d(&m)) - m).norm() < 1e-12);
+            let mut a = to_6d(&m);
+            for x in a.iter_mut() {
+                *x += rng.random_range(-0.2..0.2);
+            }
+            let w = Mat3::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            let g = from_6d_backward(&a, &w);
+            let h = 1e-6;
+            for k in 0..6 {
+                let mut ap = a;
+                ap[k] += h;
+                let mut am = a;
+                am[k] -= h;
+                let fd = (from_6d(&ap).dot(&w) - from_6d(&am).dot(&w)) / (2.0 * h);
+                assert!((fd - g[k]).abs() < 1e-6, "k = {k}: fd {fd} analytic {}", g[k]);
+            }
+        }
+    }
+}

@@ -1,0 +1,221 @@
+//! Linear blend skinning of the whole mesh or of a chosen vertex subset, and the
+//! reverse-mode derivative of the subset path (what the sensors need).
+
+use rayon::prelude::*;
+
+use crate::kinematics::{Kinematics, Pose, PoseGradient};
+use crate::model::{pose_feature, shaped, BodyModel};
+use crate::{Mat3, Vec3};
+
+/// The SMPL pose-corrective feature of a posed skeleton: `R_j - I` of every
+/// non-root joint in file order, row-major, concatenated.
+pub fn pose_features(model: &BodyModel, kin: &Kinematics) -> Vec<f64> {
+    let root = model.order[0];
+    let mut f = Vec::with_capacity(model.pose_feature_len());
+    for j in (0..model.num_joints()).filter(|&j| j != root) {
+        f.extend_from_slice(&pose_feature(&kin.local[j]));
+    }
+    f
+}
+
+/// A posed body: all skinned vertices and the posed joints.
+#[derive(Debug, Clone)]
+pub struct PosedBody {
+    /// Skinned vertex positions.
+    pub vertices: Vec<Vec3>,
+    /// Posed joint positions.
+    pub joints: Vec<Vec3>,
+    /// Global joint rotations.
+    pub rotations: Vec<Mat3>,
+}
+
+fn skin_point(weights: &[(u32, f64)], kin: &Kinematics, rest: &Vec3) -> Vec3 {
+    let mut out = Vec3::zeros();
+    for &(j, w) in weights {
+        let j = j as usize;
+        out += (kin.global[j] * rest + kin.offsets[j]) * w;
+    }
+    out
+}
+
+fn add_posedirs(rest: &mut Vec3, posedirs: &[f64], feat: &[f64]) {
+    let p = feat.len();
+    for d in 0..3 {
+        rest[d] += posedirs[d * p..(d + 1) * p].iter().zip(feat).map(|(a, b)| a * b).sum::<f64>();
+    }
+}
+
+/// Poses the whole mesh (shape, pose correctives, LBS).
+pub fn pose_body(model: &BodyModel, pose: &Pose) -> PosedBody {
+    let kin = Kinematics::new(model, pose);
+    let feat = model.posedirs.as_ref().map(|_| pose_features(model, &kin));
+    let b = model.shape_dims;
+    let p = model.pose_feature_len();
+    let vertices = (0..model.num_vertices())
+        .map(|v| {
+            let mut rest = shaped(&model.v_template[v], &model.shapedirs[v * 3 * b..(v + 1) * 3 * b], &pose.betas);
+            if let (Some(pd), Some(f)) = (&model.posedirs, &feat) {
+                add_posedirs(&mut rest, &pd[v * 3 * p..(v + 1) * 3 * p], f);
+            }
+            skin_point(&model.weights[v], &kin, &rest)
+        })
+        .collect();
+    PosedBody { vertices, joints: kin.positions.clone(), rotations: kin.global }
+}
+
+/// Poses many frames in parallel.
+pub fn pose_bodies(model: &BodyModel, poses: &[Pose]) -> Vec<PosedBody> {
+    poses.par_iter().map(|p| pose_body(model, p)).collect()
+}
+
+/// The data of a few vertices, copied out of the model so that posing them touches
+/// nothing else: the sensor path skins ~7 vertices per sensor, not 13k.
+#[derive(Debug, Clone)]
+pub struct VertexSubset {
+    /// Model vertex ids, in subset order.
+    pub ids: Vec<usize>,
+    template: Vec<Vec3>,
+    shapedirs: Vec<f64>,
+    posedirs: Option<Vec<f64>>,
+    weights: Vec<Vec<(u32, f64)>>,
+    shape_dims: usize,
+}
+
+/// Scratch and results of posing a [`VertexSubset`]; reuse it across frames.
+#[derive(Debug, Clone, Default)]
+pub struct SubsetState {
+    /// The posed skeleton.
+    pub kin: Kinematics,
+    /// Posed subset vertices.
+    pub vertices: Vec<Vec3>,
+    rest: Vec<Vec3>,
+    feat: Vec<f64>,
+    g_global: Vec<Mat3>,
+    g_pos: Vec<Vec3>,
+    g_rest: Vec<Vec3>,
+}
+
+impl VertexSubset {
+    /// Copies the data of vertices `ids` out of `model`.
+    pub fn new(model: &BodyModel, ids: &[usize]) -> Self {
+        let b = model.shape_dims;
+        let p = model.pose_feature_len();
+        Self {
+            ids: ids.to_vec(),
+            template: ids.iter().map(|&v| model.v_template[v]).collect(),
+            shapedirs: ids.iter().flat_map(|&v| model.shapedirs[v * 3 * b..(v + 1) * 3 * b].iter().copied()).collect(),
+            posedirs: model.posedirs.as_ref().map(|pd| ids.iter().flat_map(|&v| pd[v * 3 * p..(v + 1) * 3 * p].iter().copied()).collect()),
+            weights: ids.iter().map(|&v| model.weights[v].clone()).collect(),
+            shape_dims: b,
+        }
+    }
+
+    /// Number of vertices in the subset.
+    pub fn len(&self) -> usize {
+        self.ids.len()
+    }
+
+    /// Whether the subset is empty.
+    pub fn is_empty(&self) -> bool {
+        self.ids.is_empty()
+    }
+
+    /// Poses the subset for `pose`, filling `state`.
+    pub fn forward(&self, model: &BodyModel, pose: &Pose, state: &mut SubsetState) {
+        state.kin.update(model, pose);
+        self.skin(model, &pose.betas, state);
+    }
+
+    /// Poses the subset from local rotation matrices (6D or matrix parameterisations).
+    pub fn forward_matrices(&self, model: &BodyModel, local: &[Mat3], trans: &Vec3, betas: &[f64], state: &mut SubsetState) {
+        state.kin = Kinematics::from_matrices(model, local, trans, betas);
+        self.skin(model, betas, state);
+    }
+
+    fn skin(&self, model: &BodyModel, betas: &[f64], state: &mut SubsetState) {
+        let n = self.len();
+        let b = self.shape_dims;
+        if self.posedirs.is_some() {
+            state.feat = pose_features(model, &state.kin);
+        }
+        state.rest.resize(n, Vec3::zeros());
+        state.vertices.resize(n, Vec3::zeros());
+        let p = state.feat.len();
+        for i in 0..n {
+            let mut rest = shaped(&self.template[i], &self.shapedirs[i * 3 * b..(i + 1) * 3 * b], betas);
+            if let Some(pd) = &self.posedirs {
+                add_posedirs(&mut rest, &pd[i * 3 * p..(i + 1) * 3 * p], &state.feat);
+            }
+            state.rest[i] = rest;
+            state.vertices[i] = skin_point(&self.weights[i], &state.kin, &rest);
+        }
+    }
+
+    /// Reverse mode: given dL/dv for each posed subset vertex, writes dL/dOmega into
+    /// `grad` (cleared first). `rotations` are the axis-angle parameters used in
+    /// [`Self::forward`], or `None` after [`Self::forward_matrices`].
+    pub fn backward(
+        &self,
+        model: &BodyModel,
+        rotations: Option<&[Vec3]>,
+        state: &mut SubsetState,
+        grad_vertices: &[Vec3],
+        grad: &mut PoseGradient,
+    ) {
+        grad.clear();
+        let nj = model.num_joints();
+        let b = self.shape_dims;
+        state.g_global.clear();
+        state.g_global.resize(nj, Mat3::zeros());
+        state.g_pos.clear();
+        state.g_pos.resize(nj, Vec3::zeros());
+        state.g_rest.clear();
+        state.g_rest.resize(nj, Vec3::zeros());
+        let p = state.feat.len();
+        let mut g_feat = vec![0.0; if self.posedirs.is_some() { p } else { 0 }];
+        let kin = &state.kin;
+        for (i, gv) in grad_vertices.iter().enumerate() {
+            if gv.x == 0.0 && gv.y == 0.0 && gv.z == 0.0 {
+                continue;
+            }
+            let rest = state.rest[i];
+            // v = sum_j w_j (G_j x + c_j), c_j = t_j - G_j J_j
+            let mut g_rest_vertex = Vec3::zeros();
+            for &(j, w) in &self.weights[i] {
+                let j = j as usize;
+                let wg = gv * w;
+                let gj_t = kin.global[j].transpose();
+                // through G_j x and through c_j = t_j - G_j J_j
+                state.g_global[j] += wg * (rest - kin.rest_joints[j]).transpose();
+                state.g_pos[j] += wg;
+                state.g_rest[j] -= gj_t * wg;
+                g_rest_vertex += gj_t * wg;
+            }
+            let dirs = &self.shapedirs[i * 3 * b..(i + 1) * 3 * b];
+            for d in 0..3 {
+                for k in 0..b {
+                    grad.betas[k] += dirs[d * b + k] * g_rest_vertex[d];
+                }
+            }
+            if let Some(pd) = &self.posedirs {
+                let pd = &pd[i * 3 * p..(i + 1) * 3 * p];
+                for d in 0..3 {
+                    for (gf, a) in g_feat.iter_mut().zip(&pd[d * p..(d + 1) * p]) {
+                        *gf += a * g_rest_vertex[d];
+                    }
+                }
+            }
+        }
+        if self.posedirs.is_some() {
+            let root = model.order[0];
+            for (slot, j) in (0..nj).filter(|&j| j != root).enumerate() {
+                for r in 0..3 {
+                    for c in 0..3 {
+                        grad.local[j][(r, c)] += g_feat[slot * 9 + r * 3 + c];
+                    }
+                }
+            }
+        }
+        state.kin.backward(model, rotations, &mut state.g_global, &mut state.g_pos, &mut state.g_rest, grad);
+    }
+}
