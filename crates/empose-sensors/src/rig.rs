@@ -1,0 +1,236 @@
+//! Virtual sensors read off the posed mesh (paper Eq. 3-4) and the reverse-mode
+//! derivative of their poses, through only the vertices they need.
+
+use std::collections::HashMap;
+
+use empose_body::mesh::incident_faces;
+use empose_body::{BodyModel, Mat3, Pose, SubsetState, Vec3, VertexSubset};
+
+use crate::placement::Placement;
+use crate::{SensorError, SensorOffset, SensorReading};
+
+/// One sensor's mesh neighbourhood, in subset-local vertex indices.
+#[derive(Debug, Clone)]
+struct SensorTopology {
+    vertex: usize,
+    neighbor: usize,
+    faces: Vec<[usize; 3]>,
+}
+
+/// The sensors of a placement table bound to a body model: which vertices to pose
+/// (each sensor vertex and its one-ring) and how to read a frame off them.
+#[derive(Debug, Clone)]
+pub struct SensorRig {
+    /// Sensor names in input order.
+    pub names: Vec<String>,
+    /// Model vertex id of each sensor.
+    pub vertices: Vec<usize>,
+    /// Model vertex id of each sensor's edge neighbour.
+    pub neighbors: Vec<usize>,
+    subset: VertexSubset,
+    sensors: Vec<SensorTopology>,
+}
+
+/// Reusable scratch for reading sensors and their gradients.
+#[derive(Debug, Clone, Default)]
+pub struct RigState {
+    /// Posed subset (skeleton and vertices).
+    pub body: SubsetState,
+    /// Sensor poses without offsets (R~, p~), per sensor.
+    pub raw: Vec<SensorReading>,
+    /// Sensor poses with offsets (R_v, p_v), per sensor.
+    pub readings: Vec<SensorReading>,
+    pub(crate) grad_vertices: Vec<Vec3>,
+    pub(crate) reading_grads: Vec<(Mat3, Vec3)>,
+}
+
+/// Intermediate values of Eq. 3 for one sensor, kept for the backward pass.
+struct Frame {
+    face_raw: Vec<Vec3>,
+    m: Vec3,
+    n: Vec3,
+    e: Vec3,
+    u: Vec3,
+    y: Vec3,
+    x: Vec3,
+}
+
+fn normalize_or_zero(v: &Vec3) -> (Vec3, f64) {
+    let len = v.norm();
+    if len > 0.0 {
+        (v / len, len)
+    } else {
+        (Vec3::zeros(), 0.0)
+    }
+}
+
+/// Backward of y = v / |v|: dL/dv from dL/dy.
+fn normalize_backward(y: &Vec3, len: f64, gy: &Vec3) -> Vec3 {
+    if len > 0.0 {
+        (gy - y * y.dot(gy)) / len
+    } else {
+        Vec3::zeros()
+    }
+}
+
+impl SensorRig {
+    /// Binds a placement table to a body model, checking every vertex id.
+    pub fn new(model: &BodyModel, placement: &Placement) -> Result<Self, SensorError> {
+        if let Some(id) = &placement.model {
+            if id != &model.id && !(id == "smpl" && model.id.starts_with("smpl")) {
+                return Err(SensorError::Mismatch { table: id.clone(), model: model.id.clone() });
+            }
+        }
+        let incident = incident_faces(&model.faces, model.num_vertices());
+        let mut seen = std::collections::HashSet::new();
+        let mut ids: Vec<usize> = Vec::new();
+        let mut local: HashMap<usize, usize> = HashMap::new();
+        let mut add = |v: usize, ids: &mut Vec<usize>| *local.entry(v).or_insert_with(|| {
+            ids.push(v);
+            ids.len() - 1
+        });
+        let mut sensors = Vec::new();
+        let mut neighbors = Vec::new();
+        for s in &placement.sensors {
+            let bad = |message: String| SensorError::Sensor { name: s.name.clone(), message };
+            if !seen.insert(s.name.clone()) {
+                return Err(bad("appears twice in the table".into()));
+            }
+            if s.vertex >= model.num_vertices() {
+                return Err(bad(format!("vertex {} out of range: the model has {} vertices", s.vertex, model.num_vertices())));
+            }
+            let faces = &incident[s.vertex];
+            if faces.is_empty() {
+                return Err(bad(format!("vertex {} is not used by any face, so it has no normal", s.vertex)));
+            }
+            let ring: Vec<usize> = faces.iter().flat_map(|&f| model.faces[f].iter().map(|&v| v as usize)).collect();
+            let neighbor = match s.neighbor {
+                Some(n) if ring.contains(&n) && n != s.vertex => n,
+                Some(n) => return Err(bad(format!("neighbor {n} does not share a face with vertex {}", s.vertex))),
+                None => {
+                    let f = model.faces[faces[0]];
+                    let k = f.iter().position(|&v| v as usize == s.vertex).unwrap_or(0);
+                    f[(k + 1) % 3] as usize
+                }
+            };
+            let vertex = add(s.vertex, &mut ids);
+            let nb = add(neighbor, &mut ids);
+            let local_faces = faces.iter().map(|&f| model.faces[f].map(|v| add(v as usize, &mut ids))).collect();
+            sensors.push(SensorTopology { vertex, neighbor: nb, faces: local_faces });
+            neighbors.push(neighbor);
+        }
+        Ok(Self {
+            names: placement.names(),
+            vertices: placement.sensors.iter().map(|s| s.vertex).collect(),
+            neighbors,
+            subset: VertexSubset::new(model, &ids),
+            sensors,
+        })
+    }
+
+    /// Number of sensors S.
+    pub fn len(&self) -> usize {
+        self.sensors.len()
+    }
+
+    /// Whether the rig has no sensors.
+    pub fn is_empty(&self) -> bool {
+        self.sensors.is_empty()
+    }
+
+    /// Number of mesh vertices posed per frame.
+    pub fn posed_vertex_count(&self) -> usize {
+        self.subset.len()
+    }
+
+    fn frame(&self, s: &SensorTopology, v: &[Vec3]) -> Frame {
+        let face_raw: Vec<Vec3> = s.faces.iter().map(|f| (v[f[1]] - v[f[0]]).cross(&(v[f[2]] - v[f[0]]))).collect();
+        let m = face_raw.iter().fold(Vec3::zeros(), |acc, c| acc + normalize_or_zero(c).0);
+        let n = normalize_or_zero(&m).0;
+        let e = v[s.neighbor] - v[s.vertex];
+        let u = n.cross(&e);
+        let y = normalize_or_zero(&u).0;
+        let x = y.cross(&n);
+        Frame { face_raw, m, n, e, u, y, x }
+    }
+
+    /// Sensor poses for `pose` (Eq. 3) with subject offsets applied (Eq. 4):
+    /// `R_v = R~ R_off`, `p_v = p~ + R~ t_off`. Results land in `state.readings`.
+    pub fn read(&self, model: &BodyModel, pose: &Pose, offsets: &[SensorOffset], state: &mut RigState) {
+        self.subset.forward(model, pose, &mut state.body);
+        state.raw.clear();
+        state.readings.clear();
+        for (i, s) in self.sensors.iter().enumerate() {
+            let f = self.frame(s, &state.body.vertices);
+            let raw = SensorReading { position: state.body.vertices[s.vertex], rotation: Mat3::from_columns(&[f.x, f.y, f.n]) };
+            let off = offsets.get(i).copied().unwrap_or_default();
+            state.readings.push(off.apply(&raw));
+            state.raw.push(raw);
+        }
+    }
+
+    /// Reads sensors for many frames in parallel (one offset set for all).
+    pub fn read_batch(&self, model: &BodyModel, poses: &[Pose], offsets: &[SensorOffset]) -> Vec<Vec<SensorReading>> {
+        use rayon::prelude::*;
+        poses
+            .par_iter()
+            .map_init(RigState::default, |st, p| {
+                self.read(model, p, offsets, st);
+                st.readings.clone()
+            })
+            .collect()
+    }
+
+    /// Reverse mode of [`Self::read`]: from dL/dR_v and dL/dp_v per sensor to
+    /// dL/dOmega. Call right after `read` with the same arguments.
+    pub fn backward(
+        &self,
+        model: &BodyModel,
+        pose: &Pose,
+        offsets: &[SensorOffset],
+        grad_readings: &[(Mat3, Vec3)],
+        state: &mut RigState,
+        grad: &mut empose_body::PoseGradient,
+    ) {
+        state.grad_vertices.clear();
+        state.grad_vertices.resize(self.subset.len(), Vec3::zeros());
+        for (i, s) in self.sensors.iter().enumerate() {
+            let (g_rot, g_pos) = grad_readings[i];
+            if g_rot == Mat3::zeros() && g_pos == Vec3::zeros() {
+                continue;
+            }
+            let off = offsets.get(i).copied().unwrap_or_default();
+            // Eq. 4: R_v = R~ R_off, p_v = p~ + R~ t_off
+            let g_raw_rot = g_rot * off.rotation.transpose() + g_pos * off.translation.transpose();
+            let v = &state.body.vertices;
+            let f = self.frame(s, v);
+            let gv = &mut state.grad_vertices;
+            gv[s.vertex] += g_pos;
+            let (gx, gy0, gn0) = (g_raw_rot.column(0).into_owned(), g_raw_rot.column(1).into_owned(), g_raw_rot.column(2).into_owned());
+            // x = y x n
+            let gy = gy0 + f.n.cross(&gx);
+            let mut gn = gn0 + gx.cross(&f.y);
+            // y = u / |u|, u = n x e
+            let gu = normalize_backward(&f.y, f.u.norm(), &gy);
+            gn += f.e.cross(&gu);
+            let ge = gu.cross(&f.n);
+            gv[s.neighbor] += ge;
+            gv[s.vertex] -= ge;
+            // n = m / |m|, m = sum_f c_f / |c_f|, c_f = (b - a) x (c - a)
+            let gm = normalize_backward(&f.n, f.m.norm(), &gn);
+            for (tri, c) in s.faces.iter().zip(&f.face_raw) {
+                let (unit, len) = normalize_or_zero(c);
+                let gc = normalize_backward(&unit, len, &gm);
+                let p = v[tri[1]] - v[tri[0]];
+                let q = v[tri[2]] - v[tri[0]];
+                let gp = q.cross(&gc);
+                let gq = gc.cross(&p);
+                gv[tri[0]] -= gp + gq;
+                gv[tri[1]] += gp;
+                gv[tri[2]] += gq;
+            }
+        }
+        let RigState { body, grad_vertices, .. } = state;
+        self.subset.backward(model, Some(&pose.rotations), body, grad_vertices, grad);
+    }
+}
