@@ -72,6 +72,8 @@ pub struct Kinematics {
     pub rest_joints: Vec<Vec3>,
     /// Skinning offset c_j = t_j - G_j J_j, so a rest point x maps to G_j x + c_j.
     pub offsets: Vec<Vec3>,
+    /// Right-Jacobian coefficients of each local rotation (axis-angle input only).
+    coeffs: Vec<rotation::JacobianCoeffs>,
 }
 
 impl Kinematics {
@@ -85,15 +87,16 @@ impl Kinematics {
     /// Recomputes in place for axis-angle `pose` (no allocation after the first call).
     pub fn update(&mut self, model: &BodyModel, pose: &Pose) {
         self.local.resize(model.num_joints(), Mat3::identity());
-        for (m, r) in self.local.iter_mut().zip(&pose.rotations) {
-            *m = rotation::exp(r);
+        self.coeffs.resize(model.num_joints(), Default::default());
+        for ((m, c), r) in self.local.iter_mut().zip(self.coeffs.iter_mut()).zip(&pose.rotations) {
+            (*m, *c) = rotation::exp_map(r);
         }
         self.run(model, &pose.trans, &pose.betas);
     }
 
     /// Forward kinematics from local rotation matrices.
     pub fn from_matrices(model: &BodyModel, local: &[Mat3], trans: &Vec3, betas: &[f64]) -> Self {
-        let mut k = Self { local: local.to_vec(), ..Self::default() };
+        let mut k = Self { local: local.to_vec(), coeffs: Vec::new(), ..Self::default() };
         k.run(model, trans, betas);
         k
     }
@@ -158,16 +161,12 @@ impl Kinematics {
         }
         let b = model.shape_dims;
         for (j, g) in g_rest.iter().enumerate() {
-            let dirs = &model.joint_shapedirs[j * 3 * b..(j + 1) * 3 * b];
-            for d in 0..3 {
-                for k in 0..b {
-                    grad.betas[k] += dirs[d * b + k] * g[d];
-                }
-            }
+            crate::model::shaped_backward(&model.joint_shapedirs[j * 3 * b..(j + 1) * 3 * b], g, &mut grad.betas);
         }
         if let Some(rots) = pose_rotations {
             for j in 0..model.num_joints() {
-                grad.rotations[j] = rotation::exp_backward(&rots[j], &self.local[j], &grad.local[j]);
+                let coeffs = self.coeffs.get(j).copied().unwrap_or_else(|| rotation::exp_map(&rots[j]).1);
+                grad.rotations[j] = rotation::exp_backward_with(&rots[j], &self.local[j], coeffs, &grad.local[j]);
             }
         }
     }

@@ -170,12 +170,25 @@ impl BodyModel {
 pub(crate) fn shaped(template: &Vec3, dirs: &[f64], betas: &[f64]) -> Vec3 {
     let b = dirs.len() / 3;
     let n = b.min(betas.len());
-    let mut out = *template;
-    for d in 0..3 {
-        let row = &dirs[d * b..d * b + n];
-        out[d] += row.iter().zip(&betas[..n]).map(|(a, c)| a * c).sum::<f64>();
+    let (d0, rest) = dirs.split_at(b);
+    let (d1, d2) = rest.split_at(b);
+    let (mut x, mut y, mut z) = (template.x, template.y, template.z);
+    for (((&c, &a0), &a1), &a2) in betas[..n].iter().zip(d0).zip(d1).zip(d2) {
+        x += a0 * c;
+        y += a1 * c;
+        z += a2 * c;
     }
-    out
+    Vec3::new(x, y, z)
+}
+
+/// Backward of [`shaped`]: `g_betas += dirs^T g`.
+pub(crate) fn shaped_backward(dirs: &[f64], g: &Vec3, g_betas: &mut [f64]) {
+    let b = dirs.len() / 3;
+    let (d0, rest) = dirs.split_at(b);
+    let (d1, d2) = rest.split_at(b);
+    for (((gb, &a0), &a1), &a2) in g_betas.iter_mut().zip(d0).zip(d1).zip(d2) {
+        *gb += a0 * g.x + a1 * g.y + a2 * g.z;
+    }
 }
 
 /// The SMPL pose-corrective feature of one joint: `R - I`, row-major.

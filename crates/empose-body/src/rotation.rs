@@ -13,15 +13,27 @@ pub fn skew(v: &Vec3) -> Mat3 {
 
 /// Axis-angle to rotation matrix (Rodrigues' formula, the exponential map).
 pub fn exp(r: &Vec3) -> Mat3 {
+    exp_map(r).0
+}
+
+/// The coefficients `(1 - cos t) / t^2` and `(t - sin t) / t^3` of the right
+/// Jacobian, computed with the rotation so the backward pass needs no trigonometry.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct JacobianCoeffs(f64, f64);
+
+/// `exp(r)` together with the coefficients of its right Jacobian.
+pub fn exp_map(r: &Vec3) -> (Mat3, JacobianCoeffs) {
     let t2 = r.norm_squared();
-    let (a, b) = if t2 < SMALL_ANGLE * SMALL_ANGLE {
-        (1.0 - t2 / 6.0, 0.5 - t2 / 24.0)
+    let (a, b, c) = if t2 < SMALL_ANGLE * SMALL_ANGLE {
+        (1.0 - t2 / 6.0, 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0)
     } else {
         let t = t2.sqrt();
-        (t.sin() / t, (1.0 - t.cos()) / t2)
+        let (s, co) = t.sin_cos();
+        (s / t, (1.0 - co) / t2, (t - s) / (t2 * t))
     };
     let k = skew(r);
-    Mat3::identity() + k * a + k * k * b
+    let kk = k * k;
+    (Mat3::identity() + k * a + kk * b, JacobianCoeffs(b, c))
 }
 
 /// Rotation matrix to axis-angle (the logarithm), with angle in [0, pi].
@@ -48,13 +60,11 @@ pub fn log(m: &Mat3) -> Vec3 {
 
 /// Right Jacobian of the exponential map: `exp(r + d) ~ exp(r) exp([J_r(r) d]x)`.
 pub fn right_jacobian(r: &Vec3) -> Mat3 {
-    let t2 = r.norm_squared();
-    let (a, b) = if t2 < SMALL_ANGLE * SMALL_ANGLE {
-        (0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0)
-    } else {
-        let t = t2.sqrt();
-        ((1.0 - t.cos()) / t2, (t - t.sin()) / (t2 * t))
-    };
+    right_jacobian_with(r, exp_map(r).1)
+}
+
+/// [`right_jacobian`] from coefficients computed by [`exp_map`].
+pub fn right_jacobian_with(r: &Vec3, JacobianCoeffs(a, b): JacobianCoeffs) -> Mat3 {
     let k = skew(r);
     Mat3::identity() - k * a + k * k * b
 }
@@ -68,7 +78,12 @@ pub fn local_gradient(r: &Mat3, g: &Mat3) -> Vec3 {
 
 /// Chain rule from `dL/dR` (R = exp(r)) to `dL/dr`.
 pub fn exp_backward(r: &Vec3, rot: &Mat3, g: &Mat3) -> Vec3 {
-    right_jacobian(r).transpose() * local_gradient(rot, g)
+    exp_backward_with(r, rot, exp_map(r).1, g)
+}
+
+/// [`exp_backward`] with the coefficients from [`exp_map`].
+pub fn exp_backward_with(r: &Vec3, rot: &Mat3, coeffs: JacobianCoeffs, g: &Mat3) -> Vec3 {
+    right_jacobian_with(r, coeffs).transpose() * local_gradient(rot, g)
 }
 
 /// Continuous 6D representation (Zhou et al. 2019) to a rotation matrix: the two
@@ -104,7 +119,7 @@ pub fn from_6d_backward(a: &[f64; 6], g: &Mat3) -> [f64; 6] {
     // b2 = u2/|u2|, u2 = a2 - b1 (b1.a2)
     let gu2 = (gb2 - b2 * b2.dot(&gb2)) / n2;
     let ga2 = gu2 - b1 * b1.dot(&gu2);
-    let gb1_total = gb1 - (a2 * b1.dot(&gu2) + b1 * a2.dot(&gu2));
+    let gb1_total = gb1 - (gu2 * b1.dot(&a2) + a2 * b1.dot(&gu2));
     // b1 = a1/|a1|
     let ga1 = (gb1_total - b1 * b1.dot(&gb1_total)) / n1;
     [ga1.x, ga1.y, ga1.z, ga2.x, ga2.y, ga2.z]

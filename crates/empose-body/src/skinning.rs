@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 
 use crate::kinematics::{Kinematics, Pose, PoseGradient};
-use crate::model::{pose_feature, shaped, BodyModel};
+use crate::model::{pose_feature, shaped, shaped_backward, BodyModel};
 use crate::{Mat3, Vec3};
 
 /// The SMPL pose-corrective feature of a posed skeleton: `R_j - I` of every
@@ -89,10 +89,15 @@ pub struct SubsetState {
     /// Posed subset vertices.
     pub vertices: Vec<Vec3>,
     rest: Vec<Vec3>,
+    /// Blended rotation part sum_j w_j G_j of each subset vertex.
+    blend: Vec<Mat3>,
     feat: Vec<f64>,
     g_global: Vec<Mat3>,
     g_pos: Vec<Vec3>,
     g_rest: Vec<Vec3>,
+    /// Per joint: sum_i w_ij g_i x_i^T and sum_i w_ij g_i over subset vertices.
+    g_outer: Vec<Mat3>,
+    g_sum: Vec<Vec3>,
 }
 
 impl VertexSubset {
@@ -139,15 +144,25 @@ impl VertexSubset {
             state.feat = pose_features(model, &state.kin);
         }
         state.rest.resize(n, Vec3::zeros());
+        state.blend.resize(n, Mat3::zeros());
         state.vertices.resize(n, Vec3::zeros());
         let p = state.feat.len();
+        let kin = &state.kin;
         for i in 0..n {
             let mut rest = shaped(&self.template[i], &self.shapedirs[i * 3 * b..(i + 1) * 3 * b], betas);
             if let Some(pd) = &self.posedirs {
                 add_posedirs(&mut rest, &pd[i * 3 * p..(i + 1) * 3 * p], &state.feat);
             }
+            // v = (sum_j w_j G_j) x + sum_j w_j c_j
+            let mut m = Mat3::zeros();
+            let mut t = Vec3::zeros();
+            for &(j, w) in &self.weights[i] {
+                m += kin.global[j as usize] * w;
+                t += kin.offsets[j as usize] * w;
+            }
             state.rest[i] = rest;
-            state.vertices[i] = skin_point(&self.weights[i], &state.kin, &rest);
+            state.blend[i] = m;
+            state.vertices[i] = m * rest + t;
         }
     }
 
@@ -165,38 +180,29 @@ impl VertexSubset {
         grad.clear();
         let nj = model.num_joints();
         let b = self.shape_dims;
-        state.g_global.clear();
-        state.g_global.resize(nj, Mat3::zeros());
-        state.g_pos.clear();
-        state.g_pos.resize(nj, Vec3::zeros());
-        state.g_rest.clear();
-        state.g_rest.resize(nj, Vec3::zeros());
+        for buf in [&mut state.g_global, &mut state.g_outer] {
+            buf.clear();
+            buf.resize(nj, Mat3::zeros());
+        }
+        for buf in [&mut state.g_pos, &mut state.g_rest, &mut state.g_sum] {
+            buf.clear();
+            buf.resize(nj, Vec3::zeros());
+        }
         let p = state.feat.len();
         let mut g_feat = vec![0.0; if self.posedirs.is_some() { p } else { 0 }];
-        let kin = &state.kin;
         for (i, gv) in grad_vertices.iter().enumerate() {
             if gv.x == 0.0 && gv.y == 0.0 && gv.z == 0.0 {
                 continue;
             }
             let rest = state.rest[i];
-            // v = sum_j w_j (G_j x + c_j), c_j = t_j - G_j J_j
-            let mut g_rest_vertex = Vec3::zeros();
+            // v = sum_j w_j (G_j x + c_j): per joint, dG_j gets w g x^T and dc_j gets w g.
             for &(j, w) in &self.weights[i] {
-                let j = j as usize;
                 let wg = gv * w;
-                let gj_t = kin.global[j].transpose();
-                // through G_j x and through c_j = t_j - G_j J_j
-                state.g_global[j] += wg * (rest - kin.rest_joints[j]).transpose();
-                state.g_pos[j] += wg;
-                state.g_rest[j] -= gj_t * wg;
-                g_rest_vertex += gj_t * wg;
+                state.g_outer[j as usize] += wg * rest.transpose();
+                state.g_sum[j as usize] += wg;
             }
-            let dirs = &self.shapedirs[i * 3 * b..(i + 1) * 3 * b];
-            for d in 0..3 {
-                for k in 0..b {
-                    grad.betas[k] += dirs[d * b + k] * g_rest_vertex[d];
-                }
-            }
+            let g_rest_vertex = state.blend[i].transpose() * gv;
+            shaped_backward(&self.shapedirs[i * 3 * b..(i + 1) * 3 * b], &g_rest_vertex, &mut grad.betas);
             if let Some(pd) = &self.posedirs {
                 let pd = &pd[i * 3 * p..(i + 1) * 3 * p];
                 for d in 0..3 {
@@ -205,6 +211,17 @@ impl VertexSubset {
                     }
                 }
             }
+        }
+        // c_j = t_j - G_j J_j: its gradient s_j flows to t_j, G_j and J_j.
+        let kin = &state.kin;
+        for j in 0..nj {
+            let s = state.g_sum[j];
+            if s == Vec3::zeros() && state.g_outer[j] == Mat3::zeros() {
+                continue;
+            }
+            state.g_global[j] += state.g_outer[j] - s * kin.rest_joints[j].transpose();
+            state.g_pos[j] += s;
+            state.g_rest[j] -= kin.global[j].transpose() * s;
         }
         if self.posedirs.is_some() {
             let root = model.order[0];

@@ -1,1 +1,105 @@
-fn main(){}
+//! `empose`: reconstruct full-body pose and shape from body-worn EM trackers.
+//! This binary is thin: argument parsing, progress and printing over the crates.
+
+mod bench;
+mod body_cmd;
+mod demo;
+mod sensors_cmd;
+mod walk;
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "empose", version, about = "Full-body pose and shape from sparse 6-DoF EM trackers (EM-POSE)")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Body model: facts and posed-mesh export.
+    Body {
+        #[command(subcommand)]
+        command: BodyCommand,
+    },
+    /// Virtual sensors on the body model.
+    Sensors {
+        #[command(subcommand)]
+        command: SensorsCommand,
+    },
+    /// The main job on embedded defaults: pose the open body through a motion and synthesise the 12 sensors.
+    Demo {
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Throughput benchmarks.
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum BodyCommand {
+    /// Counts, joints, shape dimensions and height of a body model.
+    Info {
+        /// Body-model .npz (SMPL layout); default: the embedded open model.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write a posed mesh with the sensors marked, as Wavefront OBJ.
+    Export(body_cmd::ExportArgs),
+}
+
+#[derive(Subcommand)]
+enum SensorsCommand {
+    /// Sensor positions and frames at the rest pose, mean shape, zero offsets.
+    Show {
+        /// 6, 12 or a placement TOML file.
+        #[arg(long, default_value = "12")]
+        preset: String,
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Frames/s of L_r + gradient (Eq. 6) for 12 sensors, one thread and all threads.
+    Body {
+        /// Frames per timed pass.
+        #[arg(long, default_value_t = 20000)]
+        frames: usize,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Body { command: BodyCommand::Info { model, json } } => body_cmd::info(model.as_deref(), json),
+        Command::Body { command: BodyCommand::Export(args) } => body_cmd::export(&args),
+        Command::Sensors { command: SensorsCommand::Show { preset, model, json } } => sensors_cmd::show(&preset, model.as_deref(), json),
+        Command::Demo { json } => demo::run(json),
+        Command::Bench { command: BenchCommand::Body { frames, json } } => bench::body(frames, json),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+/// Prints a serialisable value as one JSON object on stdout.
+pub(crate) fn print_json(value: &serde_json::Value) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string(value)?);
+    Ok(())
+}

@@ -41,18 +41,24 @@ pub struct RigState {
     /// Sensor poses with offsets (R_v, p_v), per sensor.
     pub readings: Vec<SensorReading>,
     pub(crate) grad_vertices: Vec<Vec3>,
+    frames: Vec<Frame>,
     pub(crate) reading_grads: Vec<(Mat3, Vec3)>,
 }
 
 /// Intermediate values of Eq. 3 for one sensor, kept for the backward pass.
-struct Frame {
-    face_raw: Vec<Vec3>,
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Frame {
     m: Vec3,
     n: Vec3,
     e: Vec3,
     u: Vec3,
     y: Vec3,
     x: Vec3,
+}
+
+/// Unnormalised face normal `(b - a) x (c - a)`.
+fn face_cross(v: &[Vec3], f: &[usize; 3]) -> Vec3 {
+    (v[f[1]] - v[f[0]]).cross(&(v[f[2]] - v[f[0]]))
 }
 
 fn normalize_or_zero(v: &Vec3) -> (Vec3, f64) {
@@ -144,14 +150,13 @@ impl SensorRig {
     }
 
     fn frame(&self, s: &SensorTopology, v: &[Vec3]) -> Frame {
-        let face_raw: Vec<Vec3> = s.faces.iter().map(|f| (v[f[1]] - v[f[0]]).cross(&(v[f[2]] - v[f[0]]))).collect();
-        let m = face_raw.iter().fold(Vec3::zeros(), |acc, c| acc + normalize_or_zero(c).0);
+        let m = s.faces.iter().fold(Vec3::zeros(), |acc, f| acc + normalize_or_zero(&face_cross(v, f)).0);
         let n = normalize_or_zero(&m).0;
         let e = v[s.neighbor] - v[s.vertex];
         let u = n.cross(&e);
         let y = normalize_or_zero(&u).0;
         let x = y.cross(&n);
-        Frame { face_raw, m, n, e, u, y, x }
+        Frame { m, n, e, u, y, x }
     }
 
     /// Sensor poses for `pose` (Eq. 3) with subject offsets applied (Eq. 4):
@@ -160,8 +165,10 @@ impl SensorRig {
         self.subset.forward(model, pose, &mut state.body);
         state.raw.clear();
         state.readings.clear();
+        state.frames.clear();
         for (i, s) in self.sensors.iter().enumerate() {
             let f = self.frame(s, &state.body.vertices);
+            state.frames.push(f);
             let raw = SensorReading { position: state.body.vertices[s.vertex], rotation: Mat3::from_columns(&[f.x, f.y, f.n]) };
             let off = offsets.get(i).copied().unwrap_or_default();
             state.readings.push(off.apply(&raw));
@@ -182,7 +189,8 @@ impl SensorRig {
     }
 
     /// Reverse mode of [`Self::read`]: from dL/dR_v and dL/dp_v per sensor to
-    /// dL/dOmega. Call right after `read` with the same arguments.
+    /// dL/dOmega. Call right after `read` with the same arguments (it reuses the
+    /// frames `read` left in `state`).
     pub fn backward(
         &self,
         model: &BodyModel,
@@ -203,7 +211,7 @@ impl SensorRig {
             // Eq. 4: R_v = R~ R_off, p_v = p~ + R~ t_off
             let g_raw_rot = g_rot * off.rotation.transpose() + g_pos * off.translation.transpose();
             let v = &state.body.vertices;
-            let f = self.frame(s, v);
+            let f = state.frames[i];
             let gv = &mut state.grad_vertices;
             gv[s.vertex] += g_pos;
             let (gx, gy0, gn0) = (g_raw_rot.column(0).into_owned(), g_raw_rot.column(1).into_owned(), g_raw_rot.column(2).into_owned());
@@ -218,8 +226,8 @@ impl SensorRig {
             gv[s.vertex] -= ge;
             // n = m / |m|, m = sum_f c_f / |c_f|, c_f = (b - a) x (c - a)
             let gm = normalize_backward(&f.n, f.m.norm(), &gn);
-            for (tri, c) in s.faces.iter().zip(&f.face_raw) {
-                let (unit, len) = normalize_or_zero(c);
+            for tri in &s.faces {
+                let (unit, len) = normalize_or_zero(&face_cross(v, tri));
                 let gc = normalize_backward(&unit, len, &gm);
                 let p = v[tri[1]] - v[tri[0]];
                 let q = v[tri[2]] - v[tri[0]];

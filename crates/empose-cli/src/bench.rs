@@ -1,0 +1,74 @@
+//! `empose bench body`: frames/s of L_r + gradient (Eq. 6) for 12 sensors.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use rayon::prelude::*;
+use serde_json::json;
+
+use empose_body::{rotation, BodyModel, Pose, PoseGradient, Vec3};
+use empose_sensors::{LossConfig, Placement, RigState, SensorReading, SensorRig};
+
+fn jitter(pose: &Pose, k: usize) -> Pose {
+    let mut p = pose.clone();
+    for (j, r) in p.rotations.iter_mut().enumerate() {
+        let s = ((k * 31 + j * 7) % 13) as f64 / 13.0 - 0.5;
+        *r += Vec3::new(0.1 * s, -0.05 * s, 0.08 * s);
+    }
+    p.betas.iter_mut().enumerate().for_each(|(i, b)| *b = 0.1 * ((i + k) % 5) as f64);
+    p
+}
+
+fn pass(model: &BodyModel, rig: &SensorRig, poses: &[Pose], measured: &[Vec<SensorReading>], threads: usize) -> f64 {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
+    let mask = vec![true; rig.len()];
+    let cfg = LossConfig::default();
+    let start = Instant::now();
+    let total: f64 = pool.install(|| {
+        poses
+            .par_iter()
+            .zip(measured)
+            .with_min_len(256)
+            .map_init(
+                || (RigState::default(), PoseGradient::zeros(model)),
+                |(st, g), (p, m)| rig.loss_and_gradient(model, p, &[], m, &mask, &cfg, st, g) + g.betas[0] * 0.0,
+            )
+            .sum()
+    });
+    let secs = start.elapsed().as_secs_f64();
+    assert!(total.is_finite());
+    poses.len() as f64 / secs
+}
+
+pub fn body(frames: usize, json_out: bool) -> Result<()> {
+    let model = BodyModel::open_default();
+    let rig = SensorRig::new(&model, &Placement::preset("12", &model)?)?;
+    let base = crate::walk::walk(&model, 120, 60.0);
+    let poses: Vec<Pose> = (0..frames).map(|k| jitter(&base[k % base.len()], k)).collect();
+    // Measurements from slightly different poses, so residuals are non-zero.
+    let others: Vec<Pose> = poses.iter().map(|p| {
+        let mut q = p.clone();
+        q.rotations[0] = rotation::log(&(rotation::exp(&Vec3::new(0.02, 0.01, 0.0)) * rotation::exp(&q.rotations[0])));
+        q
+    }).collect();
+    let measured = rig.read_batch(&model, &others, &[]);
+    let all = rayon::current_num_threads();
+    pass(&model, &rig, &poses, &measured, 1); // warm-up
+    let one = (0..3).map(|_| pass(&model, &rig, &poses, &measured, 1)).fold(0.0, f64::max);
+    let many = (0..3).map(|_| pass(&model, &rig, &poses, &measured, all)).fold(0.0, f64::max);
+    if json_out {
+        return crate::print_json(&json!({
+            "benchmark": "L_r + gradient, 12 sensors, open body model",
+            "frames": frames,
+            "posed_vertices_per_frame": rig.posed_vertex_count(),
+            "single_thread_frames_per_s": one,
+            "all_threads_frames_per_s": many,
+            "threads": all,
+            "single_thread_us_per_frame": 1e6 / one,
+        }));
+    }
+    println!("L_r + gradient, 12 sensors ({} posed vertices per frame), {frames} frames, best of 3:", rig.posed_vertex_count());
+    println!("  1 thread   {one:>10.0} frames/s  ({:.2} us/frame)", 1e6 / one);
+    println!("  {all} threads  {many:>10.0} frames/s");
+    Ok(())
+}
