@@ -20,7 +20,11 @@ pub struct Pose {
 impl Pose {
     /// The rest pose at the mean shape.
     pub fn rest(model: &BodyModel) -> Self {
-        Self { rotations: vec![Vec3::zeros(); model.num_joints()], trans: Vec3::zeros(), betas: vec![0.0; model.shape_dims] }
+        Self {
+            rotations: vec![Vec3::zeros(); model.num_joints()],
+            trans: Vec3::zeros(),
+            betas: vec![0.0; model.shape_dims],
+        }
     }
 
     /// Local rotation matrices `exp(r_j)`.
@@ -46,7 +50,12 @@ impl PoseGradient {
     /// A zero gradient sized for `model`.
     pub fn zeros(model: &BodyModel) -> Self {
         let nj = model.num_joints();
-        Self { local: vec![Mat3::zeros(); nj], rotations: vec![Vec3::zeros(); nj], trans: Vec3::zeros(), betas: vec![0.0; model.shape_dims] }
+        Self {
+            local: vec![Mat3::zeros(); nj],
+            rotations: vec![Vec3::zeros(); nj],
+            trans: Vec3::zeros(),
+            betas: vec![0.0; model.shape_dims],
+        }
     }
 
     /// Sets every entry to zero, keeping the allocations.
@@ -118,7 +127,8 @@ impl Kinematics {
                 }
                 Some(p) => {
                     self.global[j] = self.global[p] * self.local[j];
-                    self.positions[j] = self.positions[p] + self.global[p] * (self.rest_joints[j] - self.rest_joints[p]);
+                    self.positions[j] =
+                        self.positions[p] + self.global[p] * (self.rest_joints[j] - self.rest_joints[p]);
                 }
             }
             self.offsets[j] = self.positions[j] - self.global[j] * self.rest_joints[j];
@@ -146,10 +156,14 @@ impl Kinematics {
                     grad.trans += g_pos[j];
                 }
                 Some(p) => {
-                    let bone = self.rest_joints[j] - self.rest_joints[p];
-                    let gp_t = self.global[p].transpose();
                     let gg = g_global[j];
                     let gt = g_pos[j];
+                    // Subtrees no loss term reaches (fingers, toes for most sensors) cost nothing.
+                    if gg == Mat3::zeros() && gt == Vec3::zeros() {
+                        continue;
+                    }
+                    let bone = self.rest_joints[j] - self.rest_joints[p];
+                    let gp_t = self.global[p].transpose();
                     g_global[p] += gg * self.local[j].transpose() + gt * bone.transpose();
                     grad.local[j] += gp_t * gg;
                     g_pos[p] += gt;
@@ -160,13 +174,17 @@ impl Kinematics {
             }
         }
         let b = model.shape_dims;
-        for (j, g) in g_rest.iter().enumerate() {
+        for (j, g) in g_rest.iter().enumerate().filter(|(_, g)| **g != Vec3::zeros()) {
             crate::model::shaped_backward(&model.joint_shapedirs[j * 3 * b..(j + 1) * 3 * b], g, &mut grad.betas);
         }
         if let Some(rots) = pose_rotations {
-            for j in 0..model.num_joints() {
-                let coeffs = self.coeffs.get(j).copied().unwrap_or_else(|| rotation::exp_map(&rots[j]).1);
-                grad.rotations[j] = rotation::exp_backward_with(&rots[j], &self.local[j], coeffs, &grad.local[j]);
+            for (j, r) in rots.iter().enumerate() {
+                grad.rotations[j] = if grad.local[j] == Mat3::zeros() {
+                    Vec3::zeros()
+                } else {
+                    let coeffs = self.coeffs.get(j).copied().unwrap_or_else(|| rotation::exp_map(r).1);
+                    rotation::exp_backward_with(r, &self.local[j], coeffs, &grad.local[j])
+                };
             }
         }
     }

@@ -52,7 +52,9 @@ pub(crate) fn from_reader(mut r: NpzReader) -> Result<BodyModel, ModelError> {
     let f = r.require_ints("f")?;
     r.check_shape("f", &f.shape, &[None, Some(3)])?;
     if let Some((i, &bad)) = f.data.iter().enumerate().find(|(_, &i)| i < 0 || i as usize >= nv) {
-        return Err(r.invalid("f", format!("face {} refers to vertex {bad}, but there are {nv} vertices", i / 3)).into());
+        return Err(r
+            .invalid("f", format!("face {} refers to vertex {bad}, but there are {nv} vertices", i / 3))
+            .into());
     }
     let faces: Vec<[u32; 3]> = f.data.chunks_exact(3).map(|c| [c[0] as u32, c[1] as u32, c[2] as u32]).collect();
 
@@ -122,7 +124,8 @@ fn parse_tree(table: &[i64], nj: usize) -> Result<Vec<Option<usize>>, String> {
     if ids.iter().enumerate().any(|(i, &id)| id != i as i64) {
         return Err(format!("row 1 must list joints 0..{} in order, found {:?}", nj - 1, &ids[..ids.len().min(8)]));
     }
-    let parents: Vec<Option<usize>> = par.iter().map(|&p| if p < 0 || p as usize >= nj { None } else { Some(p as usize) }).collect();
+    let parents: Vec<Option<usize>> =
+        par.iter().map(|&p| if p < 0 || p as usize >= nj { None } else { Some(p as usize) }).collect();
     let roots: Vec<usize> = (0..nj).filter(|&j| parents[j].is_none()).collect();
     if roots.len() != 1 {
         return Err(format!("expected exactly one root (parent -1 or 4294967295), found {} ({roots:?})", roots.len()));
@@ -165,7 +168,8 @@ fn sparse_weights(r: &NpzReader, w: &[f64], nv: usize, nj: usize) -> Result<Vec<
             return Err(r.invalid("weights", format!("weights of vertex {v} sum to {sum}, expected 1")).into());
         }
         // Tiny weights are numerical dust from the exporters; they cost time, not accuracy.
-        let mut entries: Vec<(u32, f64)> = row.iter().enumerate().filter(|(_, &x)| x > 1e-6).map(|(j, &x)| (j as u32, x)).collect();
+        let mut entries: Vec<(u32, f64)> =
+            row.iter().enumerate().filter(|(_, &x)| x > 1e-6).map(|(j, &x)| (j as u32, x)).collect();
         let kept: f64 = entries.iter().map(|e| e.1).sum();
         for e in &mut entries {
             e.1 /= kept;
@@ -195,7 +199,14 @@ fn joints(
     let rows: Vec<Vec<(usize, f64)>> = if let Some(dense) = r.floats("J_regressor")? {
         r.check_shape("J_regressor", &dense.shape, &[Some(nj), Some(nv)])?;
         (0..nj)
-            .map(|j| dense.data[j * nv..(j + 1) * nv].iter().enumerate().filter(|(_, &x)| x != 0.0).map(|(v, &x)| (v, x)).collect())
+            .map(|j| {
+                dense.data[j * nv..(j + 1) * nv]
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &x)| x != 0.0)
+                    .map(|(v, &x)| (v, x))
+                    .collect()
+            })
             .collect()
     } else if r.has("J_regressor_data") {
         let data = r.require_floats("J_regressor_data")?;
@@ -207,7 +218,9 @@ fn joints(
         for j in 0..nj {
             let (a, z) = (indptr.data[j], indptr.data[j + 1]);
             if a < 0 || z < a || z as usize > data.data.len() {
-                return Err(r.invalid("J_regressor_indptr", format!("row {j} spans {a}..{z}, outside 0..{}", data.data.len())).into());
+                return Err(r
+                    .invalid("J_regressor_indptr", format!("row {j} spans {a}..{z}, outside 0..{}", data.data.len()))
+                    .into());
             }
             let mut row = Vec::new();
             for k in a as usize..z as usize {
@@ -221,7 +234,12 @@ fn joints(
         }
         rows
     } else {
-        return Err(r.invalid("J_regressor", "missing: a body model needs J_regressor (dense or CSR) or J_template + J_shapedirs").into());
+        return Err(r
+            .invalid(
+                "J_regressor",
+                "missing: a body model needs J_regressor (dense or CSR) or J_template + J_shapedirs",
+            )
+            .into());
     };
     let mut jt = vec![Vec3::zeros(); nj];
     let mut jd = vec![0.0; nj * 3 * b];

@@ -98,7 +98,10 @@ pub fn parse_obj(text: &str) -> Result<ObjMesh, String> {
         match it.next() {
             Some("o") => m.objects.push((it.collect::<Vec<_>>().join(" "), m.vertices.len(), 0)),
             Some("v") => {
-                let xs: Vec<f64> = it.map(|t| t.parse::<f64>()).collect::<Result<_, _>>().map_err(|e| format!("line {}: {e}", no + 1))?;
+                let xs: Vec<f64> = it
+                    .map(|t| t.parse::<f64>())
+                    .collect::<Result<_, _>>()
+                    .map_err(|e| format!("line {}: {e}", no + 1))?;
                 if xs.len() < 3 {
                     return Err(format!("line {}: vertex needs 3 coordinates", no + 1));
                 }

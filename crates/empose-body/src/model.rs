@@ -93,9 +93,30 @@ pub enum ModelError {
 
 /// SMPL's 24 joint names (kintree order).
 pub const SMPL_JOINT_NAMES: [&str; 24] = [
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle", "right_ankle",
-    "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head", "left_shoulder",
-    "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hand", "right_hand",
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hand",
+    "right_hand",
 ];
 
 impl BodyModel {
@@ -141,7 +162,11 @@ impl BodyModel {
 
     /// Rest joint `j` for shape `betas`.
     pub fn shaped_joint(&self, j: usize, betas: &[f64]) -> Vec3 {
-        shaped(&self.j_template[j], &self.joint_shapedirs[j * 3 * self.shape_dims..(j + 1) * 3 * self.shape_dims], betas)
+        shaped(
+            &self.j_template[j],
+            &self.joint_shapedirs[j * 3 * self.shape_dims..(j + 1) * 3 * self.shape_dims],
+            betas,
+        )
     }
 
     /// All rest joints for shape `betas`.

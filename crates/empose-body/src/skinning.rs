@@ -77,7 +77,10 @@ pub struct VertexSubset {
     template: Vec<Vec3>,
     shapedirs: Vec<f64>,
     posedirs: Option<Vec<f64>>,
-    weights: Vec<Vec<(u32, f64)>>,
+    /// Skin weights of all subset vertices back to back; vertex i owns
+    /// `weights[weight_start[i]..weight_start[i + 1]]`.
+    weights: Vec<(u32, f64)>,
+    weight_start: Vec<usize>,
     shape_dims: usize,
 }
 
@@ -109,8 +112,17 @@ impl VertexSubset {
             ids: ids.to_vec(),
             template: ids.iter().map(|&v| model.v_template[v]).collect(),
             shapedirs: ids.iter().flat_map(|&v| model.shapedirs[v * 3 * b..(v + 1) * 3 * b].iter().copied()).collect(),
-            posedirs: model.posedirs.as_ref().map(|pd| ids.iter().flat_map(|&v| pd[v * 3 * p..(v + 1) * 3 * p].iter().copied()).collect()),
-            weights: ids.iter().map(|&v| model.weights[v].clone()).collect(),
+            posedirs: model
+                .posedirs
+                .as_ref()
+                .map(|pd| ids.iter().flat_map(|&v| pd[v * 3 * p..(v + 1) * 3 * p].iter().copied()).collect()),
+            weights: ids.iter().flat_map(|&v| model.weights[v].iter().copied()).collect(),
+            weight_start: std::iter::once(0)
+                .chain(ids.iter().scan(0, |acc, &v| {
+                    *acc += model.weights[v].len();
+                    Some(*acc)
+                }))
+                .collect(),
             shape_dims: b,
         }
     }
@@ -132,7 +144,14 @@ impl VertexSubset {
     }
 
     /// Poses the subset from local rotation matrices (6D or matrix parameterisations).
-    pub fn forward_matrices(&self, model: &BodyModel, local: &[Mat3], trans: &Vec3, betas: &[f64], state: &mut SubsetState) {
+    pub fn forward_matrices(
+        &self,
+        model: &BodyModel,
+        local: &[Mat3],
+        trans: &Vec3,
+        betas: &[f64],
+        state: &mut SubsetState,
+    ) {
         state.kin = Kinematics::from_matrices(model, local, trans, betas);
         self.skin(model, betas, state);
     }
@@ -156,7 +175,7 @@ impl VertexSubset {
             // v = (sum_j w_j G_j) x + sum_j w_j c_j
             let mut m = Mat3::zeros();
             let mut t = Vec3::zeros();
-            for &(j, w) in &self.weights[i] {
+            for &(j, w) in &self.weights[self.weight_start[i]..self.weight_start[i + 1]] {
                 m += kin.global[j as usize] * w;
                 t += kin.offsets[j as usize] * w;
             }
@@ -196,7 +215,7 @@ impl VertexSubset {
             }
             let rest = state.rest[i];
             // v = sum_j w_j (G_j x + c_j): per joint, dG_j gets w g x^T and dc_j gets w g.
-            for &(j, w) in &self.weights[i] {
+            for &(j, w) in &self.weights[self.weight_start[i]..self.weight_start[i + 1]] {
                 let wg = gv * w;
                 state.g_outer[j as usize] += wg * rest.transpose();
                 state.g_sum[j as usize] += wg;

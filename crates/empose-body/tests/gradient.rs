@@ -43,7 +43,11 @@ fn check_pose(model: &BodyModel, subset: &VertexSubset, pose: &Pose, c: &[Vec3],
             p.rotations[j][k] -= 2.0 * h;
             let lm = loss(model, subset, &p, c);
             let fd = (lp - lm) / (2.0 * h);
-            assert!((fd - g.rotations[j][k]).abs() < tol(fd), "{what}: joint {j} axis {k}: fd {fd} analytic {}", g.rotations[j][k]);
+            assert!(
+                (fd - g.rotations[j][k]).abs() < tol(fd),
+                "{what}: joint {j} axis {k}: fd {fd} analytic {}",
+                g.rotations[j][k]
+            );
         }
     }
     for k in 0..3 {
@@ -68,7 +72,9 @@ fn run(model: &BodyModel, seed: u64) {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let ids: Vec<usize> = (0..25).map(|_| rng.random_range(0..model.num_vertices())).collect();
     let subset = VertexSubset::new(model, &ids);
-    let c: Vec<Vec3> = (0..ids.len()).map(|_| Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0))).collect();
+    let c: Vec<Vec3> = (0..ids.len())
+        .map(|_| Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)))
+        .collect();
     check_pose(model, &subset, &random_pose(model, &mut rng, 0.8), &c, "random pose");
     check_pose(model, &subset, &random_pose(model, &mut rng, 1e-7), &c, "near-zero angles");
     let mut p = random_pose(model, &mut rng, 0.5);

@@ -168,7 +168,7 @@ fn open_model_facts() {
     assert_eq!(m.rest_pose.as_deref(), Some("A"));
     assert_eq!(m.joint_names[0], "Hips");
     assert!(m.tpose.is_some());
-    let h = m.height(&vec![0.0; 10]);
+    let h = m.height(&[0.0; 10]);
     assert!((1.5..1.95).contains(&h), "mean height {h}");
     // Skin weights normalised.
     for w in &m.weights {
@@ -176,6 +176,10 @@ fn open_model_facts() {
         assert!((s - 1.0).abs() < 1e-9);
     }
     // Coefficient 0 is the largest-variance direction: it moves vertices most.
-    let norm = |k: usize| (0..m.num_vertices()).map(|v| (0..3).map(|d| m.shapedirs[(v * 3 + d) * 10 + k].powi(2)).sum::<f64>()).sum::<f64>();
+    let norm = |k: usize| {
+        (0..m.num_vertices())
+            .map(|v| (0..3).map(|d| m.shapedirs[(v * 3 + d) * 10 + k].powi(2)).sum::<f64>())
+            .sum::<f64>()
+    };
     assert!(norm(0) > norm(1) && norm(1) > norm(9));
 }

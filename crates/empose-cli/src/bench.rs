@@ -7,7 +7,7 @@ use rayon::prelude::*;
 use serde_json::json;
 
 use empose_body::{rotation, BodyModel, Pose, PoseGradient, Vec3};
-use empose_sensors::{LossConfig, Placement, RigState, SensorReading, SensorRig};
+use empose_sensors::{LossConfig, Objective, Placement, RigState, SensorReading, SensorRig};
 
 fn jitter(pose: &Pose, k: usize) -> Pose {
     let mut p = pose.clone();
@@ -22,7 +22,7 @@ fn jitter(pose: &Pose, k: usize) -> Pose {
 fn pass(model: &BodyModel, rig: &SensorRig, poses: &[Pose], measured: &[Vec<SensorReading>], threads: usize) -> f64 {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
     let mask = vec![true; rig.len()];
-    let cfg = LossConfig::default();
+    let objective = Objective { model, rig, offsets: &[], config: LossConfig::default() };
     let start = Instant::now();
     let total: f64 = pool.install(|| {
         poses
@@ -31,7 +31,7 @@ fn pass(model: &BodyModel, rig: &SensorRig, poses: &[Pose], measured: &[Vec<Sens
             .with_min_len(256)
             .map_init(
                 || (RigState::default(), PoseGradient::zeros(model)),
-                |(st, g), (p, m)| rig.loss_and_gradient(model, p, &[], m, &mask, &cfg, st, g) + g.betas[0] * 0.0,
+                |(st, g), (p, m)| objective.loss_and_gradient(p, m, &mask, st, g),
             )
             .sum()
     });
@@ -46,11 +46,15 @@ pub fn body(frames: usize, json_out: bool) -> Result<()> {
     let base = crate::walk::walk(&model, 120, 60.0);
     let poses: Vec<Pose> = (0..frames).map(|k| jitter(&base[k % base.len()], k)).collect();
     // Measurements from slightly different poses, so residuals are non-zero.
-    let others: Vec<Pose> = poses.iter().map(|p| {
-        let mut q = p.clone();
-        q.rotations[0] = rotation::log(&(rotation::exp(&Vec3::new(0.02, 0.01, 0.0)) * rotation::exp(&q.rotations[0])));
-        q
-    }).collect();
+    let others: Vec<Pose> = poses
+        .iter()
+        .map(|p| {
+            let mut q = p.clone();
+            q.rotations[0] =
+                rotation::log(&(rotation::exp(&Vec3::new(0.02, 0.01, 0.0)) * rotation::exp(&q.rotations[0])));
+            q
+        })
+        .collect();
     let measured = rig.read_batch(&model, &others, &[]);
     let all = rayon::current_num_threads();
     pass(&model, &rig, &poses, &measured, 1); // warm-up
@@ -67,7 +71,10 @@ pub fn body(frames: usize, json_out: bool) -> Result<()> {
             "single_thread_us_per_frame": 1e6 / one,
         }));
     }
-    println!("L_r + gradient, 12 sensors ({} posed vertices per frame), {frames} frames, best of 3:", rig.posed_vertex_count());
+    println!(
+        "L_r + gradient, 12 sensors ({} posed vertices per frame), {frames} frames, best of 3:",
+        rig.posed_vertex_count()
+    );
     println!("  1 thread   {one:>10.0} frames/s  ({:.2} us/frame)", 1e6 / one);
     println!("  {all} threads  {many:>10.0} frames/s");
     Ok(())

@@ -15,7 +15,12 @@ pub fn info(model: Option<&Path>, json_out: bool) -> Result<()> {
     let mean = vec![0.0; m.shape_dims];
     let height = m.height(&mean);
     if json_out {
-        let joints: Vec<_> = m.joint_names.iter().zip(&m.parents).map(|(n, p)| json!({"name": n, "parent": p.map(|p| m.joint_names[p].clone())})).collect();
+        let joints: Vec<_> = m
+            .joint_names
+            .iter()
+            .zip(&m.parents)
+            .map(|(n, p)| json!({"name": n, "parent": p.map(|p| m.joint_names[p].clone())}))
+            .collect();
         return crate::print_json(&json!({
             "model_id": m.id,
             "vertices": m.num_vertices(),
@@ -89,7 +94,8 @@ pub fn pose_from_args(m: &BodyModel, shape: Option<&str>, pose: &[String], tpose
         p.betas[..b.len()].copy_from_slice(&b);
     }
     for entry in pose {
-        let (name, vals) = entry.split_once('=').with_context(|| format!("--pose '{entry}': expected JOINT=rx,ry,rz"))?;
+        let (name, vals) =
+            entry.split_once('=').with_context(|| format!("--pose '{entry}': expected JOINT=rx,ry,rz"))?;
         let j = m.joint(name).with_context(|| format!("--pose: no joint '{name}' (see `empose body info`)"))?;
         let v = parse_floats(vals, "--pose")?;
         if v.len() != 3 {
@@ -121,24 +127,38 @@ pub fn export(a: &ExportArgs) -> Result<()> {
     }
     let m = BodyModel::load_or_default(a.model.as_deref())?;
     let pose = pose_from_args(&m, a.shape.as_deref(), &a.pose, a.tpose)?;
-    let posed = pose_body(&m, &pose);
-    let mut markers = Vec::new();
-    let mut names = Vec::new();
-    if a.sensors != "none" {
-        let rig = SensorRig::new(&m, &Placement::preset(&a.sensors, &m)?)?;
-        let mut st = RigState::default();
-        rig.read(&m, &pose, &[], &mut st);
-        for (name, r) in rig.names.iter().zip(&st.readings) {
-            markers.push(sensor_marker(r));
-            names.push(format!("sensor_{name}"));
-        }
-    }
+    let placement = if a.sensors == "none" {
+        Placement { model: None, sensors: Vec::new() }
+    } else {
+        Placement::preset(&a.sensors, &m)?
+    };
+    let rig = SensorRig::new(&m, &placement)?;
+    let mut st = RigState::default();
+    rig.read(&m, &pose, &[], &mut st);
+    write_posed_obj(&m, &pose, &rig, &st.readings, &a.out)?;
+    eprintln!("wrote {} ({} body vertices, {} sensors)", a.out.display(), m.num_vertices(), rig.len());
+    Ok(())
+}
+
+/// Writes the posed mesh of `pose` with a box per sensor reading as an OBJ.
+pub fn write_posed_obj(
+    m: &BodyModel,
+    pose: &Pose,
+    rig: &SensorRig,
+    readings: &[SensorReading],
+    out: &Path,
+) -> Result<()> {
+    let posed = pose_body(m, pose);
+    let markers: Vec<_> = readings.iter().map(sensor_marker).collect();
+    let names: Vec<String> = rig.names.iter().map(|n| format!("sensor_{n}")).collect();
     let mut groups = vec![ObjGroup { name: "body", vertices: &posed.vertices, faces: &m.faces }];
     for ((v, f), n) in markers.iter().zip(&names) {
         groups.push(ObjGroup { name: n, vertices: v, faces: f });
     }
-    let header = format!("empose body export: model {}, metres, +{} up\nbody mesh then one box per sensor (long side = sensor x, normal = sensor z)", m.id, m.up_axis.name().to_uppercase());
-    write_atomic(&a.out, &obj_string(&header, &groups)).with_context(|| format!("writing {}", a.out.display()))?;
-    eprintln!("wrote {} ({} body vertices, {} sensors)", a.out.display(), posed.vertices.len(), names.len());
-    Ok(())
+    let header = format!(
+        "empose body export: model {}, metres, +{} up\nbody mesh then one box per sensor (long side = sensor x, normal = sensor z)",
+        m.id,
+        m.up_axis.name().to_uppercase()
+    );
+    write_atomic(out, &obj_string(&header, &groups)).with_context(|| format!("writing {}", out.display()))
 }

@@ -35,6 +35,9 @@ enum Command {
         /// Print one JSON object on stdout.
         #[arg(long)]
         json: bool,
+        /// Also write every 10th frame as an OBJ (body + sensor boxes) into this folder.
+        #[arg(long)]
+        obj_dir: Option<PathBuf>,
     },
     /// Throughput benchmarks.
     Bench {
@@ -88,8 +91,10 @@ fn main() {
     let result = match cli.command {
         Command::Body { command: BodyCommand::Info { model, json } } => body_cmd::info(model.as_deref(), json),
         Command::Body { command: BodyCommand::Export(args) } => body_cmd::export(&args),
-        Command::Sensors { command: SensorsCommand::Show { preset, model, json } } => sensors_cmd::show(&preset, model.as_deref(), json),
-        Command::Demo { json } => demo::run(json),
+        Command::Sensors { command: SensorsCommand::Show { preset, model, json } } => {
+            sensors_cmd::show(&preset, model.as_deref(), json)
+        }
+        Command::Demo { json, obj_dir } => demo::run(json, obj_dir.as_deref()),
         Command::Bench { command: BenchCommand::Body { frames, json } } => bench::body(frames, json),
     };
     if let Err(e) = result {

@@ -35,7 +35,7 @@ pub fn walk(model: &BodyModel, frames: usize, fps: f64) -> Vec<Pose> {
                 // The rest mesh is an A-pose: lower the arms to hang, then swing them against the legs.
                 let hang = Vec3::new(0.0, 0.0, -0.75 * sign);
                 set(model, &mut p, &format!("{side}Arm"), then(Vec3::new(0.35 * ph.sin(), 0.0, 0.0), hang));
-                set(model, &mut p, &format!("{side}ForeArm"), Vec3::new(-0.35 - 0.15 * (-ph.sin()).max(0.0), 0.0, 0.0));
+                set(model, &mut p, &format!("{side}ForeArm"), Vec3::new(-0.05 - 0.2 * (-ph.sin()).max(0.0), 0.0, 0.0));
             }
             set(model, &mut p, "Spine", Vec3::new(0.05, -0.06 * phi.sin(), 0.0));
             p

@@ -75,6 +75,9 @@ pub struct Array<T> {
 pub trait Source: io::Read + io::Seek {}
 impl<T: io::Read + io::Seek> Source for T {}
 
+/// An opened array: shape, dtype and the stream of its elements.
+type OpenArray<'a> = (Vec<usize>, TypeStr, npyz::NpyFile<zip::read::ZipFile<'a>>);
+
 /// Reader over one `.npz` archive.
 pub struct NpzReader {
     path: PathBuf,
@@ -114,21 +117,27 @@ impl NpzReader {
         self.archive.array_names().any(|k| k == key)
     }
 
-    fn open_key(&mut self, key: &str) -> Result<Option<(Vec<usize>, TypeStr, npyz::NpyFile<zip::read::ZipFile<'_>>)>, NpzError> {
+    fn open_key(&mut self, key: &str) -> Result<Option<OpenArray<'_>>, NpzError> {
         let path = self.path.clone();
-        let file = self
-            .archive
-            .by_name(key)
-            .map_err(|source| NpzError::Io { path: path.clone(), source })?;
+        let file = self.archive.by_name(key).map_err(|source| NpzError::Io { path: path.clone(), source })?;
         let Some(file) = file else { return Ok(None) };
         if file.order() == npyz::Order::Fortran && file.shape().len() > 1 {
-            return Err(NpzError::Invalid { path, key: key.into(), message: "Fortran-ordered arrays are not supported; save with np.ascontiguousarray".into() });
+            return Err(NpzError::Invalid {
+                path,
+                key: key.into(),
+                message: "Fortran-ordered arrays are not supported; save with np.ascontiguousarray".into(),
+            });
         }
         let shape = file.shape().iter().map(|&d| d as usize).collect();
         let ts = match file.dtype() {
             DType::Plain(ts) => ts,
             other => {
-                return Err(NpzError::DType { path, key: key.into(), found: other.descr(), expected: "a plain numeric, bool or string dtype".into() })
+                return Err(NpzError::DType {
+                    path,
+                    key: key.into(),
+                    found: other.descr(),
+                    expected: "a plain numeric, bool or string dtype".into(),
+                })
             }
         };
         Ok(Some((shape, ts, file)))
@@ -146,7 +155,14 @@ impl NpzReader {
                 let ints = self.ints(key)?.expect("key was present");
                 return Ok(Some(Array { shape, data: ints.data.into_iter().map(|v| v as f64).collect() }));
             }
-            _ => return Err(NpzError::DType { path, key: key.into(), found: ts.to_string(), expected: "float32 or float64".into() }),
+            _ => {
+                return Err(NpzError::DType {
+                    path,
+                    key: key.into(),
+                    found: ts.to_string(),
+                    expected: "float32 or float64".into(),
+                })
+            }
         }
         .map_err(|source| NpzError::Io { path: path.clone(), source })?;
         if let Some((index, &value)) = data.iter().enumerate().find(|(_, v)| !v.is_finite()) {
@@ -169,8 +185,17 @@ impl NpzReader {
             (TypeChar::Uint, 1) => conv(file.into_vec::<u8>().map(|v| v.into_iter().map(i64::from).collect()))?,
             (TypeChar::Uint, 2) => conv(file.into_vec::<u16>().map(|v| v.into_iter().map(i64::from).collect()))?,
             (TypeChar::Uint, 4) => conv(file.into_vec::<u32>().map(|v| v.into_iter().map(i64::from).collect()))?,
-            (TypeChar::Uint, 8) => conv(file.into_vec::<u64>().map(|v| v.into_iter().map(|x| x.min(i64::MAX as u64) as i64).collect()))?,
-            _ => return Err(NpzError::DType { path, key: key.into(), found: ts.to_string(), expected: "an integer dtype".into() }),
+            (TypeChar::Uint, 8) => {
+                conv(file.into_vec::<u64>().map(|v| v.into_iter().map(|x| x.min(i64::MAX as u64) as i64).collect()))?
+            }
+            _ => {
+                return Err(NpzError::DType {
+                    path,
+                    key: key.into(),
+                    found: ts.to_string(),
+                    expected: "an integer dtype".into(),
+                })
+            }
         };
         Ok(Some(Array { shape, data }))
     }
@@ -193,7 +218,12 @@ impl NpzReader {
         let path = self.path.clone();
         let Some((shape, ts, file)) = self.open_key(key)? else { return Ok(None) };
         if ts.type_char() != TypeChar::UnicodeStr {
-            return Err(NpzError::DType { path, key: key.into(), found: ts.to_string(), expected: "a unicode string dtype (<U)".into() });
+            return Err(NpzError::DType {
+                path,
+                key: key.into(),
+                found: ts.to_string(),
+                expected: "a unicode string dtype (<U)".into(),
+            });
         }
         let data = file.into_vec::<String>().map_err(|source| NpzError::Io { path, source })?;
         Ok(Some(Array { shape, data }))
@@ -270,7 +300,11 @@ impl NpzOut {
     }
 
     fn push(&mut self, key: &str, shape: &[usize], len: usize, data: Data) -> &mut Self {
-        assert_eq!(shape.iter().product::<usize>(), len, "npz array '{key}': shape {shape:?} does not match {len} elements");
+        assert_eq!(
+            shape.iter().product::<usize>(),
+            len,
+            "npz array '{key}': shape {shape:?} does not match {len} elements"
+        );
         self.arrays.push((key.to_string(), shape.iter().map(|&d| d as u64).collect(), data));
         self
     }

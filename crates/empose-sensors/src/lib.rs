@@ -8,7 +8,7 @@ pub mod loss;
 pub mod placement;
 pub mod rig;
 
-pub use loss::{LossConfig, Norm};
+pub use loss::{LossConfig, Norm, Objective};
 pub use placement::{Placement, SensorSpec, PRESET_12, PRESET_6};
 pub use rig::{RigState, SensorRig};
 
@@ -43,7 +43,10 @@ impl Default for SensorOffset {
 impl SensorOffset {
     /// Eq. 4: `R_v = R~ R_off`, `p_v = p~ + R~ t_off`.
     pub fn apply(&self, skin: &SensorReading) -> SensorReading {
-        SensorReading { position: skin.position + skin.rotation * self.translation, rotation: skin.rotation * self.rotation }
+        SensorReading {
+            position: skin.position + skin.rotation * self.translation,
+            rotation: skin.rotation * self.rotation,
+        }
     }
 }
 

@@ -83,41 +83,43 @@ pub fn residual_loss(
     total
 }
 
-impl SensorRig {
-    /// L_r for `pose` against `measured` (Eq. 6), without gradient.
-    pub fn loss(
-        &self,
-        model: &BodyModel,
-        pose: &Pose,
-        offsets: &[SensorOffset],
-        measured: &[SensorReading],
-        mask: &[bool],
-        config: &LossConfig,
-        state: &mut RigState,
-    ) -> f64 {
-        self.read(model, pose, offsets, state);
-        let mut g = Vec::new();
-        residual_loss(&state.readings, measured, mask, config, &mut g)
+/// The reconstruction objective L_r (Eq. 6) of one subject: the sensors, their
+/// offsets and the form of the loss, for any pose and measured frame.
+#[derive(Debug, Clone, Copy)]
+pub struct Objective<'a> {
+    /// The body model.
+    pub model: &'a BodyModel,
+    /// The sensors worn.
+    pub rig: &'a SensorRig,
+    /// The subject's offsets (Eq. 4), one per sensor; missing ones are zero.
+    pub offsets: &'a [SensorOffset],
+    /// Residual form and weights.
+    pub config: LossConfig,
+}
+
+impl Objective<'_> {
+    /// L_r of `pose` against `measured`, counting only sensors present in `mask`.
+    pub fn loss(&self, pose: &Pose, measured: &[SensorReading], mask: &[bool], state: &mut RigState) -> f64 {
+        self.rig.read(self.model, pose, self.offsets, state);
+        let mut g = std::mem::take(&mut state.reading_grads);
+        let loss = residual_loss(&state.readings, measured, mask, &self.config, &mut g);
+        state.reading_grads = g;
+        loss
     }
 
-    /// L_r for `pose` and its gradient dL_r/dOmega (root orientation, every joint,
-    /// translation, shape) written to `grad`.
-    #[allow(clippy::too_many_arguments)]
+    /// L_r of `pose` and its gradient dL_r/dOmega (root orientation, every joint,
+    /// translation, shape), written to `grad`.
     pub fn loss_and_gradient(
         &self,
-        model: &BodyModel,
         pose: &Pose,
-        offsets: &[SensorOffset],
         measured: &[SensorReading],
         mask: &[bool],
-        config: &LossConfig,
         state: &mut RigState,
         grad: &mut PoseGradient,
     ) -> f64 {
-        self.read(model, pose, offsets, state);
-        let mut g = std::mem::take(&mut state.reading_grads);
-        let loss = residual_loss(&state.readings, measured, mask, config, &mut g);
-        self.backward(model, pose, offsets, &g, state, grad);
+        let loss = self.loss(pose, measured, mask, state);
+        let g = std::mem::take(&mut state.reading_grads);
+        self.rig.backward(self.model, pose, self.offsets, &g, state, grad);
         state.reading_grads = g;
         loss
     }

@@ -29,7 +29,8 @@ pub const PRESET_12: [&str; 12] = [
 ];
 
 /// The paper's 6-sensor subset: back, head, both lower arms, both lower legs.
-pub const PRESET_6: [&str; 6] = ["back", "head", "right_lower_arm", "right_lower_leg", "left_lower_arm", "left_lower_leg"];
+pub const PRESET_6: [&str; 6] =
+    ["back", "head", "right_lower_arm", "right_lower_leg", "left_lower_arm", "left_lower_leg"];
 
 /// One sensor of a placement table.
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
@@ -64,7 +65,8 @@ impl Placement {
     /// Reads a placement table from a TOML file.
     pub fn from_file(path: &Path) -> Result<Self, SensorError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| SensorError::Placement { origin: origin.clone(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| SensorError::Placement { origin: origin.clone(), message: e.to_string() })?;
         Self::parse(&text, &origin)
     }
 

@@ -15,6 +15,8 @@ struct SensorTopology {
     vertex: usize,
     neighbor: usize,
     faces: Vec<[usize; 3]>,
+    /// Where this sensor's face normals start in [`RigState`]'s flat list.
+    face_start: usize,
 }
 
 /// The sensors of a placement table bound to a body model: which vertices to pose
@@ -42,6 +44,8 @@ pub struct RigState {
     pub readings: Vec<SensorReading>,
     pub(crate) grad_vertices: Vec<Vec3>,
     frames: Vec<Frame>,
+    /// Unit normal and area-length of every incident face of every sensor.
+    face_normals: Vec<(Vec3, f64)>,
     pub(crate) reading_grads: Vec<(Mat3, Vec3)>,
 }
 
@@ -64,7 +68,7 @@ fn face_cross(v: &[Vec3], f: &[usize; 3]) -> Vec3 {
 fn normalize_or_zero(v: &Vec3) -> (Vec3, f64) {
     let len = v.norm();
     if len > 0.0 {
-        (v / len, len)
+        (v * (1.0 / len), len)
     } else {
         (Vec3::zeros(), 0.0)
     }
@@ -73,7 +77,7 @@ fn normalize_or_zero(v: &Vec3) -> (Vec3, f64) {
 /// Backward of y = v / |v|: dL/dv from dL/dy.
 fn normalize_backward(y: &Vec3, len: f64, gy: &Vec3) -> Vec3 {
     if len > 0.0 {
-        (gy - y * y.dot(gy)) / len
+        (gy - y * y.dot(gy)) * (1.0 / len)
     } else {
         Vec3::zeros()
     }
@@ -91,10 +95,12 @@ impl SensorRig {
         let mut seen = std::collections::HashSet::new();
         let mut ids: Vec<usize> = Vec::new();
         let mut local: HashMap<usize, usize> = HashMap::new();
-        let mut add = |v: usize, ids: &mut Vec<usize>| *local.entry(v).or_insert_with(|| {
-            ids.push(v);
-            ids.len() - 1
-        });
+        let mut add = |v: usize, ids: &mut Vec<usize>| {
+            *local.entry(v).or_insert_with(|| {
+                ids.push(v);
+                ids.len() - 1
+            })
+        };
         let mut sensors = Vec::new();
         let mut neighbors = Vec::new();
         for s in &placement.sensors {
@@ -103,7 +109,11 @@ impl SensorRig {
                 return Err(bad("appears twice in the table".into()));
             }
             if s.vertex >= model.num_vertices() {
-                return Err(bad(format!("vertex {} out of range: the model has {} vertices", s.vertex, model.num_vertices())));
+                return Err(bad(format!(
+                    "vertex {} out of range: the model has {} vertices",
+                    s.vertex,
+                    model.num_vertices()
+                )));
             }
             let faces = &incident[s.vertex];
             if faces.is_empty() {
@@ -122,7 +132,8 @@ impl SensorRig {
             let vertex = add(s.vertex, &mut ids);
             let nb = add(neighbor, &mut ids);
             let local_faces = faces.iter().map(|&f| model.faces[f].map(|v| add(v as usize, &mut ids))).collect();
-            sensors.push(SensorTopology { vertex, neighbor: nb, faces: local_faces });
+            let face_start = sensors.iter().map(|t: &SensorTopology| t.faces.len()).sum();
+            sensors.push(SensorTopology { vertex, neighbor: nb, faces: local_faces, face_start });
             neighbors.push(neighbor);
         }
         Ok(Self {
@@ -149,8 +160,13 @@ impl SensorRig {
         self.subset.len()
     }
 
-    fn frame(&self, s: &SensorTopology, v: &[Vec3]) -> Frame {
-        let m = s.faces.iter().fold(Vec3::zeros(), |acc, f| acc + normalize_or_zero(&face_cross(v, f)).0);
+    fn frame(&self, s: &SensorTopology, v: &[Vec3], face_normals: &mut Vec<(Vec3, f64)>) -> Frame {
+        let mut m = Vec3::zeros();
+        for f in &s.faces {
+            let unit = normalize_or_zero(&face_cross(v, f));
+            m += unit.0;
+            face_normals.push(unit);
+        }
         let n = normalize_or_zero(&m).0;
         let e = v[s.neighbor] - v[s.vertex];
         let u = n.cross(&e);
@@ -166,10 +182,14 @@ impl SensorRig {
         state.raw.clear();
         state.readings.clear();
         state.frames.clear();
+        state.face_normals.clear();
         for (i, s) in self.sensors.iter().enumerate() {
-            let f = self.frame(s, &state.body.vertices);
+            let f = self.frame(s, &state.body.vertices, &mut state.face_normals);
             state.frames.push(f);
-            let raw = SensorReading { position: state.body.vertices[s.vertex], rotation: Mat3::from_columns(&[f.x, f.y, f.n]) };
+            let raw = SensorReading {
+                position: state.body.vertices[s.vertex],
+                rotation: Mat3::from_columns(&[f.x, f.y, f.n]),
+            };
             let off = offsets.get(i).copied().unwrap_or_default();
             state.readings.push(off.apply(&raw));
             state.raw.push(raw);
@@ -214,7 +234,8 @@ impl SensorRig {
             let f = state.frames[i];
             let gv = &mut state.grad_vertices;
             gv[s.vertex] += g_pos;
-            let (gx, gy0, gn0) = (g_raw_rot.column(0).into_owned(), g_raw_rot.column(1).into_owned(), g_raw_rot.column(2).into_owned());
+            let (gx, gy0, gn0) =
+                (g_raw_rot.column(0).into_owned(), g_raw_rot.column(1).into_owned(), g_raw_rot.column(2).into_owned());
             // x = y x n
             let gy = gy0 + f.n.cross(&gx);
             let mut gn = gn0 + gx.cross(&f.y);
@@ -226,8 +247,8 @@ impl SensorRig {
             gv[s.vertex] -= ge;
             // n = m / |m|, m = sum_f c_f / |c_f|, c_f = (b - a) x (c - a)
             let gm = normalize_backward(&f.n, f.m.norm(), &gn);
-            for tri in &s.faces {
-                let (unit, len) = normalize_or_zero(&face_cross(v, tri));
+            for (k, tri) in s.faces.iter().enumerate() {
+                let (unit, len) = state.face_normals[s.face_start + k];
                 let gc = normalize_backward(&unit, len, &gm);
                 let p = v[tri[1]] - v[tri[0]];
                 let q = v[tri[2]] - v[tri[0]];

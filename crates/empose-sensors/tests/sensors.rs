@@ -2,7 +2,9 @@
 //! gradient checks, frame orthonormality, left/right symmetry, masks and bad tables.
 
 use empose_body::{rotation, BodyModel, Mat3, Pose, PoseGradient, Vec3};
-use empose_sensors::{LossConfig, Norm, Placement, RigState, SensorOffset, SensorReading, SensorRig, PRESET_12};
+use empose_sensors::{
+    LossConfig, Norm, Objective, Placement, RigState, SensorOffset, SensorReading, SensorRig, PRESET_12,
+};
 use rand::{Rng, SeedableRng};
 
 fn rand_vec(rng: &mut impl Rng, s: f64) -> Vec3 {
@@ -24,14 +26,24 @@ fn random_pose(model: &BodyModel, rng: &mut impl Rng, scale: f64) -> Pose {
 }
 
 fn random_offsets(n: usize, rng: &mut impl Rng) -> Vec<SensorOffset> {
-    (0..n).map(|_| SensorOffset { translation: rand_vec(rng, 0.03), rotation: rotation::exp(&rand_vec(rng, 1.5)) }).collect()
+    (0..n)
+        .map(|_| SensorOffset { translation: rand_vec(rng, 0.03), rotation: rotation::exp(&rand_vec(rng, 1.5)) })
+        .collect()
 }
 
 fn open_rig(model: &BodyModel, preset: &str) -> SensorRig {
     SensorRig::new(model, &Placement::preset(preset, model).unwrap()).unwrap()
 }
 
-fn check_gradient(model: &BodyModel, rig: &SensorRig, pose: &Pose, cfg: &LossConfig, mask: &[bool], rng: &mut impl Rng, what: &str) {
+fn check_gradient(
+    model: &BodyModel,
+    rig: &SensorRig,
+    pose: &Pose,
+    cfg: &LossConfig,
+    mask: &[bool],
+    rng: &mut impl Rng,
+    what: &str,
+) {
     let offsets = random_offsets(rig.len(), rng);
     // Measurements: the sensors of a nearby pose, so residuals are non-zero.
     let mut other = pose.clone();
@@ -42,8 +54,9 @@ fn check_gradient(model: &BodyModel, rig: &SensorRig, pose: &Pose, cfg: &LossCon
     rig.read(model, &other, &offsets, &mut st);
     let measured = st.readings.clone();
     let mut grad = PoseGradient::zeros(model);
-    rig.loss_and_gradient(model, pose, &offsets, &measured, mask, cfg, &mut st, &mut grad);
-    let mut f = |p: &Pose| rig.loss(model, p, &offsets, &measured, mask, cfg, &mut st);
+    let objective = Objective { model, rig, offsets: &offsets, config: *cfg };
+    objective.loss_and_gradient(pose, &measured, mask, &mut st, &mut grad);
+    let mut f = |p: &Pose| objective.loss(p, &measured, mask, &mut st);
     let h = 1e-6;
     let tol = |fd: f64| 1e-5 * (1.0 + fd.abs());
     for j in 0..model.num_joints() {
@@ -84,7 +97,9 @@ fn loss_gradient_matches_finite_differences() {
     let mut some = all.clone();
     some[3] = false;
     some[7] = false;
-    for cfg in [LossConfig::default(), LossConfig::authors(), LossConfig { position_weight: 0.0, ..LossConfig::default() }] {
+    for cfg in
+        [LossConfig::default(), LossConfig::authors(), LossConfig { position_weight: 0.0, ..LossConfig::default() }]
+    {
         let p = random_pose(&model, &mut rng, 0.6);
         check_gradient(&model, &rig, &p, &cfg, &all, &mut rng, &format!("{cfg:?} random"));
         check_gradient(&model, &rig, &p, &cfg, &some, &mut rng, &format!("{cfg:?} masked"));
@@ -106,7 +121,8 @@ fn gradient_through_pose_correctives_on_an_smpl_layout_model() {
     let model = BodyModel::load(&path).unwrap();
     // Vertices used by faces of the random fixture mesh.
     let used: Vec<usize> = model.faces.iter().take(3).map(|f| f[0] as usize).collect();
-    let text: String = used.iter().enumerate().map(|(i, v)| format!("[[sensor]]\nname = \"s{i}\"\nvertex = {v}\n\n")).collect();
+    let text: String =
+        used.iter().enumerate().map(|(i, v)| format!("[[sensor]]\nname = \"s{i}\"\nvertex = {v}\n\n")).collect();
     let rig = SensorRig::new(&model, &Placement::parse(&text, "test").unwrap()).unwrap();
     let mut rng = rand::rngs::StdRng::seed_from_u64(5);
     let p = random_pose(&model, &mut rng, 0.5);
@@ -144,7 +160,10 @@ fn rest_sensors_are_left_right_symmetric_and_on_the_outside() {
         assert!((l.position - mirrored).norm() < 0.02, "{name}: {:?} vs {:?}", l.position, r.position);
         // Normals mirror too.
         let (nl, nr) = (l.rotation.column(2), r.rotation.column(2));
-        assert!((nl.x + nr.x).abs() < 0.05 && (nl.y - nr.y).abs() < 0.05 && (nl.z - nr.z).abs() < 0.05, "{name} normals");
+        assert!(
+            (nl.x + nr.x).abs() < 0.05 && (nl.y - nr.y).abs() < 0.05 && (nl.z - nr.z).abs() < 0.05,
+            "{name} normals"
+        );
         assert!(l.position.x > 0.0, "{name} is on the body's left (+X)");
     }
     for name in ["back", "head"] {
@@ -164,7 +183,8 @@ fn offsets_follow_eq_4() {
     let pose = Pose::rest(&model);
     rig.read(&model, &pose, &[], &mut st);
     let raw = st.raw.clone();
-    let off = SensorOffset { translation: Vec3::new(0.0, 0.0, 0.01), rotation: rotation::exp(&Vec3::new(0.0, 0.0, 0.5)) };
+    let off =
+        SensorOffset { translation: Vec3::new(0.0, 0.0, 0.01), rotation: rotation::exp(&Vec3::new(0.0, 0.0, 0.5)) };
     rig.read(&model, &pose, &[off; 6], &mut st);
     for (r, o) in raw.iter().zip(&st.readings) {
         // 1 cm out along the skin normal, rotated about it by 0.5 rad.
@@ -182,18 +202,18 @@ fn masked_and_nan_sensors_do_not_count() {
     let pose = random_pose(&model, &mut rng, 0.3);
     rig.read(&model, &pose, &[], &mut st);
     let mut measured = st.readings.clone();
-    let cfg = LossConfig::default();
-    let zero = rig.loss(&model, &pose, &[], &measured, &[true; 12], &cfg, &mut st);
+    let obj = Objective { model: &model, rig: &rig, offsets: &[], config: LossConfig::default() };
+    let zero = obj.loss(&pose, &measured, &[true; 12], &mut st);
     assert!(zero < 1e-20);
     measured[4].position.x += 0.1;
-    let one = rig.loss(&model, &pose, &[], &measured, &[true; 12], &cfg, &mut st);
+    let one = obj.loss(&pose, &measured, &[true; 12], &mut st);
     assert!((one - 0.01).abs() < 1e-12);
     let mut mask = [true; 12];
     mask[4] = false;
-    assert!(rig.loss(&model, &pose, &[], &measured, &mask, &cfg, &mut st) < 1e-20);
+    assert!(obj.loss(&pose, &measured, &mask, &mut st) < 1e-20);
     measured[4].position.x = f64::NAN;
     let mut grad = PoseGradient::zeros(&model);
-    let l = rig.loss_and_gradient(&model, &pose, &[], &measured, &[true; 12], &cfg, &mut st, &mut grad);
+    let l = obj.loss_and_gradient(&pose, &measured, &[true; 12], &mut st, &mut grad);
     assert!(l.is_finite() && l < 1e-20);
     assert!(grad.rotations.iter().all(|g| g.iter().all(|v| v.is_finite())));
     let _ = Norm::Squared;
