@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 
 use crate::kinematics::{Kinematics, Pose, PoseGradient};
-use crate::model::{pose_feature, shaped, shaped_backward, BodyModel};
+use crate::model::{pose_feature, shaped, BodyModel};
 use crate::{Mat3, Vec3};
 
 /// The SMPL pose-corrective feature of a posed skeleton: `R_j - I` of every
@@ -16,6 +16,20 @@ pub fn pose_features(model: &BodyModel, kin: &Kinematics) -> Vec<f64> {
         f.extend_from_slice(&pose_feature(&kin.local[j]));
     }
     f
+}
+
+/// Dot product with four independent accumulators, so it pipelines (and
+/// vectorises) although float addition is not associative.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    acc[0] + acc[1] + acc[2] + acc[3] + tail
 }
 
 /// A posed body: all skinned vertices and the posed joints.
@@ -74,8 +88,10 @@ pub fn pose_bodies(model: &BodyModel, poses: &[Pose]) -> Vec<PosedBody> {
 pub struct VertexSubset {
     /// Model vertex ids, in subset order.
     pub ids: Vec<usize>,
-    template: Vec<Vec3>,
-    shapedirs: Vec<f64>,
+    /// Rest vertices at the mean shape, flat (3n).
+    template: Vec<f64>,
+    /// Shape basis by coefficient, flat (B, 3n): one contiguous axpy per beta.
+    shape_basis: Vec<f64>,
     posedirs: Option<Vec<f64>>,
     /// Skin weights of all subset vertices back to back; vertex i owns
     /// `weights[weight_start[i]..weight_start[i + 1]]`.
@@ -92,6 +108,9 @@ pub struct SubsetState {
     /// Posed subset vertices.
     pub vertices: Vec<Vec3>,
     rest: Vec<Vec3>,
+    /// Shaped rest vertices and their gradient, flat (3n).
+    shaped: Vec<f64>,
+    g_shaped: Vec<f64>,
     /// Blended rotation part sum_j w_j G_j of each subset vertex.
     blend: Vec<Mat3>,
     feat: Vec<f64>,
@@ -110,8 +129,10 @@ impl VertexSubset {
         let p = model.pose_feature_len();
         Self {
             ids: ids.to_vec(),
-            template: ids.iter().map(|&v| model.v_template[v]).collect(),
-            shapedirs: ids.iter().flat_map(|&v| model.shapedirs[v * 3 * b..(v + 1) * 3 * b].iter().copied()).collect(),
+            template: ids.iter().flat_map(|&v| model.v_template[v].iter().copied().collect::<Vec<_>>()).collect(),
+            shape_basis: (0..b)
+                .flat_map(|k| ids.iter().flat_map(move |&v| (0..3).map(move |d| model.shapedirs[(v * 3 + d) * b + k])))
+                .collect(),
             posedirs: model
                 .posedirs
                 .as_ref()
@@ -165,10 +186,17 @@ impl VertexSubset {
         state.rest.resize(n, Vec3::zeros());
         state.blend.resize(n, Mat3::zeros());
         state.vertices.resize(n, Vec3::zeros());
+        state.shaped.clear();
+        state.shaped.extend_from_slice(&self.template);
+        for (basis, &beta) in self.shape_basis.chunks_exact(3 * n).zip(&betas[..b.min(betas.len())]) {
+            for (x, d) in state.shaped.iter_mut().zip(basis) {
+                *x += d * beta;
+            }
+        }
         let p = state.feat.len();
         let kin = &state.kin;
         for i in 0..n {
-            let mut rest = shaped(&self.template[i], &self.shapedirs[i * 3 * b..(i + 1) * 3 * b], betas);
+            let mut rest = Vec3::new(state.shaped[3 * i], state.shaped[3 * i + 1], state.shaped[3 * i + 2]);
             if let Some(pd) = &self.posedirs {
                 add_posedirs(&mut rest, &pd[i * 3 * p..(i + 1) * 3 * p], &state.feat);
             }
@@ -198,7 +226,6 @@ impl VertexSubset {
     ) {
         grad.clear();
         let nj = model.num_joints();
-        let b = self.shape_dims;
         for buf in [&mut state.g_global, &mut state.g_outer] {
             buf.clear();
             buf.resize(nj, Mat3::zeros());
@@ -208,6 +235,8 @@ impl VertexSubset {
             buf.resize(nj, Vec3::zeros());
         }
         let p = state.feat.len();
+        state.g_shaped.clear();
+        state.g_shaped.resize(3 * self.len(), 0.0);
         let mut g_feat = vec![0.0; if self.posedirs.is_some() { p } else { 0 }];
         for (i, gv) in grad_vertices.iter().enumerate() {
             if gv.x == 0.0 && gv.y == 0.0 && gv.z == 0.0 {
@@ -221,7 +250,7 @@ impl VertexSubset {
                 state.g_sum[j as usize] += wg;
             }
             let g_rest_vertex = state.blend[i].transpose() * gv;
-            shaped_backward(&self.shapedirs[i * 3 * b..(i + 1) * 3 * b], &g_rest_vertex, &mut grad.betas);
+            state.g_shaped[3 * i..3 * i + 3].copy_from_slice(g_rest_vertex.as_slice());
             if let Some(pd) = &self.posedirs {
                 let pd = &pd[i * 3 * p..(i + 1) * 3 * p];
                 for d in 0..3 {
@@ -230,6 +259,9 @@ impl VertexSubset {
                     }
                 }
             }
+        }
+        for (g, basis) in grad.betas.iter_mut().zip(self.shape_basis.chunks_exact(3 * self.len())) {
+            *g += dot(basis, &state.g_shaped);
         }
         // c_j = t_j - G_j J_j: its gradient s_j flows to t_j, G_j and J_j.
         let kin = &state.kin;

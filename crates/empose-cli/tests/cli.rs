@@ -53,7 +53,7 @@ fn sensors_show_json() {
         assert_eq!(s[0]["position"].as_array().unwrap().len(), 3);
     }
     let (ok, _, err) = empose(&["sensors", "show", "--preset", "/nonexistent.toml"]);
-    assert!(!ok && err.contains("/nonexistent.toml"), "{err}");
+    assert!(!ok && err.contains("/nonexistent.toml") && err.contains("expected 6, 12"), "{err}");
 }
 
 #[test]

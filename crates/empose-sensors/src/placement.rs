@@ -87,7 +87,13 @@ impl Placement {
         let names: &[&str] = match spec {
             "12" => &PRESET_12,
             "6" => &PRESET_6,
-            path => return Self::from_file(Path::new(path)),
+            path if Path::new(path).is_file() => return Self::from_file(Path::new(path)),
+            other => {
+                return Err(SensorError::Placement {
+                    origin: format!("--preset {other}"),
+                    message: "expected 6, 12 or an existing placement TOML file".into(),
+                })
+            }
         };
         let full = Self::builtin(&model.id)?;
         let sensors = names
