@@ -188,7 +188,7 @@ impl VertexSubset {
         state.vertices.resize(n, Vec3::zeros());
         state.shaped.clear();
         state.shaped.extend_from_slice(&self.template);
-        for (basis, &beta) in self.shape_basis.chunks_exact(3 * n).zip(&betas[..b.min(betas.len())]) {
+        for (basis, &beta) in self.shape_basis.chunks_exact((3 * n).max(1)).zip(&betas[..b.min(betas.len())]) {
             for (x, d) in state.shaped.iter_mut().zip(basis) {
                 *x += d * beta;
             }
@@ -260,7 +260,7 @@ impl VertexSubset {
                 }
             }
         }
-        for (g, basis) in grad.betas.iter_mut().zip(self.shape_basis.chunks_exact(3 * self.len())) {
+        for (g, basis) in grad.betas.iter_mut().zip(self.shape_basis.chunks_exact((3 * self.len()).max(1))) {
             *g += dot(basis, &state.g_shaped);
         }
         // c_j = t_j - G_j J_j: its gradient s_j flows to t_j, G_j and J_j.

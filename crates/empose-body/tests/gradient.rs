@@ -158,3 +158,16 @@ fn subset_equals_full_mesh() {
     let batch = empose_body::pose_bodies(&model, &[pose.clone(), Pose::rest(&model)]);
     assert_eq!(batch[0].vertices, full.vertices);
 }
+
+#[test]
+fn empty_subset_is_fine() {
+    let model = BodyModel::open_default();
+    let subset = VertexSubset::new(&model, &[]);
+    let mut st = SubsetState::default();
+    let pose = Pose::rest(&model);
+    subset.forward(&model, &pose, &mut st);
+    assert!(st.vertices.is_empty());
+    let mut g = PoseGradient::zeros(&model);
+    subset.backward(&model, Some(&pose.rotations), &mut st, &[], &mut g);
+    assert!(g.betas.iter().all(|b| *b == 0.0));
+}
