@@ -31,9 +31,21 @@ pub fn exp_map(r: &Vec3) -> (Mat3, JacobianCoeffs) {
         let (s, co) = t.sin_cos();
         (s / t, (1.0 - co) / t2, (t - s) / (t2 * t))
     };
-    let k = skew(r);
-    let kk = k * k;
-    (Mat3::identity() + k * a + kk * b, JacobianCoeffs(b, c))
+    // R = I + a [r]x + b [r]x^2, with [r]x^2 = r r^T - |r|^2 I.
+    let d = 1.0 - b * t2;
+    let (x, y, z) = (r.x, r.y, r.z);
+    let rot = Mat3::new(
+        d + b * x * x,
+        b * x * y - a * z,
+        b * x * z + a * y,
+        b * x * y + a * z,
+        d + b * y * y,
+        b * y * z - a * x,
+        b * x * z - a * y,
+        b * y * z + a * x,
+        d + b * z * z,
+    );
+    (rot, JacobianCoeffs(b, c))
 }
 
 /// Rotation matrix to axis-angle (the logarithm), with angle in [0, pi].
@@ -82,8 +94,11 @@ pub fn exp_backward(r: &Vec3, rot: &Mat3, g: &Mat3) -> Vec3 {
 }
 
 /// [`exp_backward`] with the coefficients from [`exp_map`].
-pub fn exp_backward_with(r: &Vec3, rot: &Mat3, coeffs: JacobianCoeffs, g: &Mat3) -> Vec3 {
-    right_jacobian_with(r, coeffs).transpose() * local_gradient(rot, g)
+pub fn exp_backward_with(r: &Vec3, rot: &Mat3, JacobianCoeffs(a, b): JacobianCoeffs, g: &Mat3) -> Vec3 {
+    // J_r^T w = w + a [r]x w + b [r]x^2 w, as [r]x^T = -[r]x.
+    let w = local_gradient(rot, g);
+    let rw = r.cross(&w);
+    w + rw * a + r.cross(&rw) * b
 }
 
 /// Continuous 6D representation (Zhou et al. 2019) to a rotation matrix: the two

@@ -200,13 +200,13 @@ impl VertexSubset {
             if let Some(pd) = &self.posedirs {
                 add_posedirs(&mut rest, &pd[i * 3 * p..(i + 1) * 3 * p], &state.feat);
             }
-            // v = (sum_j w_j G_j) x + sum_j w_j c_j
-            let mut m = Mat3::zeros();
-            let mut t = Vec3::zeros();
-            for &(j, w) in &self.weights[self.weight_start[i]..self.weight_start[i + 1]] {
-                m += kin.global[j as usize] * w;
-                t += kin.offsets[j as usize] * w;
-            }
+            // v = (sum_j w_j G_j) x + sum_j w_j c_j; most vertices follow one joint.
+            let (m, t) = match &self.weights[self.weight_start[i]..self.weight_start[i + 1]] {
+                [(j, _)] => (kin.global[*j as usize], kin.offsets[*j as usize]),
+                many => many.iter().fold((Mat3::zeros(), Vec3::zeros()), |(m, t), &(j, w)| {
+                    (m + kin.global[j as usize] * w, t + kin.offsets[j as usize] * w)
+                }),
+            };
             state.rest[i] = rest;
             state.blend[i] = m;
             state.vertices[i] = m * rest + t;
