@@ -135,57 +135,54 @@ impl Kinematics {
         }
     }
 
-    /// Backpropagates gradients on the global rotations, positions and rest joints
-    /// through the chain into `grad` (local matrices, trans, betas), then to axis-angle.
+    /// Reverse mode through the kinematic chain from the loads on each joint's
+    /// skinned points: `force[k] = sum_i w_ik dL/dv_i` and `moment[k] = sum_i w_ik
+    /// p_ik x dL/dv_i` (about the origin, p_ik the point as moved by joint k alone).
     ///
-    /// `g_global`, `g_pos` and `g_rest` are consumed (used as scratch).
+    /// Rotating joint j by `R_j exp([d]x)` turns its whole subtree rigidly about
+    /// `t_j` by the world vector `G_j d`, so `dL/dd = G_j^T (M_sub - t_j x F_sub)`
+    /// with the subtree sums of moments and forces; moving the rest joint J_j
+    /// translates the subtree by `(G_parent - G_j) dJ_j`. `local_extra[j]` adds a
+    /// body-frame rotation gradient (pose correctives). `force` and `moment` are
+    /// consumed: they end as subtree sums.
     pub fn backward(
         &self,
         model: &BodyModel,
         pose_rotations: Option<&[Vec3]>,
-        g_global: &mut [Mat3],
-        g_pos: &mut [Vec3],
-        g_rest: &mut [Vec3],
+        force: &mut [Vec3],
+        moment: &mut [Vec3],
+        local_extra: &[Vec3],
         grad: &mut PoseGradient,
     ) {
-        for &j in model.order.iter().rev() {
-            match model.parents[j] {
-                None => {
-                    grad.local[j] += g_global[j];
-                    g_rest[j] += g_pos[j];
-                    grad.trans += g_pos[j];
-                }
-                Some(p) => {
-                    let gg = g_global[j];
-                    let gt = g_pos[j];
-                    // Subtrees no loss term reaches (fingers, toes for most sensors) cost nothing.
-                    if gg == Mat3::zeros() && gt == Vec3::zeros() {
-                        continue;
-                    }
-                    let bone = self.rest_joints[j] - self.rest_joints[p];
-                    let gp_t = self.global[p].transpose();
-                    g_global[p] += gg * self.local[j].transpose() + gt * bone.transpose();
-                    grad.local[j] += gp_t * gg;
-                    g_pos[p] += gt;
-                    let moved = gp_t * gt;
-                    g_rest[j] += moved;
-                    g_rest[p] -= moved;
-                }
-            }
-        }
         let b = model.shape_dims;
-        for (j, g) in g_rest.iter().enumerate().filter(|(_, g)| **g != Vec3::zeros()) {
-            crate::model::shaped_backward(&model.joint_shapedirs[j * 3 * b..(j + 1) * 3 * b], g, &mut grad.betas);
-        }
-        if let Some(rots) = pose_rotations {
-            for (j, r) in rots.iter().enumerate() {
-                grad.rotations[j] = if grad.local[j] == Mat3::zeros() {
-                    Vec3::zeros()
-                } else {
-                    let coeffs = self.coeffs.get(j).copied().unwrap_or_else(|| rotation::exp_map(r).1);
-                    rotation::exp_backward_with(r, &self.local[j], coeffs, &grad.local[j])
-                };
+        for &j in model.order.iter().rev() {
+            let (f, m) = (force[j], moment[j]);
+            if let Some(p) = model.parents[j] {
+                force[p] += f;
+                moment[p] += m;
+            } else {
+                grad.trans += f;
             }
+            let extra = local_extra.get(j).copied().unwrap_or_else(Vec3::zeros);
+            if f == Vec3::zeros() && m == Vec3::zeros() && extra == Vec3::zeros() {
+                continue; // subtrees no loss term reaches (fingers, toes) cost nothing
+            }
+            let torque = m - self.positions[j].cross(&f);
+            let w = self.global[j].tr_mul(&torque) + extra;
+            // dL/dR projected on the tangent space: any rotation parameterisation
+            // (matrix, 6D) gets its exact gradient from it.
+            grad.local[j] = self.local[j] * rotation::skew(&w) * 0.5;
+            if let Some(rots) = pose_rotations {
+                let coeffs = self.coeffs.get(j).copied().unwrap_or_else(|| rotation::exp_map(&rots[j]).1);
+                grad.rotations[j] = rotation::right_jacobian_transpose_mul(&rots[j], coeffs, &w);
+            }
+            let parent_rot = model.parents[j].map_or_else(Mat3::identity, |p| self.global[p]);
+            let g_joint = (parent_rot - self.global[j]).tr_mul(&f);
+            crate::model::shaped_backward(
+                &model.joint_shapedirs[j * 3 * b..(j + 1) * 3 * b],
+                &g_joint,
+                &mut grad.betas,
+            );
         }
     }
 }

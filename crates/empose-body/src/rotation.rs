@@ -94,10 +94,14 @@ pub fn exp_backward(r: &Vec3, rot: &Mat3, g: &Mat3) -> Vec3 {
 }
 
 /// [`exp_backward`] with the coefficients from [`exp_map`].
-pub fn exp_backward_with(r: &Vec3, rot: &Mat3, JacobianCoeffs(a, b): JacobianCoeffs, g: &Mat3) -> Vec3 {
+pub fn exp_backward_with(r: &Vec3, rot: &Mat3, coeffs: JacobianCoeffs, g: &Mat3) -> Vec3 {
+    right_jacobian_transpose_mul(r, coeffs, &local_gradient(rot, g))
+}
+
+/// `J_r(r)^T w`: a body-frame rotation gradient `w` as an axis-angle gradient.
+pub fn right_jacobian_transpose_mul(r: &Vec3, JacobianCoeffs(a, b): JacobianCoeffs, w: &Vec3) -> Vec3 {
     // J_r^T w = w + a [r]x w + b [r]x^2 w, as [r]x^T = -[r]x.
-    let w = local_gradient(rot, g);
-    let rw = r.cross(&w);
+    let rw = r.cross(w);
     w + rw * a + r.cross(&rw) * b
 }
 

@@ -114,12 +114,11 @@ pub struct SubsetState {
     /// Blended rotation part sum_j w_j G_j of each subset vertex.
     blend: Vec<Mat3>,
     feat: Vec<f64>,
-    g_global: Vec<Mat3>,
-    g_pos: Vec<Vec3>,
-    g_rest: Vec<Vec3>,
-    /// Per joint: sum_i w_ij g_i x_i^T and sum_i w_ij g_i over subset vertices.
-    g_outer: Vec<Mat3>,
-    g_sum: Vec<Vec3>,
+    /// Per joint: force sum_i w_ij g_i and moment sum_i w_ij p_ij x g_i.
+    force: Vec<Vec3>,
+    moment: Vec<Vec3>,
+    /// Body-frame rotation gradients from pose correctives.
+    local_extra: Vec<Vec3>,
 }
 
 impl VertexSubset {
@@ -226,30 +225,37 @@ impl VertexSubset {
     ) {
         grad.clear();
         let nj = model.num_joints();
-        for buf in [&mut state.g_global, &mut state.g_outer] {
-            buf.clear();
-            buf.resize(nj, Mat3::zeros());
-        }
-        for buf in [&mut state.g_pos, &mut state.g_rest, &mut state.g_sum] {
+        for buf in [&mut state.force, &mut state.moment] {
             buf.clear();
             buf.resize(nj, Vec3::zeros());
         }
+        state.local_extra.clear();
         let p = state.feat.len();
         state.g_shaped.clear();
         state.g_shaped.resize(3 * self.len(), 0.0);
         let mut g_feat = vec![0.0; if self.posedirs.is_some() { p } else { 0 }];
+        let kin = &state.kin;
         for (i, gv) in grad_vertices.iter().enumerate() {
             if gv.x == 0.0 && gv.y == 0.0 && gv.z == 0.0 {
                 continue;
             }
-            let rest = state.rest[i];
-            // v = sum_j w_j (G_j x + c_j): per joint, dG_j gets w g x^T and dc_j gets w g.
-            for &(j, w) in &self.weights[self.weight_start[i]..self.weight_start[i + 1]] {
-                let wg = gv * w;
-                state.g_outer[j as usize] += wg * rest.transpose();
-                state.g_sum[j as usize] += wg;
+            match &self.weights[self.weight_start[i]..self.weight_start[i + 1]] {
+                [(j, _)] => {
+                    state.force[*j as usize] += gv;
+                    state.moment[*j as usize] += state.vertices[i].cross(gv);
+                }
+                many => {
+                    let rest = state.rest[i];
+                    for &(j, w) in many {
+                        let j = j as usize;
+                        let wg = gv * w;
+                        let moved = kin.global[j] * rest + kin.offsets[j];
+                        state.force[j] += wg;
+                        state.moment[j] += moved.cross(&wg);
+                    }
+                }
             }
-            let g_rest_vertex = state.blend[i].transpose() * gv;
+            let g_rest_vertex = state.blend[i].tr_mul(gv);
             state.g_shaped[3 * i..3 * i + 3].copy_from_slice(g_rest_vertex.as_slice());
             if let Some(pd) = &self.posedirs {
                 let pd = &pd[i * 3 * p..(i + 1) * 3 * p];
@@ -263,27 +269,14 @@ impl VertexSubset {
         for (g, basis) in grad.betas.iter_mut().zip(self.shape_basis.chunks_exact((3 * self.len()).max(1))) {
             *g += dot(basis, &state.g_shaped);
         }
-        // c_j = t_j - G_j J_j: its gradient s_j flows to t_j, G_j and J_j.
-        let kin = &state.kin;
-        for j in 0..nj {
-            let s = state.g_sum[j];
-            if s == Vec3::zeros() && state.g_outer[j] == Mat3::zeros() {
-                continue;
-            }
-            state.g_global[j] += state.g_outer[j] - s * kin.rest_joints[j].transpose();
-            state.g_pos[j] += s;
-            state.g_rest[j] -= kin.global[j].transpose() * s;
-        }
         if self.posedirs.is_some() {
             let root = model.order[0];
+            state.local_extra.resize(nj, Vec3::zeros());
             for (slot, j) in (0..nj).filter(|&j| j != root).enumerate() {
-                for r in 0..3 {
-                    for c in 0..3 {
-                        grad.local[j][(r, c)] += g_feat[slot * 9 + r * 3 + c];
-                    }
-                }
+                let g = Mat3::from_row_slice(&g_feat[slot * 9..slot * 9 + 9]);
+                state.local_extra[j] = crate::rotation::local_gradient(&kin.local[j], &g);
             }
         }
-        state.kin.backward(model, rotations, &mut state.g_global, &mut state.g_pos, &mut state.g_rest, grad);
+        state.kin.backward(model, rotations, &mut state.force, &mut state.moment, &state.local_extra, grad);
     }
 }
