@@ -36,7 +36,9 @@ impl Pose {
 /// Gradient of a scalar loss with respect to a [`Pose`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct PoseGradient {
-    /// dL/dR for each local rotation matrix (for matrix or 6D parameterisations).
+    /// dL/dR for each local rotation matrix, projected on the rotation manifold's
+    /// tangent space (R [w]x / 2): exact for any parameterisation that stays on it
+    /// (matrices kept orthonormal, 6D via `rotation::from_6d_backward`).
     pub local: Vec<Mat3>,
     /// dL/dr for each axis-angle rotation.
     pub rotations: Vec<Vec3>,
