@@ -97,31 +97,36 @@ impl Kinematics {
 
     /// Recomputes in place for axis-angle `pose` (no allocation after the first call).
     pub fn update(&mut self, model: &BodyModel, pose: &Pose) {
-        self.local.resize(model.num_joints(), Mat3::identity());
-        self.coeffs.resize(model.num_joints(), Default::default());
-        for ((m, c), r) in self.local.iter_mut().zip(self.coeffs.iter_mut()).zip(&pose.rotations) {
-            (*m, *c) = rotation::exp_map(r);
+        self.update_joints(model, pose, &model.order);
+    }
+
+    /// Like [`Self::update`], but only for `joints` (parents before children, each
+    /// joint's ancestors included); the entries of other joints are left stale.
+    pub fn update_joints(&mut self, model: &BodyModel, pose: &Pose, joints: &[usize]) {
+        let nj = model.num_joints();
+        self.local.resize(nj, Mat3::identity());
+        self.coeffs.resize(nj, Default::default());
+        for &j in joints {
+            (self.local[j], self.coeffs[j]) = rotation::exp_map(&pose.rotations[j]);
         }
-        self.run(model, &pose.trans, &pose.betas);
+        self.run(model, &pose.trans, &pose.betas, joints);
     }
 
     /// Forward kinematics from local rotation matrices.
     pub fn from_matrices(model: &BodyModel, local: &[Mat3], trans: &Vec3, betas: &[f64]) -> Self {
         let mut k = Self { local: local.to_vec(), coeffs: Vec::new(), ..Self::default() };
-        k.run(model, trans, betas);
+        k.run(model, trans, betas, &model.order);
         k
     }
 
-    fn run(&mut self, model: &BodyModel, trans: &Vec3, betas: &[f64]) {
+    fn run(&mut self, model: &BodyModel, trans: &Vec3, betas: &[f64], joints: &[usize]) {
         let nj = model.num_joints();
         self.rest_joints.resize(nj, Vec3::zeros());
-        for j in 0..nj {
-            self.rest_joints[j] = model.shaped_joint(j, betas);
-        }
         self.global.resize(nj, Mat3::identity());
         self.positions.resize(nj, Vec3::zeros());
         self.offsets.resize(nj, Vec3::zeros());
-        for &j in &model.order {
+        for &j in joints {
+            self.rest_joints[j] = model.shaped_joint(j, betas);
             match model.parents[j] {
                 None => {
                     self.global[j] = self.local[j];

@@ -97,6 +97,9 @@ pub struct VertexSubset {
     /// `weights[weight_start[i]..weight_start[i + 1]]`.
     weights: Vec<(u32, f64)>,
     weight_start: Vec<usize>,
+    /// The joints these vertices depend on, with their ancestors, parents first
+    /// (all joints when pose correctives couple every joint to every vertex).
+    joints: Vec<usize>,
     shape_dims: usize,
 }
 
@@ -125,6 +128,16 @@ impl VertexSubset {
     /// Copies the data of vertices `ids` out of `model`.
     pub fn new(model: &BodyModel, ids: &[usize]) -> Self {
         let b = model.shape_dims;
+        let mut needed = vec![model.posedirs.is_some(); model.num_joints()];
+        for &v in ids {
+            for &(j, _) in &model.weights[v] {
+                let mut j = Some(j as usize);
+                while let Some(k) = j {
+                    needed[k] = true;
+                    j = model.parents[k];
+                }
+            }
+        }
         let p = model.pose_feature_len();
         Self {
             ids: ids.to_vec(),
@@ -144,6 +157,7 @@ impl VertexSubset {
                 }))
                 .collect(),
             shape_dims: b,
+            joints: model.order.iter().copied().filter(|&j| needed[j]).collect(),
         }
     }
 
@@ -159,7 +173,7 @@ impl VertexSubset {
 
     /// Poses the subset for `pose`, filling `state`.
     pub fn forward(&self, model: &BodyModel, pose: &Pose, state: &mut SubsetState) {
-        state.kin.update(model, pose);
+        state.kin.update_joints(model, pose, &self.joints);
         self.skin(model, &pose.betas, state);
     }
 
