@@ -10,14 +10,10 @@ pub mod kinematics;
 mod load;
 pub mod mesh;
 pub mod model;
-pub mod rotation;
 pub mod skinning;
 
 pub use kinematics::{Kinematics, Pose, PoseGradient};
 pub use model::{BodyModel, ModelError, UpAxis, OPEN_MODEL_ID};
 pub use skinning::{pose_bodies, pose_body, PosedBody, SubsetState, VertexSubset};
 
-/// 3-vector in f64.
-pub type Vec3 = nalgebra::Vector3<f64>;
-/// 3x3 matrix in f64.
-pub type Mat3 = nalgebra::Matrix3<f64>;
+pub use empose_math::{rotation, Mat3, Vec3};

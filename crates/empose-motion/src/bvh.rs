@@ -1,0 +1,462 @@
+//! Biovision Hierarchy (BVH) motion files: reading (plain or gzip) and writing.
+//!
+//! Any hierarchy, any channel order and count per joint, end sites, any frame
+//! time. A malformed file is an error naming the line and what was expected; no
+//! input makes the reader panic (there is a cargo-fuzz target for that).
+
+use std::fmt::Write as _;
+use std::io::Read;
+use std::path::Path;
+
+use empose_math::{rotation, Mat3, Vec3};
+
+/// One channel of a BVH joint.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Channel {
+    /// Translation along X.
+    Xposition,
+    /// Translation along Y.
+    Yposition,
+    /// Translation along Z.
+    Zposition,
+    /// Rotation about X, degrees.
+    Xrotation,
+    /// Rotation about Y, degrees.
+    Yrotation,
+    /// Rotation about Z, degrees.
+    Zrotation,
+}
+
+impl Channel {
+    fn parse(s: &str) -> Option<Self> {
+        Some(match s.to_ascii_lowercase().as_str() {
+            "xposition" => Self::Xposition,
+            "yposition" => Self::Yposition,
+            "zposition" => Self::Zposition,
+            "xrotation" => Self::Xrotation,
+            "yrotation" => Self::Yrotation,
+            "zrotation" => Self::Zrotation,
+            _ => return None,
+        })
+    }
+
+    /// The name as BVH writes it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Xposition => "Xposition",
+            Self::Yposition => "Yposition",
+            Self::Zposition => "Zposition",
+            Self::Xrotation => "Xrotation",
+            Self::Yrotation => "Yrotation",
+            Self::Zrotation => "Zrotation",
+        }
+    }
+
+    /// Axis index 0..3.
+    pub fn axis(self) -> usize {
+        match self {
+            Self::Xposition | Self::Xrotation => 0,
+            Self::Yposition | Self::Yrotation => 1,
+            Self::Zposition | Self::Zrotation => 2,
+        }
+    }
+
+    /// Whether this is a rotation channel.
+    pub fn is_rotation(self) -> bool {
+        matches!(self, Self::Xrotation | Self::Yrotation | Self::Zrotation)
+    }
+}
+
+/// A joint of the hierarchy.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BvhJoint {
+    /// Joint name.
+    pub name: String,
+    /// Parent joint, `None` for the root.
+    pub parent: Option<usize>,
+    /// Rest offset from the parent, in the file's units.
+    pub offset: Vec3,
+    /// Channels in file order.
+    pub channels: Vec<Channel>,
+    /// Index of this joint's first channel within a frame.
+    pub channel_start: usize,
+    /// Offset of the end site, for joints that have one.
+    pub end_site: Option<Vec3>,
+}
+
+/// A parsed BVH file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Bvh {
+    /// Joints, parents before children, in file order.
+    pub joints: Vec<BvhJoint>,
+    /// Seconds per frame.
+    pub frame_time: f64,
+    /// Channel values, frame-major: `frames x channel_count`.
+    pub values: Vec<f64>,
+}
+
+/// A BVH parse error: the line (1-based) and what was expected.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("line {line}: {message}")]
+pub struct BvhError {
+    /// 1-based line number.
+    pub line: usize,
+    /// What was wrong.
+    pub message: String,
+}
+
+/// An error reading a BVH file from disk.
+#[derive(Debug, thiserror::Error)]
+pub enum BvhFileError {
+    /// The file could not be read or decompressed.
+    #[error("{path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    /// The content is malformed.
+    #[error("{path}: {source}")]
+    Parse { path: String, source: BvhError },
+}
+
+impl Bvh {
+    /// Number of channels per frame.
+    pub fn channel_count(&self) -> usize {
+        self.joints.iter().map(|j| j.channels.len()).sum()
+    }
+
+    /// Number of frames.
+    pub fn frames(&self) -> usize {
+        self.values.len().checked_div(self.channel_count()).unwrap_or(0)
+    }
+
+    /// The channel values of frame `f`.
+    pub fn frame(&self, f: usize) -> &[f64] {
+        let c = self.channel_count();
+        &self.values[f * c..(f + 1) * c]
+    }
+
+    /// Index of a joint by name.
+    pub fn joint(&self, name: &str) -> Option<usize> {
+        self.joints.iter().position(|j| j.name == name)
+    }
+
+    /// Reads a `.bvh` or gzip-compressed `.bvh.gz` file (detected by content).
+    pub fn read(path: impl AsRef<Path>) -> Result<Self, BvhFileError> {
+        let path = path.as_ref();
+        let name = path.display().to_string();
+        let io = |source| BvhFileError::Io { path: name.clone(), source };
+        let bytes = std::fs::read(path).map_err(io)?;
+        let text = if bytes.starts_with(&[0x1f, 0x8b]) {
+            let mut s = String::new();
+            flate2::read::MultiGzDecoder::new(&bytes[..]).read_to_string(&mut s).map_err(io)?;
+            s
+        } else {
+            String::from_utf8(bytes).map_err(|e| io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?
+        };
+        Self::parse(&text).map_err(|source| BvhFileError::Parse { path: name, source })
+    }
+
+    /// Parses BVH text.
+    pub fn parse(text: &str) -> Result<Self, BvhError> {
+        Parser::new(text).file()
+    }
+
+    /// Local rotation of joint `j` in frame `f`: the product of its rotation
+    /// channels in file order (BVH's convention, e.g. `Zrotation Xrotation
+    /// Yrotation` is `Rz Rx Ry`), so that `x_parent = offset + R x_child`.
+    pub fn local_rotation(&self, f: usize, j: usize) -> Mat3 {
+        let joint = &self.joints[j];
+        let vals = &self.frame(f)[joint.channel_start..joint.channel_start + joint.channels.len()];
+        let mut r = Mat3::identity();
+        for (c, v) in joint.channels.iter().zip(vals) {
+            if c.is_rotation() {
+                let mut axis = Vec3::zeros();
+                axis[c.axis()] = v.to_radians();
+                r *= rotation::exp(&axis);
+            }
+        }
+        r
+    }
+
+    /// Local translation of joint `j` in frame `f`: its position channels when it
+    /// has them (they replace the offset, as most exporters write), else its offset.
+    pub fn local_translation(&self, f: usize, j: usize) -> Vec3 {
+        let joint = &self.joints[j];
+        let vals = &self.frame(f)[joint.channel_start..joint.channel_start + joint.channels.len()];
+        let mut t = joint.offset;
+        for (c, v) in joint.channels.iter().zip(vals) {
+            if !c.is_rotation() {
+                t[c.axis()] = *v;
+            }
+        }
+        t
+    }
+
+    /// World rotations and positions of every joint in frame `f`.
+    pub fn world(&self, f: usize) -> (Vec<Mat3>, Vec<Vec3>) {
+        let n = self.joints.len();
+        let mut rot = vec![Mat3::identity(); n];
+        let mut pos = vec![Vec3::zeros(); n];
+        for j in 0..n {
+            let (r, t) = (self.local_rotation(f, j), self.local_translation(f, j));
+            match self.joints[j].parent {
+                None => {
+                    rot[j] = r;
+                    pos[j] = t;
+                }
+                Some(p) => {
+                    rot[j] = rot[p] * r;
+                    pos[j] = pos[p] + rot[p] * t;
+                }
+            }
+        }
+        (rot, pos)
+    }
+
+    /// Writes BVH text (tabs for nesting, 6 decimals).
+    pub fn to_text(&self) -> String {
+        let mut s = String::from("HIERARCHY\n");
+        let children =
+            |p: usize| self.joints.iter().enumerate().filter(move |(_, j)| j.parent == Some(p)).map(|(i, _)| i);
+        fn write_joint(bvh: &Bvh, s: &mut String, j: usize, depth: usize, children: &dyn Fn(usize) -> Vec<usize>) {
+            let ind = "\t".repeat(depth);
+            let joint = &bvh.joints[j];
+            let kw = if joint.parent.is_none() { "ROOT" } else { "JOINT" };
+            let _ = writeln!(s, "{ind}{kw} {}\n{ind}{{", joint.name);
+            let o = joint.offset;
+            let _ = writeln!(s, "{ind}\tOFFSET {:.6} {:.6} {:.6}", o.x, o.y, o.z);
+            let names: Vec<&str> = joint.channels.iter().map(|c| c.name()).collect();
+            let _ = writeln!(s, "{ind}\tCHANNELS {} {}", names.len(), names.join(" "));
+            for c in children(j) {
+                write_joint(bvh, s, c, depth + 1, children);
+            }
+            if let Some(e) = joint.end_site {
+                let _ = writeln!(
+                    s,
+                    "{ind}\tEnd Site\n{ind}\t{{\n{ind}\t\tOFFSET {:.6} {:.6} {:.6}\n{ind}\t}}",
+                    e.x, e.y, e.z
+                );
+            }
+            let _ = writeln!(s, "{ind}}}");
+        }
+        let kids = |p: usize| children(p).collect::<Vec<_>>();
+        for (r, _) in self.joints.iter().enumerate().filter(|(_, j)| j.parent.is_none()) {
+            write_joint(self, &mut s, r, 0, &kids);
+        }
+        let _ = writeln!(s, "MOTION\nFrames: {}\nFrame Time: {:.8}", self.frames(), self.frame_time);
+        let c = self.channel_count().max(1);
+        for frame in self.values.chunks(c) {
+            let line: Vec<String> = frame.iter().map(|v| format!("{v:.6}")).collect();
+            let _ = writeln!(s, "{}", line.join(" "));
+        }
+        s
+    }
+}
+
+struct Parser<'a> {
+    lines: Vec<&'a str>,
+    line: usize,
+    tokens: Vec<&'a str>,
+    pos: usize,
+}
+
+impl<'a> Parser<'a> {
+    fn new(text: &'a str) -> Self {
+        Self { lines: text.lines().collect(), line: 0, tokens: Vec::new(), pos: 0 }
+    }
+
+    fn err<T>(&self, message: impl Into<String>) -> Result<T, BvhError> {
+        Err(BvhError { line: self.line.max(1), message: message.into() })
+    }
+
+    /// The next token of the hierarchy section, crossing lines.
+    fn next(&mut self) -> Option<&'a str> {
+        loop {
+            if self.pos < self.tokens.len() {
+                self.pos += 1;
+                return Some(self.tokens[self.pos - 1]);
+            }
+            if self.line >= self.lines.len() {
+                return None;
+            }
+            self.tokens = self.lines[self.line].split_whitespace().collect();
+            self.pos = 0;
+            self.line += 1;
+        }
+    }
+
+    fn expect_token(&mut self, what: &str) -> Result<&'a str, BvhError> {
+        match self.next() {
+            Some(t) => Ok(t),
+            None => self.err(format!("file ends where {what} was expected")),
+        }
+    }
+
+    fn keyword(&mut self, kw: &str) -> Result<(), BvhError> {
+        let t = self.expect_token(&format!("'{kw}'"))?;
+        if t.eq_ignore_ascii_case(kw) {
+            Ok(())
+        } else {
+            self.err(format!("expected '{kw}', found '{t}'"))
+        }
+    }
+
+    fn number(&mut self, what: &str) -> Result<f64, BvhError> {
+        let t = self.expect_token(what)?;
+        match t.parse::<f64>() {
+            Ok(v) if v.is_finite() => Ok(v),
+            _ => self.err(format!("expected {what} (a finite number), found '{t}'")),
+        }
+    }
+
+    fn vec3(&mut self, what: &str) -> Result<Vec3, BvhError> {
+        Ok(Vec3::new(self.number(what)?, self.number(what)?, self.number(what)?))
+    }
+
+    fn file(mut self) -> Result<Bvh, BvhError> {
+        self.keyword("HIERARCHY")?;
+        let mut joints = Vec::new();
+        let mut channels = 0usize;
+        loop {
+            let t = self.expect_token("'ROOT' or 'MOTION'")?;
+            if t.eq_ignore_ascii_case("ROOT") {
+                if !joints.is_empty() {
+                    return self.err("a second ROOT: only one skeleton per file is supported");
+                }
+                self.joint(None, &mut joints, &mut channels, 0)?;
+            } else if t.eq_ignore_ascii_case("MOTION") {
+                break;
+            } else {
+                return self.err(format!("expected 'ROOT' or 'MOTION', found '{t}'"));
+            }
+        }
+        if joints.is_empty() {
+            return self.err("no ROOT joint before MOTION");
+        }
+        self.keyword("Frames:")?;
+        let frames_token = self.expect_token("the frame count")?;
+        let frames: usize = match frames_token.parse() {
+            Ok(n) => n,
+            Err(_) => {
+                return self.err(format!("expected the frame count (a non-negative integer), found '{frames_token}'"))
+            }
+        };
+        self.keyword("Frame")?;
+        self.keyword("Time:")?;
+        let frame_time = self.number("the frame time")?;
+        if frame_time <= 0.0 {
+            return self.err(format!("frame time must be positive, found {frame_time}"));
+        }
+        if self.pos < self.tokens.len() {
+            return self.err("unexpected values after the frame time on the same line");
+        }
+        // One frame per line; blank lines are ignored.
+        let mut values = Vec::with_capacity(frames.min(1 << 16) * channels);
+        let mut read = 0usize;
+        while self.line < self.lines.len() {
+            let line_no = self.line + 1;
+            let text = self.lines[self.line];
+            self.line += 1;
+            let toks: Vec<&str> = text.split_whitespace().collect();
+            if toks.is_empty() {
+                continue;
+            }
+            if read == frames {
+                return Err(BvhError {
+                    line: line_no,
+                    message: format!("more frame data than the {frames} frames the header declares"),
+                });
+            }
+            if toks.len() != channels {
+                return Err(BvhError {
+                    line: line_no,
+                    message: format!(
+                        "frame {} has {} values, but the hierarchy declares {channels} channels",
+                        read + 1,
+                        toks.len()
+                    ),
+                });
+            }
+            for (c, t) in toks.iter().enumerate() {
+                match t.parse::<f64>() {
+                    Ok(v) if v.is_finite() => values.push(v),
+                    _ => {
+                        return Err(BvhError {
+                            line: line_no,
+                            message: format!("frame {}, channel {}: '{t}' is not a finite number", read + 1, c + 1),
+                        })
+                    }
+                }
+            }
+            read += 1;
+        }
+        if read != frames {
+            return Err(BvhError {
+                line: self.lines.len(),
+                message: format!("the header declares {frames} frames, but the file holds {read} (truncated?)"),
+            });
+        }
+        Ok(Bvh { joints, frame_time, values })
+    }
+
+    fn joint(
+        &mut self,
+        parent: Option<usize>,
+        joints: &mut Vec<BvhJoint>,
+        channels: &mut usize,
+        depth: usize,
+    ) -> Result<(), BvhError> {
+        if depth > 256 {
+            return self.err("hierarchy nested deeper than 256 joints");
+        }
+        let name = self.expect_token("a joint name")?.to_string();
+        if joints.iter().any(|j: &BvhJoint| j.name == name) {
+            return self.err(format!("joint name '{name}' appears twice"));
+        }
+        self.keyword("{")?;
+        self.keyword("OFFSET")?;
+        let offset = self.vec3("an OFFSET value")?;
+        let index = joints.len();
+        joints.push(BvhJoint { name, parent, offset, channels: Vec::new(), channel_start: *channels, end_site: None });
+        loop {
+            let t = self.expect_token("'CHANNELS', 'JOINT', 'End Site' or '}'")?;
+            if t.eq_ignore_ascii_case("CHANNELS") {
+                if !joints[index].channels.is_empty() {
+                    return self.err("a second CHANNELS line for the same joint");
+                }
+                if joints.len() > index + 1 {
+                    return self.err("CHANNELS must come before the joint's children");
+                }
+                let count_tok = self.expect_token("the channel count")?;
+                let count: usize = match count_tok.parse() {
+                    Ok(n) if n <= 6 => n,
+                    _ => return self.err(format!("expected a channel count from 0 to 6, found '{count_tok}'")),
+                };
+                let mut list = Vec::with_capacity(count);
+                for _ in 0..count {
+                    let c = self.expect_token("a channel name")?;
+                    match Channel::parse(c) {
+                        Some(ch) if !list.contains(&ch) => list.push(ch),
+                        Some(_) => return self.err(format!("channel '{c}' repeated")),
+                        None => {
+                            return self.err(format!("unknown channel '{c}' (expected X/Y/Z position or rotation)"))
+                        }
+                    }
+                }
+                *channels += count;
+                joints[index].channels = list;
+            } else if t.eq_ignore_ascii_case("JOINT") {
+                self.joint(Some(index), joints, channels, depth + 1)?;
+            } else if t.eq_ignore_ascii_case("End") {
+                self.keyword("Site")?;
+                self.keyword("{")?;
+                self.keyword("OFFSET")?;
+                let e = self.vec3("an End Site OFFSET value")?;
+                self.keyword("}")?;
+                joints[index].end_site = Some(e);
+            } else if t == "}" {
+                return Ok(());
+            } else {
+                return self.err(format!("expected 'CHANNELS', 'JOINT', 'End Site' or '}}', found '{t}'"));
+            }
+        }
+    }
+}
