@@ -127,17 +127,18 @@ impl Kinematics {
         self.offsets.resize(nj, Vec3::zeros());
         for &j in joints {
             self.rest_joints[j] = model.shaped_joint(j, betas);
-            match model.parents[j] {
-                None => {
-                    self.global[j] = self.local[j];
-                    self.positions[j] = self.rest_joints[j] + trans;
-                }
-                Some(p) => {
-                    self.global[j] = self.global[p] * self.local[j];
-                    self.positions[j] =
-                        self.positions[p] + self.global[p] * (self.rest_joints[j] - self.rest_joints[p]);
-                }
-            }
+        }
+        let rest = &self.rest_joints;
+        empose_math::chain::forward(
+            joints,
+            &model.parents,
+            &self.local,
+            |j| rest[j] - model.parents[j].map_or_else(Vec3::zeros, |p| rest[p]),
+            |j| rest[j] + trans,
+            &mut self.global,
+            &mut self.positions,
+        );
+        for &j in joints {
             self.offsets[j] = self.positions[j] - self.global[j] * self.rest_joints[j];
         }
     }

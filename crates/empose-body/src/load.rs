@@ -31,7 +31,7 @@ pub(crate) fn from_reader(mut r: NpzReader) -> Result<BodyModel, ModelError> {
     r.check_shape("kintree_table", &kt.shape, &[Some(2), None])?;
     let nj = kt.shape[1];
     let parents = parse_tree(&kt.data, nj).map_err(|message| ModelError::Tree { path: path.clone(), message })?;
-    let order = topological_order(&parents);
+    let order = empose_math::chain::topological_order(&parents);
 
     let sd = r.require_floats("shapedirs")?;
     r.check_shape("shapedirs", &sd.shape, &[Some(nv), Some(3), None])?;
@@ -141,19 +141,6 @@ fn parse_tree(table: &[i64], nj: usize) -> Result<Vec<Option<usize>>, String> {
         }
     }
     Ok(parents)
-}
-
-/// Joints ordered so that each parent comes before its children (breadth-first).
-pub(crate) fn topological_order(parents: &[Option<usize>]) -> Vec<usize> {
-    let root = parents.iter().position(Option::is_none).unwrap_or(0);
-    let mut order = vec![root];
-    let mut i = 0;
-    while i < order.len() {
-        let p = order[i];
-        order.extend((0..parents.len()).filter(|&c| parents[c] == Some(p)));
-        i += 1;
-    }
-    order
 }
 
 fn sparse_weights(r: &NpzReader, w: &[f64], nv: usize, nj: usize) -> Result<Vec<Vec<(u32, f64)>>, ModelError> {

@@ -3,6 +3,7 @@
 //! representation, quaternion interpolation, Euler angles), each with the
 //! derivatives the rest of the system needs. Every stage uses this one copy.
 
+pub mod chain;
 pub mod rotation;
 
 /// 3-vector in f64.

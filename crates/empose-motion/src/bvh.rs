@@ -8,7 +8,7 @@ use std::fmt::Write as _;
 use std::io::Read;
 use std::path::Path;
 
-use empose_math::{rotation, Mat3, Vec3};
+use empose_math::{chain, rotation, Mat3, Vec3};
 
 /// One channel of a BVH joint.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -193,21 +193,19 @@ impl Bvh {
     /// World rotations and positions of every joint in frame `f`.
     pub fn world(&self, f: usize) -> (Vec<Mat3>, Vec<Vec3>) {
         let n = self.joints.len();
-        let mut rot = vec![Mat3::identity(); n];
-        let mut pos = vec![Vec3::zeros(); n];
-        for j in 0..n {
-            let (r, t) = (self.local_rotation(f, j), self.local_translation(f, j));
-            match self.joints[j].parent {
-                None => {
-                    rot[j] = r;
-                    pos[j] = t;
-                }
-                Some(p) => {
-                    rot[j] = rot[p] * r;
-                    pos[j] = pos[p] + rot[p] * t;
-                }
-            }
-        }
+        let local: Vec<Mat3> = (0..n).map(|j| self.local_rotation(f, j)).collect();
+        let parents: Vec<Option<usize>> = self.joints.iter().map(|j| j.parent).collect();
+        let order: Vec<usize> = (0..n).collect(); // file order is parents first
+        let (mut rot, mut pos) = (vec![Mat3::identity(); n], vec![Vec3::zeros(); n]);
+        chain::forward(
+            &order,
+            &parents,
+            &local,
+            |j| self.local_translation(f, j),
+            |j| self.local_translation(f, j),
+            &mut rot,
+            &mut pos,
+        );
         (rot, pos)
     }
 
