@@ -4,6 +4,7 @@
 mod bench;
 mod body_cmd;
 mod demo;
+mod motion_cmd;
 mod sensors_cmd;
 mod walk;
 
@@ -24,6 +25,11 @@ enum Command {
     Body {
         #[command(subcommand)]
         command: BodyCommand,
+    },
+    /// Motion data: import (BVH, retargeted), inspect.
+    Motion {
+        #[command(subcommand)]
+        command: MotionCommand,
     },
     /// Virtual sensors on the body model.
     Sensors {
@@ -61,6 +67,21 @@ enum BodyCommand {
 }
 
 #[derive(Subcommand)]
+enum MotionCommand {
+    /// Retarget BVH files onto the body model and write motion clips (.npz).
+    Import(motion_cmd::ImportArgs),
+    /// Write a clip as BVH on the body model's skeleton, or as OBJ frames.
+    Export(motion_cmd::ExportArgs),
+    /// Frames, fps, duration, joints and source of a motion clip.
+    Info {
+        /// Motion clip .npz.
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
 enum SensorsCommand {
     /// Sensor positions and frames at the rest pose, mean shape, zero offsets.
     Show {
@@ -91,6 +112,9 @@ fn main() {
     let result = match cli.command {
         Command::Body { command: BodyCommand::Info { model, json } } => body_cmd::info(model.as_deref(), json),
         Command::Body { command: BodyCommand::Export(args) } => body_cmd::export(&args),
+        Command::Motion { command: MotionCommand::Import(args) } => motion_cmd::import(&args),
+        Command::Motion { command: MotionCommand::Export(args) } => motion_cmd::export(&args),
+        Command::Motion { command: MotionCommand::Info { file, json } } => motion_cmd::info(&file, json),
         Command::Sensors { command: SensorsCommand::Show { preset, model, json } } => {
             sensors_cmd::show(&preset, model.as_deref(), json)
         }

@@ -52,7 +52,8 @@ mod tests {
     #[test]
     fn two_bone_chain() {
         let parents = [None, Some(0), Some(1)];
-        let local = [rotation::exp(&Vec3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2)), Mat3::identity(), Mat3::identity()];
+        let local =
+            [rotation::exp(&Vec3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2)), Mat3::identity(), Mat3::identity()];
         let mut g = [Mat3::zeros(); 3];
         let mut p = [Vec3::zeros(); 3];
         let order = topological_order(&parents);

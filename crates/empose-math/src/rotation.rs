@@ -105,6 +105,20 @@ pub fn right_jacobian_transpose_mul(r: &Vec3, JacobianCoeffs(a, b): JacobianCoef
     w + rw * a + r.cross(&rw) * b
 }
 
+/// Angles (z, x, y) in radians with `m = Rz(z) Rx(x) Ry(y)` (BVH's common
+/// `Zrotation Xrotation Yrotation` order); x in [-pi/2, pi/2].
+pub fn to_euler_zxy(m: &Mat3) -> (f64, f64, f64) {
+    // Rz Rx Ry has m[2][1] = sin x, m[0][1] = -sin z cos x, m[1][1] = cos z cos x,
+    // m[2][0] = -cos x sin y, m[2][2] = cos x cos y.
+    let x = m[(2, 1)].clamp(-1.0, 1.0).asin();
+    if m[(2, 1)].abs() < 1.0 - 1e-12 {
+        (f64::atan2(-m[(0, 1)], m[(1, 1)]), x, f64::atan2(-m[(2, 0)], m[(2, 2)]))
+    } else {
+        // Gimbal lock: only z + y (or z - y) is determined; put it all in z.
+        (f64::atan2(m[(1, 0)], m[(0, 0)]), x, 0.0)
+    }
+}
+
 /// Continuous 6D representation (Zhou et al. 2019) to a rotation matrix: the two
 /// 3-vectors are Gram-Schmidt orthonormalised into the first two columns.
 pub fn from_6d(a: &[f64; 6]) -> Mat3 {
@@ -164,6 +178,21 @@ mod tests {
         v.push(axis * (std::f64::consts::PI - 1e-3));
         v.push(axis * std::f64::consts::PI);
         v
+    }
+
+    #[test]
+    fn euler_zxy_round_trip() {
+        let ax = |k: usize, a: f64| {
+            let mut v = Vec3::zeros();
+            v[k] = a;
+            exp(&v)
+        };
+        for r in test_angles() {
+            let m = exp(&r);
+            let (z, x, y) = to_euler_zxy(&m);
+            let back = ax(2, z) * ax(0, x) * ax(1, y);
+            assert!((back - m).norm() < 1e-9, "r = {r:?}");
+        }
     }
 
     #[test]

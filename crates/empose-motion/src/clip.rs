@@ -1,0 +1,134 @@
+//! Canonical motion clips (`.npz`): local joint rotations (axis-angle) of a body
+//! model's skeleton, root translation, shape, frame rate, joint names, source.
+
+use std::path::Path;
+
+use empose_math::Vec3;
+use empose_npz::{NpzError, NpzOut, NpzReader};
+
+/// A motion on a body model's skeleton (design.md's motion-clip contract).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MotionClip {
+    /// Joint names of the target skeleton, in its order.
+    pub joint_names: Vec<String>,
+    /// Local axis-angle rotations, frame-major: `frames x joints`.
+    pub poses: Vec<Vec3>,
+    /// Root translation per frame, metres.
+    pub trans: Vec<Vec3>,
+    /// Shape coefficients (may be empty: the mean shape).
+    pub betas: Vec<f64>,
+    /// Frames per second.
+    pub fps: f64,
+    /// Where the motion came from (file name, dataset, licence note).
+    pub source: String,
+}
+
+fn vec3s(d: &[f64]) -> Vec<Vec3> {
+    d.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect()
+}
+
+fn flat(v: &[Vec3]) -> Vec<f32> {
+    v.iter().flat_map(|x| [x.x as f32, x.y as f32, x.z as f32]).collect()
+}
+
+impl MotionClip {
+    /// Number of frames.
+    pub fn frames(&self) -> usize {
+        self.trans.len()
+    }
+
+    /// Number of joints.
+    pub fn joints(&self) -> usize {
+        self.joint_names.len()
+    }
+
+    /// Rotations of frame `f`.
+    pub fn frame(&self, f: usize) -> &[Vec3] {
+        let j = self.joints();
+        &self.poses[f * j..(f + 1) * j]
+    }
+
+    /// Duration in seconds.
+    pub fn duration_s(&self) -> f64 {
+        self.frames() as f64 / self.fps
+    }
+
+    /// Writes the clip atomically (temporary file, then rename).
+    pub fn write(&self, path: &Path) -> Result<(), NpzError> {
+        let (f, j) = (self.frames(), self.joints());
+        let mut out = NpzOut::new();
+        out.f32("poses", &[f, j, 3], flat(&self.poses))
+            .f32("trans", &[f, 3], flat(&self.trans))
+            .f64("betas", &[self.betas.len()], self.betas.clone())
+            .f64("fps", &[], vec![self.fps])
+            .strings("joint_names", &[j], self.joint_names.clone())
+            .string("source", &self.source);
+        out.write_atomic(path)
+    }
+
+    /// Reads a clip written by [`Self::write`].
+    pub fn read(path: &Path) -> Result<Self, NpzError> {
+        let mut r = NpzReader::open(path)?;
+        let names = r.strings("joint_names")?.ok_or_else(|| r.missing("joint_names"))?;
+        r.check_shape("joint_names", &names.shape, &[None])?;
+        let j = names.data.len();
+        let poses = r.require_floats("poses")?;
+        r.check_shape("poses", &poses.shape, &[None, Some(j), Some(3)])?;
+        let f = poses.shape[0];
+        let trans = r.require_floats("trans")?;
+        r.check_shape("trans", &trans.shape, &[Some(f), Some(3)])?;
+        let betas = r.floats("betas")?.map(|b| b.data).unwrap_or_default();
+        let fps = r.require_floats("fps")?;
+        let fps = match fps.data.as_slice() {
+            [v] if *v > 0.0 => *v,
+            _ => return Err(r.invalid("fps", format!("expected one positive value, found {:?}", fps.data))),
+        };
+        let source = r.string("source")?.unwrap_or_default();
+        Ok(Self { joint_names: names.data, poses: vec3s(&poses.data), trans: vec3s(&trans.data), betas, fps, source })
+    }
+}
+
+/// A clip as BVH on its own skeleton: joint offsets from the rest joints (metres),
+/// the root with 6 channels (position, then ZXY rotation) and the others with 3
+/// rotation channels, angles in degrees. `parents[j]` must precede `j`.
+pub fn bvh_from_clip(clip: &MotionClip, parents: &[Option<usize>], rest_joints: &[Vec3]) -> crate::Bvh {
+    use crate::bvh::{BvhJoint, Channel};
+    use empose_math::rotation;
+    let n = clip.joints();
+    let mut joints = Vec::with_capacity(n);
+    let mut start = 0;
+    let has_child: Vec<bool> = (0..n).map(|j| parents.contains(&Some(j))).collect();
+    for j in 0..n {
+        let rot = [Channel::Zrotation, Channel::Xrotation, Channel::Yrotation];
+        let channels: Vec<Channel> = match parents[j] {
+            None => [Channel::Xposition, Channel::Yposition, Channel::Zposition].into_iter().chain(rot).collect(),
+            Some(_) => rot.to_vec(),
+        };
+        let offset = match parents[j] {
+            None => rest_joints[j],
+            Some(p) => rest_joints[j] - rest_joints[p],
+        };
+        let end_site = (!has_child[j]).then(|| Vec3::new(0.0, 0.0, 0.0));
+        joints.push(BvhJoint {
+            name: clip.joint_names[j].clone(),
+            parent: parents[j],
+            offset,
+            channels: channels.clone(),
+            channel_start: start,
+            end_site,
+        });
+        start += channels.len();
+    }
+    let mut values = Vec::with_capacity(clip.frames() * start);
+    for f in 0..clip.frames() {
+        for (j, r) in clip.frame(f).iter().enumerate() {
+            if parents[j].is_none() {
+                let p = rest_joints[j] + clip.trans[f];
+                values.extend([p.x, p.y, p.z]);
+            }
+            let (z, x, y) = rotation::to_euler_zxy(&rotation::exp(r));
+            values.extend([z.to_degrees(), x.to_degrees(), y.to_degrees()]);
+        }
+    }
+    crate::Bvh { joints, frame_time: 1.0 / clip.fps, values }
+}

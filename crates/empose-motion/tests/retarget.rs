@@ -1,0 +1,237 @@
+//! Retargeting and clips: exact recovery through BVH on the target's own
+//! skeleton, bone-direction agreement, BVH export and clip round trips.
+
+use std::collections::HashMap;
+
+use empose_math::{rotation, Mat3, Vec3};
+use empose_motion::{bvh_from_clip, Bvh, JointMap, MotionClip, Retargeter, TargetSkeleton};
+
+/// A small humanoid: pelvis, spine, head, two arms, two legs.
+fn skeleton() -> TargetSkeleton {
+    let names = [
+        "Hips",
+        "Spine",
+        "Head",
+        "LeftArm",
+        "LeftForeArm",
+        "RightArm",
+        "RightForeArm",
+        "LeftUpLeg",
+        "LeftLeg",
+        "RightUpLeg",
+        "RightLeg",
+    ];
+    let parents = vec![None, Some(0), Some(1), Some(1), Some(3), Some(1), Some(5), Some(0), Some(7), Some(0), Some(9)];
+    let rest = vec![
+        Vec3::new(0.0, 1.0, 0.0),
+        Vec3::new(0.0, 1.4, 0.0),
+        Vec3::new(0.0, 1.7, 0.0),
+        Vec3::new(0.2, 1.5, 0.0),
+        Vec3::new(0.4, 1.3, 0.0), // A-pose arms
+        Vec3::new(-0.2, 1.5, 0.0),
+        Vec3::new(-0.4, 1.3, 0.0),
+        Vec3::new(0.1, 0.95, 0.0),
+        Vec3::new(0.1, 0.5, 0.0),
+        Vec3::new(-0.1, 0.95, 0.0),
+        Vec3::new(-0.1, 0.5, 0.0),
+    ];
+    let mut reference = vec![Mat3::identity(); names.len()];
+    reference[3] = rotation::exp(&Vec3::new(0.0, 0.0, 0.785));
+    reference[5] = rotation::exp(&Vec3::new(0.0, 0.0, -0.785));
+    TargetSkeleton {
+        names: names.iter().map(|s| s.to_string()).collect(),
+        parents,
+        rest_joints: rest,
+        reference,
+        up_axis: 1,
+    }
+}
+
+fn random_clip(t: &TargetSkeleton, frames: usize) -> MotionClip {
+    let n = t.names.len();
+    let mut poses = Vec::new();
+    let mut trans = Vec::new();
+    for f in 0..frames {
+        for j in 0..n {
+            let s = (f * 7 + j * 3) as f64;
+            poses.push(if f == 0 {
+                rotation::log(&t.reference[j])
+            } else {
+                Vec3::new((s * 0.37).sin(), (s * 0.23).cos(), (s * 0.11).sin()) * 0.6
+            });
+        }
+        trans.push(Vec3::new(0.01 * f as f64, 0.02, -0.03 * f as f64));
+    }
+    MotionClip { joint_names: t.names.clone(), poses, trans, betas: vec![], fps: 60.0, source: "test".into() }
+}
+
+fn identity_map(t: &TargetSkeleton, calibration_frame: Option<usize>) -> JointMap {
+    JointMap {
+        name: "identity".into(),
+        units: 1.0,
+        up: "y".into(),
+        calibration_frame,
+        joints: t.names.iter().map(|n| (n.clone(), n.clone())).collect::<HashMap<_, _>>(),
+    }
+}
+
+#[test]
+fn retarget_onto_the_same_skeleton_recovers_the_motion() {
+    let t = skeleton();
+    let clip = random_clip(&t, 12);
+    let bvh = Bvh::parse(&bvh_from_clip(&clip, &t.parents, &t.rest_joints).to_text()).unwrap();
+    // Frame 0 is the reference (T-)pose: calibrating on it makes the retarget exact.
+    let r = Retargeter::new(&bvh, &identity_map(&t, Some(0)), &t).unwrap();
+    let (out, q) = r.run(&bvh, "x");
+    assert!(q.mean_deg < 1e-3 && q.max_deg < 1e-2, "{q:?}");
+    for f in 0..clip.frames() {
+        for (a, b) in clip.frame(f).iter().zip(out.frame(f)) {
+            assert!((rotation::exp(a) - rotation::exp(b)).norm() < 1e-5, "frame {f}");
+        }
+        assert!((clip.trans[f] - out.trans[f]).norm() < 1e-5);
+    }
+}
+
+#[test]
+fn zero_pose_calibration_lays_bones_along_the_source() {
+    let t = skeleton();
+    let clip = random_clip(&t, 8);
+    let bvh = bvh_from_clip(&clip, &t.parents, &t.rest_joints);
+    // Calibrating on the zero (A-)pose instead: bones still point the same way.
+    let r = Retargeter::new(&bvh, &identity_map(&t, None), &t).unwrap();
+    let (_, q) = r.run(&bvh, "x");
+    // Joints with one child align exactly; Hips and Spine have several (best fit).
+    assert!(q.mean_deg < 5.0, "{q:?}");
+}
+
+#[test]
+fn bvh_export_reproduces_the_skeleton_pose() {
+    let t = skeleton();
+    let clip = random_clip(&t, 5);
+    let bvh = Bvh::parse(&bvh_from_clip(&clip, &t.parents, &t.rest_joints).to_text()).unwrap();
+    assert_eq!(bvh.frames(), 5);
+    for f in 0..5 {
+        let local: Vec<Mat3> = clip.frame(f).iter().map(rotation::exp).collect();
+        let (_, expected) = t.pose(&local, t.rest_joints[0] + clip.trans[f]);
+        let (_, got) = bvh.world(f);
+        for (a, b) in expected.iter().zip(&got) {
+            assert!((a - b).norm() < 1e-5, "frame {f}: {a:?} vs {b:?}");
+        }
+    }
+}
+
+#[test]
+fn clip_round_trips_through_npz() {
+    let t = skeleton();
+    let mut clip = random_clip(&t, 4);
+    clip.betas = vec![0.5, -1.0];
+    let dir = std::env::temp_dir().join(format!("empose-clip-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("c.npz");
+    clip.write(&path).unwrap();
+    let back = MotionClip::read(&path).unwrap();
+    assert_eq!(back.joint_names, clip.joint_names);
+    assert_eq!((back.fps, back.betas.clone(), back.source.clone()), (60.0, clip.betas.clone(), "test".to_string()));
+    assert!(back.poses.iter().zip(&clip.poses).all(|(a, b)| (a - b).norm() < 1e-6));
+    assert!(back.trans.iter().zip(&clip.trans).all(|(a, b)| (a - b).norm() < 1e-6));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_maps_are_refused() {
+    let t = skeleton();
+    let bvh = bvh_from_clip(&random_clip(&t, 2), &t.parents, &t.rest_joints);
+    let mut m = identity_map(&t, None);
+    m.joints.insert("Tail".into(), "Hips".into());
+    let e = Retargeter::new(&bvh, &m, &t).err().unwrap().to_string();
+    assert!(e.contains("source joint 'Tail'"), "{e}");
+    let mut m = identity_map(&t, None);
+    m.joints.insert("Head".into(), "Skull".into());
+    let e = Retargeter::new(&bvh, &m, &t).err().unwrap().to_string();
+    assert!(e.contains("target joint 'Skull'"), "{e}");
+    let mut m = identity_map(&t, None);
+    m.joints.remove("Hips");
+    let e = Retargeter::new(&bvh, &m, &t).err().unwrap().to_string();
+    assert!(e.contains("root"), "{e}");
+    let e = JointMap::parse("name = \"x\"\nunits = -1\nup = \"y\"\n[joints]\n", "m.toml").unwrap_err().to_string();
+    assert!(e.contains("m.toml") && e.contains("units"), "{e}");
+    let e = JointMap::parse("name = \"x\"\nunits = 1\nup = \"x\"\n[joints]\n", "m.toml").unwrap_err().to_string();
+    assert!(e.contains("up"), "{e}");
+}
+
+#[test]
+fn resampling_preserves_an_analytic_motion() {
+    // A joint turning at constant angular velocity about a fixed axis, the root
+    // moving linearly: resampling 30 -> 60 fps must land exactly on the curve.
+    let axis = Vec3::new(0.3, -0.5, 0.8).normalize();
+    let omega = 2.0; // rad/s
+    let (fps, frames) = (30.0, 31);
+    let names = vec!["root".to_string(), "a".to_string()];
+    let mut poses = Vec::new();
+    let mut trans = Vec::new();
+    for f in 0..frames {
+        let t = f as f64 / fps;
+        poses.push(Vec3::zeros());
+        poses.push(axis * (omega * t));
+        trans.push(Vec3::new(1.5 * t, 0.0, -0.5 * t));
+    }
+    let clip = MotionClip { joint_names: names, poses, trans, betas: vec![], fps, source: "analytic".into() };
+    let up = clip.resample(60.0);
+    assert_eq!(up.frames(), 61);
+    assert_eq!(up.fps, 60.0);
+    for k in 0..up.frames() {
+        let t = k as f64 / 60.0;
+        let expected = rotation::exp(&(axis * (omega * t)));
+        assert!((rotation::exp(&up.frame(k)[1]) - expected).norm() < 1e-9, "frame {k}");
+        assert!((up.trans[k] - Vec3::new(1.5 * t, 0.0, -0.5 * t)).norm() < 1e-12);
+    }
+    // Down again: every other frame of the original.
+    let down = up.resample(30.0);
+    assert_eq!(down.frames(), frames);
+    for f in 0..frames {
+        assert!((rotation::exp(&down.frame(f)[1]) - rotation::exp(&clip.frame(f)[1])).norm() < 1e-9);
+    }
+}
+
+#[test]
+fn slerp_takes_the_short_way_across_pi() {
+    // Angles just below and past pi about the same axis are 0.2 rad apart, not 2pi - 0.2.
+    let axis = Vec3::new(0.0, 0.0, 1.0);
+    let mk = |a: f64| vec![axis * a];
+    let clip = MotionClip {
+        joint_names: vec!["j".into()],
+        poses: [mk(std::f64::consts::PI - 0.1), mk(-(std::f64::consts::PI - 0.1))].concat(),
+        trans: vec![Vec3::zeros(); 2],
+        betas: vec![],
+        fps: 1.0,
+        source: String::new(),
+    };
+    let mid = clip.resample(2.0);
+    let r = rotation::exp(&mid.frame(1)[0]);
+    assert!((r - rotation::exp(&(axis * std::f64::consts::PI))).norm() < 1e-9);
+}
+
+#[test]
+fn mirroring_swaps_sides_and_reflects() {
+    let t = skeleton();
+    let clip = random_clip(&t, 3);
+    let m = clip.mirrored();
+    let la = t.names.iter().position(|n| n == "LeftArm").unwrap();
+    let ra = t.names.iter().position(|n| n == "RightArm").unwrap();
+    let r = clip.frame(1)[la];
+    assert_eq!(m.frame(1)[ra], Vec3::new(r.x, -r.y, -r.z));
+    assert_eq!(m.trans[2].x, -clip.trans[2].x);
+    assert_eq!(m.mirrored().poses, clip.poses);
+    // Posed, the mirrored skeleton is the reflection of the original (symmetric rest).
+    let pose = |c: &MotionClip, f: usize| {
+        let local: Vec<Mat3> = c.frame(f).iter().map(rotation::exp).collect();
+        t.pose(&local, t.rest_joints[0] + c.trans[f]).1
+    };
+    let (a, b) = (pose(&clip, 2), pose(&m, 2));
+    let lh = t.names.iter().position(|n| n == "LeftForeArm").unwrap();
+    let rh = t.names.iter().position(|n| n == "RightForeArm").unwrap();
+    assert!((Vec3::new(-a[lh].x, a[lh].y, a[lh].z) - b[rh]).norm() < 1e-9);
+    assert_eq!(empose_motion::resample::mirror_name("LHipJoint").as_deref(), Some("RHipJoint"));
+    assert_eq!(empose_motion::resample::mirror_name("Hand_L").as_deref(), Some("Hand_R"));
+    assert_eq!(empose_motion::resample::mirror_name("Head"), None);
+}
