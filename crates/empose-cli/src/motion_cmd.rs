@@ -29,7 +29,7 @@ pub fn target_skeleton(m: &BodyModel) -> TargetSkeleton {
 
 #[derive(Args)]
 pub struct ImportArgs {
-    /// BVH files (.bvh or .bvh.gz).
+    /// BVH files (.bvh or .bvh.gz), or folders searched recursively for them.
     #[arg(required = true)]
     inputs: Vec<PathBuf>,
     /// Output folder (one .npz per input), or a .npz file for a single input.
@@ -54,8 +54,40 @@ pub struct ImportArgs {
     json: bool,
 }
 
+/// The BVH files named by the inputs, folders expanded recursively, sorted.
+fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+        for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
+            let path = entry?.path();
+            if path.is_dir() {
+                walk(&path, out)?;
+            } else if is_bvh(&path) {
+                out.push(path);
+            }
+        }
+        Ok(())
+    }
+    let mut files = Vec::new();
+    for input in inputs {
+        if input.is_dir() {
+            let mut found = Vec::new();
+            walk(input, &mut found)?;
+            found.sort();
+            files.extend(found);
+        } else {
+            files.push(input.clone());
+        }
+    }
+    Ok(files)
+}
+
+fn is_bvh(p: &Path) -> bool {
+    let name = p.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
+    name.ends_with(".bvh") || name.ends_with(".bvh.gz")
+}
+
 fn output_path(a: &ImportArgs, input: &Path) -> PathBuf {
-    if a.inputs.len() == 1 && a.out.extension().is_some_and(|e| e == "npz") {
+    if a.inputs.len() == 1 && !a.inputs[0].is_dir() && a.out.extension().is_some_and(|e| e == "npz") {
         return a.out.clone();
     }
     let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -119,17 +151,20 @@ pub fn import(a: &ImportArgs) -> Result<()> {
     let model = BodyModel::load_or_default(a.model.as_deref())?;
     let target = target_skeleton(&model);
     let map = a.map.as_deref().map(JointMap::from_file).transpose()?;
-    let single_file = a.inputs.len() == 1 && a.out.extension().is_some_and(|e| e == "npz");
+    let single_file = a.inputs.len() == 1 && !a.inputs[0].is_dir() && a.out.extension().is_some_and(|e| e == "npz");
     if !single_file {
         std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     }
-    let bar = ProgressBar::new(a.inputs.len() as u64);
+    let inputs = expand_inputs(&a.inputs)?;
+    if inputs.is_empty() {
+        bail!("no .bvh or .bvh.gz files in {:?}", a.inputs);
+    }
+    let bar = ProgressBar::new(inputs.len() as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} clips, {elapsed} elapsed, eta {eta}").expect("template"),
     );
     let start = std::time::Instant::now();
-    let results: Vec<Result<Imported>> = a
-        .inputs
+    let results: Vec<Result<Imported>> = inputs
         .par_iter()
         .map(|input| {
             let r = import_one(a, input, &target, map.as_ref());
@@ -169,9 +204,52 @@ pub fn import(a: &ImportArgs) -> Result<()> {
         }
         eprintln!("{} clips, {frames_in} frames in {secs:.1} s ({:.0} frames/s)", ok.len(), frames_in as f64 / secs);
     }
-    if !failed.is_empty() {
-        bail!("{} of {} inputs failed", failed.len(), a.inputs.len());
+    if !single_file {
+        write_manifest(&a.out, &ok)?;
     }
+    if !failed.is_empty() {
+        bail!("{} of {} inputs failed", failed.len(), inputs.len());
+    }
+    Ok(())
+}
+
+/// `manifest.json` beside the clips: every clip with its content type and split,
+/// and clip and frame counts per split.
+fn write_manifest(dir: &Path, clips: &[Imported]) -> Result<()> {
+    use empose_motion::split::{assign, content_of, Split};
+    let names: Vec<(String, String)> = clips
+        .iter()
+        .map(|c| {
+            let name = Path::new(&c.input).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let content = content_of(&name);
+            (name, content)
+        })
+        .collect();
+    let splits = assign(&names);
+    let entries: Vec<_> = clips
+        .iter()
+        .zip(&names)
+        .zip(&splits)
+        .map(|((c, (name, content)), s)| {
+            let file = Path::new(&c.output).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            json!({"file": file, "source": name, "content": content, "split": s, "frames": c.frames_out, "fps": c.fps,
+                   "retarget_mean_deg": c.mean_deg, "retarget_max_deg": c.max_deg})
+        })
+        .collect();
+    let summary = |want: Split| {
+        let (n, f) = clips.iter().zip(&splits).filter(|(_, s)| **s == want).fold((0, 0), |(n, f), (c, _)| (n + 1, f + c.frames_out));
+        json!({"clips": n, "frames": f})
+    };
+    let manifest = json!({
+        "clips": entries,
+        "splits": {"train": summary(Split::Train), "validation": summary(Split::Validation), "test": summary(Split::Test)},
+        "split_rule": "FNV-1a hash of the source file name: 80/10/10, then every content type with 3+ clips gets a validation and a test clip",
+    });
+    let path = dir.join("manifest.json");
+    let tmp = dir.join("manifest.json.tmp");
+    std::fs::write(&tmp, serde_json::to_string_pretty(&manifest)?).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
+    eprintln!("wrote {}", path.display());
     Ok(())
 }
 

@@ -9,6 +9,7 @@ pub mod bvh;
 pub mod clip;
 pub mod resample;
 pub mod retarget;
+pub mod split;
 
 pub use bvh::{Bvh, BvhError, BvhFileError, BvhJoint, Channel};
 pub use clip::{bvh_from_clip, MotionClip};

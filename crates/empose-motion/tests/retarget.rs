@@ -235,3 +235,30 @@ fn mirroring_swaps_sides_and_reflects() {
     assert_eq!(empose_motion::resample::mirror_name("Hand_L").as_deref(), Some("Hand_R"));
     assert_eq!(empose_motion::resample::mirror_name("Head"), None);
 }
+
+#[test]
+fn split_is_deterministic_stable_and_stratified() {
+    use empose_motion::split::{assign, content_of, Split};
+    let mut clips: Vec<(String, String)> = Vec::new();
+    for content in ["walk", "run", "bow"] {
+        for take in 0..12 {
+            let name = format!("dataset-2_{content}_normal_{take:03}.bvh.gz");
+            clips.push((name.clone(), content_of(&name)));
+        }
+    }
+    assert_eq!(content_of("dataset-2_walk-turn-left_feminine_008.bvh.gz"), "walk-turn-left");
+    assert_eq!(content_of("CMU_01_01.bvh"), "all");
+    let a = assign(&clips);
+    assert_eq!(a, assign(&clips), "deterministic");
+    for content in ["walk", "run", "bow"] {
+        for want in [Split::Train, Split::Validation, Split::Test] {
+            assert!((0..clips.len()).any(|i| clips[i].1 == content && a[i] == want), "{content} has no {want:?} clip");
+        }
+    }
+    // Adding a file of a new content type changes no existing assignment.
+    let mut more = clips.clone();
+    more.push(("dataset-1_dance_happy_001.bvh.gz".into(), "dance".into()));
+    assert_eq!(&assign(&more)[..clips.len()], &a[..]);
+    let train = a.iter().filter(|s| **s == Split::Train).count();
+    assert!(train >= clips.len() / 2, "most clips train");
+}

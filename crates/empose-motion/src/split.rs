@@ -1,0 +1,71 @@
+//! A deterministic train / validation / test split of clips by file name,
+//! stratified by content type.
+//!
+//! Each clip's split comes from a 64-bit FNV-1a hash of its file name (80 / 10 /
+//! 10), so it never depends on which other files exist. Then, per content type
+//! with at least three clips, a split left empty takes the training clip with the
+//! highest hash, so every content type appears in every split.
+
+use serde::Serialize;
+
+/// Which part of the data a clip belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    /// Training.
+    Train,
+    /// Validation.
+    Validation,
+    /// Test.
+    Test,
+}
+
+/// 64-bit FNV-1a.
+pub fn name_hash(name: &str) -> u64 {
+    name.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3))
+}
+
+fn by_hash(h: u64) -> Split {
+    match h % 100 {
+        0..=79 => Split::Train,
+        80..=89 => Split::Validation,
+        _ => Split::Test,
+    }
+}
+
+/// The content type of a clip from its file name: Bandai Namco's
+/// `dataset-N_<content>_<style>_<take>` gives `<content>`; other names give "all".
+pub fn content_of(file_name: &str) -> String {
+    let stem = file_name.split('.').next().unwrap_or(file_name);
+    let parts: Vec<&str> = stem.split('_').collect();
+    if parts.len() == 4 && parts[0].starts_with("dataset-") {
+        parts[1].to_string()
+    } else {
+        "all".to_string()
+    }
+}
+
+/// Splits for clips given as (file name, content type).
+pub fn assign(clips: &[(String, String)]) -> Vec<Split> {
+    let hashes: Vec<u64> = clips.iter().map(|(n, _)| name_hash(n)).collect();
+    let mut splits: Vec<Split> = hashes.iter().map(|&h| by_hash(h)).collect();
+    let mut contents: Vec<&String> = clips.iter().map(|(_, c)| c).collect();
+    contents.sort();
+    contents.dedup();
+    for content in contents {
+        let members: Vec<usize> = (0..clips.len()).filter(|&i| &clips[i].1 == content).collect();
+        if members.len() < 3 {
+            continue;
+        }
+        for want in [Split::Validation, Split::Test] {
+            if members.iter().any(|&i| splits[i] == want) {
+                continue;
+            }
+            let train = members.iter().copied().filter(|&i| splits[i] == Split::Train);
+            if let Some(i) = train.max_by_key(|&i| (hashes[i], clips[i].0.clone())) {
+                splits[i] = want;
+            }
+        }
+    }
+    splits
+}
