@@ -43,7 +43,8 @@ fn pass(model: &BodyModel, rig: &SensorRig, poses: &[Pose], measured: &[Vec<Sens
 pub fn body(frames: usize, json_out: bool) -> Result<()> {
     let model = BodyModel::open_default();
     let rig = SensorRig::new(&model, &Placement::preset("12", &model)?)?;
-    let base = crate::walk::walk(&model, 120, 60.0);
+    let clip = crate::demo::demo_clip();
+    let base: Vec<Pose> = (0..clip.frames()).map(|f| crate::motion_cmd::clip_pose(&model, &clip, f)).collect();
     let poses: Vec<Pose> = (0..frames).map(|k| jitter(&base[k % base.len()], k)).collect();
     // Measurements from slightly different poses, so residuals are non-zero.
     let others: Vec<Pose> = poses

@@ -6,7 +6,6 @@ mod body_cmd;
 mod demo;
 mod motion_cmd;
 mod sensors_cmd;
-mod walk;
 
 use std::path::PathBuf;
 
@@ -36,7 +35,7 @@ enum Command {
         #[command(subcommand)]
         command: SensorsCommand,
     },
-    /// The main job on embedded defaults: pose the open body through a motion and synthesise the 12 sensors.
+    /// The main job on embedded defaults: the open body performs the demo clip; the 12 sensors are synthesised.
     Demo {
         /// Print one JSON object on stdout.
         #[arg(long)]

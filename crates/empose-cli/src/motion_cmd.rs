@@ -237,7 +237,11 @@ fn write_manifest(dir: &Path, clips: &[Imported]) -> Result<()> {
         })
         .collect();
     let summary = |want: Split| {
-        let (n, f) = clips.iter().zip(&splits).filter(|(_, s)| **s == want).fold((0, 0), |(n, f), (c, _)| (n + 1, f + c.frames_out));
+        let (n, f) = clips
+            .iter()
+            .zip(&splits)
+            .filter(|(_, s)| **s == want)
+            .fold((0, 0), |(n, f), (c, _)| (n + 1, f + c.frames_out));
         json!({"clips": n, "frames": f})
     };
     let manifest = json!({
@@ -247,7 +251,8 @@ fn write_manifest(dir: &Path, clips: &[Imported]) -> Result<()> {
     });
     let path = dir.join("manifest.json");
     let tmp = dir.join("manifest.json.tmp");
-    std::fs::write(&tmp, serde_json::to_string_pretty(&manifest)?).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::write(&tmp, serde_json::to_string_pretty(&manifest)?)
+        .with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
     eprintln!("wrote {}", path.display());
     Ok(())
@@ -291,7 +296,7 @@ pub struct ExportArgs {
 }
 
 /// The clip's frame `f` as a body pose.
-fn clip_pose(m: &BodyModel, clip: &MotionClip, f: usize) -> empose_body::Pose {
+pub fn clip_pose(m: &BodyModel, clip: &MotionClip, f: usize) -> empose_body::Pose {
     let mut pose = empose_body::Pose::rest(m);
     pose.rotations.copy_from_slice(clip.frame(f));
     pose.trans = clip.trans[f];

@@ -68,7 +68,11 @@ impl MotionClip {
 
     /// Reads a clip written by [`Self::write`].
     pub fn read(path: &Path) -> Result<Self, NpzError> {
-        let mut r = NpzReader::open(path)?;
+        Self::from_reader(NpzReader::open(path)?)
+    }
+
+    /// Reads a clip from an open archive (a file or embedded bytes).
+    pub fn from_reader(mut r: NpzReader) -> Result<Self, NpzError> {
         let names = r.strings("joint_names")?.ok_or_else(|| r.missing("joint_names"))?;
         r.check_shape("joint_names", &names.shape, &[None])?;
         let j = names.data.len();

@@ -360,6 +360,12 @@ impl NpzOut {
             let mut inner = npz.zip_writer().finish().map_err(|e| io_err(io::Error::other(e)))?;
             inner.flush().map_err(io_err)?;
         }
+        // Temporary files are created private (0600); a written archive is a normal file.
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o644)).map_err(io_err)?;
+        }
         tmp.persist(path).map_err(|e| io_err(e.error))?;
         Ok(())
     }
