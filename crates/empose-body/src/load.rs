@@ -66,6 +66,7 @@ pub(crate) fn from_reader(mut r: NpzReader) -> Result<BodyModel, ModelError> {
             a.data
         }
         None if nj == 24 => SMPL_JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
+        None if nj == 52 => empose_math::skeletons::smplh_joint_names(),
         None => (0..nj).map(|j| format!("joint_{j}")).collect(),
     };
     let articulated = match r.bools("articulated")? {

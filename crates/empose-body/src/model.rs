@@ -91,33 +91,7 @@ pub enum ModelError {
     Tree { path: String, message: String },
 }
 
-/// SMPL's 24 joint names (kintree order).
-pub const SMPL_JOINT_NAMES: [&str; 24] = [
-    "pelvis",
-    "left_hip",
-    "right_hip",
-    "spine1",
-    "left_knee",
-    "right_knee",
-    "spine2",
-    "left_ankle",
-    "right_ankle",
-    "spine3",
-    "left_foot",
-    "right_foot",
-    "neck",
-    "left_collar",
-    "right_collar",
-    "head",
-    "left_shoulder",
-    "right_shoulder",
-    "left_elbow",
-    "right_elbow",
-    "left_wrist",
-    "right_wrist",
-    "left_hand",
-    "right_hand",
-];
+pub use empose_math::skeletons::SMPL_JOINT_NAMES;
 
 impl BodyModel {
     /// Loads the open default body model embedded in the binary.

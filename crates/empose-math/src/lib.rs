@@ -5,6 +5,7 @@
 
 pub mod chain;
 pub mod rotation;
+pub mod skeletons;
 
 /// 3-vector in f64.
 pub type Vec3 = nalgebra::Vector3<f64>;

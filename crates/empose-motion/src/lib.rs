@@ -5,6 +5,7 @@
 //! data flow: it takes the target skeleton as plain data and knows nothing about
 //! meshes or sensors.
 
+pub mod amass;
 pub mod bvh;
 pub mod clip;
 pub mod resample;

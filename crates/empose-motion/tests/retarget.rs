@@ -262,3 +262,35 @@ fn split_is_deterministic_stable_and_stratified() {
     let train = a.iter().filter(|s| **s == Split::Train).count();
     assert!(train >= clips.len() / 2, "most clips train");
 }
+
+#[test]
+fn amass_layout_loads() {
+    use empose_npz::NpzOut;
+    let dir = std::env::temp_dir().join(format!("empose-amass-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let frames = 5;
+    for (width, joints, key) in [(156usize, 52usize, "mocap_framerate"), (72, 24, "mocap_frame_rate")] {
+        let path = dir.join(format!("a{width}.npz"));
+        let poses: Vec<f64> = (0..frames * width).map(|i| (i as f64 * 0.01).sin()).collect();
+        NpzOut::new()
+            .f64("poses", &[frames, width], poses.clone())
+            .f64("trans", &[frames, 3], vec![0.5; frames * 3])
+            .f64("betas", &[16], vec![0.1; 16])
+            .f64(key, &[], vec![120.0])
+            .write_atomic(&path)
+            .unwrap();
+        let clip = MotionClip::from_amass(&path).unwrap();
+        assert_eq!((clip.frames(), clip.joints(), clip.fps, clip.betas.len()), (frames, joints, 120.0, 16));
+        assert_eq!(clip.joint_names[0], "pelvis");
+        assert_eq!(clip.frame(2)[1].x, poses[2 * width + 3]);
+    }
+    let bad = dir.join("bad.npz");
+    NpzOut::new().f64("poses", &[2, 70], vec![0.0; 140]).f64("trans", &[2, 3], vec![0.0; 6]).write_atomic(&bad).unwrap();
+    let e = MotionClip::from_amass(&bad).unwrap_err().to_string();
+    assert!(e.contains("'poses'") && e.contains("72") && e.contains("156"), "{e}");
+    let nofps = dir.join("nofps.npz");
+    NpzOut::new().f64("poses", &[2, 72], vec![0.0; 144]).f64("trans", &[2, 3], vec![0.0; 6]).write_atomic(&nofps).unwrap();
+    let e = MotionClip::from_amass(&nofps).unwrap_err().to_string();
+    assert!(e.contains("mocap_framerate"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -146,6 +146,17 @@ impl NpzReader {
     /// Reads a float array (any float or integer dtype) as f64, refusing NaN and infinity.
     pub fn floats(&mut self, key: &str) -> Result<Option<Array<f64>>, NpzError> {
         let path = self.path.clone();
+        let a = self.floats_with_gaps(key)?;
+        if let Some((index, &value)) = a.as_ref().and_then(|a| a.data.iter().enumerate().find(|(_, v)| !v.is_finite())) {
+            return Err(NpzError::NonFinite { path, key: key.into(), index, value });
+        }
+        Ok(a)
+    }
+
+    /// Reads a float array keeping NaN and infinity: for measurements, where a
+    /// non-finite value means "missing", not a broken file.
+    pub fn floats_with_gaps(&mut self, key: &str) -> Result<Option<Array<f64>>, NpzError> {
+        let path = self.path.clone();
         let Some((shape, ts, file)) = self.open_key(key)? else { return Ok(None) };
         let data: Vec<f64> = match (ts.type_char(), ts.size_field()) {
             (TypeChar::Float, 4) => file.into_vec::<f32>().map(|v| v.into_iter().map(f64::from).collect()),
@@ -165,9 +176,6 @@ impl NpzReader {
             }
         }
         .map_err(|source| NpzError::Io { path: path.clone(), source })?;
-        if let Some((index, &value)) = data.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(NpzError::NonFinite { path, key: key.into(), index, value });
-        }
         Ok(Some(Array { shape, data }))
     }
 

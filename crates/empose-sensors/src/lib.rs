@@ -6,10 +6,12 @@
 
 pub mod loss;
 pub mod placement;
+pub mod recording;
 pub mod rig;
 
 pub use loss::{LossConfig, Norm, Objective};
 pub use placement::{Placement, SensorSpec, PRESET_12, PRESET_6};
+pub use recording::{GroundTruth, Recording, SubjectOffsets};
 pub use rig::{RigState, SensorRig};
 
 use empose_body::{Mat3, Vec3};

@@ -1,0 +1,48 @@
+//! AMASS motion files (`.npz`): SMPL (72 pose values) or SMPL-H (156) axis-angle
+//! poses, `betas`, `trans`, and `mocap_framerate` (or `mocap_frame_rate`), read as
+//! motion clips on the SMPL / SMPL-H skeleton.
+
+use std::path::Path;
+
+use empose_math::{skeletons, Vec3};
+use empose_npz::{NpzError, NpzReader};
+
+use crate::clip::MotionClip;
+
+impl MotionClip {
+    /// Reads an AMASS `.npz`; the joints are SMPL's 24 or SMPL-H's 52.
+    pub fn from_amass(path: &Path) -> Result<Self, NpzError> {
+        let mut r = NpzReader::open(path)?;
+        let poses = r.require_floats("poses")?;
+        r.check_shape("poses", &poses.shape, &[None, None])?;
+        let (frames, width) = (poses.shape[0], poses.shape[1]);
+        let names: Vec<String> = match width {
+            72 => skeletons::SMPL_JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
+            156 => skeletons::smplh_joint_names(),
+            other => {
+                return Err(r.invalid("poses", format!("{other} values per frame; expected 72 (SMPL) or 156 (SMPL-H)")));
+            }
+        };
+        let trans = r.require_floats("trans")?;
+        r.check_shape("trans", &trans.shape, &[Some(frames), Some(3)])?;
+        let betas = r.floats("betas")?.map(|b| b.data).unwrap_or_default();
+        let rate = match r.floats("mocap_framerate")? {
+            Some(v) => v,
+            None => r.floats("mocap_frame_rate")?.ok_or_else(|| r.missing("mocap_framerate"))?,
+        };
+        let fps = match rate.data.as_slice() {
+            [v] if *v > 0.0 => *v,
+            _ => return Err(r.invalid("mocap_framerate", format!("expected one positive value, found {:?}", rate.data))),
+        };
+        let v3 = |d: &[f64]| d.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect::<Vec<_>>();
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        Ok(Self {
+            joint_names: names,
+            poses: v3(&poses.data),
+            trans: v3(&trans.data),
+            betas,
+            fps,
+            source: format!("AMASS {name}"),
+        })
+    }
+}

@@ -1,0 +1,241 @@
+//! Sensor recordings (`.npz`, design.md's contract): per frame and sensor a 6-DoF
+//! reading and a presence mask, timestamps, sensor names, and — for synthetic or
+//! reference-annotated data — the ground-truth body parameters and the subject
+//! offsets. Also reads the EM-POSE real-data layout (`*_clean.npz`,
+//! `*_offsets.npz`).
+
+use std::path::Path;
+
+use empose_body::{Mat3, Vec3};
+use empose_npz::{Array, NpzError, NpzOut, NpzReader};
+
+use crate::placement::PRESET_12;
+use crate::SensorReading;
+
+/// Ground-truth body parameters of a recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GroundTruth {
+    /// Local axis-angle rotations, frame-major (`frames x joints`).
+    pub poses: Vec<Vec3>,
+    /// Joints per frame.
+    pub joints: usize,
+    /// Shape.
+    pub betas: Vec<f64>,
+    /// Root translation per frame.
+    pub trans: Vec<Vec3>,
+}
+
+/// A subject's sensor offsets (Eq. 4) as the EM-POSE files give them: a Gaussian
+/// over the translation (mean, covariance) and a rotation, per sensor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SubjectOffsets {
+    /// Mean translation t_off per sensor.
+    pub means: Vec<Vec3>,
+    /// Translation covariance per sensor.
+    pub covs: Vec<Mat3>,
+    /// Rotation R_off per sensor.
+    pub rotations: Vec<Mat3>,
+}
+
+/// A recording of S sensors over F frames.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recording {
+    /// Sensor names, S.
+    pub sensor_names: Vec<String>,
+    /// Time of each frame in seconds, F.
+    pub timestamps: Vec<f64>,
+    /// Readings, frame-major (`F x S`); entries with a false mask are undefined.
+    pub readings: Vec<SensorReading>,
+    /// Presence, frame-major (`F x S`): false for dropped or invalid samples.
+    pub mask: Vec<bool>,
+    /// Ground truth, when known.
+    pub truth: Option<GroundTruth>,
+    /// Subject offsets, when known.
+    pub offsets: Option<SubjectOffsets>,
+    /// Where the data came from.
+    pub source: String,
+}
+
+fn vec3s(d: &[f64]) -> Vec<Vec3> {
+    d.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect()
+}
+
+/// Row-major 3x3 blocks.
+fn mat3s(d: &[f64]) -> Vec<Mat3> {
+    d.chunks_exact(9).map(Mat3::from_row_slice).collect()
+}
+
+fn flat_mats(m: &[Mat3]) -> Vec<f64> {
+    m.iter().flat_map(|m| (0..3).flat_map(move |r| (0..3).map(move |c| m[(r, c)]))).collect()
+}
+
+fn flat_vecs(v: &[Vec3]) -> Vec<f64> {
+    v.iter().flat_map(|v| [v.x, v.y, v.z]).collect()
+}
+
+/// `(F, S*k)` or `(F, S, ...)` with `k` values per sensor, as a flat array.
+fn per_sensor(r: &NpzReader, key: &str, a: &Array<f64>, frames: Option<usize>, s: usize, k: usize) -> Result<Vec<f64>, NpzError> {
+    let f = frames.unwrap_or(a.shape.first().copied().unwrap_or(0));
+    let ok = match a.shape.as_slice() {
+        [ff, w] => *ff == f && *w == s * k,
+        [ff, ss, rest @ ..] => *ff == f && *ss == s && rest.iter().product::<usize>() == k,
+        _ => false,
+    };
+    if ok {
+        Ok(a.data.clone())
+    } else {
+        Err(r.shape_error(key, &a.shape, &[Some(f), Some(s * k)]))
+    }
+}
+
+impl Recording {
+    /// Number of frames F.
+    pub fn frames(&self) -> usize {
+        self.timestamps.len()
+    }
+
+    /// Number of sensors S.
+    pub fn sensors(&self) -> usize {
+        self.sensor_names.len()
+    }
+
+    /// Readings of frame `f`.
+    pub fn frame(&self, f: usize) -> &[SensorReading] {
+        let s = self.sensors();
+        &self.readings[f * s..(f + 1) * s]
+    }
+
+    /// Mask of frame `f`.
+    pub fn frame_mask(&self, f: usize) -> &[bool] {
+        let s = self.sensors();
+        &self.mask[f * s..(f + 1) * s]
+    }
+
+    /// Builds a recording, masking every reading that holds a non-finite value.
+    fn with_checked_mask(mut self) -> Self {
+        for (m, r) in self.mask.iter_mut().zip(&self.readings) {
+            *m &= crate::loss::usable(r, true);
+        }
+        self
+    }
+
+    /// Writes the recording atomically.
+    pub fn write(&self, path: &Path) -> Result<(), NpzError> {
+        let (f, s) = (self.frames(), self.sensors());
+        let positions: Vec<Vec3> = self.readings.iter().map(|r| r.position).collect();
+        let rotations: Vec<Mat3> = self.readings.iter().map(|r| r.rotation).collect();
+        let mut out = NpzOut::new();
+        out.f64("sensor_pos", &[f, s, 3], flat_vecs(&positions))
+            .f64("sensor_oris", &[f, s, 3, 3], flat_mats(&rotations))
+            .bool("sensor_masks", &[f, s], self.mask.clone())
+            .f64("timestamps", &[f], self.timestamps.clone())
+            .strings("sensor_names", &[s], self.sensor_names.clone())
+            .string("source", &self.source);
+        if let Some(t) = &self.truth {
+            out.f64("poses", &[f, t.joints, 3], flat_vecs(&t.poses)).f64("betas", &[t.betas.len()], t.betas.clone()).f64(
+                "trans",
+                &[f, 3],
+                flat_vecs(&t.trans),
+            );
+        }
+        if let Some(o) = &self.offsets {
+            out.f64("offset_means", &[s, 3], flat_vecs(&o.means))
+                .f64("offset_covs", &[s, 3, 3], flat_mats(&o.covs))
+                .f64("offset_r", &[s, 3, 3], flat_mats(&o.rotations));
+        }
+        out.write_atomic(path)
+    }
+
+    /// Reads a recording written by [`Self::write`].
+    pub fn read(path: &Path) -> Result<Self, NpzError> {
+        let mut r = NpzReader::open(path)?;
+        let names = r.strings("sensor_names")?.ok_or_else(|| r.missing("sensor_names"))?;
+        let s = names.data.len();
+        let pos = r.floats_with_gaps("sensor_pos")?.ok_or_else(|| r.missing("sensor_pos"))?;
+        let positions = per_sensor(&r, "sensor_pos", &pos, None, s, 3)?;
+        let f = pos.shape[0];
+        let ori = r.floats_with_gaps("sensor_oris")?.ok_or_else(|| r.missing("sensor_oris"))?;
+        let rotations = per_sensor(&r, "sensor_oris", &ori, Some(f), s, 9)?;
+        let mask = r.bools("sensor_masks")?.ok_or_else(|| r.missing("sensor_masks"))?;
+        r.check_shape("sensor_masks", &mask.shape, &[Some(f), Some(s)])?;
+        let timestamps = r.require_floats("timestamps")?;
+        r.check_shape("timestamps", &timestamps.shape, &[Some(f)])?;
+        let truth = match r.floats("poses")? {
+            Some(p) => {
+                r.check_shape("poses", &p.shape, &[Some(f), None, Some(3)])?;
+                let trans = r.require_floats("trans")?;
+                r.check_shape("trans", &trans.shape, &[Some(f), Some(3)])?;
+                let betas = r.floats("betas")?.map(|b| b.data).unwrap_or_default();
+                Some(GroundTruth { joints: p.shape[1], poses: vec3s(&p.data), betas, trans: vec3s(&trans.data) })
+            }
+            None => None,
+        };
+        let offsets = read_offsets(&mut r, ["offset_means", "offset_covs", "offset_r"], s)?;
+        let source = r.string("source")?.unwrap_or_default();
+        Ok(Self {
+            sensor_names: names.data,
+            timestamps: timestamps.data,
+            readings: vec3s(&positions).into_iter().zip(mat3s(&rotations)).map(|(position, rotation)| SensorReading { position, rotation }).collect(),
+            mask: mask.data,
+            truth,
+            offsets,
+            source,
+        }
+        .with_checked_mask())
+    }
+
+    /// Reads EM-POSE real data: a `*_clean.npz` (12 sensors in the network's
+    /// order; SMPL reference poses, 22 joints) and optionally the subject's
+    /// `*_offsets.npz`, which wins over the offsets inside the clean file. The
+    /// files carry no timestamps: frames are taken `1 / fps` apart.
+    pub fn from_empose(clean: &Path, offsets: Option<&Path>, fps: f64) -> Result<Self, NpzError> {
+        let mut r = NpzReader::open(clean)?;
+        let s = PRESET_12.len();
+        let pos = r.floats_with_gaps("sensor_pos")?.ok_or_else(|| r.missing("sensor_pos"))?;
+        let positions = per_sensor(&r, "sensor_pos", &pos, None, s, 3)?;
+        let f = pos.shape[0];
+        let ori = r.floats_with_gaps("sensor_oris")?.ok_or_else(|| r.missing("sensor_oris"))?;
+        let rotations = per_sensor(&r, "sensor_oris", &ori, Some(f), s, 9)?;
+        let mask = r.bools("sensor_masks")?.ok_or_else(|| r.missing("sensor_masks"))?;
+        r.check_shape("sensor_masks", &mask.shape, &[Some(f), Some(s)])?;
+        let truth = match r.floats("smpl_poses")? {
+            Some(p) => {
+                r.check_shape("smpl_poses", &p.shape, &[Some(f), None])?;
+                if p.shape[1] % 3 != 0 {
+                    return Err(r.invalid("smpl_poses", format!("{} values per frame, not a multiple of 3", p.shape[1])));
+                }
+                let trans = r.require_floats("smpl_trans")?;
+                r.check_shape("smpl_trans", &trans.shape, &[Some(f), Some(3)])?;
+                let betas = r.floats("smpl_shape")?.map(|b| b.data).unwrap_or_default();
+                Some(GroundTruth { joints: p.shape[1] / 3, poses: vec3s(&p.data), betas, trans: vec3s(&trans.data) })
+            }
+            None => None,
+        };
+        let mut subject = read_offsets(&mut r, ["offset_means", "offset_covs", "offset_r"], s)?;
+        if let Some(path) = offsets {
+            let mut o = NpzReader::open(path)?;
+            subject = read_offsets(&mut o, ["means", "covs", "r"], s)?.or(subject);
+        }
+        let name = clean.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        Ok(Self {
+            sensor_names: PRESET_12.iter().map(|s| s.to_string()).collect(),
+            timestamps: (0..f).map(|i| i as f64 / fps).collect(),
+            readings: vec3s(&positions).into_iter().zip(mat3s(&rotations)).map(|(position, rotation)| SensorReading { position, rotation }).collect(),
+            mask: mask.data,
+            truth,
+            offsets: subject,
+            source: format!("EM-POSE {name}"),
+        }
+        .with_checked_mask())
+    }
+}
+
+fn read_offsets(r: &mut NpzReader, keys: [&str; 3], s: usize) -> Result<Option<SubjectOffsets>, NpzError> {
+    let Some(means) = r.floats(keys[0])? else { return Ok(None) };
+    r.check_shape(keys[0], &means.shape, &[Some(s), Some(3)])?;
+    let covs = r.floats(keys[1])?.ok_or_else(|| r.missing(keys[1]))?;
+    r.check_shape(keys[1], &covs.shape, &[Some(s), Some(3), Some(3)])?;
+    let rot = r.floats(keys[2])?.ok_or_else(|| r.missing(keys[2]))?;
+    r.check_shape(keys[2], &rot.shape, &[Some(s), Some(3), Some(3)])?;
+    Ok(Some(SubjectOffsets { means: vec3s(&means.data), covs: mat3s(&covs.data), rotations: mat3s(&rot.data) }))
+}

@@ -1,0 +1,94 @@
+//! Sensor recordings: round trip of the contract, the EM-POSE real-data layouts
+//! (both array shapes), and NaN readings turned into missing samples.
+
+use empose_body::{Mat3, Vec3};
+use empose_npz::NpzOut;
+use empose_sensors::{Recording, SensorReading, PRESET_12};
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("empose-rec-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn rot(k: f64) -> Mat3 {
+    empose_body::rotation::exp(&Vec3::new(0.1 * k, -0.2, 0.3 * k))
+}
+
+#[test]
+fn empose_real_layout_loads_in_both_shapes() {
+    let (f, s) = (4usize, 12usize);
+    let pos: Vec<f64> = (0..f * s * 3).map(|i| i as f64 * 0.01).collect();
+    let oris: Vec<f64> = (0..f * s).flat_map(|i| {
+        let m = rot(i as f64);
+        (0..3).flat_map(move |r| (0..3).map(move |c| m[(r, c)]))
+    }).collect();
+    let mut mask = vec![true; f * s];
+    mask[5] = false;
+    for (pos_shape, ori_shape) in [(vec![f, 36], vec![f, 108]), (vec![f, 12, 3], vec![f, 12, 3, 3])] {
+        let clean = tmp("s1_clean.npz");
+        NpzOut::new()
+            .f64("sensor_pos", &pos_shape, pos.clone())
+            .f64("sensor_oris", &ori_shape, oris.clone())
+            .bool("sensor_masks", &[f, s], mask.clone())
+            .f64("smpl_poses", &[f, 66], vec![0.05; f * 66])
+            .f64("smpl_shape", &[10], vec![0.3; 10])
+            .f64("smpl_trans", &[f, 3], vec![1.0; f * 3])
+            .f64("offset_means", &[s, 3], vec![0.01; s * 3])
+            .f64("offset_covs", &[s, 3, 3], vec![0.0; s * 9])
+            .f64("offset_r", &[s, 3, 3], (0..s).flat_map(|_| [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]).collect())
+            .write_atomic(&clean)
+            .unwrap();
+        let offsets = tmp("s1_offsets.npz");
+        NpzOut::new()
+            .f64("means", &[s, 3], vec![0.02; s * 3])
+            .f64("covs", &[s, 3, 3], vec![0.0; s * 9])
+            .f64("r", &[s, 3, 3], (0..s).flat_map(|_| [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]).collect())
+            .i64("vertex_ids", &[s], vec![0; s])
+            .write_atomic(&offsets)
+            .unwrap();
+        let rec = Recording::from_empose(&clean, Some(&offsets), 60.0).unwrap();
+        assert_eq!((rec.frames(), rec.sensors()), (f, s));
+        assert_eq!(rec.sensor_names, PRESET_12.map(String::from).to_vec());
+        assert!((rec.timestamps[3] - 3.0 / 60.0).abs() < 1e-12);
+        assert_eq!(rec.frame(1)[0].position, Vec3::new(0.36, 0.37, 0.38));
+        assert!((rec.frame(1)[0].rotation - rot(12.0)).norm() < 1e-12);
+        assert!(!rec.frame_mask(0)[5] && rec.frame_mask(0)[4]);
+        let truth = rec.truth.as_ref().unwrap();
+        assert_eq!((truth.joints, truth.betas.len()), (22, 10));
+        assert_eq!(rec.offsets.as_ref().unwrap().means[0], Vec3::new(0.02, 0.02, 0.02), "the offsets file wins");
+        let without = Recording::from_empose(&clean, None, 60.0).unwrap();
+        assert_eq!(without.offsets.unwrap().means[0], Vec3::new(0.01, 0.01, 0.01));
+    }
+    let bad = tmp("bad_clean.npz");
+    NpzOut::new().f64("sensor_pos", &[f, 30], vec![0.0; f * 30]).write_atomic(&bad).unwrap();
+    let e = Recording::from_empose(&bad, None, 60.0).unwrap_err().to_string();
+    assert!(e.contains("'sensor_pos'") && e.contains("(4, 30)") && e.contains("(4, 36)"), "{e}");
+}
+
+#[test]
+fn recording_round_trips_and_nan_readings_become_missing() {
+    let (f, s) = (3usize, 2usize);
+    let mut readings: Vec<SensorReading> =
+        (0..f * s).map(|i| SensorReading { position: Vec3::new(i as f64, 0.5, -1.0), rotation: rot(i as f64) }).collect();
+    readings[3].position.y = f64::NAN;
+    let rec = Recording {
+        sensor_names: vec!["a".into(), "b".into()],
+        timestamps: vec![0.0, 1.0 / 120.0, 2.0 / 120.0],
+        readings,
+        mask: vec![true, true, true, true, false, true],
+        truth: Some(empose_sensors::GroundTruth { poses: vec![Vec3::new(0.1, 0.2, 0.3); f * 2], joints: 2, betas: vec![1.0], trans: vec![Vec3::zeros(); f] }),
+        offsets: None,
+        source: "test".into(),
+    };
+    let path = tmp("r.npz");
+    rec.write(&path).unwrap();
+    let back = Recording::read(&path).unwrap();
+    assert_eq!(back.sensor_names, rec.sensor_names);
+    assert_eq!(back.timestamps, rec.timestamps);
+    assert_eq!(back.truth, rec.truth);
+    assert_eq!(back.mask, vec![true, true, true, false, false, true], "the NaN reading is masked");
+    for (a, b) in back.readings.iter().zip(&rec.readings).filter(|(a, _)| a.position.y.is_finite()) {
+        assert_eq!(a, b);
+    }
+}
