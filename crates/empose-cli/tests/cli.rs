@@ -127,3 +127,82 @@ fn bench_json_reports_both_thread_counts() {
     assert!(v["single_thread_frames_per_s"].as_f64().unwrap() > 0.0);
     assert!(v["all_threads_frames_per_s"].as_f64().unwrap() > 0.0);
 }
+
+fn bandai(name: &str) -> Option<std::path::PathBuf> {
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/bandai-namco/dataset-2/data")
+        .join(name);
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("SKIPPED: needs ../shared/data/bandai-namco ({name} not present)");
+        None
+    }
+}
+
+#[test]
+fn bandai_walk_imports_with_a_small_retarget_error_and_round_trips_through_bvh() {
+    let Some(src) = bandai("dataset-2_walk_feminine_002.bvh.gz") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let clip = dir.path().join("walk.npz");
+    let v = json(&["motion", "import", src.to_str().unwrap(), "--out", clip.to_str().unwrap(), "--json"]);
+    let item = &v["imported"][0];
+    assert_eq!(item["frames_in"], 255);
+    assert_eq!(item["frames_out"], 509, "30 -> 60 fps");
+    let mean = item["retarget_mean_deg"].as_f64().unwrap();
+    assert!(mean <= 5.0, "retarget mean {mean} deg");
+    let info = json(&["motion", "info", clip.to_str().unwrap(), "--json"]);
+    assert_eq!(
+        (info["frames"].as_u64(), info["fps"].as_f64(), info["joints"].as_u64()),
+        (Some(509), Some(60.0), Some(31))
+    );
+    assert!((info["duration_s"].as_f64().unwrap() - 509.0 / 60.0).abs() < 1e-9);
+
+    // Export as BVH on the model's skeleton, re-import it with an identity map:
+    // every joint lands where it was.
+    let bvh = dir.path().join("walk.bvh");
+    let (ok, _, err) = empose(&["motion", "export", clip.to_str().unwrap(), "--out", bvh.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let model = BodyModel::open_default();
+    let map: String = model.joint_names.iter().map(|n| format!("{n} = \"{n}\"\n")).collect();
+    let map_path = dir.path().join("identity.toml");
+    std::fs::write(&map_path, format!("name = \"identity\"\nunits = 1.0\nup = \"y\"\n[joints]\n{map}")).unwrap();
+    let back = dir.path().join("back.npz");
+    let v = json(&[
+        "motion",
+        "import",
+        bvh.to_str().unwrap(),
+        "--out",
+        back.to_str().unwrap(),
+        "--map",
+        map_path.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(v["imported"][0]["retarget_max_deg"].as_f64().unwrap() < 0.01, "{v}");
+    let a = empose_motion::MotionClip::read(&clip).unwrap();
+    let b = empose_motion::MotionClip::read(&back).unwrap();
+    assert_eq!(a.frames(), b.frames());
+    for f in (0..a.frames()).step_by(25) {
+        let pose = |c: &empose_motion::MotionClip| {
+            let mut p = Pose::rest(&model);
+            p.rotations.copy_from_slice(c.frame(f));
+            p.trans = c.trans[f];
+            pose_body(&model, &p).joints
+        };
+        let (ja, jb) = (pose(&a), pose(&b));
+        let worst = ja.iter().zip(&jb).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
+        assert!(worst < 1e-4, "frame {f}: joints differ by {worst} m");
+    }
+}
+
+#[test]
+fn motion_errors_are_clear() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.bvh");
+    std::fs::write(&bad, "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 3 Xrotation Yrotation Zrotation\n}\nMOTION\nFrames: 2\nFrame Time: 0.1\n1 2 3\n").unwrap();
+    let (ok, _, err) =
+        empose(&["motion", "import", bad.to_str().unwrap(), "--out", dir.path().join("o").to_str().unwrap()]);
+    assert!(!ok && err.contains("bad.bvh") && err.contains("declares 2 frames"), "{err}");
+    let (ok, _, err) = empose(&["motion", "info", "/nonexistent/clip.npz"]);
+    assert!(!ok && err.contains("/nonexistent/clip.npz"), "{err}");
+}

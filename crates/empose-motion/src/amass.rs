@@ -32,7 +32,9 @@ impl MotionClip {
         };
         let fps = match rate.data.as_slice() {
             [v] if *v > 0.0 => *v,
-            _ => return Err(r.invalid("mocap_framerate", format!("expected one positive value, found {:?}", rate.data))),
+            _ => {
+                return Err(r.invalid("mocap_framerate", format!("expected one positive value, found {:?}", rate.data)))
+            }
         };
         let v3 = |d: &[f64]| d.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect::<Vec<_>>();
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();

@@ -285,11 +285,19 @@ fn amass_layout_loads() {
         assert_eq!(clip.frame(2)[1].x, poses[2 * width + 3]);
     }
     let bad = dir.join("bad.npz");
-    NpzOut::new().f64("poses", &[2, 70], vec![0.0; 140]).f64("trans", &[2, 3], vec![0.0; 6]).write_atomic(&bad).unwrap();
+    NpzOut::new()
+        .f64("poses", &[2, 70], vec![0.0; 140])
+        .f64("trans", &[2, 3], vec![0.0; 6])
+        .write_atomic(&bad)
+        .unwrap();
     let e = MotionClip::from_amass(&bad).unwrap_err().to_string();
     assert!(e.contains("'poses'") && e.contains("72") && e.contains("156"), "{e}");
     let nofps = dir.join("nofps.npz");
-    NpzOut::new().f64("poses", &[2, 72], vec![0.0; 144]).f64("trans", &[2, 3], vec![0.0; 6]).write_atomic(&nofps).unwrap();
+    NpzOut::new()
+        .f64("poses", &[2, 72], vec![0.0; 144])
+        .f64("trans", &[2, 3], vec![0.0; 6])
+        .write_atomic(&nofps)
+        .unwrap();
     let e = MotionClip::from_amass(&nofps).unwrap_err().to_string();
     assert!(e.contains("mocap_framerate"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();

@@ -147,7 +147,8 @@ impl NpzReader {
     pub fn floats(&mut self, key: &str) -> Result<Option<Array<f64>>, NpzError> {
         let path = self.path.clone();
         let a = self.floats_with_gaps(key)?;
-        if let Some((index, &value)) = a.as_ref().and_then(|a| a.data.iter().enumerate().find(|(_, v)| !v.is_finite())) {
+        if let Some((index, &value)) = a.as_ref().and_then(|a| a.data.iter().enumerate().find(|(_, v)| !v.is_finite()))
+        {
             return Err(NpzError::NonFinite { path, key: key.into(), index, value });
         }
         Ok(a)

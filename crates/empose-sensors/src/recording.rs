@@ -74,7 +74,14 @@ fn flat_vecs(v: &[Vec3]) -> Vec<f64> {
 }
 
 /// `(F, S*k)` or `(F, S, ...)` with `k` values per sensor, as a flat array.
-fn per_sensor(r: &NpzReader, key: &str, a: &Array<f64>, frames: Option<usize>, s: usize, k: usize) -> Result<Vec<f64>, NpzError> {
+fn per_sensor(
+    r: &NpzReader,
+    key: &str,
+    a: &Array<f64>,
+    frames: Option<usize>,
+    s: usize,
+    k: usize,
+) -> Result<Vec<f64>, NpzError> {
     let f = frames.unwrap_or(a.shape.first().copied().unwrap_or(0));
     let ok = match a.shape.as_slice() {
         [ff, w] => *ff == f && *w == s * k,
@@ -132,11 +139,9 @@ impl Recording {
             .strings("sensor_names", &[s], self.sensor_names.clone())
             .string("source", &self.source);
         if let Some(t) = &self.truth {
-            out.f64("poses", &[f, t.joints, 3], flat_vecs(&t.poses)).f64("betas", &[t.betas.len()], t.betas.clone()).f64(
-                "trans",
-                &[f, 3],
-                flat_vecs(&t.trans),
-            );
+            out.f64("poses", &[f, t.joints, 3], flat_vecs(&t.poses))
+                .f64("betas", &[t.betas.len()], t.betas.clone())
+                .f64("trans", &[f, 3], flat_vecs(&t.trans));
         }
         if let Some(o) = &self.offsets {
             out.f64("offset_means", &[s, 3], flat_vecs(&o.means))
@@ -175,7 +180,11 @@ impl Recording {
         Ok(Self {
             sensor_names: names.data,
             timestamps: timestamps.data,
-            readings: vec3s(&positions).into_iter().zip(mat3s(&rotations)).map(|(position, rotation)| SensorReading { position, rotation }).collect(),
+            readings: vec3s(&positions)
+                .into_iter()
+                .zip(mat3s(&rotations))
+                .map(|(position, rotation)| SensorReading { position, rotation })
+                .collect(),
             mask: mask.data,
             truth,
             offsets,
@@ -202,7 +211,9 @@ impl Recording {
             Some(p) => {
                 r.check_shape("smpl_poses", &p.shape, &[Some(f), None])?;
                 if p.shape[1] % 3 != 0 {
-                    return Err(r.invalid("smpl_poses", format!("{} values per frame, not a multiple of 3", p.shape[1])));
+                    return Err(
+                        r.invalid("smpl_poses", format!("{} values per frame, not a multiple of 3", p.shape[1]))
+                    );
                 }
                 let trans = r.require_floats("smpl_trans")?;
                 r.check_shape("smpl_trans", &trans.shape, &[Some(f), Some(3)])?;
@@ -220,7 +231,11 @@ impl Recording {
         Ok(Self {
             sensor_names: PRESET_12.iter().map(|s| s.to_string()).collect(),
             timestamps: (0..f).map(|i| i as f64 / fps).collect(),
-            readings: vec3s(&positions).into_iter().zip(mat3s(&rotations)).map(|(position, rotation)| SensorReading { position, rotation }).collect(),
+            readings: vec3s(&positions)
+                .into_iter()
+                .zip(mat3s(&rotations))
+                .map(|(position, rotation)| SensorReading { position, rotation })
+                .collect(),
             mask: mask.data,
             truth,
             offsets: subject,

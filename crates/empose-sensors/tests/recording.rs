@@ -19,10 +19,12 @@ fn rot(k: f64) -> Mat3 {
 fn empose_real_layout_loads_in_both_shapes() {
     let (f, s) = (4usize, 12usize);
     let pos: Vec<f64> = (0..f * s * 3).map(|i| i as f64 * 0.01).collect();
-    let oris: Vec<f64> = (0..f * s).flat_map(|i| {
-        let m = rot(i as f64);
-        (0..3).flat_map(move |r| (0..3).map(move |c| m[(r, c)]))
-    }).collect();
+    let oris: Vec<f64> = (0..f * s)
+        .flat_map(|i| {
+            let m = rot(i as f64);
+            (0..3).flat_map(move |r| (0..3).map(move |c| m[(r, c)]))
+        })
+        .collect();
     let mut mask = vec![true; f * s];
     mask[5] = false;
     for (pos_shape, ori_shape) in [(vec![f, 36], vec![f, 108]), (vec![f, 12, 3], vec![f, 12, 3, 3])] {
@@ -69,15 +71,21 @@ fn empose_real_layout_loads_in_both_shapes() {
 #[test]
 fn recording_round_trips_and_nan_readings_become_missing() {
     let (f, s) = (3usize, 2usize);
-    let mut readings: Vec<SensorReading> =
-        (0..f * s).map(|i| SensorReading { position: Vec3::new(i as f64, 0.5, -1.0), rotation: rot(i as f64) }).collect();
+    let mut readings: Vec<SensorReading> = (0..f * s)
+        .map(|i| SensorReading { position: Vec3::new(i as f64, 0.5, -1.0), rotation: rot(i as f64) })
+        .collect();
     readings[3].position.y = f64::NAN;
     let rec = Recording {
         sensor_names: vec!["a".into(), "b".into()],
         timestamps: vec![0.0, 1.0 / 120.0, 2.0 / 120.0],
         readings,
         mask: vec![true, true, true, true, false, true],
-        truth: Some(empose_sensors::GroundTruth { poses: vec![Vec3::new(0.1, 0.2, 0.3); f * 2], joints: 2, betas: vec![1.0], trans: vec![Vec3::zeros(); f] }),
+        truth: Some(empose_sensors::GroundTruth {
+            poses: vec![Vec3::new(0.1, 0.2, 0.3); f * 2],
+            joints: 2,
+            betas: vec![1.0],
+            trans: vec![Vec3::zeros(); f],
+        }),
         offsets: None,
         source: "test".into(),
     };
