@@ -50,6 +50,9 @@ pub struct ImportArgs {
     /// Overwrite existing outputs.
     #[arg(long)]
     force: bool,
+    /// Keep outputs that already exist and load (continue an interrupted import).
+    #[arg(long, conflicts_with = "force")]
+    resume: bool,
     #[arg(long)]
     json: bool,
 }
@@ -106,7 +109,22 @@ struct Imported {
 }
 
 fn import_one(a: &ImportArgs, input: &Path, target: &TargetSkeleton, map: Option<&JointMap>) -> Result<Imported> {
+    let out = output_path(a, input);
     let bvh = Bvh::read(input)?;
+    if a.resume {
+        if let Ok(done) = MotionClip::read(&out) {
+            let [mean_deg, max_deg] = done.retarget_deg.unwrap_or([f64::NAN; 2]);
+            return Ok(Imported {
+                input: input.display().to_string(),
+                output: out.display().to_string(),
+                frames_in: bvh.frames(),
+                frames_out: done.frames(),
+                fps: done.fps,
+                mean_deg,
+                max_deg,
+            });
+        }
+    }
     let detected;
     let map = match map {
         Some(m) => m,
@@ -121,12 +139,11 @@ fn import_one(a: &ImportArgs, input: &Path, target: &TargetSkeleton, map: Option
     let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let (clip, quality) = retargeter.run(&bvh, &format!("{name} (joint map {})", map.name));
     let clip = clip.resample(a.fps);
-    let out = output_path(a, input);
     let mirror_out =
         out.with_file_name(format!("{}_mirror.npz", out.file_stem().map(|s| s.to_string_lossy()).unwrap_or_default()));
     for p in std::iter::once(&out).chain(a.mirror.then_some(&mirror_out)) {
         if p.exists() && !a.force {
-            bail!("{} exists; pass --force to overwrite it", p.display());
+            bail!("{} exists; pass --force to overwrite it or --resume to keep it", p.display());
         }
     }
     clip.write(&out)?;
@@ -204,7 +221,8 @@ pub fn import(a: &ImportArgs) -> Result<()> {
         }
         eprintln!("{} clips, {frames_in} frames in {secs:.1} s ({:.0} frames/s)", ok.len(), frames_in as f64 / secs);
     }
-    if !single_file {
+    // A manifest describes a complete import; a failed one leaves the old manifest alone.
+    if !single_file && failed.is_empty() {
         write_manifest(&a.out, &ok)?;
     }
     if !failed.is_empty() {

@@ -206,3 +206,80 @@ fn motion_errors_are_clear() {
     let (ok, _, err) = empose(&["motion", "info", "/nonexistent/clip.npz"]);
     assert!(!ok && err.contains("/nonexistent/clip.npz"), "{err}");
 }
+
+#[test]
+fn built_in_joint_maps_name_real_model_joints() {
+    let model = BodyModel::open_default();
+    for (name, text) in empose_motion::retarget::BUILTIN_MAPS {
+        let map = empose_motion::JointMap::parse(text, name).unwrap();
+        for target in map.joints.values() {
+            assert!(model.joint(target).is_some(), "map {name}: target joint '{target}' is not in the open model");
+        }
+        assert!(map.joints.values().any(|t| t == "Hips"), "map {name} drives the root");
+    }
+}
+
+#[test]
+fn z_up_sources_in_other_units_land_upright() {
+    // The open model's own T-pose motion written Z-up in centimetres: after
+    // retargeting, the model stands upright at the same place.
+    let model = BodyModel::open_default();
+    let target = {
+        let reference = model.tpose.as_ref().unwrap().iter().map(empose_body::rotation::exp).collect();
+        empose_motion::TargetSkeleton {
+            names: model.joint_names.clone(),
+            parents: model.parents.clone(),
+            rest_joints: model.shaped_joints(&[0.0; 10]),
+            reference,
+            up_axis: 1,
+        }
+    };
+    let frames = 3;
+    let tpose = model.tpose.clone().unwrap();
+    let clip = empose_motion::MotionClip {
+        joint_names: model.joint_names.clone(),
+        poses: (0..frames).flat_map(|_| tpose.clone()).collect(),
+        trans: (0..frames).map(|f| Vec3::new(0.1 * f as f64, 0.9, 0.0)).collect(),
+        betas: vec![],
+        fps: 30.0,
+        source: "t".into(),
+        retarget_deg: None,
+    };
+    // Y-up metres -> Z-up centimetres: (x, y, z) -> 100 (x, -z, y).
+    let to_z = empose_body::Mat3::new(1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0);
+    let mut bvh = empose_motion::bvh_from_clip(&clip, &target.parents, &target.rest_joints);
+    for j in &mut bvh.joints {
+        j.offset = to_z * j.offset * 100.0;
+    }
+    let c = bvh.channel_count();
+    for f in 0..frames {
+        // Root position channels, and every rotation in the new basis: R -> C R C^T.
+        let row = &mut bvh.values[f * c..(f + 1) * c];
+        let p = to_z * Vec3::new(row[0], row[1], row[2]) * 100.0;
+        row[..3].copy_from_slice(&[p.x, p.y, p.z]);
+        for (j, r) in clip.frame(f).iter().enumerate() {
+            let k = if j == 0 { 3 } else { 6 + 3 * (j - 1) };
+            let m = to_z * empose_body::rotation::exp(r) * to_z.transpose();
+            let (z, x, y) = empose_body::rotation::to_euler_zxy(&m);
+            row[k..k + 3].copy_from_slice(&[z.to_degrees(), x.to_degrees(), y.to_degrees()]);
+        }
+    }
+    let mut map = empose_motion::JointMap::parse(
+        &format!(
+            "name = \"z\"\nunits = 0.01\nup = \"z\"\ncalibration_frame = 0\n[joints]\n{}",
+            model.joint_names.iter().map(|n| format!("{n} = \"{n}\"\n")).collect::<String>()
+        ),
+        "z",
+    )
+    .unwrap();
+    map.calibration_frame = Some(0);
+    let r = empose_motion::Retargeter::new(&bvh, &map, &target).unwrap();
+    let (out, q) = r.run(&bvh, "z");
+    assert!(q.max_deg < 1e-3, "{q:?}");
+    for f in 0..frames {
+        assert!((out.trans[f] - clip.trans[f]).norm() < 1e-6, "frame {f}: {:?} vs {:?}", out.trans[f], clip.trans[f]);
+        for (a, b) in out.frame(f).iter().zip(clip.frame(f)) {
+            assert!((empose_body::rotation::exp(a) - empose_body::rotation::exp(b)).norm() < 1e-6);
+        }
+    }
+}

@@ -45,6 +45,7 @@ impl MotionClip {
             betas,
             fps,
             source: format!("AMASS {name}"),
+            retarget_deg: None,
         })
     }
 }

@@ -21,6 +21,8 @@ pub struct MotionClip {
     pub fps: f64,
     /// Where the motion came from (file name, dataset, licence note).
     pub source: String,
+    /// Mean and max retarget bone-direction error in degrees, for retargeted clips.
+    pub retarget_deg: Option<[f64; 2]>,
 }
 
 fn vec3s(d: &[f64]) -> Vec<Vec3> {
@@ -63,6 +65,9 @@ impl MotionClip {
             .f64("fps", &[], vec![self.fps])
             .strings("joint_names", &[j], self.joint_names.clone())
             .string("source", &self.source);
+        if let Some(q) = self.retarget_deg {
+            out.f64("retarget_deg", &[2], q.to_vec());
+        }
         out.write_atomic(path)
     }
 
@@ -88,7 +93,20 @@ impl MotionClip {
             _ => return Err(r.invalid("fps", format!("expected one positive value, found {:?}", fps.data))),
         };
         let source = r.string("source")?.unwrap_or_default();
-        Ok(Self { joint_names: names.data, poses: vec3s(&poses.data), trans: vec3s(&trans.data), betas, fps, source })
+        let retarget_deg = match r.floats("retarget_deg")? {
+            Some(q) if q.data.len() == 2 => Some([q.data[0], q.data[1]]),
+            Some(q) => return Err(r.shape_error("retarget_deg", &q.shape, &[Some(2)])),
+            None => None,
+        };
+        Ok(Self {
+            joint_names: names.data,
+            poses: vec3s(&poses.data),
+            trans: vec3s(&trans.data),
+            betas,
+            fps,
+            source,
+            retarget_deg,
+        })
     }
 }
 

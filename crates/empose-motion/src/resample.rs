@@ -32,14 +32,7 @@ impl MotionClip {
             }
             trans.push(self.trans[i] * (1.0 - a) + self.trans[i1] * a);
         }
-        MotionClip {
-            joint_names: self.joint_names.clone(),
-            poses,
-            trans,
-            betas: self.betas.clone(),
-            fps,
-            source: self.source.clone(),
-        }
+        MotionClip { poses, trans, fps, ..self.clone() }
     }
 
     /// The clip mirrored through the body's sagittal plane (x -> -x): left and

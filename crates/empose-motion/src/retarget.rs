@@ -352,6 +352,7 @@ impl<'a> Retargeter<'a> {
         // Frame times are printed with few digits (0.0333333): snap to the whole rate they mean.
         let fps = 1.0 / bvh.frame_time;
         let fps = if (fps - fps.round()).abs() < 1e-3 { fps.round() } else { fps };
+        let quality = RetargetQuality { mean_deg: if count > 0 { sum / count as f64 } else { 0.0 }, max_deg: max };
         let clip = MotionClip {
             joint_names: t.names.clone(),
             poses,
@@ -359,8 +360,9 @@ impl<'a> Retargeter<'a> {
             betas: Vec::new(),
             fps,
             source: source.to_string(),
+            retarget_deg: Some([quality.mean_deg, quality.max_deg]),
         };
-        (clip, RetargetQuality { mean_deg: if count > 0 { sum / count as f64 } else { 0.0 }, max_deg: max })
+        (clip, quality)
     }
 }
 

@@ -62,7 +62,15 @@ fn random_clip(t: &TargetSkeleton, frames: usize) -> MotionClip {
         }
         trans.push(Vec3::new(0.01 * f as f64, 0.02, -0.03 * f as f64));
     }
-    MotionClip { joint_names: t.names.clone(), poses, trans, betas: vec![], fps: 60.0, source: "test".into() }
+    MotionClip {
+        joint_names: t.names.clone(),
+        poses,
+        trans,
+        betas: vec![],
+        fps: 60.0,
+        source: "test".into(),
+        retarget_deg: None,
+    }
 }
 
 fn identity_map(t: &TargetSkeleton, calibration_frame: Option<usize>) -> JointMap {
@@ -175,7 +183,15 @@ fn resampling_preserves_an_analytic_motion() {
         poses.push(axis * (omega * t));
         trans.push(Vec3::new(1.5 * t, 0.0, -0.5 * t));
     }
-    let clip = MotionClip { joint_names: names, poses, trans, betas: vec![], fps, source: "analytic".into() };
+    let clip = MotionClip {
+        joint_names: names,
+        poses,
+        trans,
+        betas: vec![],
+        fps,
+        source: "analytic".into(),
+        retarget_deg: None,
+    };
     let up = clip.resample(60.0);
     assert_eq!(up.frames(), 61);
     assert_eq!(up.fps, 60.0);
@@ -205,6 +221,7 @@ fn slerp_takes_the_short_way_across_pi() {
         betas: vec![],
         fps: 1.0,
         source: String::new(),
+        retarget_deg: None,
     };
     let mid = clip.resample(2.0);
     let r = rotation::exp(&mid.frame(1)[0]);
