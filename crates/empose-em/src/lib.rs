@@ -4,6 +4,7 @@
 //! Levenberg-Marquardt with the analytic Jacobian, with the dipole's p / -p
 //! ambiguity resolved by continuity or a body-worn prior, and reported otherwise.
 
+pub mod accuracy;
 pub mod field;
 pub mod solve;
 

@@ -170,3 +170,36 @@ fn degenerate_inputs_are_errors_not_panics() {
     let garbage = Mat3::new(1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0) * 1e-6;
     let _ = solve(&profile, &garbage, &SolveHint::default());
 }
+
+#[test]
+fn procrustes_recovers_a_known_transform() {
+    use empose_em::accuracy::{align, median, procrustes};
+    let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+    let x_rot = rotation::exp(&Vec3::new(0.3, -1.2, 0.5));
+    let x_t = Vec3::new(1.0, -2.0, 0.5);
+    let y_rot = rotation::exp(&Vec3::new(-0.4, 0.2, 0.9));
+    let lever = Vec3::new(0.02, -0.01, 0.03);
+    let mut a = Vec::new();
+    let mut b = Vec::new();
+    for i in 0..200 {
+        let (p, r) = random_pose(&mut rng);
+        a.push(Some((p, r)));
+        let q = x_rot * (p + r * lever) + x_t;
+        b.push(if i % 17 == 0 { None } else { Some((q, x_rot * r * y_rot)) });
+    }
+    let al = align(&a, &b).unwrap();
+    assert!((al.world.rotation - x_rot).norm() < 1e-9);
+    assert!((al.world.translation - x_t).norm() < 1e-9);
+    assert!((al.offset.rotation - y_rot).norm() < 1e-9);
+    assert!((al.offset.translation - lever).norm() < 1e-9);
+    assert!(al.position_errors.iter().all(|e| *e < 1e-9) && al.angle_errors.iter().all(|e| *e < 1e-6));
+    assert_eq!(al.position_errors.len(), 200 - 12, "missing samples are skipped");
+    // Plain point Procrustes.
+    let pts: Vec<Vec3> = (0..10).map(|i| Vec3::new(i as f64, (i * i) as f64 * 0.1, 1.0 - i as f64)).collect();
+    let moved: Vec<Vec3> = pts.iter().map(|p| x_rot * p + x_t).collect();
+    let t = procrustes(&pts, &moved);
+    assert!((t.rotation - x_rot).norm() < 1e-9 && (t.translation - x_t).norm() < 1e-9);
+    assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+    assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+    assert!(align(&a[..2], &b[..2]).is_none(), "too few frames");
+}
