@@ -6,7 +6,9 @@
 
 pub mod accuracy;
 pub mod field;
+pub mod simulate;
 pub mod solve;
 
 pub use field::{coupling, dipole_field, Profile};
+pub use simulate::{simulate, EmConfig, Simulated};
 pub use solve::{solve, Hemisphere, Solution, SolveError, SolveHint};

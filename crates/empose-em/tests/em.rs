@@ -203,3 +203,100 @@ fn procrustes_recovers_a_known_transform() {
     assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
     assert!(align(&a[..2], &b[..2]).is_none(), "too few frames");
 }
+
+fn static_errors(config: &empose_em::EmConfig, distance: f64, seed: u64) -> (f64, f64, f64) {
+    use empose_sensors::SensorReading;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let sensors = 8;
+    let poses: Vec<SensorReading> = (0..sensors)
+        .map(|_| {
+            let (p, r) = random_pose(&mut rng);
+            SensorReading { position: p.normalize() * distance, rotation: r }
+        })
+        .collect();
+    let prior: Vec<Vec3> = poses.iter().map(|p| p.position).collect();
+    let emitter = SensorReading { position: Vec3::zeros(), rotation: Mat3::identity() };
+    let sim = empose_em::simulate(config, 5.0, 60.0, &prior, seed, |_| (emitter, poses.clone()));
+    let mut pos = Vec::new();
+    let mut ang = Vec::new();
+    for ((r, c), m) in sim.readings.iter().zip(&sim.clean).zip(&sim.mask) {
+        if *m {
+            pos.push((r.position - c.position).norm());
+            ang.push(angle_deg(&r.rotation, &c.rotation));
+        }
+    }
+    let present = sim.mask.iter().filter(|m| **m).count() as f64 / sim.mask.len() as f64;
+    (empose_em::accuracy::median(&pos), empose_em::accuracy::median(&ang), present)
+}
+
+#[test]
+fn noise_statistics_match_the_papers_range() {
+    let config = empose_em::EmConfig { burst_start_prob: 0.0, ..Default::default() };
+    let mut last = (0.0, 0.0);
+    for d in [0.3, 0.5, 0.7, 1.0, 1.3] {
+        let (p, a, present) = static_errors(&config, d, 3);
+        eprintln!("distance {d} m: median {:.2} mm, {:.2} deg, present {present}", p * 1000.0, a);
+        if (0.3..=1.0).contains(&d) {
+            assert!(
+                (0.0025..0.01).contains(&p) && (0.5..3.0).contains(&a),
+                "inside the calibrated range at {d} m: {p} m, {a} deg"
+            );
+        }
+        assert!(p >= last.0 && a >= last.1 * 0.8, "errors grow with distance");
+        last = (p, a);
+    }
+    let (far, _, _) = static_errors(&config, 1.3, 4);
+    let (near, _, _) = static_errors(&config, 0.5, 4);
+    assert!(far > 2.0 * near, "beyond the calibrated range the error grows quickly: {far} vs {near}");
+}
+
+#[test]
+fn faults_show_in_mask_and_flags_never_as_nan() {
+    use empose_em::simulate::flags;
+    use empose_sensors::SensorReading;
+    let emitter =
+        SensorReading { position: Vec3::new(1.0, 0.9, 0.0), rotation: rotation::exp(&Vec3::new(0.0, 0.5, 0.0)) };
+    // Sensor 0 nearby, sensor 1 beyond the tracker's range, sensor 2 next to metal.
+    let rel = [Vec3::new(0.0, 0.4, 0.2), Vec3::new(0.0, 2.5, 0.0), Vec3::new(0.3, -0.4, 0.1)];
+    let world: Vec<SensorReading> = rel
+        .iter()
+        .map(|p| SensorReading { position: emitter.position + emitter.rotation * p, rotation: emitter.rotation })
+        .collect();
+    let config = empose_em::EmConfig {
+        burst_start_prob: 0.02,
+        mean_burst_len: 8.0,
+        metal_position: Some([0.35, -0.35, 0.1]),
+        metal_strength: 2e3,
+        ..Default::default()
+    };
+    let sim = empose_em::simulate(&config, 20.0, 60.0, &rel, 11, |_| (emitter, world.clone()));
+    let s = 3;
+    let frames = sim.timestamps.len();
+    assert_eq!(frames, 1201);
+    assert!(sim.readings.iter().all(|r| r.position.iter().chain(r.rotation.iter()).all(|v| v.is_finite())));
+    let col = |k: usize| (0..frames).map(move |f| f * s + k);
+    // Drops come in bursts at the configured rate, and are masked.
+    let dropped: Vec<bool> = col(0).map(|i| sim.flags[i] & flags::DROPPED != 0).collect();
+    let frac = dropped.iter().filter(|d| **d).count() as f64 / frames as f64;
+    assert!((0.05..0.35).contains(&frac), "dropped fraction {frac}");
+    let runs = dropped.windows(2).filter(|w| !w[0] && w[1]).count().max(1);
+    assert!(dropped.iter().filter(|d| **d).count() as f64 / runs as f64 > 3.0, "bursts, not isolated drops");
+    assert!(col(0).all(|i| sim.flags[i] & flags::DROPPED == 0 || !sim.mask[i]));
+    // Out of range: flagged and masked in every frame.
+    assert!(col(1).all(|i| sim.flags[i] & (flags::OUT_OF_RANGE | flags::DROPPED) != 0 && !sim.mask[i]));
+    assert!(col(1).any(|i| sim.flags[i] & flags::OUT_OF_RANGE != 0));
+    // The metal object distorts sensor 2 far beyond the noise of sensor 0.
+    let err = |k: usize| {
+        let e: Vec<f64> = col(k)
+            .filter(|&i| sim.mask[i])
+            .map(|i| (sim.readings[i].position - sim.clean[i].position).norm())
+            .collect();
+        empose_em::accuracy::median(&e)
+    };
+    assert!(col(2).any(|i| sim.flags[i] & flags::DISTORTED != 0));
+    assert!(err(2) > 3.0 * err(0), "metal: {} vs {}", err(2), err(0));
+    // Output timestamps are the regular output grid.
+    assert!((sim.timestamps[600] - 10.0).abs() < 1e-12);
+    assert!(empose_em::EmConfig::parse("snr_db = 40.0\nrate_hz = 0.0\n", "p.toml").is_err());
+    assert_eq!(empose_em::EmConfig::parse("snr_db = 40.0\n", "p.toml").unwrap().snr_db, 40.0);
+}

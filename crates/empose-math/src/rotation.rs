@@ -105,6 +105,23 @@ pub fn right_jacobian_transpose_mul(r: &Vec3, JacobianCoeffs(a, b): JacobianCoef
     w + rw * a + r.cross(&rw) * b
 }
 
+/// Spherical linear interpolation between rotations `a` and `b` (axis-angle)
+/// along the shorter arc: `t = 0` gives `a`, `t = 1` gives `b`.
+pub fn slerp(a: &Vec3, b: &Vec3, t: f64) -> Vec3 {
+    let qa = nalgebra::UnitQuaternion::from_scaled_axis(*a);
+    let mut qb = nalgebra::UnitQuaternion::from_scaled_axis(*b);
+    if qa.coords.dot(&qb.coords) < 0.0 {
+        qb = nalgebra::UnitQuaternion::new_unchecked(-qb.into_inner());
+    }
+    qa.try_slerp(&qb, t, 1e-12).unwrap_or(qa).scaled_axis()
+}
+
+/// [`slerp`] between rotation matrices.
+pub fn slerp_matrices(a: &Mat3, b: &Mat3, t: f64) -> Mat3 {
+    // a * exp(t log(a^T b)): the geodesic, which is the shorter arc.
+    a * exp(&(log(&(a.transpose() * b)) * t))
+}
+
 /// Angles (z, x, y) in radians with `m = Rz(z) Rx(x) Ry(y)` (BVH's common
 /// `Zrotation Xrotation Yrotation` order); x in [-pi/2, pi/2].
 pub fn to_euler_zxy(m: &Mat3) -> (f64, f64, f64) {

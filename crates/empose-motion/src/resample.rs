@@ -1,8 +1,7 @@
 //! Resampling clips in time (quaternion SLERP for rotations, linear for the root)
 //! and left/right mirroring as augmentation.
 
-use empose_math::Vec3;
-use nalgebra::UnitQuaternion;
+use empose_math::{rotation, Vec3};
 
 use crate::clip::MotionClip;
 
@@ -10,29 +9,31 @@ impl MotionClip {
     /// The clip at `fps`: frame k samples time k / fps over the source's span;
     /// rotations by SLERP along the shorter arc, translation linearly.
     pub fn resample(&self, fps: f64) -> MotionClip {
-        let n = self.joints();
         if self.frames() == 0 || fps.is_nan() || fps <= 0.0 || (fps - self.fps).abs() < 1e-9 {
             return MotionClip { fps: if fps > 0.0 { fps } else { self.fps }, ..self.clone() };
         }
         let last = (self.frames() - 1) as f64;
         let count = (last * fps / self.fps + 1e-9).floor() as usize + 1;
-        let quats: Vec<UnitQuaternion<f64>> = self.poses.iter().map(|r| UnitQuaternion::from_scaled_axis(*r)).collect();
-        let mut poses = Vec::with_capacity(count * n);
+        let mut poses = Vec::with_capacity(count * self.joints());
         let mut trans = Vec::with_capacity(count);
         for k in 0..count {
-            let u = (k as f64 * self.fps / fps).min(last);
-            let i = (u.floor() as usize).min(self.frames() - 1);
-            let i1 = (i + 1).min(self.frames() - 1);
-            let a = u - i as f64;
-            for j in 0..n {
-                let (q0, q1) = (quats[i * n + j], quats[i1 * n + j]);
-                let q1 =
-                    if q0.coords.dot(&q1.coords) < 0.0 { UnitQuaternion::new_unchecked(-q1.into_inner()) } else { q1 };
-                poses.push(q0.try_slerp(&q1, a, 1e-12).unwrap_or(q0).scaled_axis());
-            }
-            trans.push(self.trans[i] * (1.0 - a) + self.trans[i1] * a);
+            let (r, t) = self.sample(k as f64 / fps);
+            poses.extend(r);
+            trans.push(t);
         }
         MotionClip { poses, trans, fps, ..self.clone() }
+    }
+
+    /// Rotations and translation at time `t` seconds (clamped to the clip):
+    /// SLERP between the neighbouring frames, linear for the translation.
+    pub fn sample(&self, t: f64) -> (Vec<Vec3>, Vec3) {
+        let last = self.frames().saturating_sub(1);
+        let u = (t * self.fps).clamp(0.0, last as f64);
+        let i = (u.floor() as usize).min(last);
+        let i1 = (i + 1).min(last);
+        let a = u - i as f64;
+        let rot = self.frame(i).iter().zip(self.frame(i1)).map(|(p, q)| rotation::slerp(p, q, a)).collect();
+        (rot, self.trans[i] * (1.0 - a) + self.trans[i1] * a)
     }
 
     /// The clip mirrored through the body's sagittal plane (x -> -x): left and
