@@ -108,10 +108,18 @@ def main():
         'model = "empose-open-cmu_mb"',
         "",
     ]
+    # The EM emitter: on the lower back, on the midline, 3 cm above the LowerBack joint.
+    height = J[names.index("LowerBack")][1] + 0.03
+    cand = np.nonzero(midline & (np.abs(V[:, 1] - height) < 0.02))[0]
+    ev = int(cand[np.argmin(V[cand, 2])])
+    enb = max(ring[ev], key=lambda u: V[u, 1] - V[ev, 1])
+    lines += ["# The EM emitter (source) worn on the lower back; its frame is read like a sensor's.",
+              "[emitter]", f"vertex = {ev}", f"neighbor = {enb}", ""]
     for name in ORDER:
         v, nb = rows[name]
         lines += ["[[sensor]]", f'name = "{name}"', f"vertex = {v}", f"neighbor = {nb}", ""]
         print(f"{name:16s} vertex {v:6d} neighbour {nb:6d} at {np.round(V[v], 3)}")
+    print(f"emitter          vertex {ev:6d} neighbour {enb:6d} at {np.round(V[ev], 3)}")
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(args.out)))
     with os.fdopen(fd, "w") as fh:

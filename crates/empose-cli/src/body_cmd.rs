@@ -128,7 +128,7 @@ pub fn export(a: &ExportArgs) -> Result<()> {
     let m = BodyModel::load_or_default(a.model.as_deref())?;
     let pose = pose_from_args(&m, a.shape.as_deref(), &a.pose, a.tpose)?;
     let placement = if a.sensors == "none" {
-        Placement { model: None, sensors: Vec::new() }
+        Placement { model: None, emitter: None, sensors: Vec::new() }
     } else {
         Placement::preset(&a.sensors, &m)?
     };

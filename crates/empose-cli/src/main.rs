@@ -4,6 +4,7 @@
 mod bench;
 mod body_cmd;
 mod demo;
+mod em_cmd;
 mod motion_cmd;
 mod sensors_cmd;
 
@@ -44,6 +45,10 @@ enum Command {
         #[arg(long)]
         obj_dir: Option<PathBuf>,
     },
+    /// Synthesise a sensor recording from a motion clip (ideal, or through the EM physics with --em).
+    Simulate(em_cmd::SimulateArgs),
+    /// Sensor accuracy (paper Sec. 6.1): align two tracks, per-sensor median errors.
+    Accuracy(em_cmd::AccuracyArgs),
     /// Throughput benchmarks.
     Bench {
         #[command(subcommand)]
@@ -117,6 +122,8 @@ fn main() {
         Command::Sensors { command: SensorsCommand::Show { preset, model, json } } => {
             sensors_cmd::show(&preset, model.as_deref(), json)
         }
+        Command::Simulate(args) => em_cmd::simulate(&args),
+        Command::Accuracy(args) => em_cmd::accuracy(&args),
         Command::Demo { json, obj_dir } => demo::run(json, obj_dir.as_deref()),
         Command::Bench { command: BenchCommand::Body { frames, json } } => bench::body(frames, json),
     };

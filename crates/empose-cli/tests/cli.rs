@@ -283,3 +283,30 @@ fn z_up_sources_in_other_units_land_upright() {
         }
     }
 }
+
+#[test]
+fn simulate_and_accuracy_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+    let out = dir.path().join("sim.npz");
+    let v = json(&["simulate", "--motion", clip.to_str().unwrap(), "--sensors", "6", "--subject", "random", "--em", "--seed", "3", "--out", out.to_str().unwrap(), "--json"]);
+    let sensors = v["sensors"].as_array().unwrap();
+    assert_eq!(sensors.len(), 6);
+    for s in sensors {
+        let (p, a, d) = (s["median_pos_mm"].as_f64().unwrap(), s["median_ang_deg"].as_f64().unwrap(), s["dropped_frac"].as_f64().unwrap());
+        assert!(p > 0.1 && p < 15.0 && a > 0.1 && a < 4.0 && d < 0.2, "{s}");
+    }
+    let rec = empose_sensors::Recording::read(&out).unwrap();
+    assert!(rec.truth.is_some() && rec.clean.is_some() && rec.flags.is_some() && rec.offsets.is_some());
+    assert!(rec.readings.iter().all(|r| r.position.iter().all(|x| x.is_finite())));
+    let acc = json(&["accuracy", "--a", out.to_str().unwrap(), "--json"]);
+    assert_eq!(acc["sensors"].as_array().unwrap().len(), 6);
+    assert!(acc["sensors"][0]["median_pos_mm"].as_f64().unwrap() < 15.0);
+    // Ideal virtual sensors: zero error, nothing dropped; the same seed gives the same file.
+    let ideal = dir.path().join("ideal.npz");
+    let v = json(&["simulate", "--motion", clip.to_str().unwrap(), "--out", ideal.to_str().unwrap(), "--json"]);
+    assert!(v["sensors"].as_array().unwrap().iter().all(|s| s["median_pos_mm"] == 0.0 && s["dropped_frac"] == 0.0));
+    let again = dir.path().join("sim2.npz");
+    json(&["simulate", "--motion", clip.to_str().unwrap(), "--sensors", "6", "--subject", "random", "--em", "--seed", "3", "--out", again.to_str().unwrap(), "--json"]);
+    assert_eq!(empose_sensors::Recording::read(&again).unwrap(), rec, "deterministic for a fixed seed");
+}

@@ -8,11 +8,13 @@ pub mod loss;
 pub mod placement;
 pub mod recording;
 pub mod rig;
+pub mod subject;
 
 pub use loss::{LossConfig, Norm, Objective};
-pub use placement::{Placement, SensorSpec, PRESET_12, PRESET_6};
+pub use placement::{EmitterSpec, Placement, SensorSpec, PRESET_12, PRESET_6};
 pub use recording::{GroundTruth, Recording, SubjectOffsets};
 pub use rig::{RigState, SensorRig};
+pub use subject::{Subject, SubjectSensor};
 
 use empose_body::{Mat3, Vec3};
 

@@ -51,9 +51,21 @@ pub struct SensorSpec {
 pub struct Placement {
     /// Body model the vertex ids refer to (checked against the model's id).
     pub model: Option<String>,
+    /// Where the EM emitter is worn (a vertex and edge neighbour, like a sensor).
+    pub emitter: Option<EmitterSpec>,
     /// The sensors.
     #[serde(rename = "sensor")]
     pub sensors: Vec<SensorSpec>,
+}
+
+/// The EM emitter's place on the body.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EmitterSpec {
+    /// Vertex the emitter sits on.
+    pub vertex: usize,
+    /// Neighbouring vertex fixing its frame's edge.
+    pub neighbor: Option<usize>,
 }
 
 impl Placement {
@@ -105,7 +117,7 @@ impl Placement {
                 })
             })
             .collect::<Result<_, _>>()?;
-        Ok(Self { model: full.model, sensors })
+        Ok(Self { model: full.model, emitter: full.emitter, sensors })
     }
 
     /// Sensor names in order.

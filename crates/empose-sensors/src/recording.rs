@@ -52,6 +52,10 @@ pub struct Recording {
     pub truth: Option<GroundTruth>,
     /// Subject offsets, when known.
     pub offsets: Option<SubjectOffsets>,
+    /// For simulated data: the clean virtual sensors the delivered ones came from.
+    pub clean: Option<Vec<SensorReading>>,
+    /// Per-reading fault flags (simulator bits: dropped, out of range, ...).
+    pub flags: Option<Vec<u8>>,
     /// Where the data came from.
     pub source: String,
 }
@@ -143,6 +147,14 @@ impl Recording {
                 .f64("betas", &[t.betas.len()], t.betas.clone())
                 .f64("trans", &[f, 3], flat_vecs(&t.trans));
         }
+        if let Some(c) = &self.clean {
+            let p: Vec<Vec3> = c.iter().map(|r| r.position).collect();
+            let r: Vec<Mat3> = c.iter().map(|r| r.rotation).collect();
+            out.f64("clean_pos", &[f, s, 3], flat_vecs(&p)).f64("clean_oris", &[f, s, 3, 3], flat_mats(&r));
+        }
+        if let Some(fl) = &self.flags {
+            out.i64("sensor_flags", &[f, s], fl.iter().map(|&x| i64::from(x)).collect());
+        }
         if let Some(o) = &self.offsets {
             out.f64("offset_means", &[s, 3], flat_vecs(&o.means))
                 .f64("offset_covs", &[s, 3, 3], flat_mats(&o.covs))
@@ -176,6 +188,28 @@ impl Recording {
             None => None,
         };
         let offsets = read_offsets(&mut r, ["offset_means", "offset_covs", "offset_r"], s)?;
+        let clean = match r.floats("clean_pos")? {
+            Some(cp) => {
+                let cp = per_sensor(&r, "clean_pos", &cp, Some(f), s, 3)?;
+                let co = r.floats("clean_oris")?.ok_or_else(|| r.missing("clean_oris"))?;
+                let co = per_sensor(&r, "clean_oris", &co, Some(f), s, 9)?;
+                Some(
+                    vec3s(&cp)
+                        .into_iter()
+                        .zip(mat3s(&co))
+                        .map(|(position, rotation)| SensorReading { position, rotation })
+                        .collect(),
+                )
+            }
+            None => None,
+        };
+        let flags = match r.ints("sensor_flags")? {
+            Some(fl) => {
+                r.check_shape("sensor_flags", &fl.shape, &[Some(f), Some(s)])?;
+                Some(fl.data.iter().map(|&x| x.clamp(0, 255) as u8).collect())
+            }
+            None => None,
+        };
         let source = r.string("source")?.unwrap_or_default();
         Ok(Self {
             sensor_names: names.data,
@@ -188,6 +222,8 @@ impl Recording {
             mask: mask.data,
             truth,
             offsets,
+            clean,
+            flags,
             source,
         }
         .with_checked_mask())
@@ -239,6 +275,8 @@ impl Recording {
             mask: mask.data,
             truth,
             offsets: subject,
+            clean: None,
+            flags: None,
             source: format!("EM-POSE {name}"),
         }
         .with_checked_mask())

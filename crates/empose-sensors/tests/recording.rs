@@ -87,6 +87,12 @@ fn recording_round_trips_and_nan_readings_become_missing() {
             trans: vec![Vec3::zeros(); f],
         }),
         offsets: None,
+        clean: Some(
+            (0..f * s)
+                .map(|i| SensorReading { position: Vec3::new(0.0, i as f64, 0.0), rotation: Mat3::identity() })
+                .collect(),
+        ),
+        flags: Some(vec![0, 1, 2, 4, 8, 16]),
         source: "test".into(),
     };
     let path = tmp("r.npz");
@@ -95,6 +101,7 @@ fn recording_round_trips_and_nan_readings_become_missing() {
     assert_eq!(back.sensor_names, rec.sensor_names);
     assert_eq!(back.timestamps, rec.timestamps);
     assert_eq!(back.truth, rec.truth);
+    assert_eq!((&back.clean, &back.flags), (&rec.clean, &rec.flags));
     assert_eq!(back.mask, vec![true, true, true, false, false, true], "the NaN reading is masked");
     for (a, b) in back.readings.iter().zip(&rec.readings).filter(|(a, _)| a.position.y.is_finite()) {
         assert_eq!(a, b);

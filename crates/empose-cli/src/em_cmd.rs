@@ -1,0 +1,269 @@
+//! `empose simulate` and `empose accuracy`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use rand::SeedableRng;
+use serde_json::json;
+
+use empose_body::{BodyModel, Mat3, Pose, Vec3};
+use empose_em::accuracy::{align, median};
+use empose_em::EmConfig;
+use empose_motion::MotionClip;
+use empose_sensors::{
+    GroundTruth, Placement, Recording, RigState, SensorReading, SensorRig, SensorSpec, Subject, SubjectOffsets,
+};
+
+#[derive(Args)]
+pub struct SimulateArgs {
+    /// Motion clip (.npz) on the body model.
+    #[arg(long)]
+    motion: PathBuf,
+    /// 6, 12 or a placement TOML file.
+    #[arg(long, default_value = "12")]
+    sensors: String,
+    /// `random` (seeded) or a subject TOML file; default: sensors on the skin.
+    #[arg(long)]
+    subject: Option<String>,
+    /// Simulate the EM tracker (physics, noise, drops); otherwise ideal virtual sensors.
+    #[arg(long)]
+    em: bool,
+    /// EM profile TOML (emitter, noise, drops, timing); default: built-in.
+    #[arg(long, requires = "em")]
+    profile: Option<PathBuf>,
+    /// Output rate, Hz.
+    #[arg(long, default_value_t = 60.0)]
+    fps: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output recording (.npz).
+    #[arg(long)]
+    out: PathBuf,
+    /// Body-model .npz; default: the embedded open model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Overwrite an existing output.
+    #[arg(long)]
+    force: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+/// A clip frame at time t as a body pose.
+fn pose_at(m: &BodyModel, clip: &MotionClip, t: f64) -> Pose {
+    let (rot, trans) = clip.sample(t);
+    let mut p = Pose::rest(m);
+    p.rotations.copy_from_slice(&rot);
+    p.trans = trans;
+    let n = clip.betas.len().min(m.shape_dims);
+    p.betas[..n].copy_from_slice(&clip.betas[..n]);
+    p
+}
+
+pub fn simulate(a: &SimulateArgs) -> Result<()> {
+    if a.out.exists() && !a.force {
+        bail!("{} exists; pass --force to overwrite it", a.out.display());
+    }
+    if !(a.fps > 0.0 && a.fps.is_finite()) {
+        bail!("--fps must be positive");
+    }
+    let m = BodyModel::load_or_default(a.model.as_deref())?;
+    let clip = MotionClip::read(&a.motion)?;
+    if clip.joint_names != m.joint_names {
+        bail!("{}: the clip is not on this body model's skeleton", a.motion.display());
+    }
+    let placement = Placement::preset(&a.sensors, &m)?;
+    let names = placement.names();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed);
+    let subject = match a.subject.as_deref() {
+        None => None,
+        Some("random") => Some(Subject::random(&names, &mut rng)),
+        Some(path) => Some(Subject::from_file(Path::new(path))?),
+    };
+    let offsets = match &subject {
+        Some(s) => s.sample_offsets(&names, &mut rng)?,
+        None => Vec::new(),
+    };
+    // The emitter is read like one more sensor, without offsets.
+    let emitter = placement
+        .emitter
+        .clone()
+        .with_context(|| format!("the placement for '{}' names no [emitter] location", m.id))?;
+    let mut with_emitter = placement.clone();
+    with_emitter.sensors.push(SensorSpec {
+        name: "emitter".into(),
+        vertex: emitter.vertex,
+        neighbor: emitter.neighbor,
+    });
+    let rig = SensorRig::new(&m, &with_emitter)?;
+    let s = names.len();
+    let mut full_offsets = offsets.clone();
+    full_offsets.resize(s + 1, Default::default());
+    let mut st = RigState::default();
+    let mut clean = |t: f64| -> (SensorReading, Vec<SensorReading>) {
+        rig.read(&m, &pose_at(&m, &clip, t), &full_offsets, &mut st);
+        (st.readings[s], st.readings[..s].to_vec())
+    };
+    let duration = (clip.frames().saturating_sub(1)) as f64 / clip.fps;
+    let (timestamps, readings, clean_readings, mask, flags) = if a.em {
+        let config = match &a.profile {
+            Some(p) => EmConfig::parse(
+                &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
+                &p.display().to_string(),
+            )
+            .map_err(anyhow::Error::msg)?,
+            None => EmConfig::default(),
+        };
+        // Body-worn prior: where each sensor sits relative to the emitter at rest.
+        let (e0, s0) = {
+            let mut st0 = RigState::default();
+            rig.read(&m, &Pose::rest(&m), &full_offsets, &mut st0);
+            (st0.readings[s], st0.readings[..s].to_vec())
+        };
+        let prior: Vec<Vec3> = s0.iter().map(|r| e0.rotation.transpose() * (r.position - e0.position)).collect();
+        let sim = empose_em::simulate(&config, duration, a.fps, &prior, a.seed, &mut clean);
+        (sim.timestamps, sim.readings, sim.clean, sim.mask, Some(sim.flags))
+    } else {
+        let count = (duration * a.fps).floor() as usize + 1;
+        let times: Vec<f64> = (0..count).map(|i| i as f64 / a.fps).collect();
+        let readings: Vec<SensorReading> = times.iter().flat_map(|&t| clean(t).1).collect();
+        let n = readings.len();
+        (times, readings.clone(), readings, vec![true; n], None)
+    };
+    let truth_poses: Vec<Pose> = timestamps.iter().map(|&t| pose_at(&m, &clip, t)).collect();
+    let recording = Recording {
+        sensor_names: names.clone(),
+        timestamps: timestamps.clone(),
+        readings,
+        mask,
+        truth: Some(GroundTruth {
+            poses: truth_poses.iter().flat_map(|p| p.rotations.clone()).collect(),
+            joints: m.num_joints(),
+            betas: truth_poses.first().map(|p| p.betas.clone()).unwrap_or_default(),
+            trans: truth_poses.iter().map(|p| p.trans).collect(),
+        }),
+        offsets: (!offsets.is_empty()).then(|| SubjectOffsets {
+            means: subject
+                .as_ref()
+                .map(|sub| sub.mean_offsets(&names).unwrap_or_default().iter().map(|o| o.translation).collect())
+                .unwrap_or_default(),
+            covs: subject
+                .as_ref()
+                .map(|sub| sub.sensors.iter().map(|x| Mat3::from_fn(|r, c| x.translation_cov[r][c])).collect())
+                .unwrap_or_default(),
+            rotations: offsets.iter().map(|o| o.rotation).collect(),
+        }),
+        clean: Some(clean_readings),
+        flags,
+        source: format!(
+            "simulated from {} ({}, seed {})",
+            clip.source,
+            if a.em { "EM physics" } else { "ideal" },
+            a.seed
+        ),
+    };
+    recording.write(&a.out)?;
+    report(
+        &recording,
+        a.json,
+        &format!("wrote {} ({} frames at {} Hz, {} sensors)", a.out.display(), recording.frames(), a.fps, s),
+    )
+}
+
+/// Per-sensor median errors of delivered against clean readings, and drop rates.
+fn report(rec: &Recording, json_out: bool, headline: &str) -> Result<()> {
+    let clean = rec.clean.as_ref().context("the recording has no clean readings")?;
+    let s = rec.sensors();
+    let mut rows = Vec::new();
+    for k in 0..s {
+        let (mut pe, mut ae, mut dropped) = (Vec::new(), Vec::new(), 0usize);
+        for f in 0..rec.frames() {
+            let i = f * s + k;
+            if rec.mask[i] {
+                pe.push((rec.readings[i].position - clean[i].position).norm());
+                ae.push(
+                    empose_body::rotation::log(&(clean[i].rotation.transpose() * rec.readings[i].rotation))
+                        .norm()
+                        .to_degrees(),
+                );
+            } else {
+                dropped += 1;
+            }
+        }
+        rows.push((
+            rec.sensor_names[k].clone(),
+            median(&pe) * 1000.0,
+            median(&ae),
+            dropped as f64 / rec.frames().max(1) as f64,
+        ));
+    }
+    if json_out {
+        let sensors: Vec<_> = rows
+            .iter()
+            .map(|(n, p, a, d)| json!({"name": n, "median_pos_mm": p, "median_ang_deg": a, "dropped_frac": d}))
+            .collect();
+        return crate::print_json(&json!({"frames": rec.frames(), "sensors": sensors, "source": rec.source}));
+    }
+    eprintln!("{headline}");
+    println!("{:18} {:>14} {:>15} {:>9}", "sensor", "median pos mm", "median ang deg", "dropped");
+    for (n, p, a, d) in rows {
+        println!("{n:18} {p:>14.2} {a:>15.2} {:>8.1}%", d * 100.0);
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct AccuracyArgs {
+    /// Recording with the track to assess (e.g. EM).
+    #[arg(long)]
+    a: PathBuf,
+    /// Reference recording (e.g. optical); default: the clean readings stored in --a.
+    #[arg(long)]
+    b: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+}
+
+/// Sec. 6.1: per sensor, align the two tracks (Procrustes) and report errors.
+pub fn accuracy(a: &AccuracyArgs) -> Result<()> {
+    let ra = Recording::read(&a.a)?;
+    let (reference, ref_mask): (Vec<SensorReading>, Vec<bool>) = match &a.b {
+        Some(b) => {
+            let rb = Recording::read(b)?;
+            if rb.sensor_names != ra.sensor_names || rb.frames() != ra.frames() {
+                bail!("{} and {} differ in sensors or frame count", a.a.display(), b.display());
+            }
+            (rb.readings, rb.mask)
+        }
+        None => {
+            let c = ra.clean.clone().with_context(|| format!("{} holds no clean readings; pass --b", a.a.display()))?;
+            let n = c.len();
+            (c, vec![true; n])
+        }
+    };
+    let s = ra.sensors();
+    let mut rows = Vec::new();
+    for k in 0..s {
+        let track = |r: &[SensorReading], m: &[bool]| -> Vec<Option<(Vec3, Mat3)>> {
+            (0..ra.frames()).map(|f| m[f * s + k].then(|| (r[f * s + k].position, r[f * s + k].rotation))).collect()
+        };
+        let al = align(&track(&ra.readings, &ra.mask), &track(&reference, &ref_mask));
+        let (p, ang, n) = al
+            .map(|x| (median(&x.position_errors) * 1000.0, median(&x.angle_errors), x.position_errors.len()))
+            .unwrap_or((f64::NAN, f64::NAN, 0));
+        rows.push((ra.sensor_names[k].clone(), p, ang, n));
+    }
+    if a.json {
+        let sensors: Vec<_> = rows
+            .iter()
+            .map(|(name, p, ang, n)| json!({"name": name, "median_pos_mm": if p.is_finite() { json!(p) } else { json!(null) }, "median_ang_deg": if ang.is_finite() { json!(ang) } else { json!(null) }, "frames": n}))
+            .collect();
+        return crate::print_json(&json!({"sensors": sensors}));
+    }
+    println!("{:18} {:>14} {:>15} {:>8}", "sensor", "median pos mm", "median ang deg", "frames");
+    for (name, p, ang, n) in rows {
+        println!("{name:18} {p:>14.2} {ang:>15.2} {n:>8}");
+    }
+    Ok(())
+}
