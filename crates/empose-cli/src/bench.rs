@@ -80,3 +80,45 @@ pub fn body(frames: usize, json_out: bool) -> Result<()> {
     println!("  {all} threads  {many:>10.0} frames/s");
     Ok(())
 }
+
+/// Simulation speed: the demo clip through the EM tracker (12 sensors, 120 Hz,
+/// noise, drops, solver), one thread, no file I/O.
+pub fn em(json_out: bool) -> Result<()> {
+    let model = BodyModel::open_default();
+    let clip = crate::demo::demo_clip();
+    let mut placement = Placement::preset("12", &model)?;
+    let emitter = placement.emitter.clone().expect("the open model's table names the emitter");
+    placement.sensors.push(empose_sensors::SensorSpec {
+        name: "emitter".into(),
+        vertex: emitter.vertex,
+        neighbor: emitter.neighbor,
+    });
+    let rig = SensorRig::new(&model, &placement)?;
+    let config = empose_em::EmConfig::default();
+    let duration = (clip.frames() - 1) as f64 / clip.fps;
+    let mut st = RigState::default();
+    let mut pose = Pose::rest(&model);
+    let prior = vec![Vec3::new(0.0, 1.0, 0.0); 12];
+    let mut run = || {
+        let start = Instant::now();
+        let sim = empose_em::simulate(&config, duration, 60.0, &prior, 1, |t| {
+            let (r, tr) = clip.sample(t);
+            pose.rotations.copy_from_slice(&r);
+            pose.trans = tr;
+            rig.read(&model, &pose, &[], &mut st);
+            (st.readings[12], st.readings[..12].to_vec())
+        });
+        assert!(!sim.mask.is_empty());
+        start.elapsed().as_secs_f64()
+    };
+    run();
+    let secs = (0..3).map(|_| run()).fold(f64::INFINITY, f64::min);
+    let factor = duration / secs;
+    if json_out {
+        return crate::print_json(
+            &json!({"benchmark": "EM simulation incl. solver, 12 sensors at 120 Hz, one thread", "seconds_of_motion": duration, "seconds": secs, "times_real_time": factor}),
+        );
+    }
+    println!("EM simulation, 12 sensors at 120 Hz (one thread): {duration:.1} s of motion in {secs:.3} s = {factor:.0}x real time");
+    Ok(())
+}

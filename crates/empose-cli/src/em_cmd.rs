@@ -143,11 +143,9 @@ pub fn simulate(a: &SimulateArgs) -> Result<()> {
             betas: truth_poses.first().map(|p| p.betas.clone()).unwrap_or_default(),
             trans: truth_poses.iter().map(|p| p.trans).collect(),
         }),
+        // The offsets that made this recording: this sequence's draw of the translations.
         offsets: (!offsets.is_empty()).then(|| SubjectOffsets {
-            means: subject
-                .as_ref()
-                .map(|sub| sub.mean_offsets(&names).unwrap_or_default().iter().map(|o| o.translation).collect())
-                .unwrap_or_default(),
+            means: offsets.iter().map(|o| o.translation).collect(),
             covs: subject
                 .as_ref()
                 .map(|sub| sub.sensors.iter().map(|x| Mat3::from_fn(|r, c| x.translation_cov[r][c])).collect())
@@ -264,6 +262,128 @@ pub fn accuracy(a: &AccuracyArgs) -> Result<()> {
     println!("{:18} {:>14} {:>15} {:>8}", "sensor", "median pos mm", "median ang deg", "frames");
     for (name, p, ang, n) in rows {
         println!("{name:18} {p:>14.2} {ang:>15.2} {n:>8}");
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct CalibrateArgs {
+    /// Calibration recording (.npz).
+    #[arg(long)]
+    recording: PathBuf,
+    /// Reference body motion (clip .npz) at the recording's times; default: the
+    /// recording's own ground truth.
+    #[arg(long)]
+    reference: Option<PathBuf>,
+    /// Output subject TOML.
+    #[arg(long)]
+    out: PathBuf,
+    /// Body-model .npz; default: the embedded open model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Overwrite an existing output.
+    #[arg(long)]
+    force: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+/// `empose calibrate`: subject offsets from a recording with reference poses.
+pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
+    if a.out.exists() && !a.force {
+        bail!("{} exists; pass --force to overwrite it", a.out.display());
+    }
+    let m = BodyModel::load_or_default(a.model.as_deref())?;
+    let rec = Recording::read(&a.recording)?;
+    let poses: Vec<Pose> = match &a.reference {
+        Some(path) => {
+            let clip = MotionClip::read(path)?;
+            rec.timestamps.iter().map(|&t| pose_at(&m, &clip, t)).collect()
+        }
+        None => {
+            let truth = rec.truth.as_ref().with_context(|| {
+                format!("{} has no reference poses; pass --reference (calibration without reference poses is not implemented yet)", a.recording.display())
+            })?;
+            if truth.joints != m.num_joints() {
+                bail!(
+                    "{}: the reference poses have {} joints, the body model {}",
+                    a.recording.display(),
+                    truth.joints,
+                    m.num_joints()
+                );
+            }
+            (0..rec.frames())
+                .map(|f| {
+                    let mut p = Pose::rest(&m);
+                    p.rotations.copy_from_slice(&truth.poses[f * truth.joints..(f + 1) * truth.joints]);
+                    p.trans = truth.trans[f];
+                    let n = truth.betas.len().min(m.shape_dims);
+                    p.betas[..n].copy_from_slice(&truth.betas[..n]);
+                    p
+                })
+                .collect()
+        }
+    };
+    let full = Placement::builtin(&m.id)?;
+    let sensors = rec
+        .sensor_names
+        .iter()
+        .map(|n| {
+            full.sensors
+                .iter()
+                .find(|s| &s.name == n)
+                .cloned()
+                .with_context(|| format!("sensor '{n}' is not in the placement table of '{}'", m.id))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let rig = SensorRig::new(&m, &Placement { model: full.model.clone(), emitter: None, sensors })?;
+    let name = a.recording.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let subject =
+        empose_sensors::calibrate::calibrate_with_reference(&m, &rig, &rec.readings, &rec.mask, &poses, &name);
+    let tmp = a.out.with_extension("toml.tmp");
+    std::fs::write(&tmp, subject.to_toml()).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &a.out).with_context(|| format!("writing {}", a.out.display()))?;
+    // Against the offsets that made a simulated recording, when it has them.
+    let errors: Option<Vec<(f64, f64)>> = rec.offsets.as_ref().map(|truth| {
+        let est = subject.mean_offsets(&rec.sensor_names).unwrap_or_default();
+        est.iter()
+            .zip(truth.means.iter().zip(&truth.rotations))
+            .map(|(e, (t, r))| {
+                (
+                    (e.translation - t).norm() * 1000.0,
+                    empose_body::rotation::log(&(r.transpose() * e.rotation)).norm().to_degrees(),
+                )
+            })
+            .collect()
+    });
+    if a.json {
+        let sensors: Vec<_> = subject
+            .sensors
+            .iter()
+            .enumerate()
+            .map(|(k, s)| {
+                let mut o = json!({"name": s.name, "translation_mm": s.translation_mean.map(|x| x * 1000.0), "rotation_deg": Vec3::from(s.rotation).norm().to_degrees()});
+                if let Some(e) = &errors {
+                    o["translation_error_mm"] = json!(e[k].0);
+                    o["rotation_error_deg"] = json!(e[k].1);
+                }
+                o
+            })
+            .collect();
+        return crate::print_json(&json!({"subject": a.out.display().to_string(), "sensors": sensors}));
+    }
+    eprintln!("wrote {}", a.out.display());
+    for (k, s) in subject.sensors.iter().enumerate() {
+        let t = Vec3::from(s.translation_mean) * 1000.0;
+        let err = errors.as_ref().map(|e| format!("  (error {:.2} mm, {:.2} deg)", e[k].0, e[k].1)).unwrap_or_default();
+        println!(
+            "{:18} t = ({:6.1}, {:6.1}, {:6.1}) mm  R = {:6.1} deg{err}",
+            s.name,
+            t.x,
+            t.y,
+            t.z,
+            Vec3::from(s.rotation).norm().to_degrees()
+        );
     }
     Ok(())
 }

@@ -47,6 +47,8 @@ enum Command {
     },
     /// Synthesise a sensor recording from a motion clip (ideal, or through the EM physics with --em).
     Simulate(em_cmd::SimulateArgs),
+    /// Estimate a subject's sensor offsets from a calibration recording with reference poses.
+    Calibrate(em_cmd::CalibrateArgs),
     /// Sensor accuracy (paper Sec. 6.1): align two tracks, per-sensor median errors.
     Accuracy(em_cmd::AccuracyArgs),
     /// Throughput benchmarks.
@@ -101,6 +103,11 @@ enum SensorsCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Speed of the EM simulation incl. the solver, 12 sensors at 120 Hz, one thread, as a multiple of real time.
+    Em {
+        #[arg(long)]
+        json: bool,
+    },
     /// Frames/s of L_r + gradient (Eq. 6) for 12 sensors, one thread and all threads.
     Body {
         /// Frames per timed pass.
@@ -124,8 +131,10 @@ fn main() {
         }
         Command::Simulate(args) => em_cmd::simulate(&args),
         Command::Accuracy(args) => em_cmd::accuracy(&args),
+        Command::Calibrate(args) => em_cmd::calibrate(&args),
         Command::Demo { json, obj_dir } => demo::run(json, obj_dir.as_deref()),
         Command::Bench { command: BenchCommand::Body { frames, json } } => bench::body(frames, json),
+        Command::Bench { command: BenchCommand::Em { json } } => bench::em(json),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -289,11 +289,29 @@ fn simulate_and_accuracy_json() {
     let dir = tempfile::tempdir().unwrap();
     let clip = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
     let out = dir.path().join("sim.npz");
-    let v = json(&["simulate", "--motion", clip.to_str().unwrap(), "--sensors", "6", "--subject", "random", "--em", "--seed", "3", "--out", out.to_str().unwrap(), "--json"]);
+    let v = json(&[
+        "simulate",
+        "--motion",
+        clip.to_str().unwrap(),
+        "--sensors",
+        "6",
+        "--subject",
+        "random",
+        "--em",
+        "--seed",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
     let sensors = v["sensors"].as_array().unwrap();
     assert_eq!(sensors.len(), 6);
     for s in sensors {
-        let (p, a, d) = (s["median_pos_mm"].as_f64().unwrap(), s["median_ang_deg"].as_f64().unwrap(), s["dropped_frac"].as_f64().unwrap());
+        let (p, a, d) = (
+            s["median_pos_mm"].as_f64().unwrap(),
+            s["median_ang_deg"].as_f64().unwrap(),
+            s["dropped_frac"].as_f64().unwrap(),
+        );
         assert!(p > 0.1 && p < 15.0 && a > 0.1 && a < 4.0 && d < 0.2, "{s}");
     }
     let rec = empose_sensors::Recording::read(&out).unwrap();
@@ -307,6 +325,60 @@ fn simulate_and_accuracy_json() {
     let v = json(&["simulate", "--motion", clip.to_str().unwrap(), "--out", ideal.to_str().unwrap(), "--json"]);
     assert!(v["sensors"].as_array().unwrap().iter().all(|s| s["median_pos_mm"] == 0.0 && s["dropped_frac"] == 0.0));
     let again = dir.path().join("sim2.npz");
-    json(&["simulate", "--motion", clip.to_str().unwrap(), "--sensors", "6", "--subject", "random", "--em", "--seed", "3", "--out", again.to_str().unwrap(), "--json"]);
+    json(&[
+        "simulate",
+        "--motion",
+        clip.to_str().unwrap(),
+        "--sensors",
+        "6",
+        "--subject",
+        "random",
+        "--em",
+        "--seed",
+        "3",
+        "--out",
+        again.to_str().unwrap(),
+        "--json",
+    ]);
     assert_eq!(empose_sensors::Recording::read(&again).unwrap(), rec, "deterministic for a fixed seed");
+}
+
+#[test]
+fn calibration_with_reference_poses_recovers_the_offsets() {
+    let dir = tempfile::tempdir().unwrap();
+    let clip = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+    let rec = dir.path().join("cal.npz");
+    json(&[
+        "simulate",
+        "--motion",
+        clip.to_str().unwrap(),
+        "--subject",
+        "random",
+        "--em",
+        "--seed",
+        "9",
+        "--out",
+        rec.to_str().unwrap(),
+        "--json",
+    ]);
+    let subject = dir.path().join("subject.toml");
+    let v = json(&["calibrate", "--recording", rec.to_str().unwrap(), "--out", subject.to_str().unwrap(), "--json"]);
+    for s in v["sensors"].as_array().unwrap() {
+        let (t, r) = (s["translation_error_mm"].as_f64().unwrap(), s["rotation_error_deg"].as_f64().unwrap());
+        assert!(t <= 3.0 && r <= 1.5, "{s}");
+    }
+    // The subject file is valid input for the next simulation.
+    let again = dir.path().join("again.npz");
+    json(&[
+        "simulate",
+        "--motion",
+        clip.to_str().unwrap(),
+        "--subject",
+        subject.to_str().unwrap(),
+        "--out",
+        again.to_str().unwrap(),
+        "--json",
+    ]);
+    let (ok, _, err) = empose(&["calibrate", "--recording", rec.to_str().unwrap(), "--out", subject.to_str().unwrap()]);
+    assert!(!ok && err.contains("--force"), "{err}");
 }

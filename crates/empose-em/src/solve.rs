@@ -135,16 +135,18 @@ fn refine(u: &Mat3, mut p: Vec3, mut rot: Mat3) -> (Vec3, Mat3, f64, usize) {
             for d in 0..6 {
                 h[(d, d)] += lambda * jtj[(d, d)].max(1e-12);
             }
-            let Some(step) = h.lu().solve(&jtr) else { break };
+            let Some(step) = h.cholesky().map(|c| c.solve(&jtr)) else { break };
             let np = p + Vec3::new(step[0], step[1], step[2]);
             let nr = rot * rotation::exp(&Vec3::new(step[3], step[4], step[5]));
             let nres = residual(&np, &nr);
             let ncost = nres.norm_squared();
             if ncost < cost {
+                let gain = cost - ncost;
                 (p, rot, res, cost) = (np, nr, nres, ncost);
                 lambda = (lambda * 0.3).max(1e-12);
                 improved = true;
-                if step.norm() < 1e-13 {
+                // Converged: a sub-nanometre step, or no relative progress left.
+                if step.norm() < 1e-10 || gain <= 1e-14 * cost {
                     return (p, rot, cost.sqrt(), iterations);
                 }
                 break;
@@ -167,7 +169,21 @@ pub fn solve(profile: &Profile, v: &Mat3, hint: &SolveHint) -> Result<Solution, 
     if u.iter().any(|x| !x.is_finite()) || u.norm() == 0.0 {
         return Err(SolveError::NoSignal);
     }
-    let (mut p, mut rot) = closed_form(&u).ok_or(SolveError::NoSignal)?;
+    // Warm start: from the previous frame's pose when it still explains the data
+    // (a tracked sensor moves little between samples); the closed form otherwise.
+    if let Some((prev_p, prev_r)) = hint.previous.filter(|(p, _)| p.norm() > 0.0) {
+        let (p, rot, residual, iterations) = refine(&u, prev_p, prev_r);
+        if residual < 0.05 && p.dot(&prev_p) > 0.0 {
+            return Ok(Solution {
+                position: p,
+                rotation: rot,
+                hemisphere: Hemisphere::Continuity,
+                relative_residual: residual,
+                iterations,
+            });
+        }
+    }
+    let (mut p, rot) = closed_form(&u).ok_or(SolveError::NoSignal)?;
     let hemisphere = match (hint.previous, hint.prior) {
         (Some((prev, _)), _) if prev.norm() > 0.0 => {
             if p.dot(&prev) < 0.0 {
@@ -183,13 +199,6 @@ pub fn solve(profile: &Profile, v: &Mat3, hint: &SolveHint) -> Result<Solution, 
         }
         _ => Hemisphere::Ambiguous,
     };
-    // Warm start: the previous pose, when it fits the data better than the closed form.
-    if let Some((prev_p, prev_r)) = hint.previous {
-        let cost = |p: &Vec3, r: &Mat3| (u - coupling(p) * r).norm_squared();
-        if prev_p.norm() > 0.0 && cost(&prev_p, &prev_r) < cost(&p, &rot) {
-            (p, rot) = (prev_p, prev_r);
-        }
-    }
     let (p, rot, residual, iterations) = refine(&u, p, rot);
     Ok(Solution { position: p, rotation: rot, hemisphere, relative_residual: residual, iterations })
 }

@@ -4,6 +4,7 @@
 //! analytic gradient w.r.t. pose and shape through only the vertices the sensors
 //! need. It knows the body model but nothing about networks or EM physics.
 
+pub mod calibrate;
 pub mod loss;
 pub mod placement;
 pub mod recording;
