@@ -278,6 +278,13 @@ pub struct CalibrateArgs {
     /// Output subject TOML.
     #[arg(long)]
     out: PathBuf,
+    /// Without reference poses: the recording starts in a T-pose followed by a
+    /// range of motion; body poses and offsets are fitted in turn.
+    #[arg(long, conflicts_with = "reference")]
+    blind: bool,
+    /// Rounds of pose fitting and offset re-estimation for --blind.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
     /// Body-model .npz; default: the embedded open model.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -295,34 +302,36 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
     }
     let m = BodyModel::load_or_default(a.model.as_deref())?;
     let rec = Recording::read(&a.recording)?;
-    let poses: Vec<Pose> = match &a.reference {
-        Some(path) => {
-            let clip = MotionClip::read(path)?;
-            rec.timestamps.iter().map(|&t| pose_at(&m, &clip, t)).collect()
-        }
-        None => {
-            let truth = rec.truth.as_ref().with_context(|| {
-                format!("{} has no reference poses; pass --reference (calibration without reference poses is not implemented yet)", a.recording.display())
-            })?;
-            if truth.joints != m.num_joints() {
-                bail!(
-                    "{}: the reference poses have {} joints, the body model {}",
-                    a.recording.display(),
-                    truth.joints,
-                    m.num_joints()
-                );
+    let reference_poses = || -> Result<Vec<Pose>> {
+        Ok(match &a.reference {
+            Some(path) => {
+                let clip = MotionClip::read(path)?;
+                rec.timestamps.iter().map(|&t| pose_at(&m, &clip, t)).collect()
             }
-            (0..rec.frames())
-                .map(|f| {
-                    let mut p = Pose::rest(&m);
-                    p.rotations.copy_from_slice(&truth.poses[f * truth.joints..(f + 1) * truth.joints]);
-                    p.trans = truth.trans[f];
-                    let n = truth.betas.len().min(m.shape_dims);
-                    p.betas[..n].copy_from_slice(&truth.betas[..n]);
-                    p
-                })
-                .collect()
-        }
+            None => {
+                let truth = rec.truth.as_ref().with_context(|| {
+                    format!("{} has no reference poses; pass --reference, or --blind", a.recording.display())
+                })?;
+                if truth.joints != m.num_joints() {
+                    bail!(
+                        "{}: the reference poses have {} joints, the body model {}",
+                        a.recording.display(),
+                        truth.joints,
+                        m.num_joints()
+                    );
+                }
+                (0..rec.frames())
+                    .map(|f| {
+                        let mut p = Pose::rest(&m);
+                        p.rotations.copy_from_slice(&truth.poses[f * truth.joints..(f + 1) * truth.joints]);
+                        p.trans = truth.trans[f];
+                        let n = truth.betas.len().min(m.shape_dims);
+                        p.betas[..n].copy_from_slice(&truth.betas[..n]);
+                        p
+                    })
+                    .collect()
+            }
+        })
     };
     let full = Placement::builtin(&m.id)?;
     let sensors = rec
@@ -338,8 +347,29 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
         .collect::<Result<Vec<_>>>()?;
     let rig = SensorRig::new(&m, &Placement { model: full.model.clone(), emitter: None, sensors })?;
     let name = a.recording.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let subject =
-        empose_sensors::calibrate::calibrate_with_reference(&m, &rig, &rec.readings, &rec.mask, &poses, &name);
+    let subject = if a.blind {
+        let result = empose_sensors::calibrate::calibrate_blind(
+            &m,
+            &rig,
+            &rec.readings,
+            &rec.mask,
+            rec.frames(),
+            a.rounds,
+            &name,
+        )
+        .context("blind calibration needs the model's T-pose and sensors present in the first frame")?;
+        eprintln!("mean L_r per sensor after each round: {:?}", result.loss_per_round);
+        result.subject
+    } else {
+        empose_sensors::calibrate::calibrate_with_reference(
+            &m,
+            &rig,
+            &rec.readings,
+            &rec.mask,
+            &reference_poses()?,
+            &name,
+        )
+    };
     let tmp = a.out.with_extension("toml.tmp");
     std::fs::write(&tmp, subject.to_toml()).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, &a.out).with_context(|| format!("writing {}", a.out.display()))?;

@@ -382,3 +382,66 @@ fn calibration_with_reference_poses_recovers_the_offsets() {
     let (ok, _, err) = empose(&["calibrate", "--recording", rec.to_str().unwrap(), "--out", subject.to_str().unwrap()]);
     assert!(!ok && err.contains("--force"), "{err}");
 }
+
+#[test]
+fn blind_calibration_from_a_t_pose_and_range_of_motion() {
+    use empose_body::rotation;
+    let m = BodyModel::open_default();
+    let t = m.tpose.clone().unwrap();
+    let (mut poses, mut trans) = (Vec::new(), Vec::new());
+    for f in 0..300 {
+        let time = f as f64 / 60.0;
+        let a = if time < 0.5 { 0.0 } else { ((time - 0.5) * 1.5).sin() };
+        let mut p = t.clone();
+        let mut set = |n: &str, v: Vec3| {
+            let j = m.joint(n).unwrap();
+            p[j] = rotation::log(&(rotation::exp(&p[j]) * rotation::exp(&v)));
+        };
+        set("LeftArm", Vec3::new(0.0, 0.6 * a, 0.8 * a));
+        set("RightArm", Vec3::new(0.0, -0.6 * a, -0.8 * a));
+        set("LeftForeArm", Vec3::new(0.0, 0.9 * a.abs(), 0.0));
+        set("RightForeArm", Vec3::new(0.0, -0.9 * a.abs(), 0.0));
+        set("LeftUpLeg", Vec3::new(-0.7 * a.max(0.0), 0.0, 0.2 * a));
+        set("RightUpLeg", Vec3::new(0.7 * a.min(0.0), 0.0, -0.2 * a));
+        set("LeftLeg", Vec3::new(0.9 * a.max(0.0), 0.0, 0.0));
+        set("RightLeg", Vec3::new(-0.9 * a.min(0.0), 0.0, 0.0));
+        set("Spine", Vec3::new(0.2 * a, 0.3 * a, 0.0));
+        set("Neck", Vec3::new(0.3 * a, 0.4 * a, 0.0));
+        poses.extend(p);
+        trans.push(Vec3::new(0.0, 0.9, 0.0));
+    }
+    let clip = empose_motion::MotionClip {
+        joint_names: m.joint_names.clone(),
+        poses,
+        trans,
+        betas: vec![],
+        fps: 60.0,
+        source: "ROM".into(),
+        retarget_deg: None,
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let clip_path = dir.path().join("rom.npz");
+    clip.write(&clip_path).unwrap();
+    let rec = dir.path().join("rom_sim.npz");
+    json(&[
+        "simulate",
+        "--motion",
+        clip_path.to_str().unwrap(),
+        "--subject",
+        "random",
+        "--em",
+        "--seed",
+        "4",
+        "--out",
+        rec.to_str().unwrap(),
+        "--json",
+    ]);
+    let out = dir.path().join("blind.toml");
+    let v =
+        json(&["calibrate", "--recording", rec.to_str().unwrap(), "--blind", "--out", out.to_str().unwrap(), "--json"]);
+    // What calibration without reference poses reaches here (see docs/em.md).
+    for s in v["sensors"].as_array().unwrap() {
+        let (t, r) = (s["translation_error_mm"].as_f64().unwrap(), s["rotation_error_deg"].as_f64().unwrap());
+        assert!(t <= 20.0 && r <= 3.0, "{s}");
+    }
+}
