@@ -4,6 +4,7 @@
 //! body offset Y (`pose_b = X pose_a Y`), fitted by alternating orthogonal
 //! Procrustes and linear least squares; then per-frame position and angle errors.
 
+use empose_math::rotation::nearest_rotation;
 use empose_math::{Mat3, Vec3};
 
 /// A rigid transform x -> R x + t.
@@ -26,13 +27,6 @@ pub struct Alignment {
     pub position_errors: Vec<f64>,
     /// Per-frame angle error, degrees.
     pub angle_errors: Vec<f64>,
-}
-
-fn nearest_rotation(m: &Mat3) -> Mat3 {
-    let svd = m.svd(true, true);
-    let (u, vt) = (svd.u.unwrap_or_else(Mat3::identity), svd.v_t.unwrap_or_else(Mat3::identity));
-    let d = (u * vt).determinant().signum();
-    u * Mat3::from_diagonal(&Vec3::new(1.0, 1.0, d)) * vt
 }
 
 /// Orthogonal Procrustes: the rigid transform minimising sum |b_i - (R a_i + t)|^2.

@@ -6,6 +6,7 @@
 //! the hemisphere is chosen by continuity with the previous frame, else by a
 //! body-worn prior direction, and reported as ambiguous when neither decides.
 
+use empose_math::rotation::nearest_rotation;
 use empose_math::{rotation, Mat3, Vec3};
 use nalgebra::{SMatrix, SVector};
 
@@ -63,14 +64,6 @@ fn normalised(profile: &Profile, v: &Mat3) -> Mat3 {
     let s = profile.emitter_scale();
     let g = Vec3::from(profile.gains);
     Mat3::from_fn(|k, l| v[(k, l)] / (s[k] * g[l]))
-}
-
-/// Nearest rotation (polar factor, det +1).
-fn nearest_rotation(m: &Mat3) -> Mat3 {
-    let svd = m.svd(true, true);
-    let (u, vt) = (svd.u.unwrap_or_else(Mat3::identity), svd.v_t.unwrap_or_else(Mat3::identity));
-    let d = (u * vt).determinant().signum();
-    u * Mat3::from_diagonal(&Vec3::new(1.0, 1.0, d)) * vt
 }
 
 /// Closed form: U U^T = A^2 = c^2 (I + 3 p^ p^T) with c = mu/|p|^3, so its top

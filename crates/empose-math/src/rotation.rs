@@ -105,6 +105,15 @@ pub fn right_jacobian_transpose_mul(r: &Vec3, JacobianCoeffs(a, b): JacobianCoef
     w + rw * a + r.cross(&rw) * b
 }
 
+/// The rotation nearest to `m` in the Frobenius norm (the polar factor, det +1):
+/// projects noisy or averaged matrices back onto SO(3).
+pub fn nearest_rotation(m: &Mat3) -> Mat3 {
+    let svd = m.svd(true, true);
+    let (u, vt) = (svd.u.unwrap_or_else(Mat3::identity), svd.v_t.unwrap_or_else(Mat3::identity));
+    let d = (u * vt).determinant().signum();
+    u * Mat3::from_diagonal(&Vec3::new(1.0, 1.0, d)) * vt
+}
+
 /// Spherical linear interpolation between rotations `a` and `b` (axis-angle)
 /// along the shorter arc: `t = 0` gives `a`, `t = 1` gives `b`.
 pub fn slerp(a: &Vec3, b: &Vec3, t: f64) -> Vec3 {

@@ -167,13 +167,7 @@ fn align(pairs: &[(Vec3, Vec3)]) -> Mat3 {
             }
             rotation::exp(&(axis / s * s.atan2(c)))
         }
-        many => {
-            let h = many.iter().fold(Mat3::zeros(), |acc, (u, v)| acc + v * u.transpose());
-            let svd = h.svd(true, true);
-            let (u, vt) = (svd.u.unwrap_or_else(Mat3::identity), svd.v_t.unwrap_or_else(Mat3::identity));
-            let d = (u * vt).determinant().signum();
-            u * Mat3::from_diagonal(&Vec3::new(1.0, 1.0, d)) * vt
-        }
+        many => rotation::nearest_rotation(&many.iter().fold(Mat3::zeros(), |acc, (u, v)| acc + v * u.transpose())),
     }
 }
 

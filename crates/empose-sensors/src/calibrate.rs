@@ -4,18 +4,12 @@
 //! `t = R~^T (p - p~)` and `R = R~^T R_measured`; then per sensor the mean and
 //! covariance of t and the chordal mean of R.
 
+use empose_body::rotation::nearest_rotation;
 use empose_body::{BodyModel, Mat3, Pose, Vec3};
 
 use crate::rig::{RigState, SensorRig};
 use crate::subject::{Subject, SubjectSensor};
 use crate::SensorReading;
-
-fn nearest_rotation(m: &Mat3) -> Mat3 {
-    let svd = m.svd(true, true);
-    let (u, vt) = (svd.u.unwrap_or_else(Mat3::identity), svd.v_t.unwrap_or_else(Mat3::identity));
-    let d = (u * vt).determinant().signum();
-    u * Mat3::from_diagonal(&Vec3::new(1.0, 1.0, d)) * vt
-}
 
 /// Per-sensor offsets from `readings` / `mask` (frame-major, `frames x sensors`)
 /// and the body pose of each frame. Sensors never present get zero offsets.

@@ -168,13 +168,7 @@ impl Recording {
         let mut r = NpzReader::open(path)?;
         let names = r.strings("sensor_names")?.ok_or_else(|| r.missing("sensor_names"))?;
         let s = names.data.len();
-        let pos = r.floats_with_gaps("sensor_pos")?.ok_or_else(|| r.missing("sensor_pos"))?;
-        let positions = per_sensor(&r, "sensor_pos", &pos, None, s, 3)?;
-        let f = pos.shape[0];
-        let ori = r.floats_with_gaps("sensor_oris")?.ok_or_else(|| r.missing("sensor_oris"))?;
-        let rotations = per_sensor(&r, "sensor_oris", &ori, Some(f), s, 9)?;
-        let mask = r.bools("sensor_masks")?.ok_or_else(|| r.missing("sensor_masks"))?;
-        r.check_shape("sensor_masks", &mask.shape, &[Some(f), Some(s)])?;
+        let (f, readings, mask) = read_sensors(&mut r, s)?;
         let timestamps = r.require_floats("timestamps")?;
         r.check_shape("timestamps", &timestamps.shape, &[Some(f)])?;
         let truth = match r.floats("poses")? {
@@ -214,12 +208,8 @@ impl Recording {
         Ok(Self {
             sensor_names: names.data,
             timestamps: timestamps.data,
-            readings: vec3s(&positions)
-                .into_iter()
-                .zip(mat3s(&rotations))
-                .map(|(position, rotation)| SensorReading { position, rotation })
-                .collect(),
-            mask: mask.data,
+            readings,
+            mask,
             truth,
             offsets,
             clean,
@@ -236,13 +226,7 @@ impl Recording {
     pub fn from_empose(clean: &Path, offsets: Option<&Path>, fps: f64) -> Result<Self, NpzError> {
         let mut r = NpzReader::open(clean)?;
         let s = PRESET_12.len();
-        let pos = r.floats_with_gaps("sensor_pos")?.ok_or_else(|| r.missing("sensor_pos"))?;
-        let positions = per_sensor(&r, "sensor_pos", &pos, None, s, 3)?;
-        let f = pos.shape[0];
-        let ori = r.floats_with_gaps("sensor_oris")?.ok_or_else(|| r.missing("sensor_oris"))?;
-        let rotations = per_sensor(&r, "sensor_oris", &ori, Some(f), s, 9)?;
-        let mask = r.bools("sensor_masks")?.ok_or_else(|| r.missing("sensor_masks"))?;
-        r.check_shape("sensor_masks", &mask.shape, &[Some(f), Some(s)])?;
+        let (f, readings, mask) = read_sensors(&mut r, s)?;
         let truth = match r.floats("smpl_poses")? {
             Some(p) => {
                 r.check_shape("smpl_poses", &p.shape, &[Some(f), None])?;
@@ -267,12 +251,8 @@ impl Recording {
         Ok(Self {
             sensor_names: PRESET_12.iter().map(|s| s.to_string()).collect(),
             timestamps: (0..f).map(|i| i as f64 / fps).collect(),
-            readings: vec3s(&positions)
-                .into_iter()
-                .zip(mat3s(&rotations))
-                .map(|(position, rotation)| SensorReading { position, rotation })
-                .collect(),
-            mask: mask.data,
+            readings,
+            mask,
             truth,
             offsets: subject,
             clean: None,
@@ -281,6 +261,23 @@ impl Recording {
         }
         .with_checked_mask())
     }
+}
+
+/// `sensor_pos`, `sensor_oris` and `sensor_masks` of S sensors: frames, readings, mask.
+fn read_sensors(r: &mut NpzReader, s: usize) -> Result<(usize, Vec<SensorReading>, Vec<bool>), NpzError> {
+    let pos = r.floats_with_gaps("sensor_pos")?.ok_or_else(|| r.missing("sensor_pos"))?;
+    let positions = per_sensor(r, "sensor_pos", &pos, None, s, 3)?;
+    let f = pos.shape[0];
+    let ori = r.floats_with_gaps("sensor_oris")?.ok_or_else(|| r.missing("sensor_oris"))?;
+    let rotations = per_sensor(r, "sensor_oris", &ori, Some(f), s, 9)?;
+    let mask = r.bools("sensor_masks")?.ok_or_else(|| r.missing("sensor_masks"))?;
+    r.check_shape("sensor_masks", &mask.shape, &[Some(f), Some(s)])?;
+    let readings = vec3s(&positions)
+        .into_iter()
+        .zip(mat3s(&rotations))
+        .map(|(position, rotation)| SensorReading { position, rotation })
+        .collect();
+    Ok((f, readings, mask.data))
 }
 
 fn read_offsets(r: &mut NpzReader, keys: [&str; 3], s: usize) -> Result<Option<SubjectOffsets>, NpzError> {
