@@ -31,12 +31,8 @@ pub struct Alignment {
 
 /// Orthogonal Procrustes: the rigid transform minimising sum |b_i - (R a_i + t)|^2.
 pub fn procrustes(a: &[Vec3], b: &[Vec3]) -> Rigid {
-    let n = a.len().max(1) as f64;
-    let ca = a.iter().sum::<Vec3>() / n;
-    let cb = b.iter().sum::<Vec3>() / n;
-    let h = a.iter().zip(b).fold(Mat3::zeros(), |h, (x, y)| h + (y - cb) * (x - ca).transpose());
-    let r = nearest_rotation(&h);
-    Rigid { rotation: r, translation: cb - r * ca }
+    let fit = empose_math::procrustes::procrustes(a, b, false);
+    Rigid { rotation: fit.rotation, translation: fit.translation }
 }
 
 /// Median of a list (NaN-free); 0 for an empty list.

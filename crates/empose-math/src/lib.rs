@@ -4,6 +4,7 @@
 //! derivatives the rest of the system needs. Every stage uses this one copy.
 
 pub mod chain;
+pub mod procrustes;
 pub mod rotation;
 pub mod skeletons;
 

@@ -1,0 +1,12 @@
+//! The EM-POSE evaluation protocol (as the authors' code computes it): MPJPE over
+//! 20 joints with translation removed, PA-MPJPE after a per-frame similarity
+//! Procrustes over 22 joints, MPJAE over 15 joints' global orientations with the
+//! root set to identity, averages pooled over frames; frames with a missing
+//! sensor excluded for the paper protocol, kept for the all-frames variant. Plus
+//! jitter and per-joint errors. Joint sets are named per body model.
+
+pub mod joints;
+pub mod metrics;
+
+pub use joints::JointSets;
+pub use metrics::{evaluate, jitter, Evaluation};
