@@ -39,7 +39,7 @@ fn known_errors() {
     // it rigidly), PA-MPJPE is 0 (a rotation), MPJPE is the mean chord of the turn.
     let mut yaw = truth.clone();
     yaw.rotations[0] = Vec3::new(0.0, std::f64::consts::FRAC_PI_2, 0.0);
-    let e = evaluate(&m, &s, &[yaw.clone()], &[truth.clone()], &[true], 60.0);
+    let e = evaluate(&m, &s, std::slice::from_ref(&yaw), std::slice::from_ref(&truth), &[true], 60.0);
     assert!(e.mpjae_deg < 1e-9 && e.pa_mpjpe_mm < 1e-6, "{e:?}");
     let r = rotation::exp(&yaw.rotations[0]);
     let joints = m.shaped_joints(&[0.0; 10]);
@@ -52,7 +52,7 @@ fn known_errors() {
     let mut bent = truth.clone();
     let elbow = m.joint("LeftForeArm").unwrap();
     bent.rotations[elbow] = Vec3::new(0.0, 0.0, 30f64.to_radians());
-    let e = evaluate(&m, &s, &[bent], &[truth.clone()], &[true], 60.0);
+    let e = evaluate(&m, &s, &[bent], std::slice::from_ref(&truth), &[true], 60.0);
     assert!((e.mpjae_deg - 2.0).abs() < 1e-9, "{}", e.mpjae_deg);
     // The wrist turns about the elbow's z axis: its chord uses the part of the forearm across that axis.
     let v = joints[m.joint("LeftHand").unwrap()] - joints[elbow];
