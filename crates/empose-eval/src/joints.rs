@@ -3,32 +3,13 @@
 use empose_body::BodyModel;
 
 /// SMPL's 22 body joints (hands excluded), the frame of the paper's metrics.
-pub const SMPL_BODY: [&str; 22] = [
-    "pelvis",
-    "left_hip",
-    "right_hip",
-    "spine1",
-    "left_knee",
-    "right_knee",
-    "spine2",
-    "left_ankle",
-    "right_ankle",
-    "spine3",
-    "left_foot",
-    "right_foot",
-    "neck",
-    "left_collar",
-    "right_collar",
-    "head",
-    "left_shoulder",
-    "right_shoulder",
-    "left_elbow",
-    "right_elbow",
-    "left_wrist",
-    "right_wrist",
-];
+pub fn smpl_body() -> [&'static str; 22] {
+    let mut out = [""; 22];
+    out.copy_from_slice(&empose_math::skeletons::SMPL_JOINT_NAMES[..22]);
+    out
+}
 
-/// The open model's joints matching SMPL_BODY one to one (anatomically): hip
+/// The open model's joints matching [`smpl_body`] one to one (anatomically): hip
 /// joints are the thigh heads, spine1-3 are LowerBack, Spine, Spine1, the
 /// collars are the shoulder (clavicle) bones, the SMPL "foot" is the toe base.
 pub const OPEN_BODY: [&str; 22] = [
@@ -90,13 +71,14 @@ pub struct MissingJoint {
 impl JointSets {
     /// The sets for `model`: SMPL names if it has them, else the open model's.
     pub fn for_model(model: &BodyModel) -> Result<Self, MissingJoint> {
-        let names: &[&str; 22] = if model.joint("pelvis").is_some() { &SMPL_BODY } else { &OPEN_BODY };
+        let smpl = smpl_body();
+        let names: &[&str; 22] = if model.joint("pelvis").is_some() { &smpl } else { &OPEN_BODY };
         let body = names
             .iter()
             .map(|n| model.joint(n).ok_or_else(|| MissingJoint { model: model.id.clone(), joint: n.to_string() }))
             .collect::<Result<Vec<_>, _>>()?;
         let mpjpe = (0..22).filter(|i| !MPJPE_EXCLUDE.contains(i)).map(|i| body[i]).collect();
         let mpjae = MPJAE.iter().map(|&i| body[i]).collect();
-        Ok(Self { root: body[0], body, mpjpe, mpjae, names: SMPL_BODY.to_vec() })
+        Ok(Self { root: body[0], body, mpjpe, mpjae, names: smpl.to_vec() })
     }
 }
