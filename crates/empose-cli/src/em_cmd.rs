@@ -73,6 +73,9 @@ pub fn simulate(a: &SimulateArgs) -> Result<()> {
     if clip.joint_names != m.joint_names {
         bail!("{}: the clip is not on this body model's skeleton", a.motion.display());
     }
+    if clip.frames() < 2 {
+        bail!("{}: a simulation needs at least 2 frames, the clip has {}", a.motion.display(), clip.frames());
+    }
     let placement = Placement::preset(&a.sensors, &m)?;
     let names = placement.names();
     let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed);

@@ -27,6 +27,9 @@ impl MotionClip {
     /// Rotations and translation at time `t` seconds (clamped to the clip):
     /// SLERP between the neighbouring frames, linear for the translation.
     pub fn sample(&self, t: f64) -> (Vec<Vec3>, Vec3) {
+        if self.frames() == 0 {
+            return (vec![Vec3::zeros(); self.joints()], Vec3::zeros());
+        }
         let last = self.frames().saturating_sub(1);
         let u = (t * self.fps).clamp(0.0, last as f64);
         let i = (u.floor() as usize).min(last);

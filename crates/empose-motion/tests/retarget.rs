@@ -319,3 +319,19 @@ fn amass_layout_loads() {
     assert!(e.contains("mocap_framerate"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn empty_clips_do_not_panic() {
+    let clip = MotionClip {
+        joint_names: vec!["a".into()],
+        poses: vec![],
+        trans: vec![],
+        betas: vec![],
+        fps: 30.0,
+        source: String::new(),
+        retarget_deg: None,
+    };
+    assert_eq!(clip.resample(60.0).frames(), 0);
+    assert_eq!(clip.sample(1.0).0.len(), 1);
+    assert_eq!(clip.mirrored().frames(), 0);
+}
