@@ -1,0 +1,12 @@
+//! Pure-Rust inference layers for empose's networks (design decision 3: no
+//! libtorch at inference): weights read from a safetensors file under PyTorch's
+//! parameter names, a Linear layer with an eval-mode BatchNorm folded into it,
+//! PReLU, and a multi-layer unidirectional LSTM with PyTorch's gate order that
+//! runs a whole sequence or one step at a time with its state carried (the
+//! causal streaming mode). f32 throughout, like the trained weights.
+
+mod layers;
+mod weights;
+
+pub use layers::{prelu, Linear, Lstm, LstmState, PRelu};
+pub use weights::{Weights, WeightsError};
