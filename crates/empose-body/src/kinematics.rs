@@ -27,6 +27,17 @@ impl Pose {
         }
     }
 
+    /// A pose from stored arrays (a clip frame, a recording's ground truth): one
+    /// rotation per joint; betas beyond the model's are dropped, missing ones are 0.
+    pub fn from_parts(model: &BodyModel, rotations: &[Vec3], trans: Vec3, betas: &[f64]) -> Self {
+        let mut p = Self::rest(model);
+        p.rotations.copy_from_slice(rotations);
+        p.trans = trans;
+        let n = betas.len().min(model.shape_dims);
+        p.betas[..n].copy_from_slice(&betas[..n]);
+        p
+    }
+
     /// Local rotation matrices `exp(r_j)`.
     pub fn local_matrices(&self) -> Vec<Mat3> {
         self.rotations.iter().map(rotation::exp).collect()

@@ -11,10 +11,7 @@ use empose_npz::NpzReader;
 
 use crate::model::{BodyModel, ModelError, UpAxis, SMPL_JOINT_NAMES};
 use crate::Vec3;
-
-fn vec3s(data: &[f64]) -> Vec<Vec3> {
-    data.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect()
-}
+use empose_math::vec3s;
 
 /// Reads and validates a body model from an open archive.
 pub(crate) fn from_reader(mut r: NpzReader) -> Result<BodyModel, ModelError> {

@@ -1,5 +1,4 @@
-//! Mesh topology and geometry: incident faces, one-rings, vertex normals, and
-//! Wavefront OBJ output (with named groups) and input for checking round trips.
+//! Mesh topology (incident faces) and Wavefront OBJ output (with named groups) and input for checking round trips.
 
 use std::fmt::Write as _;
 use std::io;
@@ -16,30 +15,6 @@ pub fn incident_faces(faces: &[[u32; 3]], num_vertices: usize) -> Vec<Vec<usize>
         }
     }
     out
-}
-
-/// Unit normal of a triangle (counter-clockwise = outward), zero if degenerate.
-pub fn face_normal(a: &Vec3, b: &Vec3, c: &Vec3) -> Vec3 {
-    let n = (b - a).cross(&(c - a));
-    let len = n.norm();
-    if len > 0.0 {
-        n / len
-    } else {
-        Vec3::zeros()
-    }
-}
-
-/// Vertex normals: the normalised mean of the unit normals of incident faces.
-pub fn vertex_normals(vertices: &[Vec3], faces: &[[u32; 3]]) -> Vec<Vec3> {
-    let mut n = vec![Vec3::zeros(); vertices.len()];
-    for tri in faces {
-        let [a, b, c] = tri.map(|i| i as usize);
-        let fnorm = face_normal(&vertices[a], &vertices[b], &vertices[c]);
-        n[a] += fnorm;
-        n[b] += fnorm;
-        n[c] += fnorm;
-    }
-    n.iter().map(|v| v.try_normalize(0.0).unwrap_or_else(Vec3::zeros)).collect()
 }
 
 /// A named part of an OBJ file.

@@ -4,14 +4,11 @@
 //! (tools/make_smpl_fixture.py), both to 1e-4 m.
 
 use empose_body::{pose_body, BodyModel, Pose, Vec3};
+use empose_math::vec3s;
 use empose_npz::NpzReader;
 
 fn data(name: &str) -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name)
-}
-
-fn vec3s(d: &[f64]) -> Vec<Vec3> {
-    d.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect()
 }
 
 fn max_err(a: &[Vec3], b: &[Vec3]) -> f64 {

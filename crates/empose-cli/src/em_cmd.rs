@@ -53,12 +53,7 @@ pub struct SimulateArgs {
 /// A clip frame at time t as a body pose.
 fn pose_at(m: &BodyModel, clip: &MotionClip, t: f64) -> Pose {
     let (rot, trans) = clip.sample(t);
-    let mut p = Pose::rest(m);
-    p.rotations.copy_from_slice(&rot);
-    p.trans = trans;
-    let n = clip.betas.len().min(m.shape_dims);
-    p.betas[..n].copy_from_slice(&clip.betas[..n]);
-    p
+    Pose::from_parts(m, &rot, trans, &clip.betas)
 }
 
 pub fn simulate(a: &SimulateArgs) -> Result<()> {
@@ -325,12 +320,12 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
                 }
                 (0..rec.frames())
                     .map(|f| {
-                        let mut p = Pose::rest(&m);
-                        p.rotations.copy_from_slice(&truth.poses[f * truth.joints..(f + 1) * truth.joints]);
-                        p.trans = truth.trans[f];
-                        let n = truth.betas.len().min(m.shape_dims);
-                        p.betas[..n].copy_from_slice(&truth.betas[..n]);
-                        p
+                        Pose::from_parts(
+                            &m,
+                            &truth.poses[f * truth.joints..(f + 1) * truth.joints],
+                            truth.trans[f],
+                            &truth.betas,
+                        )
                     })
                     .collect()
             }

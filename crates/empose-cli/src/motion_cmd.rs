@@ -315,12 +315,7 @@ pub struct ExportArgs {
 
 /// The clip's frame `f` as a body pose.
 pub fn clip_pose(m: &BodyModel, clip: &MotionClip, f: usize) -> empose_body::Pose {
-    let mut pose = empose_body::Pose::rest(m);
-    pose.rotations.copy_from_slice(clip.frame(f));
-    pose.trans = clip.trans[f];
-    let n = clip.betas.len().min(m.shape_dims);
-    pose.betas[..n].copy_from_slice(&clip.betas[..n]);
-    pose
+    empose_body::Pose::from_parts(m, clip.frame(f), clip.trans[f], &clip.betas)
 }
 
 pub fn export(a: &ExportArgs) -> Result<()> {

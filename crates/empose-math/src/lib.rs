@@ -12,3 +12,13 @@ pub mod skeletons;
 pub type Vec3 = nalgebra::Vector3<f64>;
 /// 3x3 matrix in f64.
 pub type Mat3 = nalgebra::Matrix3<f64>;
+
+/// Rows of three (a flat `(n, 3)` array) as vectors.
+pub fn vec3s(flat: &[f64]) -> Vec<Vec3> {
+    flat.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect()
+}
+
+/// Vectors as a flat `(n, 3)` array.
+pub fn flatten3(v: &[Vec3]) -> Vec<f64> {
+    v.iter().flat_map(|x| [x.x, x.y, x.z]).collect()
+}

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use empose_math::{skeletons, Vec3};
+use empose_math::{skeletons, vec3s};
 use empose_npz::{NpzError, NpzReader};
 
 use crate::clip::MotionClip;
@@ -36,12 +36,11 @@ impl MotionClip {
                 return Err(r.invalid("mocap_framerate", format!("expected one positive value, found {:?}", rate.data)))
             }
         };
-        let v3 = |d: &[f64]| d.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect::<Vec<_>>();
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         Ok(Self {
             joint_names: names,
-            poses: v3(&poses.data),
-            trans: v3(&trans.data),
+            poses: vec3s(&poses.data),
+            trans: vec3s(&trans.data),
             betas,
             fps,
             source: format!("AMASS {name}"),

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use empose_math::Vec3;
+use empose_math::{flatten3, vec3s, Vec3};
 use empose_npz::{NpzError, NpzOut, NpzReader};
 
 /// A motion on a body model's skeleton (design.md's motion-clip contract).
@@ -25,12 +25,8 @@ pub struct MotionClip {
     pub retarget_deg: Option<[f64; 2]>,
 }
 
-fn vec3s(d: &[f64]) -> Vec<Vec3> {
-    d.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect()
-}
-
 fn flat(v: &[Vec3]) -> Vec<f32> {
-    v.iter().flat_map(|x| [x.x as f32, x.y as f32, x.z as f32]).collect()
+    flatten3(v).into_iter().map(|x| x as f32).collect()
 }
 
 impl MotionClip {

@@ -7,6 +7,7 @@
 use std::path::Path;
 
 use empose_body::{Mat3, Vec3};
+use empose_math::{flatten3, vec3s};
 use empose_npz::{Array, NpzError, NpzOut, NpzReader};
 
 use crate::placement::PRESET_12;
@@ -60,10 +61,6 @@ pub struct Recording {
     pub source: String,
 }
 
-fn vec3s(d: &[f64]) -> Vec<Vec3> {
-    d.chunks_exact(3).map(|c| Vec3::new(c[0], c[1], c[2])).collect()
-}
-
 /// Row-major 3x3 blocks.
 fn mat3s(d: &[f64]) -> Vec<Mat3> {
     d.chunks_exact(9).map(Mat3::from_row_slice).collect()
@@ -71,10 +68,6 @@ fn mat3s(d: &[f64]) -> Vec<Mat3> {
 
 fn flat_mats(m: &[Mat3]) -> Vec<f64> {
     m.iter().flat_map(|m| (0..3).flat_map(move |r| (0..3).map(move |c| m[(r, c)]))).collect()
-}
-
-fn flat_vecs(v: &[Vec3]) -> Vec<f64> {
-    v.iter().flat_map(|v| [v.x, v.y, v.z]).collect()
 }
 
 /// `(F, S*k)` or `(F, S, ...)` with `k` values per sensor, as a flat array.
@@ -136,27 +129,27 @@ impl Recording {
         let positions: Vec<Vec3> = self.readings.iter().map(|r| r.position).collect();
         let rotations: Vec<Mat3> = self.readings.iter().map(|r| r.rotation).collect();
         let mut out = NpzOut::new();
-        out.f64("sensor_pos", &[f, s, 3], flat_vecs(&positions))
+        out.f64("sensor_pos", &[f, s, 3], flatten3(&positions))
             .f64("sensor_oris", &[f, s, 3, 3], flat_mats(&rotations))
             .bool("sensor_masks", &[f, s], self.mask.clone())
             .f64("timestamps", &[f], self.timestamps.clone())
             .strings("sensor_names", &[s], self.sensor_names.clone())
             .string("source", &self.source);
         if let Some(t) = &self.truth {
-            out.f64("poses", &[f, t.joints, 3], flat_vecs(&t.poses))
+            out.f64("poses", &[f, t.joints, 3], flatten3(&t.poses))
                 .f64("betas", &[t.betas.len()], t.betas.clone())
-                .f64("trans", &[f, 3], flat_vecs(&t.trans));
+                .f64("trans", &[f, 3], flatten3(&t.trans));
         }
         if let Some(c) = &self.clean {
             let p: Vec<Vec3> = c.iter().map(|r| r.position).collect();
             let r: Vec<Mat3> = c.iter().map(|r| r.rotation).collect();
-            out.f64("clean_pos", &[f, s, 3], flat_vecs(&p)).f64("clean_oris", &[f, s, 3, 3], flat_mats(&r));
+            out.f64("clean_pos", &[f, s, 3], flatten3(&p)).f64("clean_oris", &[f, s, 3, 3], flat_mats(&r));
         }
         if let Some(fl) = &self.flags {
             out.i64("sensor_flags", &[f, s], fl.iter().map(|&x| i64::from(x)).collect());
         }
         if let Some(o) = &self.offsets {
-            out.f64("offset_means", &[s, 3], flat_vecs(&o.means))
+            out.f64("offset_means", &[s, 3], flatten3(&o.means))
                 .f64("offset_covs", &[s, 3, 3], flat_mats(&o.covs))
                 .f64("offset_r", &[s, 3, 3], flat_mats(&o.rotations));
         }
