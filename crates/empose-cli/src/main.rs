@@ -5,8 +5,11 @@ mod bench;
 mod body_cmd;
 mod demo;
 mod em_cmd;
+mod model_cmd;
 mod motion_cmd;
 mod sensors_cmd;
+#[cfg(feature = "train")]
+mod train_cmd;
 
 use std::path::PathBuf;
 
@@ -51,6 +54,13 @@ enum Command {
     Calibrate(em_cmd::CalibrateArgs),
     /// Sensor accuracy (paper Sec. 6.1): align two tracks, per-sensor median errors.
     Accuracy(em_cmd::AccuracyArgs),
+    /// Train an estimator on synthetic sensors (needs a build with --features train).
+    #[cfg(feature = "train")]
+    Train(train_cmd::TrainArgs),
+    /// Evaluate a checkpoint on recordings with ground truth (MPJPE, PA-MPJPE, MPJAE, jitter).
+    Eval(model_cmd::EvalArgs),
+    /// Estimate poses from a sensor recording; writes a motion clip.
+    Infer(model_cmd::InferArgs),
     /// Throughput benchmarks.
     Bench {
         #[command(subcommand)]
@@ -132,6 +142,10 @@ fn main() {
         Command::Simulate(args) => em_cmd::simulate(&args),
         Command::Accuracy(args) => em_cmd::accuracy(&args),
         Command::Calibrate(args) => em_cmd::calibrate(&args),
+        #[cfg(feature = "train")]
+        Command::Train(args) => train_cmd::train(&args),
+        Command::Eval(args) => model_cmd::eval(&args),
+        Command::Infer(args) => model_cmd::infer(&args),
         Command::Demo { json, obj_dir } => demo::run(json, obj_dir.as_deref()),
         Command::Bench { command: BenchCommand::Body { frames, json } } => bench::body(frames, json),
         Command::Bench { command: BenchCommand::Em { json } } => bench::em(json),

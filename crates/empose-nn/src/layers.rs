@@ -2,6 +2,23 @@
 
 use crate::weights::{Weights, WeightsError};
 
+/// Dot product with eight independent accumulators, so the compiler vectorises it
+/// (a plain iterator sum is sequential in f32 and does not).
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f32 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    acc.iter().sum::<f32>() + tail
+}
+
 /// y = W x + b, W row-major (out x in), as torch.nn.Linear.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Linear {
@@ -65,7 +82,7 @@ impl Linear {
     pub fn forward(&self, x: &[f32], out: &mut [f32]) {
         for (o, y) in out.iter_mut().enumerate().take(self.outputs()) {
             let row = &self.weight[o * self.inputs..(o + 1) * self.inputs];
-            *y = self.bias[o] + row.iter().zip(x).map(|(a, b)| a * b).sum::<f32>();
+            *y = self.bias[o] + dot(row, x);
         }
     }
 }
@@ -109,6 +126,59 @@ struct LstmLayer {
     inputs: usize,
 }
 
+impl LstmLayer {
+    /// Reads `<prefix>.weight_ih_l{k}{suffix}` and its siblings.
+    fn load(
+        w: &Weights,
+        prefix: &str,
+        k: usize,
+        suffix: &str,
+        inputs: usize,
+        hidden: usize,
+    ) -> Result<Self, WeightsError> {
+        let bi = w.get(&format!("{prefix}.bias_ih_l{k}{suffix}"), &[4 * hidden])?;
+        let bh = w.get(&format!("{prefix}.bias_hh_l{k}{suffix}"), &[4 * hidden])?;
+        Ok(Self {
+            w_ih: w.get(&format!("{prefix}.weight_ih_l{k}{suffix}"), &[4 * hidden, inputs])?.to_vec(),
+            w_hh: w.get(&format!("{prefix}.weight_hh_l{k}{suffix}"), &[4 * hidden, hidden])?.to_vec(),
+            bias: bi.iter().zip(bh).map(|(a, b)| a + b).collect(),
+            inputs,
+        })
+    }
+
+    /// One step of one layer: `h`, `c` updated in place from input `x`.
+    fn step(&self, x: &[f32], h: &mut [f32], c: &mut [f32], gates: &mut [f32]) {
+        let hsz = h.len();
+        for (g, gate) in gates.iter_mut().enumerate() {
+            let wi = &self.w_ih[g * self.inputs..(g + 1) * self.inputs];
+            let wh = &self.w_hh[g * hsz..(g + 1) * hsz];
+            *gate = self.bias[g] + dot(wi, x) + dot(wh, h);
+        }
+        for j in 0..hsz {
+            let i = sigmoid(gates[j]);
+            let f = sigmoid(gates[hsz + j]);
+            let g = gates[2 * hsz + j].tanh();
+            let o = sigmoid(gates[3 * hsz + j]);
+            c[j] = f * c[j] + i * g;
+            h[j] = o * c[j].tanh();
+        }
+    }
+
+    /// A whole sequence (frames x inputs) from the zero state, forwards or backwards
+    /// in time; outputs frames x hidden in time order.
+    fn sequence(&self, xs: &[f32], hidden: usize, reverse: bool) -> Vec<f32> {
+        let frames = xs.len() / self.inputs;
+        let mut out = vec![0.0; frames * hidden];
+        let (mut h, mut c, mut gates) = (vec![0.0; hidden], vec![0.0; hidden], vec![0.0; 4 * hidden]);
+        for i in 0..frames {
+            let f = if reverse { frames - 1 - i } else { i };
+            self.step(&xs[f * self.inputs..(f + 1) * self.inputs], &mut h, &mut c, &mut gates);
+            out[f * hidden..(f + 1) * hidden].copy_from_slice(&h);
+        }
+        out
+    }
+}
+
 /// A multi-layer unidirectional LSTM (torch.nn.LSTM, batch_first irrelevant here).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Lstm {
@@ -132,19 +202,10 @@ fn sigmoid(x: f32) -> f32 {
 impl Lstm {
     /// Reads `<prefix>.weight_ih_l{k}`, `weight_hh_l{k}`, `bias_ih_l{k}`, `bias_hh_l{k}`.
     pub fn load(w: &Weights, prefix: &str, layers: usize, inputs: usize, hidden: usize) -> Result<Self, WeightsError> {
-        let mut out = Vec::with_capacity(layers);
-        for k in 0..layers {
-            let i = if k == 0 { inputs } else { hidden };
-            let bi = w.get(&format!("{prefix}.bias_ih_l{k}"), &[4 * hidden])?;
-            let bh = w.get(&format!("{prefix}.bias_hh_l{k}"), &[4 * hidden])?;
-            out.push(LstmLayer {
-                w_ih: w.get(&format!("{prefix}.weight_ih_l{k}"), &[4 * hidden, i])?.to_vec(),
-                w_hh: w.get(&format!("{prefix}.weight_hh_l{k}"), &[4 * hidden, hidden])?.to_vec(),
-                bias: bi.iter().zip(bh).map(|(a, b)| a + b).collect(),
-                inputs: i,
-            });
-        }
-        Ok(Self { layers: out, hidden })
+        let layers = (0..layers)
+            .map(|k| LstmLayer::load(w, prefix, k, "", if k == 0 { inputs } else { hidden }, hidden))
+            .collect::<Result<_, _>>()?;
+        Ok(Self { layers, hidden })
     }
 
     /// The zero initial state.
@@ -159,25 +220,10 @@ impl Lstm {
 
     /// One time step: consumes x, advances the state, returns the top layer's h.
     pub fn step<'s>(&self, state: &'s mut LstmState, x: &[f32]) -> &'s [f32] {
-        let hsz = self.hidden;
         for (k, layer) in self.layers.iter().enumerate() {
-            let input: Vec<f32> = if k == 0 { x.to_vec() } else { state.h[k - 1].clone() };
-            let gates = &mut state.gates;
-            for (g, gate) in gates.iter_mut().enumerate() {
-                let wi = &layer.w_ih[g * layer.inputs..(g + 1) * layer.inputs];
-                let wh = &layer.w_hh[g * hsz..(g + 1) * hsz];
-                *gate = layer.bias[g]
-                    + wi.iter().zip(&input).map(|(a, b)| a * b).sum::<f32>()
-                    + wh.iter().zip(&state.h[k]).map(|(a, b)| a * b).sum::<f32>();
-            }
-            for j in 0..hsz {
-                let i = sigmoid(gates[j]);
-                let f = sigmoid(gates[hsz + j]);
-                let g = gates[2 * hsz + j].tanh();
-                let o = sigmoid(gates[3 * hsz + j]);
-                state.c[k][j] = f * state.c[k][j] + i * g;
-                state.h[k][j] = o * state.c[k][j].tanh();
-            }
+            let (below, rest) = state.h.split_at_mut(k);
+            let input = if k == 0 { x } else { &below[k - 1] };
+            layer.step(input, &mut rest[0], &mut state.c[k], &mut state.gates);
         }
         &state.h[self.layers.len() - 1]
     }
@@ -185,7 +231,47 @@ impl Lstm {
     /// A whole sequence (frames x inputs, row-major) from the zero state; returns
     /// frames x hidden. Equal to stepping frame by frame.
     pub fn forward(&self, xs: &[f32], inputs: usize) -> Vec<f32> {
-        let mut st = self.zero_state();
-        xs.chunks_exact(inputs).flat_map(|x| self.step(&mut st, x).to_vec()).collect()
+        debug_assert_eq!(inputs, self.layers[0].inputs);
+        let mut seq = xs.to_vec();
+        for layer in &self.layers {
+            seq = layer.sequence(&seq, self.hidden, false);
+        }
+        seq
+    }
+}
+
+/// A multi-layer bidirectional LSTM (torch.nn.LSTM with bidirectional=True): each
+/// layer's input is the previous layer's forward and backward outputs side by side.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BiLstm {
+    layers: Vec<(LstmLayer, LstmLayer)>,
+    /// Hidden size H per direction (outputs are 2H wide).
+    pub hidden: usize,
+}
+
+impl BiLstm {
+    /// Reads the forward (`..._l{k}`) and backward (`..._l{k}_reverse`) weights.
+    pub fn load(w: &Weights, prefix: &str, layers: usize, inputs: usize, hidden: usize) -> Result<Self, WeightsError> {
+        let layers = (0..layers)
+            .map(|k| {
+                let i = if k == 0 { inputs } else { 2 * hidden };
+                Ok((
+                    LstmLayer::load(w, prefix, k, "", i, hidden)?,
+                    LstmLayer::load(w, prefix, k, "_reverse", i, hidden)?,
+                ))
+            })
+            .collect::<Result<_, WeightsError>>()?;
+        Ok(Self { layers, hidden })
+    }
+
+    /// A whole sequence (frames x inputs); returns frames x 2H (forward, backward).
+    pub fn forward(&self, xs: &[f32]) -> Vec<f32> {
+        let hsz = self.hidden;
+        let mut seq = xs.to_vec();
+        for (fwd, bwd) in &self.layers {
+            let (a, b) = (fwd.sequence(&seq, hsz, false), bwd.sequence(&seq, hsz, true));
+            seq = a.chunks_exact(hsz).zip(b.chunks_exact(hsz)).flat_map(|(x, y)| x.iter().chain(y).copied()).collect();
+        }
+        seq
     }
 }

@@ -8,5 +8,5 @@
 mod layers;
 mod weights;
 
-pub use layers::{prelu, Linear, Lstm, LstmState, PRelu};
+pub use layers::{dot, prelu, BiLstm, Linear, Lstm, LstmState, PRelu};
 pub use weights::{Weights, WeightsError};

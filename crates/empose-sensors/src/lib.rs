@@ -53,6 +53,13 @@ impl SensorOffset {
             rotation: skin.rotation * self.rotation,
         }
     }
+
+    /// The inverse of Eq. 4: the skin pose `(R~, p~)` under a reading `(R_v, p_v)`,
+    /// `R~ = R_v R_off^T`, `p~ = p_v - R~ t_off`.
+    pub fn remove(&self, reading: &SensorReading) -> SensorReading {
+        let skin = reading.rotation * self.rotation.transpose();
+        SensorReading { position: reading.position - skin * self.translation, rotation: skin }
+    }
 }
 
 /// An error binding sensors to a body model.

@@ -1,0 +1,337 @@
+//! `empose eval` and `empose infer`: a checkpoint on recordings (pure Rust).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use serde_json::json;
+
+use empose_body::{BodyModel, Pose, Vec3};
+use empose_eval::{evaluate, Evaluation, JointSets};
+use empose_model::synth::{Clips, Sensors, Synthesis};
+use empose_model::Estimator;
+use empose_motion::MotionClip;
+use empose_sensors::{Recording, SensorOffset, SensorReading, Subject};
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Checkpoint directory (config.json + weights.safetensors).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Recordings with ground truth (.npz from `empose simulate`), motion clips
+    /// (.npz, simulated here), or motion directories (their test split, simulated here).
+    #[arg(long, num_args = 1.., required = true)]
+    data: Vec<PathBuf>,
+    /// Simulate the EM tracker for data that is simulated here.
+    #[arg(long)]
+    em: bool,
+    /// Seed of the simulated subjects.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Run frame by frame with the state carried (causal checkpoints only).
+    #[arg(long)]
+    causal: bool,
+    /// Clips of a motion directory to use (0: all of the test split).
+    #[arg(long, default_value_t = 0)]
+    clips: usize,
+    #[arg(long)]
+    json: bool,
+}
+
+/// One evaluation sequence: readings in the checkpoint's sensor order, mask,
+/// offsets to remove, truth, rate.
+pub struct EvalSequence {
+    pub readings: Vec<SensorReading>,
+    pub mask: Vec<bool>,
+    pub offsets: Vec<SensorOffset>,
+    pub truth: Vec<Pose>,
+    pub fps: f64,
+}
+
+/// Readings of a recording reordered to `names`; missing sensors are masked.
+fn reorder(rec: &Recording, names: &[String], origin: &Path) -> Result<(Vec<SensorReading>, Vec<bool>)> {
+    let idx: Vec<usize> = names
+        .iter()
+        .map(|n| {
+            rec.sensor_names
+                .iter()
+                .position(|s| s == n)
+                .with_context(|| format!("{}: no sensor '{n}' (has {:?})", origin.display(), rec.sensor_names))
+        })
+        .collect::<Result<_>>()?;
+    let s = rec.sensors();
+    let (mut r, mut m) = (Vec::new(), Vec::new());
+    for f in 0..rec.frames() {
+        for &i in &idx {
+            r.push(rec.readings[f * s + i]);
+            m.push(rec.mask[f * s + i]);
+        }
+    }
+    Ok((r, m))
+}
+
+/// Mean offsets stored with a recording (the draw that made it), reordered.
+fn recording_offsets(rec: &Recording, names: &[String]) -> Vec<SensorOffset> {
+    let Some(o) = &rec.offsets else { return Vec::new() };
+    names
+        .iter()
+        .map(|n| {
+            rec.sensor_names
+                .iter()
+                .position(|s| s == n)
+                .and_then(|i| Some(SensorOffset { translation: *o.means.get(i)?, rotation: *o.rotations.get(i)? }))
+                .unwrap_or_default()
+        })
+        .collect()
+}
+
+fn fps_of(timestamps: &[f64]) -> f64 {
+    if timestamps.len() < 2 {
+        return 60.0;
+    }
+    (timestamps.len() - 1) as f64 / (timestamps[timestamps.len() - 1] - timestamps[0]).max(1e-9)
+}
+
+/// Loads or simulates the evaluation sequences of `paths`.
+pub fn sequences(
+    est: &Estimator,
+    paths: &[PathBuf],
+    em: bool,
+    seed: u64,
+    max_clips: usize,
+) -> Result<Vec<EvalSequence>> {
+    let model = &est.model;
+    let names = &est.config.sensors;
+    let sensors = Sensors::new(model, names)?;
+    let synthesis = Synthesis { em: em.then(empose_em::EmConfig::default), ..Synthesis::default() };
+    let simulate = |clip: &MotionClip, k: u64| -> EvalSequence {
+        let frames = (clip.duration_s() * synthesis.fps).floor() as usize + 1;
+        let seq = synthesis.sequence(model, &sensors, clip, 0.0, frames, seed.wrapping_mul(7919).wrapping_add(k));
+        // The synthetic readings already have the (slightly wrong) calibration removed.
+        EvalSequence {
+            readings: seq.readings,
+            mask: seq.mask,
+            offsets: Vec::new(),
+            truth: seq.truth,
+            fps: synthesis.fps,
+        }
+    };
+    let mut out = Vec::new();
+    for path in paths {
+        if path.is_dir() {
+            let clips = Clips::load(path, "test", (max_clips > 0).then_some(max_clips))?;
+            for (k, clip) in clips.clips.iter().enumerate() {
+                if clip.frames() >= 2 {
+                    out.push(simulate(clip, out.len() as u64 + k as u64));
+                }
+            }
+            continue;
+        }
+        let reader = empose_npz::NpzReader::open(path)?;
+        if reader.has("sensor_pos") {
+            let rec = Recording::read(path)?;
+            let truth = rec
+                .truth
+                .as_ref()
+                .with_context(|| format!("{}: no ground truth to evaluate against", path.display()))?;
+            let (readings, mask) = reorder(&rec, names, path)?;
+            let poses = truth
+                .poses
+                .chunks(truth.joints)
+                .zip(&truth.trans)
+                .map(|(r, t)| Pose::from_parts(model, r, *t, &truth.betas))
+                .collect();
+            out.push(EvalSequence {
+                readings,
+                mask,
+                offsets: recording_offsets(&rec, names),
+                truth: poses,
+                fps: fps_of(&rec.timestamps),
+            });
+        } else {
+            let clip = MotionClip::from_reader(reader)?;
+            if clip.joint_names != model.joint_names {
+                bail!("{}: the clip is not on the checkpoint's body model", path.display());
+            }
+            out.push(simulate(&clip, out.len() as u64));
+        }
+    }
+    Ok(out)
+}
+
+/// Estimates of one sequence, offline or causally.
+pub fn run_estimator(est: &Estimator, seq: &EvalSequence, causal: bool) -> Result<Vec<Pose>> {
+    let est = est.clone().with_offsets(seq.offsets.clone())?;
+    if !causal {
+        return Ok(est.estimate(&seq.readings, &seq.mask)?);
+    }
+    let s = est.rig.len();
+    let mut stream = est.stream()?;
+    let mut poses = Vec::with_capacity(seq.truth.len());
+    for (r, m) in seq.readings.chunks(s).zip(seq.mask.chunks(s)) {
+        poses.push(stream.push(r, m)?);
+    }
+    Ok(poses)
+}
+
+/// Paper protocol (frames with every sensor present) and all frames, pooled.
+pub struct Scores {
+    pub paper: Evaluation,
+    pub all: Evaluation,
+    pub frames_per_s: f64,
+}
+
+pub fn score(est: &Estimator, seqs: &[EvalSequence], causal: bool) -> Result<Scores> {
+    let sets = JointSets::for_model(&est.model)?;
+    let s = est.rig.len();
+    let (mut pred, mut truth, mut valid) = (Vec::new(), Vec::new(), Vec::new());
+    let start = Instant::now();
+    for seq in seqs {
+        pred.push(run_estimator(est, seq, causal)?);
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let fps = seqs.first().map(|q| q.fps).unwrap_or(60.0);
+    // Jitter is per sequence (no differences across sequence boundaries): pool by frames.
+    let mut paper_parts = Vec::new();
+    let mut all_parts = Vec::new();
+    for (seq, p) in seqs.iter().zip(&pred) {
+        let v: Vec<bool> = seq.mask.chunks(s).map(|m| m.iter().all(|&x| x)).collect();
+        paper_parts.push(evaluate(&est.model, &sets, p, &seq.truth, &v, seq.fps));
+        all_parts.push(evaluate(&est.model, &sets, p, &seq.truth, &vec![true; v.len()], seq.fps));
+        truth.extend(seq.truth.iter().cloned());
+        valid.extend(v);
+    }
+    let flat: Vec<Pose> = pred.into_iter().flatten().collect();
+    let mut paper = evaluate(&est.model, &sets, &flat, &truth, &valid, fps);
+    let mut all = evaluate(&est.model, &sets, &flat, &truth, &vec![true; valid.len()], fps);
+    let pooled_jitter = |parts: &[Evaluation]| {
+        let n: usize = parts.iter().map(|e| e.frames).sum();
+        parts.iter().map(|e| e.jitter * e.frames as f64).sum::<f64>() / n.max(1) as f64
+    };
+    paper.jitter = pooled_jitter(&all_parts);
+    all.jitter = paper.jitter;
+    let _ = paper_parts;
+    Ok(Scores { paper, all, frames_per_s: truth.len() as f64 / seconds.max(1e-9) })
+}
+
+pub fn eval(a: &EvalArgs) -> Result<()> {
+    let est = Estimator::load(&a.checkpoint, BodyModel::open_default())?;
+    if a.causal && !est.config.arch.causal() {
+        bail!("--causal: '{}' is not a causal architecture", est.config.arch.name());
+    }
+    let seqs = sequences(&est, &a.data, a.em, a.seed, a.clips)?;
+    if seqs.is_empty() {
+        bail!("no sequences to evaluate");
+    }
+    let sc = score(&est, &seqs, a.causal)?;
+    let causal = a.causal || est.config.arch.causal();
+    if a.json {
+        return crate::print_json(&json!({
+            "mpjpe_mm": sc.paper.mpjpe_mm, "pa_mpjpe_mm": sc.paper.pa_mpjpe_mm, "mpjae_deg": sc.paper.mpjae_deg,
+            "jitter": sc.paper.jitter, "frames": sc.paper.frames, "causal": causal, "sensors": est.config.sensors.len(),
+            "arch": est.config.arch.name(), "sequences": seqs.len(), "frames_per_s": sc.frames_per_s,
+            "all_frames": {"mpjpe_mm": sc.all.mpjpe_mm, "pa_mpjpe_mm": sc.all.pa_mpjpe_mm, "mpjae_deg": sc.all.mpjae_deg, "frames": sc.all.frames},
+            "per_joint_mm": est.model.joint_names.iter().zip(&sc.paper.per_joint_mm).filter(|(_, v)| v.is_finite()).map(|(n, v)| json!({"joint": n, "mpjpe_mm": v})).collect::<Vec<_>>(),
+        }));
+    }
+    println!(
+        "{} ({} sensors, {}): {} sequences",
+        est.config.arch.name(),
+        est.config.sensors.len(),
+        if causal { "causal" } else { "offline, bidirectional" },
+        seqs.len()
+    );
+    println!("{:>12} {:>8} {:>11} {:>10} {:>12}", "frames", "MPJPE", "PA-MPJPE", "MPJAE", "jitter");
+    for (label, e) in [("paper", &sc.paper), ("all frames", &sc.all)] {
+        println!(
+            "{label:>10} {:>7} {:>6.1} mm {:>7.1} mm {:>7.1}° {:>8.0} m/s³",
+            e.frames, e.mpjpe_mm, e.pa_mpjpe_mm, e.mpjae_deg, e.jitter
+        );
+    }
+    println!("inference: {:.0} frames/s", sc.frames_per_s);
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct InferArgs {
+    /// Checkpoint directory.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Sensor recording (.npz, EM-POSE layout).
+    #[arg(long)]
+    input: PathBuf,
+    /// Output motion clip (.npz): poses, trans, betas on the body model.
+    #[arg(long)]
+    out: PathBuf,
+    /// Calibrated subject (TOML from `empose calibrate`); default: the recording's offsets, else none.
+    #[arg(long)]
+    subject: Option<PathBuf>,
+    /// Run frame by frame with the state carried.
+    #[arg(long)]
+    causal: bool,
+    /// Overwrite an existing output.
+    #[arg(long)]
+    force: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn infer(a: &InferArgs) -> Result<()> {
+    if a.out.exists() && !a.force {
+        bail!("{} exists; pass --force to overwrite it", a.out.display());
+    }
+    let est = Estimator::load(&a.checkpoint, BodyModel::open_default())?;
+    let names = est.config.sensors.clone();
+    let rec = Recording::read(&a.input)?;
+    let (readings, mask) = reorder(&rec, &names, &a.input)?;
+    let offsets = match &a.subject {
+        Some(p) => Subject::from_file(p)?.mean_offsets(&names)?,
+        None => recording_offsets(&rec, &names),
+    };
+    let seq = EvalSequence {
+        readings,
+        mask,
+        offsets,
+        truth: vec![Pose::rest(&est.model); rec.frames()],
+        fps: fps_of(&rec.timestamps),
+    };
+    let start = Instant::now();
+    let poses = run_estimator(&est, &seq, a.causal)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let j = est.model.num_joints();
+    let mut betas = vec![0.0; est.model.shape_dims];
+    for p in &poses {
+        for (b, v) in betas.iter_mut().zip(&p.betas) {
+            *b += v / poses.len().max(1) as f64;
+        }
+    }
+    let clip = MotionClip {
+        joint_names: est.model.joint_names.clone(),
+        poses: poses.iter().flat_map(|p| p.rotations.iter().copied()).collect(),
+        trans: poses.iter().map(|p| p.trans).collect::<Vec<Vec3>>(),
+        betas,
+        fps: seq.fps,
+        source: format!(
+            "estimated by {} ({}) from {}",
+            est.config.arch.name(),
+            a.checkpoint.display(),
+            a.input.display()
+        ),
+        retarget_deg: None,
+    };
+    debug_assert_eq!(clip.poses.len(), poses.len() * j);
+    clip.write(&a.out)?;
+    if a.json {
+        return crate::print_json(
+            &json!({"out": a.out.display().to_string(), "frames": poses.len(), "frames_per_s": poses.len() as f64 / seconds.max(1e-9), "causal": a.causal}),
+        );
+    }
+    eprintln!(
+        "wrote {} ({} frames, {:.0} frames/s)",
+        a.out.display(),
+        poses.len(),
+        poses.len() as f64 / seconds.max(1e-9)
+    );
+    Ok(())
+}

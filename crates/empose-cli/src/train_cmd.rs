@@ -1,0 +1,159 @@
+//! `empose train` (built with `--features train`, which needs libtorch).
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use clap::Args;
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// lgd-rnn, lgd, birnn or resnet.
+    #[arg(long, default_value = "lgd-rnn")]
+    arch: String,
+    /// 6 or 12.
+    #[arg(long, default_value = "12")]
+    sensors: String,
+    /// Motion directory with manifest.json (`empose motion import ... --out DIR`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Output directory: checkpoint, resumable state, log.csv.
+    #[arg(long)]
+    out: PathBuf,
+    /// Optimiser steps.
+    #[arg(long, conflicts_with = "epochs")]
+    steps: Option<usize>,
+    /// Epochs: passes over the training frames (steps = epochs x frames / (batch x window)).
+    #[arg(long)]
+    epochs: Option<f64>,
+    /// Simulate the EM tracker (physics, noise, drops) for the training sensors.
+    #[arg(long)]
+    em: bool,
+    /// Continue the run in --out.
+    #[arg(long)]
+    resume: bool,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// LSTM hidden size (authors: 512).
+    #[arg(long)]
+    rnn_hidden: Option<usize>,
+    /// LGD MLP width (authors: 512).
+    #[arg(long)]
+    mlp_hidden: Option<usize>,
+    /// LGD iterations N (authors: 4 for 12 sensors, 2 for 6).
+    #[arg(long)]
+    iterations: Option<usize>,
+    /// BiRNN / ResNet width (authors: 1024).
+    #[arg(long)]
+    baseline_hidden: Option<usize>,
+    /// Windows per batch.
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Learning rate (authors: 1e-3 for 12 sensors, 5e-4 for 6).
+    #[arg(long)]
+    lr: Option<f64>,
+    /// Normalise rotations by the first frame's anchor (the authors') instead of every frame's.
+    #[arg(long)]
+    first_frame: bool,
+    /// Positions only (ablation).
+    #[arg(long, conflicts_with = "ori_only")]
+    pos_only: bool,
+    /// Orientations only (ablation).
+    #[arg(long)]
+    ori_only: bool,
+    /// Train without subject offsets: sensors on the skin (ablation).
+    #[arg(long)]
+    no_offsets: bool,
+    /// Validate every N steps.
+    #[arg(long, default_value_t = 1000)]
+    validate_every: usize,
+    /// Validation clips.
+    #[arg(long, default_value_t = 24)]
+    validation_clips: usize,
+    /// Checkpoint every N steps.
+    #[arg(long, default_value_t = 200)]
+    checkpoint_every: usize,
+    /// Store inference weights as f16.
+    #[arg(long)]
+    f16: bool,
+    /// Threads (torch and rayon); default: all cores.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Overwrite an existing run in --out.
+    #[arg(long)]
+    force: bool,
+}
+
+pub fn train(a: &TrainArgs) -> Result<()> {
+    use empose_model::{Arch, Reference};
+    use empose_train::{TrainOptions, Trainer};
+    let arch = Arch::parse(&a.arch)
+        .ok_or_else(|| anyhow::anyhow!("--arch: '{}' is not lgd-rnn, lgd, birnn or resnet", a.arch))?;
+    let model = empose_body::BodyModel::open_default();
+    let placement = empose_sensors::Placement::preset(&a.sensors, &model)?;
+    if let Some(t) = a.threads {
+        tch::set_num_threads(t as i32);
+        let _ = rayon::ThreadPoolBuilder::new().num_threads(t).build_global();
+    }
+    let mut o = TrainOptions::authors(arch, placement.names());
+    o.seed = a.seed;
+    o.em = a.em;
+    o.offsets = !a.no_offsets;
+    o.f16 = a.f16;
+    o.validate_every = a.validate_every;
+    o.validation_clips = a.validation_clips;
+    if a.first_frame {
+        o.reference = Reference::FirstFrame;
+    }
+    o.inputs.positions = !a.ori_only;
+    o.inputs.orientations = !a.pos_only;
+    if let Some(h) = a.rnn_hidden {
+        o.sizes.rnn_hidden = h;
+    }
+    if let Some(h) = a.mlp_hidden {
+        o.sizes.mlp_hidden = h;
+    }
+    if let Some(n) = a.iterations {
+        o.sizes.iterations = n;
+    }
+    if let Some(h) = a.baseline_hidden {
+        o.sizes.birnn_hidden = h;
+        o.sizes.resnet_hidden = h;
+    }
+    if let Some(b) = a.batch {
+        o.batch = b;
+    }
+    if let Some(lr) = a.lr {
+        o.lr = lr;
+    }
+    let state = a.out.join("state.json");
+    if state.exists() && !a.resume && !a.force {
+        bail!("{} holds a run; pass --resume to continue it or --force to start over", a.out.display());
+    }
+    eprintln!("loading clips from {}", a.data.display());
+    // Steps from epochs need the frame count, known once the clips are loaded.
+    o.steps = a.steps.unwrap_or(1000);
+    let mut trainer = Trainer::new(o.clone(), &a.data, model)?;
+    if let Some(e) = a.epochs {
+        let frames = trainer.data.train_frames();
+        let steps = (e * frames as f64 / (o.batch * o.window) as f64).ceil() as usize;
+        trainer.data.options.steps = steps.max(1);
+        trainer.data.config.training = serde_json::to_value(&trainer.data.options)?;
+    }
+    if a.resume && state.exists() {
+        trainer.load_state(&a.out)?;
+        eprintln!("resuming at step {}", trainer.step);
+    }
+    eprintln!(
+        "{} for {} sensors: {} parameters, {} training frames, {} steps of {} x {} frames",
+        arch.name(),
+        trainer.data.options.sensors.len(),
+        trainer.parameter_count(),
+        trainer.data.train_frames(),
+        trainer.data.options.steps,
+        trainer.data.options.batch,
+        trainer.data.options.window
+    );
+    trainer.run(&a.out, a.checkpoint_every)?;
+    eprintln!("checkpoint in {}", a.out.display());
+    Ok(())
+}

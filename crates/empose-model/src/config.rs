@@ -1,0 +1,202 @@
+//! The checkpoint sidecar: architecture, sizes, sensors, body model and
+//! normalisation, everything needed to rebuild the network around its weights.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::ModelError;
+
+/// Which estimator (paper Sec. 5 and the baselines of Sec. 6.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Arch {
+    /// Unidirectional LSTM initial estimate + N learned gradient steps (causal).
+    LgdRnn,
+    /// Per-frame MLP initial estimate + N learned gradient steps (causal).
+    Lgd,
+    /// Bidirectional LSTM regressing pose and shape (offline only).
+    Birnn,
+    /// Frame-wise residual MLP regressing pose and shape (causal).
+    Resnet,
+}
+
+impl Arch {
+    /// Parses `lgd-rnn`, `lgd`, `birnn`, `resnet`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "lgd-rnn" => Some(Self::LgdRnn),
+            "lgd" => Some(Self::Lgd),
+            "birnn" => Some(Self::Birnn),
+            "resnet" => Some(Self::Resnet),
+            _ => None,
+        }
+    }
+
+    /// The command-line name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::LgdRnn => "lgd-rnn",
+            Self::Lgd => "lgd",
+            Self::Birnn => "birnn",
+            Self::Resnet => "resnet",
+        }
+    }
+
+    /// Whether a frame's estimate depends only on it and earlier frames.
+    pub fn causal(self) -> bool {
+        self != Self::Birnn
+    }
+
+    /// Whether the estimate is refined by learned gradient descent.
+    pub fn uses_lgd(self) -> bool {
+        matches!(self, Self::LgdRnn | Self::Lgd)
+    }
+}
+
+/// Network sizes; the defaults are the authors'.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Sizes {
+    /// LSTM hidden size of the LGD-RNN initialiser (authors: 512).
+    pub rnn_hidden: usize,
+    /// LSTM layers (authors: 2).
+    pub rnn_layers: usize,
+    /// Width of the LGD pose/shape MLPs and of the `lgd` initialiser (authors: 512).
+    pub mlp_hidden: usize,
+    /// Residual blocks of two layers in those MLPs (authors: 2).
+    pub mlp_blocks: usize,
+    /// LGD iterations N (authors: 4; 2 in the published 6-sensor command).
+    pub iterations: usize,
+    /// LGD step alpha (authors: 0.1).
+    pub alpha: f32,
+    /// BiRNN hidden size per direction (authors: 1024).
+    pub birnn_hidden: usize,
+    /// ResNet width (authors: 1024).
+    pub resnet_hidden: usize,
+    /// ResNet residual blocks (authors: 2).
+    pub resnet_blocks: usize,
+}
+
+impl Default for Sizes {
+    fn default() -> Self {
+        Self {
+            rnn_hidden: 512,
+            rnn_layers: 2,
+            mlp_hidden: 512,
+            mlp_blocks: 2,
+            iterations: 4,
+            alpha: 0.1,
+            birnn_hidden: 1024,
+            resnet_hidden: 1024,
+            resnet_blocks: 2,
+        }
+    }
+}
+
+/// Which rotation the inputs are expressed relative to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Reference {
+    /// The anchor sensor's orientation in the same frame: invariant to heading, so
+    /// a long stream never drifts out of what training saw (the default).
+    EveryFrame,
+    /// The anchor sensor's orientation in the first frame of the window or stream,
+    /// as the authors normalise (they use the true root of the first frame).
+    FirstFrame,
+}
+
+/// Which parts of each sensor reading the estimator sees (Table 3's "pos only" /
+/// "ori only" ablations switch one off, in the input and in L_r alike).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Inputs {
+    /// Sensor positions.
+    pub positions: bool,
+    /// Sensor orientations.
+    pub orientations: bool,
+}
+
+impl Default for Inputs {
+    fn default() -> Self {
+        Self { positions: true, orientations: true }
+    }
+}
+
+/// Everything in a checkpoint besides the weights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// Sidecar format version.
+    pub format: u32,
+    /// The architecture.
+    pub arch: Arch,
+    /// Network sizes.
+    pub sizes: Sizes,
+    /// Sensor names in input order (placement names of the body model).
+    pub sensors: Vec<String>,
+    /// The sensor whose pose removes translation and rotation from the inputs.
+    pub anchor: String,
+    /// Body-model id the checkpoint was trained on.
+    pub body_model: String,
+    /// Joints whose rotations are estimated, in parameter order (root first).
+    pub joints: Vec<String>,
+    /// Shape coefficients estimated.
+    pub shape_dims: usize,
+    /// Input rotation reference.
+    pub reference: Reference,
+    /// Which sensor quantities are used.
+    #[serde(default)]
+    pub inputs: Inputs,
+    /// How the weights were made (command, data, steps, seed); free-form record.
+    #[serde(default)]
+    pub training: serde_json::Value,
+}
+
+/// The sidecar format this code reads and writes.
+pub const FORMAT: u32 = 1;
+
+impl ModelConfig {
+    /// Values per frame of network input: all positions, then all orientations (row-major).
+    pub fn input_len(&self) -> usize {
+        self.sensors.len() * 12
+    }
+
+    /// Pose parameters (axis-angle per estimated joint).
+    pub fn pose_len(&self) -> usize {
+        self.joints.len() * 3
+    }
+
+    /// All parameters Omega: pose then shape.
+    pub fn param_len(&self) -> usize {
+        self.pose_len() + self.shape_dims
+    }
+
+    /// Index of the anchor sensor.
+    pub fn anchor_index(&self) -> usize {
+        self.sensors.iter().position(|s| s == &self.anchor).unwrap_or(0)
+    }
+
+    /// Reads `config.json` of a checkpoint directory.
+    pub fn read(path: &Path) -> Result<Self, ModelError> {
+        let err = |message: String| ModelError::Config { path: path.display().to_string(), message };
+        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+        let c: Self = serde_json::from_str(&text).map_err(|e| err(format!("not a checkpoint sidecar: {e}")))?;
+        if c.format != FORMAT {
+            return Err(err(format!("format {} (this build reads format {FORMAT})", c.format)));
+        }
+        if c.sensors.is_empty() || !c.sensors.contains(&c.anchor) {
+            return Err(err(format!("anchor sensor '{}' is not among the sensors {:?}", c.anchor, c.sensors)));
+        }
+        if c.arch.uses_lgd() && !(c.sizes.alpha.is_finite()) {
+            return Err(err("sizes.alpha must be finite".into()));
+        }
+        Ok(c)
+    }
+
+    /// Writes the sidecar as pretty JSON, atomically (temp file, then rename).
+    pub fn write(&self, path: &Path) -> std::io::Result<()> {
+        let tmp = path.with_extension("json.tmp");
+        std::fs::write(&tmp, serde_json::to_string_pretty(self).map_err(std::io::Error::other)?)?;
+        std::fs::rename(&tmp, path)
+    }
+}

@@ -1,0 +1,167 @@
+//! The LGD gradient input dL_r/dOmega (Eq. 6 differentiated analytically, design
+//! decision 1) in the normalised frame, and the joint loss used in training.
+//!
+//! The networks do not estimate translation, and the inputs are centred on the
+//! anchor sensor, so L_r is taken at the translation that best aligns the virtual
+//! with the measured positions (their mean difference over present sensors).
+//! For the squared form that translation is optimal, so by the envelope theorem
+//! the gradient at it is the exact total derivative w.r.t. Omega.
+
+use empose_body::{BodyModel, Kinematics, Mat3, Pose, PoseGradient, Vec3};
+use empose_sensors::loss::{residual_loss, usable};
+use empose_sensors::{LossConfig, RigState, SensorOffset, SensorReading, SensorRig};
+
+use crate::layout::ParamLayout;
+
+/// Reusable buffers for [`LgdGradient::evaluate`] and [`joint_loss`].
+#[derive(Debug, Clone, Default)]
+pub struct Scratch {
+    pose: Option<Pose>,
+    rig: RigState,
+    grad: Option<PoseGradient>,
+    shifted: Vec<SensorReading>,
+    reading_grads: Vec<(Mat3, Vec3)>,
+    kin: Kinematics,
+    force: Vec<Vec3>,
+    moment: Vec<Vec3>,
+}
+
+impl Scratch {
+    fn pose_and_grad(&mut self, model: &BodyModel) -> (&mut Pose, &mut PoseGradient) {
+        let pose = self.pose.get_or_insert_with(|| Pose::rest(model));
+        let grad = self.grad.get_or_insert_with(|| PoseGradient::zeros(model));
+        (pose, grad)
+    }
+}
+
+/// L_r of one subject's sensors, as the estimator's gradient input.
+#[derive(Debug, Clone, Copy)]
+pub struct LgdGradient<'a> {
+    /// Body model.
+    pub model: &'a BodyModel,
+    /// Sensors, in the network's input order.
+    pub rig: &'a SensorRig,
+    /// The subject's (mean) offsets; empty = sensors on the skin.
+    pub offsets: &'a [SensorOffset],
+    /// Residual form (the authors': Euclidean position + Frobenius orientation).
+    pub config: LossConfig,
+    /// Omega's layout.
+    pub layout: &'a ParamLayout,
+}
+
+/// The translation that best aligns virtual with measured positions (mean
+/// difference over usable sensors; zero when none is usable).
+fn best_translation(virtual_readings: &[SensorReading], measured: &[SensorReading], mask: &[bool]) -> Vec3 {
+    let (mut sum, mut n) = (Vec3::zeros(), 0usize);
+    for (i, (v, m)) in virtual_readings.iter().zip(measured).enumerate() {
+        if usable(m, mask.get(i).copied().unwrap_or(true)) {
+            sum += m.position - v.position;
+            n += 1;
+        }
+    }
+    if n == 0 {
+        sum
+    } else {
+        sum / n as f64
+    }
+}
+
+impl LgdGradient<'_> {
+    /// L_r at Omega = `params` against normalised `measured`, its gradient
+    /// dL_r/dOmega into `out`, and the aligning translation.
+    pub fn evaluate(
+        &self,
+        params: &[f32],
+        measured: &[SensorReading],
+        mask: &[bool],
+        scratch: &mut Scratch,
+        out: &mut [f32],
+    ) -> (f64, Vec3) {
+        let model = self.model;
+        {
+            let (pose, _) = scratch.pose_and_grad(model);
+            self.layout.write_pose(params, pose);
+            pose.trans = Vec3::zeros();
+        }
+        let pose = scratch.pose.as_ref().expect("set above");
+        self.rig.read(model, pose, self.offsets, &mut scratch.rig);
+        let t = best_translation(&scratch.rig.readings, measured, mask);
+        scratch.shifted.clear();
+        scratch.shifted.extend(
+            scratch.rig.readings.iter().map(|r| SensorReading { position: r.position + t, rotation: r.rotation }),
+        );
+        let loss = residual_loss(&scratch.shifted, measured, mask, &self.config, &mut scratch.reading_grads);
+        let grad = scratch.grad.as_mut().expect("set above");
+        grad.clear();
+        self.rig.backward(model, pose, self.offsets, &scratch.reading_grads, &mut scratch.rig, grad);
+        self.layout.gradient(grad, out);
+        (loss, t)
+    }
+
+    /// The aligning translation alone (for the final estimate).
+    pub fn translation(
+        &self,
+        params: &[f32],
+        measured: &[SensorReading],
+        mask: &[bool],
+        scratch: &mut Scratch,
+    ) -> Vec3 {
+        let model = self.model;
+        let (pose, _) = scratch.pose_and_grad(model);
+        self.layout.write_pose(params, pose);
+        pose.trans = Vec3::zeros();
+        let pose = scratch.pose.as_ref().expect("set above");
+        self.rig.read(model, pose, self.offsets, &mut scratch.rig);
+        best_translation(&scratch.rig.readings, measured, mask)
+    }
+}
+
+/// Positions of the layout's joints at zero translation for Omega = `params`.
+pub fn joint_positions(model: &BodyModel, layout: &ParamLayout, params: &[f32], scratch: &mut Scratch) -> Vec<Vec3> {
+    let (pose, _) = scratch.pose_and_grad(model);
+    layout.write_pose(params, pose);
+    pose.trans = Vec3::zeros();
+    let pose = scratch.pose.as_ref().expect("set above");
+    scratch.kin.update(model, pose);
+    layout.joints.iter().map(|&j| scratch.kin.positions[j]).collect()
+}
+
+/// The joint term of the training loss: `sum_j ||J_j(Omega) - target_j||` over the
+/// layout's joints at zero translation, with its gradient dL/dOmega into `out`.
+pub fn joint_loss(
+    model: &BodyModel,
+    layout: &ParamLayout,
+    params: &[f32],
+    target: &[Vec3],
+    scratch: &mut Scratch,
+    out: &mut [f32],
+) -> f64 {
+    {
+        let (pose, _) = scratch.pose_and_grad(model);
+        layout.write_pose(params, pose);
+        pose.trans = Vec3::zeros();
+    }
+    let pose = scratch.pose.as_ref().expect("set above");
+    scratch.kin.update(model, pose);
+    let nj = model.num_joints();
+    scratch.force.clear();
+    scratch.force.resize(nj, Vec3::zeros());
+    scratch.moment.clear();
+    scratch.moment.resize(nj, Vec3::zeros());
+    let mut loss = 0.0;
+    for (k, &j) in layout.joints.iter().enumerate() {
+        let d = scratch.kin.positions[j] - target[k];
+        let len = d.norm();
+        loss += len;
+        if len > 0.0 {
+            scratch.force[j] += d / len;
+            // A force at the joint position: its moment about the origin.
+            scratch.moment[j] += scratch.kin.positions[j].cross(&(d / len));
+        }
+    }
+    let grad = scratch.grad.as_mut().expect("set above");
+    grad.clear();
+    scratch.kin.backward(model, Some(&pose.rotations), &mut scratch.force, &mut scratch.moment, &[], grad);
+    layout.gradient(grad, out);
+    loss
+}

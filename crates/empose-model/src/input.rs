@@ -1,0 +1,118 @@
+//! Network inputs from sensor frames (the authors' normalisation, made causal):
+//! translation removed by the anchor sensor's position in each frame, rotation
+//! by the anchor's orientation (of this frame or of the first one), then all
+//! positions followed by all orientations, row-major, missing sensors as zeros.
+//! Ground truth is never used, so the same code serves training and a live stream.
+
+use empose_body::{BodyModel, Mat3, Pose, Vec3};
+use empose_sensors::{loss::usable, RigState, SensorReading, SensorRig};
+
+use crate::config::{Inputs, Reference};
+
+/// One frame made ready for the estimator.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Normalised {
+    /// Network input: S x 3 positions, then S x 9 orientations.
+    pub x: Vec<f32>,
+    /// The readings in the normalised frame (what L_r compares against).
+    pub measured: Vec<SensorReading>,
+    /// Which sensors count in L_r.
+    pub mask: Vec<bool>,
+    /// Rotation of the normalised frame in the world: world = rotation * local + origin.
+    pub rotation: Mat3,
+    /// Origin of the normalised frame in the world.
+    pub origin: Vec3,
+}
+
+impl Normalised {
+    /// A world point from the normalised frame.
+    pub fn to_world(&self, p: &Vec3) -> Vec3 {
+        self.rotation * p + self.origin
+    }
+}
+
+/// Stateful normaliser of a stream of frames (state: the last anchor seen and,
+/// for [`Reference::FirstFrame`], the reference rotation).
+#[derive(Debug, Clone)]
+pub struct Normaliser {
+    anchor: usize,
+    alignment: Mat3,
+    reference: Reference,
+    inputs: Inputs,
+    held: Option<SensorReading>,
+    first: Option<Mat3>,
+}
+
+impl Normaliser {
+    /// A normaliser anchored at sensor index `anchor`. `alignment` is the anchor's
+    /// orientation on the body at rest: the frame is rotated by `R_anchor
+    /// alignment^T`, so the root orientation the network sees stays near identity
+    /// (no axis-angle wrap-around, whatever the sensor's own axes are).
+    pub fn new(anchor: usize, alignment: Mat3, reference: Reference, inputs: Inputs) -> Self {
+        Self { anchor, alignment, reference, inputs, held: None, first: None }
+    }
+
+    /// The normaliser of a checkpoint's sensors on `model`.
+    pub fn for_rig(model: &BodyModel, rig: &SensorRig, anchor: usize, reference: Reference, inputs: Inputs) -> Self {
+        let mut st = RigState::default();
+        rig.read(model, &Pose::rest(model), &[], &mut st);
+        Self::new(anchor, st.readings[anchor].rotation, reference, inputs)
+    }
+
+    /// Forgets the stream (a new window or recording starts).
+    pub fn reset(&mut self) {
+        self.held = None;
+        self.first = None;
+    }
+
+    /// Normalises one frame. A missing anchor is replaced by its last reading; before
+    /// any anchor has been seen the frame is centred on the mean present sensor.
+    pub fn push(&mut self, readings: &[SensorReading], mask: &[bool]) -> Normalised {
+        let s = readings.len();
+        let present: Vec<bool> = (0..s).map(|i| usable(&readings[i], mask.get(i).copied().unwrap_or(true))).collect();
+        if present.get(self.anchor).copied().unwrap_or(false) {
+            self.held = Some(readings[self.anchor]);
+        }
+        let (rotation, origin) = match self.held {
+            Some(a) => {
+                let here = a.rotation * self.alignment.transpose();
+                let r = match self.reference {
+                    Reference::EveryFrame => here,
+                    Reference::FirstFrame => *self.first.get_or_insert(here),
+                };
+                (r, a.position)
+            }
+            None => {
+                let n = present.iter().filter(|&&p| p).count().max(1) as f64;
+                let mean = (0..s).filter(|&i| present[i]).map(|i| readings[i].position).sum::<Vec3>() / n;
+                (Mat3::identity(), mean)
+            }
+        };
+        let mut x = vec![0.0f32; 12 * s];
+        let mut measured = Vec::with_capacity(s);
+        for i in 0..s {
+            if !present[i] {
+                measured.push(SensorReading { position: Vec3::zeros(), rotation: Mat3::identity() });
+                continue;
+            }
+            let m = SensorReading {
+                position: rotation.tr_mul(&(readings[i].position - origin)),
+                rotation: rotation.tr_mul(&readings[i].rotation),
+            };
+            if self.inputs.positions {
+                for c in 0..3 {
+                    x[3 * i + c] = m.position[c] as f32;
+                }
+            }
+            if self.inputs.orientations {
+                for r in 0..3 {
+                    for c in 0..3 {
+                        x[3 * s + 9 * i + 3 * r + c] = m.rotation[(r, c)] as f32;
+                    }
+                }
+            }
+            measured.push(m);
+        }
+        Normalised { x, measured, mask: present, rotation, origin }
+    }
+}

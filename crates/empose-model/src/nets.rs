@@ -1,0 +1,208 @@
+//! The networks, assembled from empose-nn layers under the parameter names the
+//! training code (empose-train) gives them; BatchNorm is folded at load.
+
+use empose_nn::{BiLstm, Linear, Lstm, PRelu, Weights, WeightsError};
+
+use crate::config::{Arch, ModelConfig};
+
+/// BatchNorm1d epsilon (torch's default).
+const BN_EPS: f32 = 1e-5;
+
+/// `Linear -> BatchNorm -> PReLU`, BatchNorm folded.
+#[derive(Debug, Clone)]
+struct Unit {
+    lin: Linear,
+    act: PRelu,
+}
+
+impl Unit {
+    fn load(w: &Weights, prefix: &str) -> Result<Self, WeightsError> {
+        let mut lin = Linear::load(w, &format!("{prefix}.lin"))?;
+        lin.fold_batch_norm(w, &format!("{prefix}.bn"), BN_EPS)?;
+        let act = PRelu::load(w, &format!("{prefix}.act"), lin.outputs())?;
+        Ok(Self { lin, act })
+    }
+
+    fn forward(&self, x: &[f32], out: &mut [f32]) {
+        self.lin.forward(x, out);
+        self.act.apply(out);
+    }
+}
+
+/// The authors' MLP: `Linear(in, H), BN, PReLU`, then residual blocks of two such
+/// units, then `Linear(H, out)`.
+#[derive(Debug, Clone)]
+pub struct Mlp {
+    input: Unit,
+    blocks: Vec<[Unit; 2]>,
+    output: Linear,
+}
+
+impl Mlp {
+    /// Loads `<prefix>.input`, `<prefix>.blocks.{k}.{0,1}`, `<prefix>.output`.
+    pub fn load(w: &Weights, prefix: &str, blocks: usize) -> Result<Self, WeightsError> {
+        let blocks = (0..blocks)
+            .map(|k| {
+                Ok([
+                    Unit::load(w, &format!("{prefix}.blocks.{k}.0"))?,
+                    Unit::load(w, &format!("{prefix}.blocks.{k}.1"))?,
+                ])
+            })
+            .collect::<Result<_, WeightsError>>()?;
+        Ok(Self {
+            input: Unit::load(w, &format!("{prefix}.input"))?,
+            blocks,
+            output: Linear::load(w, &format!("{prefix}.output"))?,
+        })
+    }
+
+    /// Output size.
+    pub fn outputs(&self) -> usize {
+        self.output.outputs()
+    }
+
+    /// One input vector to `out`.
+    pub fn forward(&self, x: &[f32], out: &mut [f32]) {
+        let hsz = self.input.lin.outputs();
+        let mut h = vec![0.0; hsz];
+        let (mut a, mut b) = (vec![0.0; hsz], vec![0.0; hsz]);
+        self.input.forward(x, &mut h);
+        for [u0, u1] in &self.blocks {
+            u0.forward(&h, &mut a);
+            u1.forward(&a, &mut b);
+            for (hv, bv) in h.iter_mut().zip(&b) {
+                *hv += bv;
+            }
+        }
+        self.output.forward(&h, out);
+    }
+}
+
+/// The frame-wise ResNet baseline: `Linear(in, H), ReLU`, residual ReLU blocks,
+/// pose and shape heads.
+#[derive(Debug, Clone)]
+pub struct ResNet {
+    input: Linear,
+    blocks: Vec<[Linear; 2]>,
+    pose: Linear,
+    shape: Linear,
+}
+
+fn relu(x: &mut [f32]) {
+    for v in x {
+        *v = v.max(0.0);
+    }
+}
+
+impl ResNet {
+    fn load(w: &Weights, prefix: &str, blocks: usize) -> Result<Self, WeightsError> {
+        let blocks = (0..blocks)
+            .map(|k| {
+                Ok([
+                    Linear::load(w, &format!("{prefix}.blocks.{k}.0"))?,
+                    Linear::load(w, &format!("{prefix}.blocks.{k}.1"))?,
+                ])
+            })
+            .collect::<Result<_, WeightsError>>()?;
+        Ok(Self {
+            input: Linear::load(w, &format!("{prefix}.input"))?,
+            blocks,
+            pose: Linear::load(w, &format!("{prefix}.pose"))?,
+            shape: Linear::load(w, &format!("{prefix}.shape"))?,
+        })
+    }
+
+    fn forward(&self, x: &[f32], out: &mut [f32]) {
+        let hsz = self.input.outputs();
+        let (mut h, mut a, mut b) = (vec![0.0; hsz], vec![0.0; hsz], vec![0.0; hsz]);
+        self.input.forward(x, &mut h);
+        relu(&mut h);
+        for [l0, l1] in &self.blocks {
+            l0.forward(&h, &mut a);
+            relu(&mut a);
+            l1.forward(&a, &mut b);
+            for (hv, bv) in h.iter_mut().zip(&b) {
+                *hv = (*hv + bv).max(0.0);
+            }
+        }
+        let p = self.pose.outputs();
+        self.pose.forward(&h, &mut out[..p]);
+        self.shape.forward(&h, &mut out[p..]);
+    }
+}
+
+/// How the initial estimate Omega^(0) (or the only one) is made.
+#[derive(Debug, Clone)]
+pub enum Initialiser {
+    /// Unidirectional LSTM with pose and shape heads (LGD-RNN).
+    Rnn { rnn: Lstm, pose: Linear, shape: Linear },
+    /// Per-frame MLP (LGD without RNN).
+    Mlp(Mlp),
+    /// Bidirectional LSTM with pose and shape heads (BiRNN baseline).
+    BiRnn { rnn: BiLstm, pose: Linear, shape: Linear },
+    /// Frame-wise ResNet (baseline).
+    ResNet(ResNet),
+}
+
+/// The learned gradient step N of Eq. 5: pose and shape MLPs shared across iterations.
+#[derive(Debug, Clone)]
+pub struct LgdStep {
+    /// Pose MLP.
+    pub pose: Mlp,
+    /// Shape MLP.
+    pub shape: Mlp,
+}
+
+/// A whole network: initialiser and, for LGD architectures, the update step.
+#[derive(Debug, Clone)]
+pub struct Network {
+    /// Omega^(0).
+    pub init: Initialiser,
+    /// N, when the architecture refines by LGD.
+    pub step: Option<LgdStep>,
+}
+
+impl Network {
+    /// Builds the network of `config` from `w`.
+    pub fn load(config: &ModelConfig, w: &Weights) -> Result<Self, WeightsError> {
+        let s = &config.sizes;
+        let d = config.input_len();
+        let init = match config.arch {
+            Arch::LgdRnn => Initialiser::Rnn {
+                rnn: Lstm::load(w, "init.rnn", s.rnn_layers, d, s.rnn_hidden)?,
+                pose: Linear::load(w, "init.pose")?,
+                shape: Linear::load(w, "init.shape")?,
+            },
+            Arch::Lgd => Initialiser::Mlp(Mlp::load(w, "init.mlp", s.mlp_blocks)?),
+            Arch::Birnn => Initialiser::BiRnn {
+                rnn: BiLstm::load(w, "init.rnn", s.rnn_layers, d, s.birnn_hidden)?,
+                pose: Linear::load(w, "init.pose")?,
+                shape: Linear::load(w, "init.shape")?,
+            },
+            Arch::Resnet => Initialiser::ResNet(ResNet::load(w, "init.resnet", s.resnet_blocks)?),
+        };
+        let step = if config.arch.uses_lgd() {
+            Some(LgdStep {
+                pose: Mlp::load(w, "step.pose", s.mlp_blocks)?,
+                shape: Mlp::load(w, "step.shape", s.mlp_blocks)?,
+            })
+        } else {
+            None
+        };
+        Ok(Self { init, step })
+    }
+}
+
+/// The frame-wise part of an initialiser: Omega^(0) from one frame's features
+/// (the RNN's hidden output, or the input itself).
+pub fn frame_head(init: &Initialiser, features: &[f32], out: &mut [f32]) {
+    match init {
+        Initialiser::Rnn { pose, shape, .. } | Initialiser::BiRnn { pose, shape, .. } => {
+            let p = pose.outputs();
+            pose.forward(features, &mut out[..p]);
+            shape.forward(features, &mut out[p..]);
+        }
+        Initialiser::Mlp(m) => m.forward(features, out),
+        Initialiser::ResNet(r) => r.forward(features, out),
+    }
+}

@@ -1,0 +1,108 @@
+//! The estimator on small checkpoints made by `empose train` (tests/data): causal
+//! streaming equals offline estimation, missing sensors are data, bad input and
+//! bad checkpoints are refused with errors that say what is wrong.
+
+use std::path::{Path, PathBuf};
+
+use empose_body::{BodyModel, Vec3};
+use empose_model::synth::{Sensors, Synthesis};
+use empose_model::{Estimator, ModelConfig};
+use empose_motion::MotionClip;
+
+fn data(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name)
+}
+
+fn demo_clip() -> MotionClip {
+    MotionClip::read(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz")).unwrap()
+}
+
+fn sequence(est: &Estimator, frames: usize, em: bool) -> empose_model::synth::Sequence {
+    let sensors = Sensors::new(&est.model, &est.config.sensors).unwrap();
+    let synth = Synthesis { em: em.then(empose_em::EmConfig::default), ..Synthesis::default() };
+    synth.sequence(&est.model, &sensors, &demo_clip(), 0.2, frames, 5)
+}
+
+#[test]
+fn causal_stream_equals_offline_estimate() {
+    let est = Estimator::load(&data("tiny-lgd-rnn"), BodyModel::open_default()).unwrap();
+    assert!(est.config.arch.causal());
+    let seq = sequence(&est, 90, true);
+    let offline = est.estimate(&seq.readings, &seq.mask).unwrap();
+    let s = est.rig.len();
+    let mut stream = est.stream().unwrap();
+    for (f, (r, m)) in seq.readings.chunks(s).zip(seq.mask.chunks(s)).enumerate() {
+        let p = stream.push(r, m).unwrap();
+        for (a, b) in p.rotations.iter().zip(&offline[f].rotations) {
+            assert!((a - b).norm() < 1e-6, "frame {f}: {a} vs {b}");
+        }
+        assert!((p.trans - offline[f].trans).norm() < 1e-6);
+    }
+    // A reset stream starts over exactly.
+    stream.reset();
+    let again = stream.push(&seq.readings[..s], &seq.mask[..s]).unwrap();
+    assert!((again.rotations[0] - offline[0].rotations[0]).norm() < 1e-6);
+}
+
+#[test]
+fn missing_and_nan_sensors_are_data_not_crashes() {
+    let est = Estimator::load(&data("tiny-lgd-rnn"), BodyModel::open_default()).unwrap();
+    let mut seq = sequence(&est, 40, false);
+    let s = est.rig.len();
+    for f in 0..40 {
+        // The anchor (back) drops for a while, a wrist is NaN, a leg is masked.
+        if (10..20).contains(&f) {
+            seq.mask[f * s] = false;
+        }
+        seq.readings[f * s + 2].position = Vec3::new(f64::NAN, 0.0, 0.0);
+        seq.mask[f * s + 3] = f % 3 != 0;
+    }
+    // Everything missing from the start, for a few frames.
+    for v in &mut seq.mask[..3 * s] {
+        *v = false;
+    }
+    let poses = est.estimate(&seq.readings, &seq.mask).unwrap();
+    assert_eq!(poses.len(), 40);
+    for p in &poses {
+        assert!(p.rotations.iter().all(|r| r.iter().all(|v| v.is_finite())));
+        assert!(p.trans.iter().all(|v| v.is_finite()) && p.betas.iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn bidirectional_checkpoint_runs_offline_and_refuses_to_stream() {
+    let est = Estimator::load(&data("tiny-birnn"), BodyModel::open_default()).unwrap();
+    let seq = sequence(&est, 30, false);
+    assert_eq!(est.estimate(&seq.readings, &seq.mask).unwrap().len(), 30);
+    let e = est.stream().unwrap_err().to_string();
+    assert!(e.contains("not causal"), "{e}");
+}
+
+#[test]
+fn wrong_inputs_and_checkpoints_are_refused_by_name() {
+    let est = Estimator::load(&data("tiny-lgd-rnn"), BodyModel::open_default()).unwrap();
+    let seq = sequence(&est, 5, false);
+    let e = est.estimate(&seq.readings[..7], &seq.mask[..7]).unwrap_err().to_string();
+    assert!(e.contains("6 sensor readings"), "{e}");
+    let e = est.clone().with_offsets(vec![Default::default(); 2]).unwrap_err().to_string();
+    assert!(e.contains("2 offsets given for 6 sensors"), "{e}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = std::fs::read_to_string(data("tiny-lgd-rnn/config.json")).unwrap();
+    std::fs::write(dir.path().join("config.json"), cfg.replace("\"format\": 1", "\"format\": 9")).unwrap();
+    std::fs::copy(data("tiny-lgd-rnn/weights.safetensors"), dir.path().join("weights.safetensors")).unwrap();
+    let e = Estimator::load(dir.path(), BodyModel::open_default()).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("format 9"), "{e}");
+
+    std::fs::write(dir.path().join("config.json"), cfg.replace("\"rnn_hidden\": 16", "\"rnn_hidden\": 32")).unwrap();
+    let e = Estimator::load(dir.path(), BodyModel::open_default()).unwrap_err().to_string();
+    assert!(e.contains("weights.safetensors") && e.contains("init.rnn.") && e.contains("[64]"), "{e}");
+
+    std::fs::write(dir.path().join("config.json"), cfg.replace("\"left_lower_leg\"\n", "\"left_pinky\"\n")).unwrap();
+    let e = Estimator::load(dir.path(), BodyModel::open_default()).unwrap_err().to_string();
+    assert!(e.contains("left_pinky"), "{e}");
+
+    std::fs::write(dir.path().join("config.json"), "{ not json").unwrap();
+    let e = ModelConfig::read(&dir.path().join("config.json")).unwrap_err().to_string();
+    assert!(e.contains("not a checkpoint sidecar"), "{e}");
+}

@@ -1,0 +1,19 @@
+//! Training of the EM-POSE estimators (paper Sec. 5.3, design decision 2) with
+//! libtorch through tch: synthetic sensor windows from motion capture, the four
+//! architectures under the parameter names empose-model runs at inference, the
+//! LGD unrolled with its gradient input from the analytic body code (fed in
+//! detached, as the authors do), the authors' loss over every estimate, Adam
+//! with its state in the checkpoint for bit-identical resume, validation through
+//! the pure-Rust estimator. Needs libtorch: `scripts/install-libtorch.sh`.
+//!
+//! The joint and reconstruction terms of the loss are not re-implemented in tch
+//! ops: their analytic gradients (the same code inference uses, checked against
+//! finite differences in empose-body and empose-sensors) enter the graph through
+//! the surrogate `sum(omega * dL/domega)`, whose parameter gradient is exactly
+//! the chain rule's. One implementation of the body math, and no autograd cost.
+
+pub mod adam;
+pub mod nets;
+pub mod train;
+
+pub use train::{LossWeights, StepLosses, TrainOptions, Trainer, Validation};

@@ -1,0 +1,608 @@
+//! The training loop: synthetic batches, the LGD unrolled over N steps with the
+//! gradient input from the analytic body code, the authors' loss over all N+1
+//! estimates, Adam, validation with the pure-Rust estimator, checkpoints written
+//! atomically and a CSV log. `--resume` continues bit-identically: batches are a
+//! function of (seed, step) and the optimiser state is in the checkpoint.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+use empose_body::{BodyModel, Pose};
+use empose_eval::{evaluate, JointSets};
+use empose_model::gradient::{joint_loss, Scratch};
+use empose_model::{config::FORMAT, Arch, Estimator, Inputs, ModelConfig, Normaliser, ParamLayout, Reference, Sizes};
+
+use crate::adam::Adam;
+use crate::nets::{l1, Network};
+use empose_model::synth::{prepare, Clips, Prepared, Sensors, Sequence, Synthesis};
+
+/// Weights of the training loss terms (the authors' published 6-sensor values).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LossWeights {
+    /// L1 on pose parameters.
+    pub pose: f64,
+    /// L1 on shape.
+    pub shape: f64,
+    /// Sum of joint position errors.
+    pub fk: f64,
+    /// Reconstruction loss L_r.
+    pub r: f64,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self { pose: 10.0, shape: 1.0, fk: 0.1, r: 0.01 }
+    }
+}
+
+/// Everything a training run is a function of.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainOptions {
+    /// Architecture.
+    pub arch: Arch,
+    /// Sensor names (input order).
+    pub sensors: Vec<String>,
+    /// Network sizes.
+    pub sizes: Sizes,
+    /// Input rotation reference.
+    pub reference: Reference,
+    /// Sensor quantities used.
+    pub inputs: Inputs,
+    /// Windows per batch.
+    pub batch: usize,
+    /// Window length, frames (at 60 fps).
+    pub window: usize,
+    /// Adam learning rate.
+    pub lr: f64,
+    /// Loss weights.
+    pub weights: LossWeights,
+    /// Optimiser steps in all.
+    pub steps: usize,
+    /// Seed of initialisation and batches.
+    pub seed: u64,
+    /// Simulate the EM tracker (noise, drops) instead of ideal sensors.
+    pub em: bool,
+    /// Random subject offsets per sequence.
+    pub offsets: bool,
+    /// Validate every this many steps (0: only at the end).
+    pub validate_every: usize,
+    /// Validation clips used (first ones of the validation split).
+    pub validation_clips: usize,
+    /// Store the inference weights as f16.
+    pub f16: bool,
+}
+
+impl TrainOptions {
+    /// The authors' settings for `arch` and `sensors`.
+    pub fn authors(arch: Arch, sensors: Vec<String>) -> Self {
+        let six = sensors.len() <= 6;
+        let mut sizes = Sizes::default();
+        if six {
+            sizes.iterations = 2;
+        }
+        Self {
+            arch,
+            sensors,
+            sizes,
+            reference: Reference::EveryFrame,
+            inputs: Inputs::default(),
+            batch: 16,
+            window: 32,
+            lr: if six { 5e-4 } else { 1e-3 },
+            weights: LossWeights::default(),
+            steps: 10_000,
+            seed: 0,
+            em: false,
+            offsets: true,
+            validate_every: 1000,
+            validation_clips: 24,
+            f16: false,
+        }
+    }
+}
+
+/// Losses of one step (means over the N+1 estimates).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StepLosses {
+    /// Total weighted loss.
+    pub total: f64,
+    /// Pose L1 (rad).
+    pub pose: f64,
+    /// Shape L1.
+    pub shape: f64,
+    /// Mean joint error (m).
+    pub joint_m: f64,
+    /// L_r per frame.
+    pub r: f64,
+}
+
+/// Validation metrics from the pure-Rust estimator.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Validation {
+    /// MPJPE, mm.
+    pub mpjpe_mm: f64,
+    /// PA-MPJPE, mm.
+    pub pa_mpjpe_mm: f64,
+    /// MPJAE, degrees.
+    pub mpjae_deg: f64,
+}
+
+/// The plain-Rust half of a run (data, sensors, body math), shared by threads.
+pub struct Data {
+    /// Options.
+    pub options: TrainOptions,
+    /// Body model.
+    pub model: BodyModel,
+    /// The sidecar the checkpoint will carry.
+    pub config: ModelConfig,
+    sensors: Sensors,
+    layout: ParamLayout,
+    normaliser: Normaliser,
+    synthesis: Synthesis,
+    train: Clips,
+    /// (clip, first frame) of every window start, for uniform sampling.
+    starts: Vec<(u32, u32)>,
+    validation: Vec<Sequence>,
+}
+
+/// A training run in progress.
+pub struct Trainer {
+    /// Data, sensors and body math.
+    pub data: Data,
+    vs: VarStore,
+    net: Network,
+    adam: Adam,
+    /// Steps done.
+    pub step: usize,
+}
+
+fn mix(seed: u64, step: u64, k: u64) -> u64 {
+    // SplitMix64 of the triple: independent streams per (seed, step, window).
+    let mut z = seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ k.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+impl Trainer {
+    /// A fresh run (weights from `options.seed`) on the clips of `data`.
+    pub fn new(options: TrainOptions, data: &Path, model: BodyModel) -> Result<Self> {
+        let train = Clips::load(data, "train", None)?;
+        let validation_clips = Clips::load(data, "validation", Some(options.validation_clips)).ok();
+        Self::with_clips(options, train, validation_clips, model)
+    }
+
+    /// A fresh run on given clips.
+    pub fn with_clips(
+        options: TrainOptions,
+        train: Clips,
+        validation: Option<Clips>,
+        model: BodyModel,
+    ) -> Result<Self> {
+        if options.window < 2 || options.batch == 0 {
+            bail!("the window needs 2+ frames and the batch 1+ windows");
+        }
+        let layout = ParamLayout::articulated(&model);
+        let anchor = "back".to_string();
+        if !options.sensors.contains(&anchor) {
+            bail!("the sensors must include 'back', the anchor of the normalisation");
+        }
+        let config = ModelConfig {
+            format: FORMAT,
+            arch: options.arch,
+            sizes: options.sizes,
+            sensors: options.sensors.clone(),
+            anchor,
+            body_model: model.id.clone(),
+            joints: layout.joints.iter().map(|&j| model.joint_names[j].clone()).collect(),
+            shape_dims: layout.shape_dims,
+            reference: options.reference,
+            inputs: options.inputs,
+            training: serde_json::to_value(&options)?,
+        };
+        let sensors = Sensors::new(&model, &options.sensors)?;
+        let normaliser =
+            Normaliser::for_rig(&model, &sensors.rig, config.anchor_index(), options.reference, options.inputs);
+        let synthesis = Synthesis {
+            frames: options.window,
+            offsets: options.offsets,
+            em: options.em.then(empose_em::EmConfig::default),
+            ..Synthesis::default()
+        };
+        tch::manual_seed(options.seed as i64);
+        let vs = VarStore::new(Device::Cpu);
+        let net = Network::new(&vs.root(), &config);
+        let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        let adam = Adam::new(named, options.lr);
+        let mut starts = Vec::new();
+        for (c, clip) in train.clips.iter().enumerate() {
+            for f in 0..clip.frames().saturating_sub(options.window - 1) {
+                starts.push((c as u32, f as u32));
+            }
+        }
+        if starts.is_empty() {
+            bail!("no training clip is {} frames long", options.window);
+        }
+        // Fixed validation sequences: up to 10 s of each clip, one seeded subject each.
+        let validation = validation
+            .map(|v| {
+                v.clips
+                    .par_iter()
+                    .enumerate()
+                    .map(|(i, clip)| {
+                        let frames = clip.frames().min(600);
+                        synthesis.sequence(&model, &sensors, clip, 0.0, frames, 1_000_003 + i as u64)
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let data = Data { options, model, config, sensors, layout, normaliser, synthesis, train, starts, validation };
+        Ok(Self { data, vs, net, adam, step: 0 })
+    }
+
+    /// Trainable parameters.
+    pub fn parameter_count(&self) -> i64 {
+        self.adam.params.iter().map(|(_, p, _, _)| p.numel() as i64).sum()
+    }
+
+    /// One optimiser step on the batch of the current step.
+    pub fn train_step(&mut self) -> StepLosses {
+        let batch = self.data.batch(self.step);
+        let losses = self.losses(&batch, true);
+        self.step += 1;
+        losses
+    }
+
+    /// Forward (and, when `learn`, backward and update) on a batch.
+    fn losses(&mut self, batch: &[Prepared], learn: bool) -> StepLosses {
+        let (b, t) = (batch.len() as i64, self.data.options.window as i64);
+        let (d, n) = (self.data.config.input_len() as i64, self.data.layout.len() as i64);
+        let pl = self.data.layout.pose_len() as i64;
+        let x =
+            Tensor::from_slice(&batch.iter().flat_map(|p| p.x.iter().copied()).collect::<Vec<_>>()).reshape([b, t, d]);
+        let target = Tensor::from_slice(&batch.iter().flat_map(|p| p.targets.iter().copied()).collect::<Vec<_>>())
+            .reshape([b, t, n]);
+        let (tp, ts) = (target.narrow(2, 0, pl), target.narrow(2, pl, n - pl));
+        let w = self.data.options.weights;
+        let mut omega = self.net.initial(&x, learn);
+        let estimates = if self.data.config.arch.uses_lgd() { self.data.config.sizes.iterations + 1 } else { 1 };
+        let mut total = Tensor::zeros([], (Kind::Float, Device::Cpu));
+        let mut out = StepLosses::default();
+        for k in 0..estimates {
+            let values: Vec<f32> = Vec::<f32>::try_from(omega.detach().reshape([-1])).expect("f32 omega");
+            let (g_r, g_loss, fk, r) = self.data.analytic_terms(batch, &values);
+            let (op, os) = (omega.narrow(2, 0, pl), omega.narrow(2, pl, n - pl));
+            let (lp, ls) = (l1(&op, &tp), l1(&os, &ts));
+            let g_loss = Tensor::from_slice(&g_loss).reshape([b, t, n]);
+            // Surrogate whose gradient is the analytic one: d/dθ sum(omega * g) = g dω/dθ.
+            let analytic = (&omega * &g_loss).sum(Kind::Float);
+            total = total + &lp * w.pose + &ls * w.shape + analytic;
+            let (lpv, lsv) = (lp.double_value(&[]), ls.double_value(&[]));
+            out.pose += lpv;
+            out.shape += lsv;
+            out.joint_m += fk / self.data.layout.joints.len() as f64;
+            out.r += r;
+            let uses_r = self.data.config.arch.uses_lgd();
+            out.total += w.pose * lpv + w.shape * lsv + w.fk * fk + if uses_r { w.r * r } else { 0.0 };
+            if k + 1 < estimates {
+                let g = Tensor::from_slice(&g_r).reshape([b, t, n]);
+                omega = self.net.update(&x, &omega, &g, self.data.config.sizes.alpha as f64, learn);
+            }
+        }
+        let e = estimates as f64;
+        if learn {
+            let loss = total / e;
+            self.adam.zero_grad();
+            loss.backward();
+            self.adam.step();
+        }
+        StepLosses {
+            total: out.total / e,
+            pose: out.pose / e,
+            shape: out.shape / e,
+            joint_m: out.joint_m / e,
+            r: out.r / e,
+        }
+    }
+
+    /// Writes the inference checkpoint (`config.json`, `weights.safetensors`) to `dir`.
+    pub fn export(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let mut vars: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let kind = if self.data.options.f16 { Kind::Half } else { Kind::Float };
+        let vars: Vec<(String, Tensor)> = vars.into_iter().map(|(k, t)| (k, t.detach().to_kind(kind))).collect();
+        let tmp = dir.join("weights.safetensors.tmp");
+        Tensor::write_safetensors(&vars, &tmp)?;
+        std::fs::rename(&tmp, dir.join("weights.safetensors"))?;
+        let mut config = self.data.config.clone();
+        config.training["steps_done"] = self.step.into();
+        config.write(&dir.join("config.json"))?;
+        Ok(())
+    }
+
+    /// Writes the resumable state (weights, running stats, Adam moments, step).
+    pub fn save_state(&self, dir: &Path) -> Result<()> {
+        let mut tensors: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
+        for (name, _, m, v) in &self.adam.params {
+            tensors.push((format!("adam.m.{name}"), m.shallow_clone()));
+            tensors.push((format!("adam.v.{name}"), v.shallow_clone()));
+        }
+        tensors.sort_by(|a, b| a.0.cmp(&b.0));
+        let tmp = dir.join("state.safetensors.tmp");
+        Tensor::write_safetensors(&tensors, &tmp)?;
+        std::fs::rename(&tmp, dir.join("state.safetensors"))?;
+        let meta = serde_json::json!({"step": self.step, "adam_t": self.adam.t, "options": self.data.options});
+        let tmp = dir.join("state.json.tmp");
+        std::fs::write(&tmp, serde_json::to_string_pretty(&meta)?)?;
+        std::fs::rename(&tmp, dir.join("state.json"))?;
+        Ok(())
+    }
+
+    /// Restores the state written by [`Self::save_state`]; the options must match.
+    pub fn load_state(&mut self, dir: &Path) -> Result<()> {
+        let meta_path = dir.join("state.json");
+        let meta: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(&meta_path).with_context(|| format!("reading {}", meta_path.display()))?,
+        )?;
+        let saved: TrainOptions = serde_json::from_value(meta["options"].clone())
+            .with_context(|| format!("{}: no training options", meta_path.display()))?;
+        let (mut a, mut b) = (serde_json::to_value(&saved)?, serde_json::to_value(&self.data.options)?);
+        // The step budget, validation cadence and weight storage may change on
+        // resume; everything else must be the same run.
+        for key in ["steps", "f16", "validate_every", "validation_clips"] {
+            a[key] = 0.into();
+            b[key] = 0.into();
+        }
+        if a != b {
+            bail!("{}: the checkpoint was made with other options ({a}) than these ({b})", meta_path.display());
+        }
+        let path = dir.join("state.safetensors");
+        let stored: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&path)?.into_iter().collect();
+        let get = |name: &str| stored.get(name).with_context(|| format!("{}: missing '{name}'", path.display()));
+        tch::no_grad(|| -> Result<()> {
+            for (name, mut var) in self.vs.variables() {
+                var.copy_(get(&name)?);
+            }
+            for (name, _, m, v) in &mut self.adam.params {
+                m.copy_(get(&format!("adam.m.{name}"))?);
+                v.copy_(get(&format!("adam.v.{name}"))?);
+            }
+            Ok(())
+        })?;
+        self.step = meta["step"].as_u64().unwrap_or(0) as usize;
+        self.adam.t = meta["adam_t"].as_i64().unwrap_or(0);
+        Ok(())
+    }
+
+    /// Metrics of the current weights on the validation sequences, through the
+    /// exported checkpoint and the pure-Rust estimator (what users will run).
+    pub fn validate(&self, scratch_dir: &Path) -> Result<Option<Validation>> {
+        if self.data.validation.is_empty() {
+            return Ok(None);
+        }
+        self.export(scratch_dir)?;
+        let est = Estimator::load(scratch_dir, self.data.model.clone())?;
+        let sets = JointSets::for_model(&self.data.model)?;
+        let (mut pred, mut truth, mut valid) = (Vec::new(), Vec::new(), Vec::new());
+        let s = self.data.sensors.rig.len();
+        for seq in &self.data.validation {
+            pred.extend(est.estimate(&seq.readings, &seq.mask)?);
+            truth.extend(seq.truth.iter().cloned());
+            valid.extend(seq.mask.chunks(s).map(|m| m.iter().all(|&p| p)));
+        }
+        let e = evaluate(&self.data.model, &sets, &pred, &truth, &valid, self.data.synthesis.fps);
+        Ok(Some(Validation { mpjpe_mm: e.mpjpe_mm, pa_mpjpe_mm: e.pa_mpjpe_mm, mpjae_deg: e.mpjae_deg }))
+    }
+
+    /// Trains up to `options.steps`, checkpointing into `out` every `every` steps,
+    /// with a progress bar and `out/log.csv`.
+    pub fn run(&mut self, out: &Path, every: usize) -> Result<()> {
+        std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+        let log_path = out.join("log.csv");
+        truncate_log(&log_path, self.step)?;
+        let mut log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path)?;
+        if log.metadata()?.len() == 0 {
+            writeln!(log, "step,loss,pose_l1,shape_l1,joint_m,l_r,val_mpjpe_mm,val_pa_mpjpe_mm,val_mpjae_deg,seconds")?;
+        }
+        let bar = indicatif::ProgressBar::new(self.data.options.steps as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {per_sec} {msg}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar.set_position(self.step as u64);
+        let started = std::time::Instant::now();
+        let scratch: PathBuf = out.join("validation-export");
+        let (mut acc, mut count) = (StepLosses::default(), 0usize);
+        while self.step < self.data.options.steps {
+            let l = self.train_step();
+            acc.total += l.total;
+            acc.pose += l.pose;
+            acc.shape += l.shape;
+            acc.joint_m += l.joint_m;
+            acc.r += l.r;
+            count += 1;
+            bar.inc(1);
+            bar.set_message(format!("loss {:.4} joints {:.1} mm", l.total, l.joint_m * 1e3));
+            let done = self.step == self.data.options.steps;
+            let validate_now =
+                done || (self.data.options.validate_every > 0 && self.step % self.data.options.validate_every == 0);
+            if self.step % 50 == 0 || validate_now {
+                let val = if validate_now { self.validate(&scratch)? } else { None };
+                let c = count.max(1) as f64;
+                let v = |f: fn(&Validation) -> f64| val.as_ref().map(|x| format!("{:.2}", f(x))).unwrap_or_default();
+                writeln!(
+                    log,
+                    "{},{:.6},{:.6},{:.6},{:.6},{:.6},{},{},{},{:.1}",
+                    self.step,
+                    acc.total / c,
+                    acc.pose / c,
+                    acc.shape / c,
+                    acc.joint_m / c,
+                    acc.r / c,
+                    v(|x| x.mpjpe_mm),
+                    v(|x| x.pa_mpjpe_mm),
+                    v(|x| x.mpjae_deg),
+                    started.elapsed().as_secs_f64()
+                )?;
+                log.flush()?;
+                if let Some(v) = val {
+                    bar.println(format!(
+                        "step {}: validation MPJPE {:.1} mm, PA-MPJPE {:.1} mm, MPJAE {:.1} deg",
+                        self.step, v.mpjpe_mm, v.pa_mpjpe_mm, v.mpjae_deg
+                    ));
+                }
+                (acc, count) = (StepLosses::default(), 0);
+            }
+            if self.step % every == 0 || done {
+                self.save_state(out)?;
+                self.export(out)?;
+            }
+        }
+        bar.finish();
+        let _ = std::fs::remove_dir_all(&scratch);
+        Ok(())
+    }
+
+    /// Truth and estimates on the fixed validation sequences (for tests).
+    pub fn validation_sequences(&self) -> &[Sequence] {
+        &self.data.validation
+    }
+
+    /// The tch network in eval mode on inputs (B, T, D): every estimate Omega^(0..=N)
+    /// (B, T, |Omega|), with the gradient input computed as in training (for parity tests).
+    pub fn forward_eval(&mut self, batch: &[Prepared]) -> Vec<Tensor> {
+        let (b, t) = (batch.len() as i64, batch[0].frames.len() as i64);
+        let (d, n) = (self.data.config.input_len() as i64, self.data.layout.len() as i64);
+        let x =
+            Tensor::from_slice(&batch.iter().flat_map(|p| p.x.iter().copied()).collect::<Vec<_>>()).reshape([b, t, d]);
+        let mut omega = self.net.initial(&x, false);
+        let mut all = vec![omega.shallow_clone()];
+        if self.data.config.arch.uses_lgd() {
+            let grad_input = empose_model::LgdGradient {
+                model: &self.data.model,
+                rig: &self.data.sensors.rig,
+                offsets: &[],
+                config: empose_model::loss_config(&self.data.config),
+                layout: &self.data.layout,
+            };
+            for _ in 0..self.data.config.sizes.iterations {
+                let values: Vec<f32> = Vec::<f32>::try_from(omega.detach().reshape([-1])).expect("f32 omega");
+                let mut g = vec![0.0f32; values.len()];
+                let mut scratch = Scratch::default();
+                for (i, chunk) in g.chunks_mut(n as usize).enumerate() {
+                    let frame = &batch[i / t as usize].frames[i % t as usize];
+                    let p = &values[i * n as usize..(i + 1) * n as usize];
+                    grad_input.evaluate(p, &frame.measured, &frame.mask, &mut scratch, chunk);
+                }
+                let g = Tensor::from_slice(&g).reshape([b, t, n]);
+                omega = self.net.update(&x, &omega, &g, self.data.config.sizes.alpha as f64, false);
+                all.push(omega.shallow_clone());
+            }
+        }
+        all
+    }
+
+    /// Prepares sequences with this run's normalisation (for tests and tools).
+    pub fn prepare(&self, seq: &Sequence) -> Prepared {
+        prepare(&self.data.model, &self.data.layout, &self.data.normaliser, seq, self.data.sensors.rig.len())
+    }
+
+    /// A fresh synthetic sequence from a training clip (for tests and tools).
+    pub fn synthesize(&self, clip: usize, frames: usize, seed: u64) -> Sequence {
+        let clip = &self.data.train.clips[clip];
+        self.data.synthesis.sequence(&self.data.model, &self.data.sensors, clip, 0.0, frames.min(clip.frames()), seed)
+    }
+
+    /// World poses of the truth (for tests).
+    pub fn truth(seq: &Sequence) -> &[Pose] {
+        &seq.truth
+    }
+}
+
+impl Data {
+    /// Frames of the training clips.
+    pub fn train_frames(&self) -> usize {
+        self.train.frames()
+    }
+
+    /// The batch of step `step`: a pure function of the seed and the step.
+    fn batch(&self, step: usize) -> Vec<Prepared> {
+        let s = self.sensors.rig.len();
+        (0..self.options.batch)
+            .into_par_iter()
+            .map(|k| {
+                let seed = mix(self.options.seed, step as u64, k as u64);
+                let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+                let (c, f) = self.starts[rng.random_range(0..self.starts.len())];
+                let clip = &self.train.clips[c as usize];
+                let start = f as f64 / clip.fps;
+                let seq = self.synthesis.sequence(&self.model, &self.sensors, clip, start, self.options.window, seed);
+                prepare(&self.model, &self.layout, &self.normaliser, &seq, s)
+            })
+            .collect()
+    }
+
+    /// The Rust side of one estimate: per frame, the L_r gradient (the LGD input)
+    /// and the gradient of the fk and r loss terms, plus their values.
+    fn analytic_terms(&self, batch: &[Prepared], omega: &[f32]) -> (Vec<f32>, Vec<f32>, f64, f64) {
+        let n = self.layout.len();
+        let t = self.options.window;
+        let frames = batch.len() * t;
+        let grad_input = empose_model::LgdGradient {
+            model: &self.model,
+            rig: &self.sensors.rig,
+            offsets: &[],
+            config: empose_model::loss_config(&self.config),
+            layout: &self.layout,
+        };
+        let w = self.options.weights;
+        let per_frame: Vec<(Vec<f32>, Vec<f32>, f64, f64)> = (0..frames)
+            .into_par_iter()
+            .map_init(Scratch::default, |scratch, i| {
+                let (b, f) = (i / t, i % t);
+                let params = &omega[i * n..(i + 1) * n];
+                let frame = &batch[b].frames[f];
+                let mut g_r = vec![0.0f32; n];
+                let (lr, _) = grad_input.evaluate(params, &frame.measured, &frame.mask, scratch, &mut g_r);
+                let mut g_fk = vec![0.0f32; n];
+                let lfk = joint_loss(&self.model, &self.layout, params, &batch[b].joints[f], scratch, &mut g_fk);
+                let scale = 1.0 / frames as f32;
+                let g_loss: Vec<f32> =
+                    g_fk.iter().zip(&g_r).map(|(a, r)| scale * (w.fk as f32 * a + w.r as f32 * r)).collect();
+                (g_r, g_loss, lfk, lr)
+            })
+            .collect();
+        let mut g_r = Vec::with_capacity(frames * n);
+        let mut g_loss = Vec::with_capacity(frames * n);
+        let (mut fk, mut r) = (0.0, 0.0);
+        for (a, b, lf, lr) in per_frame {
+            g_r.extend(a);
+            g_loss.extend(b);
+            fk += lf;
+            r += lr;
+        }
+        (g_r, g_loss, fk / frames as f64, r / frames as f64)
+    }
+}
+
+/// Drops log rows after `step` (a resumed run rewrites them identically).
+fn truncate_log(path: &Path, step: usize) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|l| l.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_none_or(|s| s <= step))
+        .collect();
+    let tmp = path.with_extension("csv.tmp");
+    std::fs::write(&tmp, kept.join("\n") + "\n")?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
