@@ -204,4 +204,29 @@ impl Kinematics {
             );
         }
     }
+
+    /// Reverse mode for a loss on the posed joint positions, `joint_grads[j] =
+    /// dL/dt_j`. Unlike skin points, a joint's own rest position J_j moves it by
+    /// `G_parent` (its subtree moves by `G_parent - G_j`), hence the extra term.
+    pub fn backward_joints(
+        &self,
+        model: &BodyModel,
+        pose_rotations: Option<&[Vec3]>,
+        joint_grads: &[Vec3],
+        grad: &mut PoseGradient,
+    ) {
+        let mut force = joint_grads.to_vec();
+        let mut moment: Vec<Vec3> = joint_grads.iter().zip(&self.positions).map(|(g, t)| t.cross(g)).collect();
+        self.backward(model, pose_rotations, &mut force, &mut moment, &[], grad);
+        let b = model.shape_dims;
+        for (j, g) in joint_grads.iter().enumerate() {
+            if *g != Vec3::zeros() {
+                crate::model::shaped_backward(
+                    &model.joint_shapedirs[j * 3 * b..(j + 1) * 3 * b],
+                    &self.global[j].tr_mul(g),
+                    &mut grad.betas,
+                );
+            }
+        }
+    }
 }

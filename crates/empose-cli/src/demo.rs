@@ -1,19 +1,39 @@
-//! `empose demo`: the main job on embedded defaults. For now: the open body model
-//! walks through the built-in motion and the 12 virtual sensors are synthesised.
-
-use std::time::Instant;
+//! `empose demo`: the main job on embedded defaults, end to end. The demo clip
+//! (a Bandai Namco walk) is worn by a random subject with 12 EM sensors, the EM
+//! tracker is simulated (physics, noise, drops), and the shipped LGD-RNN models
+//! for 12 and for 6 sensors estimate pose and shape causally, frame by frame;
+//! the EM-POSE metrics against the motion's ground truth are printed.
 
 use std::path::Path;
+use std::time::Instant;
 
 use anyhow::{Context, Result};
 use serde_json::json;
 
-use empose_body::{BodyModel, Mat3, Pose, PoseGradient};
+use empose_body::{BodyModel, Pose};
+use empose_eval::{evaluate, Evaluation, JointSets};
+use empose_model::synth::{Sensors, Synthesis};
+use empose_model::{Estimator, ModelConfig};
 use empose_motion::MotionClip;
-use empose_sensors::{LossConfig, Objective, Placement, RigState, SensorRig};
+use empose_nn::Weights;
+use empose_sensors::PRESET_12;
 
 /// The demo motion: a Bandai Namco walk (CC BY-NC 4.0, see assets/motion/ATTRIBUTION.md).
 const DEMO_CLIP: &[u8] = include_bytes!("../../../assets/motion/demo-walk.npz");
+
+/// The shipped checkpoints (trained on CC BY-NC data, see assets/models/README.md).
+const MODELS: [(&str, &str, &[u8]); 2] = [
+    (
+        "lgd-rnn-12",
+        include_str!("../../../assets/models/lgd-rnn-12/config.json"),
+        include_bytes!("../../../assets/models/lgd-rnn-12/weights.safetensors"),
+    ),
+    (
+        "lgd-rnn-6",
+        include_str!("../../../assets/models/lgd-rnn-6/config.json"),
+        include_bytes!("../../../assets/models/lgd-rnn-6/weights.safetensors"),
+    ),
+];
 
 /// The embedded demo clip.
 pub fn demo_clip() -> MotionClip {
@@ -22,84 +42,128 @@ pub fn demo_clip() -> MotionClip {
     MotionClip::from_reader(reader).expect("embedded clip is valid")
 }
 
-pub fn run(json_out: bool, obj_dir: Option<&Path>) -> Result<()> {
+/// A shipped estimator by name (`lgd-rnn-12`, `lgd-rnn-6`).
+pub fn shipped(name: &str, model: BodyModel) -> Result<Estimator> {
+    let (_, config, weights) =
+        MODELS.iter().find(|(n, _, _)| *n == name).with_context(|| format!("no shipped model '{name}'"))?;
+    let origin = format!("<embedded assets/models/{name}>");
+    let config = ModelConfig::parse(config, &format!("{origin}/config.json"))?;
+    let weights = Weights::from_bytes(&format!("{origin}/weights.safetensors"), weights)?;
+    Ok(Estimator::new(config, &weights, model)?)
+}
+
+struct Row {
+    sensors: usize,
+    paper: Evaluation,
+    all: Evaluation,
+    fps: f64,
+    latency_ms: f64,
+    poses: Vec<Pose>,
+}
+
+pub fn run(json_out: bool, obj_dir: Option<&Path>, seed: u64) -> Result<()> {
     let model = BodyModel::open_default();
-    let rig = SensorRig::new(&model, &Placement::preset("12", &model)?)?;
     let clip = demo_clip();
-    let poses: Vec<Pose> = (0..clip.frames()).map(|f| crate::motion_cmd::clip_pose(&model, &clip, f)).collect();
-    let (frames, fps) = (clip.frames(), clip.fps);
-    let start = Instant::now();
-    let readings = rig.read_batch(&model, &poses, &[]);
-    let synth_s = start.elapsed().as_secs_f64();
-
-    // Self-check: the ground-truth pose explains its own sensors (L_r = 0, zero gradient).
-    let mut st = RigState::default();
-    let mut grad = PoseGradient::zeros(&model);
-    let mask = vec![true; rig.len()];
-    let objective = Objective { model: &model, rig: &rig, offsets: &[], config: LossConfig::default() };
-    let self_loss = objective.loss_and_gradient(&poses[frames / 2], &readings[frames / 2], &mask, &mut st, &mut grad);
-
+    // One recording of all 12 sensors; the 6-sensor model reads its subset of it.
+    let names: Vec<String> = PRESET_12.iter().map(|s| s.to_string()).collect();
+    let sensors = Sensors::new(&model, &names)?;
+    let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), ..Synthesis::default() };
+    let frames = (clip.duration_s() * synthesis.fps).floor() as usize + 1;
+    let seq = synthesis.sequence(&model, &sensors, &clip, 0.0, frames, seed);
+    let sets = JointSets::for_model(&model)?;
+    let mut rows = Vec::new();
+    for (name, _, _) in MODELS {
+        let est = shipped(name, model.clone())?;
+        let idx: Vec<usize> = est
+            .config
+            .sensors
+            .iter()
+            .map(|n| names.iter().position(|m| m == n).context("a shipped model uses a sensor outside the 12"))
+            .collect::<Result<_>>()?;
+        let mut stream = est.stream()?;
+        let (mut poses, mut valid) = (Vec::with_capacity(frames), Vec::with_capacity(frames));
+        let start = Instant::now();
+        for f in 0..frames {
+            let r: Vec<_> = idx.iter().map(|&i| seq.readings[f * 12 + i]).collect();
+            let m: Vec<bool> = idx.iter().map(|&i| seq.mask[f * 12 + i]).collect();
+            valid.push(m.iter().all(|&p| p));
+            poses.push(stream.push(&r, &m)?);
+        }
+        let seconds = start.elapsed().as_secs_f64();
+        let paper = evaluate(&model, &sets, &poses, &seq.truth, &valid, synthesis.fps);
+        let all = evaluate(&model, &sets, &poses, &seq.truth, &vec![true; frames], synthesis.fps);
+        rows.push(Row {
+            sensors: idx.len(),
+            paper,
+            all,
+            fps: frames as f64 / seconds,
+            latency_ms: seconds * 1e3 / frames as f64,
+            poses,
+        });
+    }
+    let present = seq.mask.iter().filter(|&&m| m).count() as f64 / seq.mask.len() as f64;
     if let Some(dir) = obj_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         for f in (0..frames).step_by(10) {
-            let path = dir.join(format!("frame_{f:04}.obj"));
-            crate::body_cmd::write_posed_obj(&model, &poses[f], &rig, &readings[f], &path)?;
+            let readings = &seq.readings[f * 12..(f + 1) * 12];
+            crate::body_cmd::write_posed_obj(
+                &model,
+                &rows[0].poses[f],
+                &sensors.rig,
+                readings,
+                &dir.join(format!("estimate_{f:04}.obj")),
+            )?;
+            crate::body_cmd::write_posed_obj(
+                &model,
+                &seq.truth[f],
+                &sensors.rig,
+                readings,
+                &dir.join(format!("truth_{f:04}.obj")),
+            )?;
         }
-        eprintln!("wrote {} OBJ frames to {}", frames.div_ceil(10), dir.display());
-    }
-
-    let mut rows = Vec::new();
-    for (s, name) in rig.names.iter().enumerate() {
-        let path: f64 = readings.windows(2).map(|w| (w[1][s].position - w[0][s].position).norm()).sum();
-        let max_speed =
-            readings.windows(2).map(|w| (w[1][s].position - w[0][s].position).norm() * fps).fold(0.0, f64::max);
-        let first: Mat3 = readings[0][s].rotation;
-        let rot_range = readings
-            .iter()
-            .map(|r| empose_body::rotation::log(&(first.transpose() * r[s].rotation)).norm().to_degrees())
-            .fold(0.0, f64::max);
-        let p = readings[0][s].position;
-        rows.push((name.clone(), rig.vertices[s], p, path, max_speed, rot_range));
+        eprintln!("wrote {} estimated and true OBJ frames to {}", frames.div_ceil(10), dir.display());
     }
     if json_out {
-        let sensors: Vec<_> = rows
+        let results: Vec<_> = rows
             .iter()
-            .map(|(n, v, p, path, speed, rot)| json!({"name": n, "vertex": v, "start_position": [p.x, p.y, p.z], "path_length_m": path, "max_speed_m_s": speed, "max_rotation_deg": rot}))
+            .map(|r| {
+                json!({"sensors": r.sensors, "mpjpe_mm": r.paper.mpjpe_mm, "pa_mpjpe_mm": r.paper.pa_mpjpe_mm,
+                       "mpjae_deg": r.paper.mpjae_deg, "jitter": r.all.jitter, "frames": r.paper.frames, "fps": r.fps,
+                       "latency_ms": r.latency_ms, "causal": true,
+                       "all_frames": {"mpjpe_mm": r.all.mpjpe_mm, "pa_mpjpe_mm": r.all.pa_mpjpe_mm, "mpjae_deg": r.all.mpjae_deg, "frames": r.all.frames}})
+            })
             .collect();
         return crate::print_json(&json!({
-            "motion": clip.source,
-            "body_model": model.id,
-            "frames": frames,
-            "fps": fps,
-            "duration_s": frames as f64 / fps,
-            "sensors": sensors,
-            "posed_vertices_per_frame": rig.posed_vertex_count(),
-            "synthesis_frames_per_s": frames as f64 / synth_s,
-            "self_check_loss": self_loss,
+            "motion": clip.source, "body_model": model.id, "frames": frames, "fps": synthesis.fps,
+            "seed": seed, "sensor_samples_present": present, "results": results,
         }));
     }
     println!(
-        "empose demo: the open body model ({}) performs {} ({:.1} s at {fps} fps); 12 virtual EM sensors (Eq. 3-4)",
-        model.id,
+        "empose demo: {} ({:.1} s), worn by a random subject (seed {seed}) with 12 EM sensors;",
         clip.source,
-        frames as f64 / fps
+        frames as f64 / synthesis.fps
     );
+    println!(
+        "EM tracker simulated (physics, noise, drops: {:.1}% of samples present); sensor offsets removed by a",
+        present * 100.0
+    );
+    println!("simulated calibration (3 mm / 1.1 deg error). Shipped LGD-RNN models, causal, one frame at a time.");
     println!("motion: Bandai Namco Research Motion Dataset 2 (CC BY-NC 4.0), see assets/motion/ATTRIBUTION.md");
     println!();
     println!(
-        "{:18} {:>6}  {:>22}  {:>9}  {:>10}  {:>8}",
-        "sensor", "vertex", "start position (m)", "path (m)", "max m/s", "max rot"
+        "{:>8} {:>8} {:>11} {:>10} {:>12} {:>10} {:>12}",
+        "sensors", "MPJPE", "PA-MPJPE", "MPJAE", "jitter", "frames/s", "latency"
     );
-    for (n, v, p, path, speed, rot) in &rows {
-        println!("{n:18} {v:>6}  {:>6.3} {:>7.3} {:>7.3}  {path:>9.2}  {speed:>10.2}  {rot:>7.1}°", p.x, p.y, p.z);
+    for r in &rows {
+        println!(
+            "{:>8} {:>5.1} mm {:>8.1} mm {:>8.1}° {:>6.0} m/s³ {:>10.0} {:>9.3} ms",
+            r.sensors, r.paper.mpjpe_mm, r.paper.pa_mpjpe_mm, r.paper.mpjae_deg, r.all.jitter, r.fps, r.latency_ms
+        );
     }
     println!();
     println!(
-        "posed {} of {} mesh vertices per frame; synthesis {:.0} frames/s",
-        rig.posed_vertex_count(),
-        model.num_vertices(),
-        frames as f64 / synth_s
+        "paper protocol: frames with every sensor present ({} of {frames} for 12 sensors); all frames: MPJPE {:.1} / {:.1} mm (12 / 6)",
+        rows[0].paper.frames, rows[0].all.mpjpe_mm, rows[1].all.mpjpe_mm
     );
-    println!("self-check: L_r of the true pose against its own sensors = {self_loss:.2e}");
     Ok(())
 }

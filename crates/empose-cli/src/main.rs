@@ -2,6 +2,7 @@
 //! This binary is thin: argument parsing, progress and printing over the crates.
 
 mod bench;
+mod bench_model;
 mod body_cmd;
 mod demo;
 mod em_cmd;
@@ -39,14 +40,17 @@ enum Command {
         #[command(subcommand)]
         command: SensorsCommand,
     },
-    /// The main job on embedded defaults: the open body performs the demo clip; the 12 sensors are synthesised.
+    /// The main job on embedded defaults: the demo walk through the simulated EM tracker into the shipped LGD-RNN models (12 and 6 sensors), with the EM-POSE metrics.
     Demo {
         /// Print one JSON object on stdout.
         #[arg(long)]
         json: bool,
-        /// Also write every 10th frame as an OBJ (body + sensor boxes) into this folder.
+        /// Also write every 10th frame, estimated and true, as OBJ (body + sensor boxes) into this folder.
         #[arg(long)]
         obj_dir: Option<PathBuf>,
+        /// Seed of the subject and the EM noise.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
     /// Synthesise a sensor recording from a motion clip (ideal, or through the EM physics with --em).
     Simulate(em_cmd::SimulateArgs),
@@ -113,6 +117,27 @@ enum SensorsCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Estimator speed on one thread: offline frames/s and causal per-frame latency (median, p99).
+    Infer {
+        /// Checkpoint directory; default: the shipped lgd-rnn for 12 sensors.
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        /// Frames (at most the demo clip's).
+        #[arg(long, default_value_t = 600)]
+        frames: usize,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Training frames/s of LGD-RNN, 12 sensors, authors' size and shipped size.
+    #[cfg(feature = "train")]
+    Train {
+        #[arg(long, default_value_t = 10)]
+        steps: usize,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        #[arg(long)]
+        json: bool,
+    },
     /// Speed of the EM simulation incl. the solver, 12 sensors at 120 Hz, one thread, as a multiple of real time.
     Em {
         #[arg(long)]
@@ -146,9 +171,16 @@ fn main() {
         Command::Train(args) => train_cmd::train(&args),
         Command::Eval(args) => model_cmd::eval(&args),
         Command::Infer(args) => model_cmd::infer(&args),
-        Command::Demo { json, obj_dir } => demo::run(json, obj_dir.as_deref()),
+        Command::Demo { json, obj_dir, seed } => demo::run(json, obj_dir.as_deref(), seed),
         Command::Bench { command: BenchCommand::Body { frames, json } } => bench::body(frames, json),
         Command::Bench { command: BenchCommand::Em { json } } => bench::em(json),
+        Command::Bench { command: BenchCommand::Infer { checkpoint, frames, json } } => {
+            bench_model::infer(checkpoint.as_deref(), frames, json)
+        }
+        #[cfg(feature = "train")]
+        Command::Bench { command: BenchCommand::Train { steps, threads, json } } => {
+            bench_model::train(steps, threads, json)
+        }
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");
@@ -158,6 +190,11 @@ fn main() {
 
 /// Prints a serialisable value as one JSON object on stdout.
 pub(crate) fn print_json(value: &serde_json::Value) -> anyhow::Result<()> {
-    println!("{}", serde_json::to_string(value)?);
-    Ok(())
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{}", serde_json::to_string(value)?) {
+        // A reader that stopped early (`| head`) is not an error of ours.
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => Ok(other?),
+    }
 }

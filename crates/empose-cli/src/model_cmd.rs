@@ -180,6 +180,8 @@ pub struct Scores {
     pub paper: Evaluation,
     pub all: Evaluation,
     pub frames_per_s: f64,
+    /// Jitter of the ground truth itself, for scale.
+    pub truth_jitter: f64,
 }
 
 pub fn score(est: &Estimator, seqs: &[EvalSequence], causal: bool) -> Result<Scores> {
@@ -193,12 +195,12 @@ pub fn score(est: &Estimator, seqs: &[EvalSequence], causal: bool) -> Result<Sco
     let seconds = start.elapsed().as_secs_f64();
     let fps = seqs.first().map(|q| q.fps).unwrap_or(60.0);
     // Jitter is per sequence (no differences across sequence boundaries): pool by frames.
-    let mut paper_parts = Vec::new();
-    let mut all_parts = Vec::new();
+    let (mut all_parts, mut truth_parts) = (Vec::new(), Vec::new());
     for (seq, p) in seqs.iter().zip(&pred) {
         let v: Vec<bool> = seq.mask.chunks(s).map(|m| m.iter().all(|&x| x)).collect();
-        paper_parts.push(evaluate(&est.model, &sets, p, &seq.truth, &v, seq.fps));
-        all_parts.push(evaluate(&est.model, &sets, p, &seq.truth, &vec![true; v.len()], seq.fps));
+        let everything = vec![true; v.len()];
+        all_parts.push(evaluate(&est.model, &sets, p, &seq.truth, &everything, seq.fps));
+        truth_parts.push(evaluate(&est.model, &sets, &seq.truth, &seq.truth, &everything, seq.fps));
         truth.extend(seq.truth.iter().cloned());
         valid.extend(v);
     }
@@ -211,8 +213,8 @@ pub fn score(est: &Estimator, seqs: &[EvalSequence], causal: bool) -> Result<Sco
     };
     paper.jitter = pooled_jitter(&all_parts);
     all.jitter = paper.jitter;
-    let _ = paper_parts;
-    Ok(Scores { paper, all, frames_per_s: truth.len() as f64 / seconds.max(1e-9) })
+    let truth_jitter = pooled_jitter(&truth_parts);
+    Ok(Scores { paper, all, frames_per_s: truth.len() as f64 / seconds.max(1e-9), truth_jitter })
 }
 
 pub fn eval(a: &EvalArgs) -> Result<()> {
@@ -229,7 +231,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     if a.json {
         return crate::print_json(&json!({
             "mpjpe_mm": sc.paper.mpjpe_mm, "pa_mpjpe_mm": sc.paper.pa_mpjpe_mm, "mpjae_deg": sc.paper.mpjae_deg,
-            "jitter": sc.paper.jitter, "frames": sc.paper.frames, "causal": causal, "sensors": est.config.sensors.len(),
+            "jitter": sc.paper.jitter, "truth_jitter": sc.truth_jitter, "frames": sc.paper.frames, "causal": causal, "sensors": est.config.sensors.len(),
             "arch": est.config.arch.name(), "sequences": seqs.len(), "frames_per_s": sc.frames_per_s,
             "all_frames": {"mpjpe_mm": sc.all.mpjpe_mm, "pa_mpjpe_mm": sc.all.pa_mpjpe_mm, "mpjae_deg": sc.all.mpjae_deg, "frames": sc.all.frames},
             "per_joint_mm": est.model.joint_names.iter().zip(&sc.paper.per_joint_mm).filter(|(_, v)| v.is_finite()).map(|(n, v)| json!({"joint": n, "mpjpe_mm": v})).collect::<Vec<_>>(),
@@ -249,7 +251,10 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             e.frames, e.mpjpe_mm, e.pa_mpjpe_mm, e.mpjae_deg, e.jitter
         );
     }
-    println!("inference: {:.0} frames/s", sc.frames_per_s);
+    println!(
+        "jitter of the ground truth itself: {:.0} m/s³; inference: {:.0} frames/s",
+        sc.truth_jitter, sc.frames_per_s
+    );
     Ok(())
 }
 

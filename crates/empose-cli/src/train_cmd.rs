@@ -51,9 +51,9 @@ pub struct TrainArgs {
     /// Learning rate (authors: 1e-3 for 12 sensors, 5e-4 for 6).
     #[arg(long)]
     lr: Option<f64>,
-    /// Normalise rotations by the first frame's anchor (the authors') instead of every frame's.
-    #[arg(long)]
-    first_frame: bool,
+    /// Rotation reference of the inputs: smoothed (default), every-frame, or first-frame (the authors').
+    #[arg(long, default_value = "smoothed")]
+    reference: String,
     /// Positions only (ablation).
     #[arg(long, conflicts_with = "ori_only")]
     pos_only: bool,
@@ -101,9 +101,12 @@ pub fn train(a: &TrainArgs) -> Result<()> {
     o.f16 = a.f16;
     o.validate_every = a.validate_every;
     o.validation_clips = a.validation_clips;
-    if a.first_frame {
-        o.reference = Reference::FirstFrame;
-    }
+    o.reference = match a.reference.as_str() {
+        "smoothed" => Reference::Smoothed,
+        "every-frame" => Reference::EveryFrame,
+        "first-frame" => Reference::FirstFrame,
+        other => bail!("--reference: '{other}' is not smoothed, every-frame or first-frame"),
+    };
     o.inputs.positions = !a.ori_only;
     o.inputs.orientations = !a.pos_only;
     if let Some(h) = a.rnn_hidden {

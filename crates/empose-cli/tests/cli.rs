@@ -113,12 +113,77 @@ fn bad_arguments_are_named() {
 #[test]
 fn demo_json() {
     let v = json(&["demo", "--json"]);
-    assert_eq!(v["sensors"].as_array().unwrap().len(), 12);
-    assert!(v["frames"].as_u64().unwrap() > 0);
-    assert!(v["self_check_loss"].as_f64().unwrap() < 1e-12);
-    for s in v["sensors"].as_array().unwrap() {
-        assert!(s["path_length_m"].as_f64().unwrap() > 1.0, "every sensor travels with the walk");
+    let r = v["results"].as_array().unwrap();
+    assert_eq!(r.len(), 2);
+    for (row, sensors) in r.iter().zip([12, 6]) {
+        assert_eq!(row["sensors"], sensors);
+        assert_eq!(row["causal"], true);
+        let mpjpe = row["mpjpe_mm"].as_f64().unwrap();
+        // A trained model, not noise: well under the ~200 mm of an untrained one.
+        assert!(mpjpe > 1.0 && mpjpe < 100.0, "{sensors} sensors: MPJPE {mpjpe}");
+        assert!(row["pa_mpjpe_mm"].as_f64().unwrap() <= mpjpe);
+        assert!(row["mpjae_deg"].as_f64().unwrap() < 30.0);
+        assert!(row["fps"].as_f64().unwrap() > 0.0);
     }
+    assert!(v["frames"].as_u64().unwrap() > 100);
+}
+
+const TINY: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../empose-model/tests/data/tiny-lgd-rnn");
+const DEMO_CLIP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/motion/demo-walk.npz");
+
+#[test]
+fn eval_and_infer_contract() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec.npz");
+    let rec_s = rec.to_str().unwrap();
+    json(&[
+        "simulate",
+        "--motion",
+        DEMO_CLIP,
+        "--sensors",
+        "12",
+        "--subject",
+        "random",
+        "--em",
+        "--out",
+        rec_s,
+        "--json",
+    ]);
+    // The 6-sensor checkpoint picks its sensors out of a 12-sensor recording.
+    let v = json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--json"]);
+    for key in ["mpjpe_mm", "pa_mpjpe_mm", "mpjae_deg", "jitter"] {
+        assert!(v[key].as_f64().unwrap().is_finite(), "{key}: {v}");
+    }
+    assert_eq!(v["sensors"], 6);
+    assert_eq!(v["causal"], true);
+    assert!(v["frames"].as_u64().unwrap() > 0);
+    assert!(v["all_frames"]["frames"].as_u64().unwrap() >= v["frames"].as_u64().unwrap());
+    // Causal streaming scores the same as the offline pass.
+    let c = json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--causal", "--json"]);
+    assert!((c["mpjpe_mm"].as_f64().unwrap() - v["mpjpe_mm"].as_f64().unwrap()).abs() < 1e-6);
+    // A motion clip is simulated on the fly.
+    let m = json(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--em", "--json"]);
+    assert!(m["frames"].as_u64().unwrap() > 100);
+
+    let out = dir.path().join("est.npz");
+    let out_s = out.to_str().unwrap();
+    let i = json(&["infer", "--checkpoint", TINY, "--input", rec_s, "--out", out_s, "--json"]);
+    assert!(i["frames"].as_u64().unwrap() > 100);
+    let info = json(&["motion", "info", out_s, "--json"]);
+    assert_eq!(info["joints"], 31);
+    // Nothing is overwritten unasked.
+    let (ok, _, err) = empose(&["infer", "--checkpoint", TINY, "--input", rec_s, "--out", out_s]);
+    assert!(!ok && err.contains("--force"), "{err}");
+    let (ok, _, err) = empose(&["eval", "--checkpoint", "/nonexistent", "--data", rec_s]);
+    assert!(!ok && err.contains("/nonexistent/config.json"), "{err}");
+}
+
+#[test]
+fn bench_infer_json() {
+    let v = json(&["bench", "infer", "--checkpoint", TINY, "--frames", "100", "--json"]);
+    assert!(v["offline_frames_per_s"].as_f64().unwrap() > 0.0);
+    let l = &v["causal_latency_ms"];
+    assert!(l["median"].as_f64().unwrap() > 0.0 && l["p99"].as_f64().unwrap() >= l["median"].as_f64().unwrap());
 }
 
 #[test]

@@ -98,13 +98,20 @@ impl Default for Sizes {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Reference {
-    /// The anchor sensor's orientation in the same frame: invariant to heading, so
-    /// a long stream never drifts out of what training saw (the default).
+    /// The anchor sensor's orientation, low-passed causally (time constant
+    /// [`SMOOTHING_TAU_S`]): invariant to heading, so a long stream never drifts out
+    /// of what training saw, yet the anchor's noise is not copied straight into
+    /// the root orientation (the default).
+    Smoothed,
+    /// The anchor sensor's orientation in the same frame.
     EveryFrame,
     /// The anchor sensor's orientation in the first frame of the window or stream,
     /// as the authors normalise (they use the true root of the first frame).
     FirstFrame,
 }
+
+/// Time constant of [`Reference::Smoothed`], seconds.
+pub const SMOOTHING_TAU_S: f64 = 0.1;
 
 /// Which parts of each sensor reading the estimator sees (Table 3's "pos only" /
 /// "ori only" ablations switch one off, in the input and in L_r alike).
@@ -178,9 +185,15 @@ impl ModelConfig {
 
     /// Reads `config.json` of a checkpoint directory.
     pub fn read(path: &Path) -> Result<Self, ModelError> {
-        let err = |message: String| ModelError::Config { path: path.display().to_string(), message };
-        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-        let c: Self = serde_json::from_str(&text).map_err(|e| err(format!("not a checkpoint sidecar: {e}")))?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ModelError::Config { path: path.display().to_string(), message: e.to_string() })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses sidecar JSON; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ModelError> {
+        let err = |message: String| ModelError::Config { path: origin.to_string(), message };
+        let c: Self = serde_json::from_str(text).map_err(|e| err(format!("not a checkpoint sidecar: {e}")))?;
         if c.format != FORMAT {
             return Err(err(format!("format {} (this build reads format {FORMAT})", c.format)));
         }

@@ -166,7 +166,7 @@ impl Estimator {
 
     fn check(&self, readings: &[SensorReading], mask: &[bool]) -> Result<usize, ModelError> {
         let s = self.rig.len();
-        if readings.len() % s != 0 || mask.len() != readings.len() {
+        if !readings.len().is_multiple_of(s) || mask.len() != readings.len() {
             return Err(ModelError::Input(format!(
                 "expected frames x {s} sensor readings ({:?}) and a mask of the same length, got {} readings and {} mask entries",
                 self.config.sensors,

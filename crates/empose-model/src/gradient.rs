@@ -23,7 +23,6 @@ pub struct Scratch {
     reading_grads: Vec<(Mat3, Vec3)>,
     kin: Kinematics,
     force: Vec<Vec3>,
-    moment: Vec<Vec3>,
 }
 
 impl Scratch {
@@ -143,25 +142,20 @@ pub fn joint_loss(
     }
     let pose = scratch.pose.as_ref().expect("set above");
     scratch.kin.update(model, pose);
-    let nj = model.num_joints();
     scratch.force.clear();
-    scratch.force.resize(nj, Vec3::zeros());
-    scratch.moment.clear();
-    scratch.moment.resize(nj, Vec3::zeros());
+    scratch.force.resize(model.num_joints(), Vec3::zeros());
     let mut loss = 0.0;
     for (k, &j) in layout.joints.iter().enumerate() {
         let d = scratch.kin.positions[j] - target[k];
         let len = d.norm();
         loss += len;
         if len > 0.0 {
-            scratch.force[j] += d / len;
-            // A force at the joint position: its moment about the origin.
-            scratch.moment[j] += scratch.kin.positions[j].cross(&(d / len));
+            scratch.force[j] = d / len;
         }
     }
     let grad = scratch.grad.as_mut().expect("set above");
     grad.clear();
-    scratch.kin.backward(model, Some(&pose.rotations), &mut scratch.force, &mut scratch.moment, &[], grad);
+    scratch.kin.backward_joints(model, Some(&pose.rotations), &scratch.force, grad);
     layout.gradient(grad, out);
     loss
 }

@@ -7,7 +7,8 @@
 use empose_body::{BodyModel, Mat3, Pose, Vec3};
 use empose_sensors::{loss::usable, RigState, SensorReading, SensorRig};
 
-use crate::config::{Inputs, Reference};
+use crate::config::{Inputs, Reference, SMOOTHING_TAU_S};
+use empose_body::rotation;
 
 /// One frame made ready for the estimator.
 #[derive(Debug, Clone, PartialEq)]
@@ -31,8 +32,8 @@ impl Normalised {
     }
 }
 
-/// Stateful normaliser of a stream of frames (state: the last anchor seen and,
-/// for [`Reference::FirstFrame`], the reference rotation).
+/// Stateful normaliser of a stream of frames (state: the last anchor seen and
+/// the reference rotation).
 #[derive(Debug, Clone)]
 pub struct Normaliser {
     anchor: usize,
@@ -41,6 +42,8 @@ pub struct Normaliser {
     inputs: Inputs,
     held: Option<SensorReading>,
     first: Option<Mat3>,
+    /// Blend factor per frame of the smoothed reference.
+    blend: f64,
 }
 
 impl Normaliser {
@@ -49,7 +52,9 @@ impl Normaliser {
     /// alignment^T`, so the root orientation the network sees stays near identity
     /// (no axis-angle wrap-around, whatever the sensor's own axes are).
     pub fn new(anchor: usize, alignment: Mat3, reference: Reference, inputs: Inputs) -> Self {
-        Self { anchor, alignment, reference, inputs, held: None, first: None }
+        // Frames come at the model rate (60 fps).
+        let blend = 1.0 - (-1.0 / (60.0 * SMOOTHING_TAU_S)).exp();
+        Self { anchor, alignment, reference, inputs, held: None, first: None, blend }
     }
 
     /// The normaliser of a checkpoint's sensors on `model`.
@@ -79,6 +84,19 @@ impl Normaliser {
                 let r = match self.reference {
                     Reference::EveryFrame => here,
                     Reference::FirstFrame => *self.first.get_or_insert(here),
+                    Reference::Smoothed => {
+                        let r = match self.first {
+                            None => here,
+                            Some(prev) => {
+                                let step = rotation::log(&(prev.transpose() * here)) * self.blend;
+                                prev * rotation::exp(&step)
+                            }
+                        };
+                        // Re-orthonormalise so rounding never accumulates.
+                        let r = rotation::nearest_rotation(&r);
+                        self.first = Some(r);
+                        r
+                    }
                 };
                 (r, a.position)
             }

@@ -91,7 +91,7 @@ impl TrainOptions {
             arch,
             sensors,
             sizes,
-            reference: Reference::EveryFrame,
+            reference: Reference::Smoothed,
             inputs: Inputs::default(),
             batch: 16,
             window: 32,
@@ -433,9 +433,9 @@ impl Trainer {
             bar.inc(1);
             bar.set_message(format!("loss {:.4} joints {:.1} mm", l.total, l.joint_m * 1e3));
             let done = self.step == self.data.options.steps;
-            let validate_now =
-                done || (self.data.options.validate_every > 0 && self.step % self.data.options.validate_every == 0);
-            if self.step % 50 == 0 || validate_now {
+            let validate_now = done
+                || (self.data.options.validate_every > 0 && self.step.is_multiple_of(self.data.options.validate_every));
+            if self.step.is_multiple_of(50) || validate_now {
                 let val = if validate_now { self.validate(&scratch)? } else { None };
                 let c = count.max(1) as f64;
                 let v = |f: fn(&Validation) -> f64| val.as_ref().map(|x| format!("{:.2}", f(x))).unwrap_or_default();
@@ -462,14 +462,17 @@ impl Trainer {
                 }
                 (acc, count) = (StepLosses::default(), 0);
             }
-            if self.step % every == 0 || done {
+            if self.step.is_multiple_of(every.max(1)) || done {
                 self.save_state(out)?;
                 self.export(out)?;
             }
         }
         bar.finish();
         let _ = std::fs::remove_dir_all(&scratch);
-        Ok(())
+        // Also when nothing was left to train: a resumed, finished run re-exports
+        // (e.g. with other weight storage).
+        self.save_state(out)?;
+        self.export(out)
     }
 
     /// Truth and estimates on the fixed validation sequences (for tests).

@@ -1,0 +1,114 @@
+//! `empose bench infer` (pure Rust) and `empose bench train` (tch): estimator
+//! throughput and latency, training frames/s.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::Result;
+use serde_json::json;
+
+use empose_body::BodyModel;
+use empose_model::synth::{Sensors, Synthesis};
+use empose_model::Estimator;
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Offline frames/s on one thread and causal per-frame latency (median, p99).
+pub fn infer(checkpoint: Option<&Path>, frames: usize, json_out: bool) -> Result<()> {
+    let model = BodyModel::open_default();
+    let est = match checkpoint {
+        Some(dir) => Estimator::load(dir, model.clone())?,
+        None => crate::demo::shipped("lgd-rnn-12", model.clone())?,
+    };
+    let sensors = Sensors::new(&model, &est.config.sensors)?;
+    let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), ..Synthesis::default() };
+    let clip = crate::demo::demo_clip();
+    let n = frames.min((clip.duration_s() * synthesis.fps) as usize);
+    let seq = synthesis.sequence(&model, &sensors, &clip, 0.0, n, 1);
+    let s = est.rig.len();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    // Warm up, then time the batched mode on one thread.
+    pool.install(|| est.estimate(&seq.readings[..10 * s], &seq.mask[..10 * s]))?;
+    let start = Instant::now();
+    pool.install(|| est.estimate(&seq.readings, &seq.mask))?;
+    let offline_fps = n as f64 / start.elapsed().as_secs_f64();
+    let mut latencies = Vec::with_capacity(n);
+    let causal = est.config.arch.causal();
+    if causal {
+        let mut stream = est.stream()?;
+        for (r, m) in seq.readings.chunks(s).zip(seq.mask.chunks(s)) {
+            let t = Instant::now();
+            stream.push(r, m)?;
+            latencies.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        latencies.sort_by(f64::total_cmp);
+    }
+    let (median, p99) =
+        if causal { (percentile(&latencies, 0.5), percentile(&latencies, 0.99)) } else { (f64::NAN, f64::NAN) };
+    if json_out {
+        return crate::print_json(&json!({
+            "arch": est.config.arch.name(), "sensors": s, "frames": n, "threads": 1,
+            "offline_frames_per_s": offline_fps,
+            "causal_latency_ms": {"median": median, "p99": p99},
+            "causal_frames_per_s": if causal { 1e3 / median } else { f64::NAN },
+            "sizes": est.config.sizes,
+        }));
+    }
+    println!("{} ({} sensors), {} frames, one thread:", est.config.arch.name(), s, n);
+    println!("  offline (batched): {offline_fps:.0} frames/s");
+    if causal {
+        println!(
+            "  causal, one frame in, one pose out: median {median:.3} ms, p99 {p99:.3} ms ({:.0} frames/s)",
+            1e3 / median
+        );
+    }
+    Ok(())
+}
+
+/// Training frames/s of the authors' full-size model and of the shipped size, on
+/// the demo clip (no data needed).
+#[cfg(feature = "train")]
+pub fn train(steps: usize, threads: usize, json_out: bool) -> Result<()> {
+    use empose_model::synth::Clips;
+    use empose_model::Arch;
+    use empose_sensors::PRESET_12;
+    use empose_train::{TrainOptions, Trainer};
+    tch::set_num_threads(threads as i32);
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    let names: Vec<String> = PRESET_12.iter().map(|s| s.to_string()).collect();
+    let clips = || Clips { clips: vec![crate::demo::demo_clip()], names: vec!["demo".into()] };
+    let mut rows = Vec::new();
+    for (label, hidden) in [("authors (LSTM 512, MLP 512, N=4)", 512), ("shipped (LSTM 256, MLP 256, N=4)", 256)] {
+        let mut o = TrainOptions::authors(Arch::LgdRnn, names.clone());
+        o.sizes.rnn_hidden = hidden;
+        o.sizes.mlp_hidden = hidden;
+        o.em = true;
+        let per_step = (o.batch * o.window) as f64;
+        let mut t = Trainer::with_clips(o, clips(), None, BodyModel::open_default())?;
+        pool.install(|| t.train_step());
+        let start = Instant::now();
+        pool.install(|| {
+            for _ in 0..steps {
+                t.train_step();
+            }
+        });
+        let sec = start.elapsed().as_secs_f64();
+        rows.push((label, t.parameter_count(), steps as f64 / sec, steps as f64 * per_step / sec));
+    }
+    if json_out {
+        let r: Vec<_> = rows
+            .iter()
+            .map(|(l, p, s, f)| json!({"model": l, "parameters": p, "steps_per_s": s, "frames_per_s": f}))
+            .collect();
+        return crate::print_json(
+            &json!({"threads": threads, "batch": "16 x 32 frames, EM simulation on", "results": r}),
+        );
+    }
+    println!("LGD-RNN training, 12 sensors, batch 16 x 32 frames, EM simulation, {threads} threads:");
+    for (l, p, s, f) in rows {
+        println!("  {l}: {p} parameters, {s:.2} steps/s, {f:.0} frames/s");
+    }
+    Ok(())
+}

@@ -1,0 +1,151 @@
+#!/usr/bin/env python3
+"""Results tables of docs/results.md, from one script (issue 5, item 6).
+
+Trains the comparison models of Table 2 (ResNet, BiRNN, LGD-RNN; 6 and 12
+sensors) and the Table 3 ablations that apply (no RNN, positions only,
+orientations only, no offset augmentation), all with the same budget, then
+evaluates them and the shipped models on the test split with and without the
+EM tracker model, and writes the tables.
+
+  source <(scripts/install-libtorch.sh --env)
+  cargo build --release -p empose-cli --features train
+  python3 scripts/results.py --data data/bandai --runs runs/ --steps 1000 --clips 60
+
+Runs that already have a checkpoint are not retrained (delete them to redo).
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EMPOSE = os.path.join(ROOT, "target", "release", "empose")
+
+
+def run(args, capture=False):
+    print("+ empose " + " ".join(args), file=sys.stderr, flush=True)
+    if capture:
+        return subprocess.run([EMPOSE] + args, check=True, stdout=subprocess.PIPE, text=True).stdout
+    subprocess.run([EMPOSE] + args, check=True)
+    return None
+
+
+# name, sensors, extra training flags
+RUNS = [
+    ("resnet-6", 6, ["--arch", "resnet"]),
+    ("resnet-12", 12, ["--arch", "resnet"]),
+    ("birnn-6", 6, ["--arch", "birnn"]),
+    ("birnn-12", 12, ["--arch", "birnn"]),
+    ("lgd-rnn-6", 6, ["--arch", "lgd-rnn"]),
+    ("lgd-rnn-12", 12, ["--arch", "lgd-rnn"]),
+    ("ablation-no-rnn-12", 12, ["--arch", "lgd"]),
+    ("ablation-pos-only-12", 12, ["--arch", "lgd-rnn", "--pos-only"]),
+    ("ablation-ori-only-12", 12, ["--arch", "lgd-rnn", "--ori-only"]),
+    ("ablation-no-offsets-12", 12, ["--arch", "lgd-rnn", "--no-offsets"]),
+]
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, help="motion directory with manifest.json")
+    p.add_argument("--runs", required=True, help="where the comparison runs go")
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--hidden", type=int, default=256, help="LSTM / MLP width of every model")
+    p.add_argument("--clips", type=int, default=60, help="test clips evaluated (0: all)")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--out", default=os.path.join(ROOT, "docs", "results.md"))
+    p.add_argument("--jobs", type=int, default=1, help="trainings run side by side (threads each = threads / jobs)")
+    a = p.parse_args()
+    os.makedirs(a.runs, exist_ok=True)
+    per_job = max(1, a.threads // a.jobs)
+    pending = []
+    for name, sensors, flags in RUNS:
+        out = os.path.join(a.runs, name)
+        if os.path.exists(os.path.join(out, "weights.safetensors")) and os.path.exists(os.path.join(out, "state.json")):
+            st = json.load(open(os.path.join(out, "state.json")))
+            if st["step"] >= a.steps:
+                continue
+        it = "4" if sensors == 12 else "2"
+        cmd = ["train", "--sensors", str(sensors), "--data", a.data, "--out", out, "--steps", str(a.steps),
+               "--rnn-hidden", str(a.hidden), "--mlp-hidden", str(a.hidden), "--baseline-hidden", str(2 * a.hidden),
+               "--iterations", it, "--em", "--seed", "1", "--threads", str(per_job), "--validate-every", "0",
+               "--validation-clips", "4", "--checkpoint-every", "250", "--resume"] + flags
+        pending.append(cmd)
+    procs = []
+    while pending or procs:
+        while pending and len(procs) < a.jobs:
+            cmd = pending.pop(0)
+            print("+ empose " + " ".join(cmd), file=sys.stderr, flush=True)
+            procs.append(subprocess.Popen([EMPOSE] + cmd, stderr=subprocess.DEVNULL))
+        for pr in list(procs):
+            if pr.poll() is not None:
+                if pr.returncode != 0:
+                    sys.exit(f"training failed: {pr.args}")
+                procs.remove(pr)
+        time.sleep(2)
+
+    models = [(name, os.path.join(a.runs, name)) for name, _, _ in RUNS]
+    models += [("shipped lgd-rnn-12", os.path.join(ROOT, "assets/models/lgd-rnn-12")),
+               ("shipped lgd-rnn-6", os.path.join(ROOT, "assets/models/lgd-rnn-6"))]
+    results = {}
+    for name, ckpt in models:
+        for em in (False, True):
+            args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--clips", str(a.clips), "--json", "--seed", "7"]
+            if em:
+                args.append("--em")
+            results[(name, em)] = json.loads(run(args, capture=True))
+    bench = {}
+    for name, ckpt in models:
+        bench[name] = json.loads(run(["bench", "infer", "--checkpoint", ckpt, "--json"], capture=True))
+
+    def row(name):
+        ideal, em = results[(name, False)], results[(name, True)]
+        b = bench[name]
+        causal = "yes" if ideal["causal"] else "no"
+        lat = b["causal_latency_ms"]["median"]
+        lat = f"{lat:.2f}" if lat == lat else "—"
+        return (f"| {name} | {ideal['sensors']} | {causal} | {ideal['mpjpe_mm']:.1f} | {ideal['pa_mpjpe_mm']:.1f} | "
+                f"{ideal['mpjae_deg']:.1f} | {em['mpjpe_mm']:.1f} | {em['pa_mpjpe_mm']:.1f} | {em['mpjae_deg']:.1f} | "
+                f"{em['jitter']:.0f} | {b['offline_frames_per_s']:.0f} | {lat} |")
+
+    head = ("| model | sensors | causal | MPJPE mm | PA-MPJPE mm | MPJAE ° | EM: MPJPE mm | EM: PA-MPJPE mm | "
+            "EM: MPJAE ° | EM: jitter m/s³ | offline frames/s | causal ms/frame |\n|" + "---|" * 12)
+    any_em = results[(models[0][0], True)]
+    lines = [
+        "# Results",
+        "",
+        "Generated by `scripts/results.py` (do not edit by hand). Test split of the Bandai Namco",
+        f"motion ({a.clips or 'all'} clips, {results[(models[0][0], False)]['frames']} frames at 60 fps), each clip worn by a",
+        "random subject (seeded) whose offsets are removed by a simulated calibration (3 mm / 1.1° error).",
+        "Ideal: virtual sensors only. EM: the EM tracker model of docs/em.md (physics, noise, drops); the",
+        "paper protocol drops frames with any sensor missing "
+        f"({any_em['frames']} of {any_em['all_frames']['frames']} frames remain for the first model).",
+        f"Comparison models: {a.steps} steps each (batch 16 x 32 frames, EM noise on), width {a.hidden}",
+        f"(baselines {2 * a.hidden}), seed 1, same data and offsets. Speed: one thread of this 2-core VM,",
+        "offline = a whole recording at once, causal = one frame in, one pose out.",
+        "",
+        "## Table 2: architectures",
+        "",
+        head,
+    ]
+    for name in ["resnet-6", "birnn-6", "lgd-rnn-6", "resnet-12", "birnn-12", "lgd-rnn-12",
+                 "shipped lgd-rnn-6", "shipped lgd-rnn-12"]:
+        lines.append(row(name))
+    lines += ["", "## Table 3: ablations (12 sensors, same budget as lgd-rnn-12 above)", "", head]
+    for name in ["lgd-rnn-12", "ablation-no-rnn-12", "ablation-pos-only-12", "ablation-ori-only-12",
+                 "ablation-no-offsets-12"]:
+        lines.append(row(name))
+    lines.append("")
+    tmp = a.out + ".tmp"
+    with open(tmp, "w") as f:
+        f.write("\n".join(lines))
+    os.replace(tmp, a.out)
+    with open(os.path.join(a.runs, "results.json"), "w") as f:
+        json.dump({f"{k[0]}{' em' if k[1] else ''}": v for k, v in results.items()}, f, indent=1)
+    print(f"wrote {a.out}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
