@@ -106,3 +106,41 @@ fn wrong_inputs_and_checkpoints_are_refused_by_name() {
     let e = ModelConfig::read(&dir.path().join("config.json")).unwrap_err().to_string();
     assert!(e.contains("not a checkpoint sidecar"), "{e}");
 }
+
+#[test]
+fn f16_storage_is_computed_in_f16_and_agrees_with_f32() {
+    use safetensors::tensor::{Dtype, TensorView};
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(data("tiny-lgd-rnn/config.json"), dir.path().join("config.json")).unwrap();
+    let bytes = std::fs::read(data("tiny-lgd-rnn/weights.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let halves: Vec<(String, Vec<usize>, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(name, view)| {
+            assert_eq!(view.dtype(), Dtype::F32);
+            let h: Vec<u8> = view
+                .data()
+                .chunks_exact(4)
+                .flat_map(|c| half::f16::from_f32(f32::from_le_bytes([c[0], c[1], c[2], c[3]])).to_le_bytes())
+                .collect();
+            (name, view.shape().to_vec(), h)
+        })
+        .collect();
+    let views: Vec<(String, TensorView)> =
+        halves.iter().map(|(n, s, d)| (n.clone(), TensorView::new(Dtype::F16, s.clone(), d).unwrap())).collect();
+    safetensors::serialize_to_file(views, None, &dir.path().join("weights.safetensors")).unwrap();
+    assert!(empose_nn::Weights::read(&dir.path().join("weights.safetensors")).unwrap().is_half());
+
+    let full = Estimator::load(&data("tiny-lgd-rnn"), BodyModel::open_default()).unwrap();
+    let half = Estimator::load(dir.path(), BodyModel::open_default()).unwrap();
+    let seq = sequence(&full, 60, false);
+    let a = full.estimate(&seq.readings, &seq.mask).unwrap();
+    let b = half.estimate(&seq.readings, &seq.mask).unwrap();
+    let worst = a
+        .iter()
+        .zip(&b)
+        .flat_map(|(p, q)| p.rotations.iter().zip(&q.rotations).map(|(x, y)| (x - y).norm()))
+        .fold(0.0, f64::max);
+    assert!(worst > 0.0 && worst < 0.02, "f16 vs f32 rotations differ by {worst} rad");
+}

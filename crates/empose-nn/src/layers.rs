@@ -61,6 +61,73 @@ unsafe fn dot_fma(a: &[f32], b: &[f32]) -> f32 {
     total
 }
 
+/// Dot product of f16-stored weights with f32 inputs (F16C + FMA where present).
+pub fn dot_half(a: &[half::f16], b: &[f32]) -> f32 {
+    let n = a.len().min(b.len());
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("fma")
+            && std::is_x86_feature_detected!("f16c")
+        {
+            // SAFETY: the features were just detected; slices are cut to one length.
+            return unsafe { dot_half_f16c(&a[..n], &b[..n]) };
+        }
+    }
+    a[..n].iter().zip(&b[..n]).map(|(w, x)| w.to_f32() * x).sum()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn dot_half_f16c(a: &[half::f16], b: &[f32]) -> f32 {
+    use std::arch::x86_64::*;
+    let n = a.len();
+    let (pa, pb) = (a.as_ptr() as *const __m128i, b.as_ptr());
+    let (mut s0, mut s1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+    let mut i = 0;
+    while i + 16 <= n {
+        let w0 = _mm256_cvtph_ps(_mm_loadu_si128(pa.add(i / 8)));
+        let w1 = _mm256_cvtph_ps(_mm_loadu_si128(pa.add(i / 8 + 1)));
+        s0 = _mm256_fmadd_ps(w0, _mm256_loadu_ps(pb.add(i)), s0);
+        s1 = _mm256_fmadd_ps(w1, _mm256_loadu_ps(pb.add(i + 8)), s1);
+        i += 16;
+    }
+    let s = _mm256_add_ps(s0, s1);
+    let mut lanes = [0.0f32; 8];
+    _mm256_storeu_ps(lanes.as_mut_ptr(), s);
+    let mut total: f32 = lanes.iter().sum();
+    while i < n {
+        total += a[i].to_f32() * b[i];
+        i += 1;
+    }
+    total
+}
+
+/// A row-major matrix in f32, or in f16 when its file stored it so.
+#[derive(Debug, Clone, PartialEq)]
+enum Rows {
+    F32(Vec<f32>),
+    F16(Vec<half::f16>),
+}
+
+impl Rows {
+    fn new(values: Vec<f32>, half: bool) -> Self {
+        if half {
+            Self::F16(values.into_iter().map(half::f16::from_f32).collect())
+        } else {
+            Self::F32(values)
+        }
+    }
+
+    /// Row `r` (of width `w`) dotted with `x`.
+    fn dot(&self, r: usize, w: usize, x: &[f32]) -> f32 {
+        match self {
+            Self::F32(v) => dot(&v[r * w..(r + 1) * w], x),
+            Self::F16(v) => dot_half(&v[r * w..(r + 1) * w], x),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -71,6 +138,9 @@ mod tests {
             let plain: f64 = a.iter().zip(&b).map(|(x, y)| (*x as f64) * (*y as f64)).sum();
             assert!((super::dot(&a, &b) as f64 - plain).abs() < 1e-5, "n = {n}");
             assert!((super::dot_portable(&a, &b) as f64 - plain).abs() < 1e-5, "n = {n}");
+            let h: Vec<half::f16> = a.iter().map(|&v| half::f16::from_f32(v)).collect();
+            let plain_h: f64 = h.iter().zip(&b).map(|(x, y)| (x.to_f32() as f64) * (*y as f64)).sum();
+            assert!((super::dot_half(&h, &b) as f64 - plain_h).abs() < 1e-5, "n = {n}");
         }
     }
 }
@@ -84,6 +154,8 @@ pub struct Linear {
     pub bias: Vec<f32>,
     /// Input size.
     pub inputs: usize,
+    /// The weights as f16, used instead when the file stored f16.
+    half: Option<Vec<half::f16>>,
 }
 
 impl Linear {
@@ -104,11 +176,19 @@ impl Linear {
                 })
             }
         };
-        Ok(Self {
+        let mut lin = Self {
             weight: w.get(&format!("{prefix}.weight"), &[out, inputs])?.to_vec(),
             bias: w.get(&format!("{prefix}.bias"), &[out])?.to_vec(),
             inputs,
-        })
+            half: None,
+        };
+        lin.keep_half(w.is_half());
+        Ok(lin)
+    }
+
+    /// Keeps (or drops) an f16 copy of the weights that `forward` then uses.
+    fn keep_half(&mut self, half: bool) {
+        self.half = half.then(|| self.weight.iter().map(|&v| half::f16::from_f32(v)).collect());
     }
 
     /// Output size.
@@ -131,14 +211,20 @@ impl Linear {
             }
             self.bias[o] = (self.bias[o] - mean[o]) * s + beta[o];
         }
+        // The folded weights are new values: round them again for f16 storage.
+        self.keep_half(self.half.is_some());
         Ok(())
     }
 
     /// y = W x + b into `out`.
     pub fn forward(&self, x: &[f32], out: &mut [f32]) {
         for (o, y) in out.iter_mut().enumerate().take(self.outputs()) {
-            let row = &self.weight[o * self.inputs..(o + 1) * self.inputs];
-            *y = self.bias[o] + dot(row, x);
+            let range = o * self.inputs..(o + 1) * self.inputs;
+            *y = self.bias[o]
+                + match &self.half {
+                    Some(h) => dot_half(&h[range], x),
+                    None => dot(&self.weight[range], x),
+                };
         }
     }
 }
@@ -176,8 +262,8 @@ pub fn prelu(x: &mut [f32], slopes: &[f32]) {
 /// One LSTM layer, torch gate order (input, forget, cell, output).
 #[derive(Debug, Clone, PartialEq)]
 struct LstmLayer {
-    w_ih: Vec<f32>,
-    w_hh: Vec<f32>,
+    w_ih: Rows,
+    w_hh: Rows,
     bias: Vec<f32>,
     inputs: usize,
 }
@@ -195,8 +281,14 @@ impl LstmLayer {
         let bi = w.get(&format!("{prefix}.bias_ih_l{k}{suffix}"), &[4 * hidden])?;
         let bh = w.get(&format!("{prefix}.bias_hh_l{k}{suffix}"), &[4 * hidden])?;
         Ok(Self {
-            w_ih: w.get(&format!("{prefix}.weight_ih_l{k}{suffix}"), &[4 * hidden, inputs])?.to_vec(),
-            w_hh: w.get(&format!("{prefix}.weight_hh_l{k}{suffix}"), &[4 * hidden, hidden])?.to_vec(),
+            w_ih: Rows::new(
+                w.get(&format!("{prefix}.weight_ih_l{k}{suffix}"), &[4 * hidden, inputs])?.to_vec(),
+                w.is_half(),
+            ),
+            w_hh: Rows::new(
+                w.get(&format!("{prefix}.weight_hh_l{k}{suffix}"), &[4 * hidden, hidden])?.to_vec(),
+                w.is_half(),
+            ),
             bias: bi.iter().zip(bh).map(|(a, b)| a + b).collect(),
             inputs,
         })
@@ -206,9 +298,7 @@ impl LstmLayer {
     fn step(&self, x: &[f32], h: &mut [f32], c: &mut [f32], gates: &mut [f32]) {
         let hsz = h.len();
         for (g, gate) in gates.iter_mut().enumerate() {
-            let wi = &self.w_ih[g * self.inputs..(g + 1) * self.inputs];
-            let wh = &self.w_hh[g * hsz..(g + 1) * hsz];
-            *gate = self.bias[g] + dot(wi, x) + dot(wh, h);
+            *gate = self.bias[g] + self.w_ih.dot(g, self.inputs, x) + self.w_hh.dot(g, hsz, h);
         }
         for j in 0..hsz {
             let i = sigmoid(gates[j]);

@@ -23,6 +23,8 @@ pub enum WeightsError {
 pub struct Weights {
     path: String,
     tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
+    /// Whether every float tensor was stored as f16.
+    half: bool,
 }
 
 impl Weights {
@@ -39,7 +41,9 @@ impl Weights {
         let st = SafeTensors::deserialize(bytes)
             .map_err(|e| WeightsError::File { path: name.into(), message: e.to_string() })?;
         let mut tensors = HashMap::new();
+        let mut half = true;
         for (key, view) in st.tensors() {
+            half &= view.dtype() == Dtype::F16;
             let data = view.data();
             let values: Vec<f32> = match view.dtype() {
                 Dtype::F32 => data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
@@ -51,7 +55,8 @@ impl Weights {
             };
             tensors.insert(key, (view.shape().to_vec(), values));
         }
-        Ok(Self { path: name.into(), tensors })
+        let half = half && !tensors.is_empty();
+        Ok(Self { path: name.into(), tensors, half })
     }
 
     /// Tensor `name`, checked against `shape`.
@@ -69,6 +74,12 @@ impl Weights {
             });
         }
         Ok(data)
+    }
+
+    /// Whether the file stores its tensors as f16 (the layers then keep f16
+    /// matrices: half the memory traffic, no precision the file had is lost).
+    pub fn is_half(&self) -> bool {
+        self.half
     }
 
     /// The file the weights came from.
