@@ -17,6 +17,44 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 
 /// Offline frames/s on one thread and causal per-frame latency (median, p99).
 pub fn infer(checkpoint: Option<&Path>, frames: usize, json_out: bool) -> Result<()> {
+    let v = measure_infer(checkpoint, frames)?;
+    if json_out {
+        return crate::print_json(&v);
+    }
+    print_infer(&v);
+    Ok(())
+}
+
+fn print_infer(v: &serde_json::Value) {
+    println!("{} ({} sensors), {} frames, one thread:", v["arch"].as_str().unwrap_or("?"), v["sensors"], v["frames"]);
+    println!("  offline (batched): {:.0} frames/s", v["offline_frames_per_s"].as_f64().unwrap_or(f64::NAN));
+    if let (Some(m), Some(p)) = (v["causal_latency_ms"]["median"].as_f64(), v["causal_latency_ms"]["p99"].as_f64()) {
+        println!("  causal, one frame in, one pose out: median {m:.3} ms, p99 {p:.3} ms ({:.0} frames/s)", 1e3 / m);
+    }
+}
+
+/// `empose bench`: the estimator benchmark and, in a training build, the training one.
+pub fn all(json_out: bool) -> Result<()> {
+    let infer = measure_infer(None, 600)?;
+    #[cfg(feature = "train")]
+    let train = Some(measure_train(5, 2)?);
+    #[cfg(not(feature = "train"))]
+    let train: Option<serde_json::Value> = None;
+    if json_out {
+        return crate::print_json(&json!({"infer": infer, "train": train}));
+    }
+    print_infer(&infer);
+    #[cfg(feature = "train")]
+    if let Some(t) = &train {
+        print_train(t);
+    }
+    if train.is_none() {
+        println!("training: not in this build (build with --features train for `empose bench train`)");
+    }
+    Ok(())
+}
+
+fn measure_infer(checkpoint: Option<&Path>, frames: usize) -> Result<serde_json::Value> {
     let model = BodyModel::open_default();
     let est = match checkpoint {
         Some(dir) => Estimator::load(dir, model.clone())?,
@@ -45,32 +83,47 @@ pub fn infer(checkpoint: Option<&Path>, frames: usize, json_out: bool) -> Result
         }
         latencies.sort_by(f64::total_cmp);
     }
-    let (median, p99) =
-        if causal { (percentile(&latencies, 0.5), percentile(&latencies, 0.99)) } else { (f64::NAN, f64::NAN) };
-    if json_out {
-        return crate::print_json(&json!({
-            "arch": est.config.arch.name(), "sensors": s, "frames": n, "threads": 1,
-            "offline_frames_per_s": offline_fps,
-            "causal_latency_ms": {"median": median, "p99": p99},
-            "causal_frames_per_s": if causal { 1e3 / median } else { f64::NAN },
-            "sizes": est.config.sizes,
-        }));
-    }
-    println!("{} ({} sensors), {} frames, one thread:", est.config.arch.name(), s, n);
-    println!("  offline (batched): {offline_fps:.0} frames/s");
-    if causal {
-        println!(
-            "  causal, one frame in, one pose out: median {median:.3} ms, p99 {p99:.3} ms ({:.0} frames/s)",
-            1e3 / median
-        );
-    }
-    Ok(())
+    let latency = causal.then(|| {
+        let (median, p99) = (percentile(&latencies, 0.5), percentile(&latencies, 0.99));
+        json!({"median": median, "p99": p99})
+    });
+    Ok(json!({
+        "arch": est.config.arch.name(), "sensors": s, "frames": n, "threads": 1,
+        "offline_frames_per_s": offline_fps,
+        "causal_latency_ms": latency,
+        "causal_frames_per_s": latency.as_ref().and_then(|l| l["median"].as_f64()).map(|m| 1e3 / m),
+        "sizes": est.config.sizes,
+    }))
 }
 
 /// Training frames/s of the authors' full-size model and of the shipped size, on
 /// the demo clip (no data needed).
 #[cfg(feature = "train")]
 pub fn train(steps: usize, threads: usize, json_out: bool) -> Result<()> {
+    let v = measure_train(steps, threads)?;
+    if json_out {
+        return crate::print_json(&v);
+    }
+    print_train(&v);
+    Ok(())
+}
+
+#[cfg(feature = "train")]
+fn print_train(v: &serde_json::Value) {
+    println!("LGD-RNN training, 12 sensors, batch 16 x 32 frames, EM simulation, {} threads:", v["threads"]);
+    for r in v["results"].as_array().into_iter().flatten() {
+        println!(
+            "  {}: {} parameters, {:.2} steps/s, {:.0} frames/s",
+            r["model"].as_str().unwrap_or("?"),
+            r["parameters"],
+            r["steps_per_s"].as_f64().unwrap_or(f64::NAN),
+            r["frames_per_s"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+}
+
+#[cfg(feature = "train")]
+fn measure_train(steps: usize, threads: usize) -> Result<serde_json::Value> {
     use empose_model::synth::Clips;
     use empose_model::Arch;
     use empose_sensors::PRESET_12;
@@ -97,18 +150,9 @@ pub fn train(steps: usize, threads: usize, json_out: bool) -> Result<()> {
         let sec = start.elapsed().as_secs_f64();
         rows.push((label, t.parameter_count(), steps as f64 / sec, steps as f64 * per_step / sec));
     }
-    if json_out {
-        let r: Vec<_> = rows
-            .iter()
-            .map(|(l, p, s, f)| json!({"model": l, "parameters": p, "steps_per_s": s, "frames_per_s": f}))
-            .collect();
-        return crate::print_json(
-            &json!({"threads": threads, "batch": "16 x 32 frames, EM simulation on", "results": r}),
-        );
-    }
-    println!("LGD-RNN training, 12 sensors, batch 16 x 32 frames, EM simulation, {threads} threads:");
-    for (l, p, s, f) in rows {
-        println!("  {l}: {p} parameters, {s:.2} steps/s, {f:.0} frames/s");
-    }
-    Ok(())
+    let r: Vec<_> = rows
+        .iter()
+        .map(|(l, p, s, f)| json!({"model": l, "parameters": p, "steps_per_s": s, "frames_per_s": f}))
+        .collect();
+    Ok(json!({"threads": threads, "batch": "16 x 32 frames, EM simulation on", "results": r}))
 }

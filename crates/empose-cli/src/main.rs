@@ -65,10 +65,12 @@ enum Command {
     Eval(model_cmd::EvalArgs),
     /// Estimate poses from a sensor recording; writes a motion clip.
     Infer(model_cmd::InferArgs),
-    /// Throughput benchmarks.
+    /// Throughput and latency; without a subcommand, the estimator (and in a training build, training) benchmarks.
     Bench {
         #[command(subcommand)]
-        command: BenchCommand,
+        command: Option<BenchCommand>,
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -171,14 +173,15 @@ fn main() {
         Command::Train(args) => train_cmd::train(&args),
         Command::Eval(args) => model_cmd::eval(&args),
         Command::Infer(args) => model_cmd::infer(&args),
+        Command::Bench { command: None, json } => bench_model::all(json),
         Command::Demo { json, obj_dir, seed } => demo::run(json, obj_dir.as_deref(), seed),
-        Command::Bench { command: BenchCommand::Body { frames, json } } => bench::body(frames, json),
-        Command::Bench { command: BenchCommand::Em { json } } => bench::em(json),
-        Command::Bench { command: BenchCommand::Infer { checkpoint, frames, json } } => {
+        Command::Bench { command: Some(BenchCommand::Body { frames, json }), .. } => bench::body(frames, json),
+        Command::Bench { command: Some(BenchCommand::Em { json }), .. } => bench::em(json),
+        Command::Bench { command: Some(BenchCommand::Infer { checkpoint, frames, json }), .. } => {
             bench_model::infer(checkpoint.as_deref(), frames, json)
         }
         #[cfg(feature = "train")]
-        Command::Bench { command: BenchCommand::Train { steps, threads, json } } => {
+        Command::Bench { command: Some(BenchCommand::Train { steps, threads, json }), .. } => {
             bench_model::train(steps, threads, json)
         }
     };
