@@ -13,7 +13,7 @@ use serde_json::json;
 use empose_body::{BodyModel, Pose};
 use empose_eval::{evaluate, Evaluation, JointSets};
 use empose_model::synth::{Sensors, Synthesis};
-use empose_model::{Estimator, ModelConfig};
+use empose_model::{Estimator, ModelConfig, OneEuro, PoseSmoother};
 use empose_motion::MotionClip;
 use empose_nn::Weights;
 use empose_sensors::PRESET_12;
@@ -56,6 +56,8 @@ struct Row {
     sensors: usize,
     paper: Evaluation,
     all: Evaluation,
+    /// The same poses through the causal One-Euro filter.
+    smoothed: Evaluation,
     fps: f64,
     latency_ms: f64,
     poses: Vec<Pose>,
@@ -92,15 +94,20 @@ pub fn run(json_out: bool, obj_dir: Option<&Path>, seed: u64) -> Result<()> {
         let seconds = start.elapsed().as_secs_f64();
         let paper = evaluate(&model, &sets, &poses, &seq.truth, &valid, synthesis.fps);
         let all = evaluate(&model, &sets, &poses, &seq.truth, &vec![true; frames], synthesis.fps);
+        let filtered = PoseSmoother::smooth(OneEuro::default(), synthesis.fps, &poses);
+        let mut smoothed = evaluate(&model, &sets, &filtered, &seq.truth, &valid, synthesis.fps);
+        smoothed.jitter = evaluate(&model, &sets, &filtered, &seq.truth, &vec![true; frames], synthesis.fps).jitter;
         rows.push(Row {
             sensors: idx.len(),
             paper,
             all,
+            smoothed,
             fps: frames as f64 / seconds,
             latency_ms: seconds * 1e3 / frames as f64,
             poses,
         });
     }
+    let truth_jitter = evaluate(&model, &sets, &seq.truth, &seq.truth, &vec![true; frames], synthesis.fps).jitter;
     let present = seq.mask.iter().filter(|&&m| m).count() as f64 / seq.mask.len() as f64;
     if let Some(dir) = obj_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -130,12 +137,13 @@ pub fn run(json_out: bool, obj_dir: Option<&Path>, seed: u64) -> Result<()> {
                 json!({"sensors": r.sensors, "mpjpe_mm": r.paper.mpjpe_mm, "pa_mpjpe_mm": r.paper.pa_mpjpe_mm,
                        "mpjae_deg": r.paper.mpjae_deg, "jitter": r.all.jitter, "frames": r.paper.frames, "fps": r.fps,
                        "latency_ms": r.latency_ms, "causal": true,
+                       "smoothed": {"mpjpe_mm": r.smoothed.mpjpe_mm, "pa_mpjpe_mm": r.smoothed.pa_mpjpe_mm, "mpjae_deg": r.smoothed.mpjae_deg, "jitter": r.smoothed.jitter},
                        "all_frames": {"mpjpe_mm": r.all.mpjpe_mm, "pa_mpjpe_mm": r.all.pa_mpjpe_mm, "mpjae_deg": r.all.mpjae_deg, "frames": r.all.frames}})
             })
             .collect();
         return crate::print_json(&json!({
             "motion": clip.source, "body_model": model.id, "frames": frames, "fps": synthesis.fps,
-            "seed": seed, "sensor_samples_present": present, "results": results,
+            "seed": seed, "sensor_samples_present": present, "truth_jitter": truth_jitter, "results": results,
         }));
     }
     println!(
@@ -151,13 +159,24 @@ pub fn run(json_out: bool, obj_dir: Option<&Path>, seed: u64) -> Result<()> {
     println!("motion: Bandai Namco Research Motion Dataset 2 (CC BY-NC 4.0), see assets/motion/ATTRIBUTION.md");
     println!();
     println!(
-        "{:>8} {:>8} {:>11} {:>10} {:>12} {:>10} {:>12}",
-        "sensors", "MPJPE", "PA-MPJPE", "MPJAE", "jitter", "frames/s", "latency"
+        "{:>20} {:>8} {:>11} {:>10} {:>13} {:>10} {:>12}",
+        "model", "MPJPE", "PA-MPJPE", "MPJAE", "jitter", "frames/s", "latency"
     );
     for r in &rows {
         println!(
-            "{:>8} {:>5.1} mm {:>8.1} mm {:>8.1}° {:>6.0} m/s³ {:>10.0} {:>9.3} ms",
-            r.sensors, r.paper.mpjpe_mm, r.paper.pa_mpjpe_mm, r.paper.mpjae_deg, r.all.jitter, r.fps, r.latency_ms
+            "{:>20} {:>5.1} mm {:>8.1} mm {:>8.1}° {:>7.0} m/s³ {:>10.0} {:>9.3} ms",
+            format!("LGD-RNN {}", r.sensors),
+            r.paper.mpjpe_mm,
+            r.paper.pa_mpjpe_mm,
+            r.paper.mpjae_deg,
+            r.all.jitter,
+            r.fps,
+            r.latency_ms
+        );
+        let s = &r.smoothed;
+        println!(
+            "{:>20} {:>5.1} mm {:>8.1} mm {:>8.1}° {:>7.0} m/s³",
+            "  + One-Euro filter", s.mpjpe_mm, s.pa_mpjpe_mm, s.mpjae_deg, s.jitter
         );
     }
     println!();
@@ -165,5 +184,6 @@ pub fn run(json_out: bool, obj_dir: Option<&Path>, seed: u64) -> Result<()> {
         "paper protocol: frames with every sensor present ({} of {frames} for 12 sensors); all frames: MPJPE {:.1} / {:.1} mm (12 / 6)",
         rows[0].paper.frames, rows[0].all.mpjpe_mm, rows[1].all.mpjpe_mm
     );
+    println!("jitter of the true motion: {truth_jitter:.0} m/s³. Latency: one frame in, one pose out, one thread.");
     Ok(())
 }

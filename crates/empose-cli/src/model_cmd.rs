@@ -10,7 +10,7 @@ use serde_json::json;
 use empose_body::{BodyModel, Pose, Vec3};
 use empose_eval::{evaluate, Evaluation, JointSets};
 use empose_model::synth::{Clips, Sensors, Synthesis};
-use empose_model::Estimator;
+use empose_model::{Estimator, OneEuro, PoseSmoother};
 use empose_motion::MotionClip;
 use empose_sensors::{Recording, SensorOffset, SensorReading, Subject};
 
@@ -32,9 +32,21 @@ pub struct EvalArgs {
     /// Run frame by frame with the state carried (causal checkpoints only).
     #[arg(long)]
     causal: bool,
-    /// Clips of a motion directory to use (0: all of the test split).
+    /// Clips of a motion directory to use (0: all of the split).
     #[arg(long, default_value_t = 0)]
     clips: usize,
+    /// Split of a motion directory: test, validation or train.
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Also smooth the poses causally (One-Euro filter) and report both.
+    #[arg(long)]
+    smooth: bool,
+    /// One-Euro cutoff at rest, Hz.
+    #[arg(long, default_value_t = empose_model::OneEuro::default().min_cutoff)]
+    smooth_min_cutoff: f64,
+    /// One-Euro cutoff increase per rad/s (or m/s).
+    #[arg(long, default_value_t = empose_model::OneEuro::default().beta)]
+    smooth_beta: f64,
     #[arg(long)]
     json: bool,
 }
@@ -100,6 +112,7 @@ pub fn sequences(
     em: bool,
     seed: u64,
     max_clips: usize,
+    split: &str,
 ) -> Result<Vec<EvalSequence>> {
     let model = &est.model;
     let names = &est.config.sensors;
@@ -120,7 +133,7 @@ pub fn sequences(
     let mut out = Vec::new();
     for path in paths {
         if path.is_dir() {
-            let clips = Clips::load(path, "test", (max_clips > 0).then_some(max_clips))?;
+            let clips = Clips::load(path, split, (max_clips > 0).then_some(max_clips))?;
             for (k, clip) in clips.clips.iter().enumerate() {
                 if clip.frames() >= 2 {
                     out.push(simulate(clip, out.len() as u64 + k as u64));
@@ -184,19 +197,26 @@ pub struct Scores {
     pub truth_jitter: f64,
 }
 
-pub fn score(est: &Estimator, seqs: &[EvalSequence], causal: bool) -> Result<Scores> {
+/// Estimates of every sequence, and the seconds the estimator took.
+pub fn predict(est: &Estimator, seqs: &[EvalSequence], causal: bool) -> Result<(Vec<Vec<Pose>>, f64)> {
+    let start = Instant::now();
+    let pred = seqs.iter().map(|seq| run_estimator(est, seq, causal)).collect::<Result<Vec<_>>>()?;
+    Ok((pred, start.elapsed().as_secs_f64()))
+}
+
+/// Causally smoothed copies of estimates.
+pub fn smoothed(seqs: &[EvalSequence], pred: &[Vec<Pose>], filter: OneEuro) -> Vec<Vec<Pose>> {
+    seqs.iter().zip(pred).map(|(seq, p)| PoseSmoother::smooth(filter, seq.fps, p)).collect()
+}
+
+pub fn score(est: &Estimator, seqs: &[EvalSequence], pred: &[Vec<Pose>], seconds: f64) -> Result<Scores> {
     let sets = JointSets::for_model(&est.model)?;
     let s = est.rig.len();
-    let (mut pred, mut truth, mut valid) = (Vec::new(), Vec::new(), Vec::new());
-    let start = Instant::now();
-    for seq in seqs {
-        pred.push(run_estimator(est, seq, causal)?);
-    }
-    let seconds = start.elapsed().as_secs_f64();
+    let (mut truth, mut valid) = (Vec::new(), Vec::new());
     let fps = seqs.first().map(|q| q.fps).unwrap_or(60.0);
     // Jitter is per sequence (no differences across sequence boundaries): pool by frames.
     let (mut all_parts, mut truth_parts) = (Vec::new(), Vec::new());
-    for (seq, p) in seqs.iter().zip(&pred) {
+    for (seq, p) in seqs.iter().zip(pred) {
         let v: Vec<bool> = seq.mask.chunks(s).map(|m| m.iter().all(|&x| x)).collect();
         let everything = vec![true; v.len()];
         all_parts.push(evaluate(&est.model, &sets, p, &seq.truth, &everything, seq.fps));
@@ -204,7 +224,7 @@ pub fn score(est: &Estimator, seqs: &[EvalSequence], causal: bool) -> Result<Sco
         truth.extend(seq.truth.iter().cloned());
         valid.extend(v);
     }
-    let flat: Vec<Pose> = pred.into_iter().flatten().collect();
+    let flat: Vec<Pose> = pred.iter().flatten().cloned().collect();
     let mut paper = evaluate(&est.model, &sets, &flat, &truth, &valid, fps);
     let mut all = evaluate(&est.model, &sets, &flat, &truth, &vec![true; valid.len()], fps);
     let pooled_jitter = |parts: &[Evaluation]| {
@@ -222,11 +242,14 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     if a.causal && !est.config.arch.causal() {
         bail!("--causal: '{}' is not a causal architecture", est.config.arch.name());
     }
-    let seqs = sequences(&est, &a.data, a.em, a.seed, a.clips)?;
+    let seqs = sequences(&est, &a.data, a.em, a.seed, a.clips, &a.split)?;
     if seqs.is_empty() {
         bail!("no sequences to evaluate");
     }
-    let sc = score(&est, &seqs, a.causal)?;
+    let (pred, seconds) = predict(&est, &seqs, a.causal)?;
+    let sc = score(&est, &seqs, &pred, seconds)?;
+    let filter = OneEuro { min_cutoff: a.smooth_min_cutoff, beta: a.smooth_beta, ..OneEuro::default() };
+    let smoothed = if a.smooth { Some(score(&est, &seqs, &smoothed(&seqs, &pred, filter), seconds)?) } else { None };
     let causal = a.causal || est.config.arch.causal();
     if a.json {
         return crate::print_json(&json!({
@@ -235,6 +258,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             "arch": est.config.arch.name(), "sequences": seqs.len(), "frames_per_s": sc.frames_per_s,
             "all_frames": {"mpjpe_mm": sc.all.mpjpe_mm, "pa_mpjpe_mm": sc.all.pa_mpjpe_mm, "mpjae_deg": sc.all.mpjae_deg, "frames": sc.all.frames},
             "per_joint_mm": est.model.joint_names.iter().zip(&sc.paper.per_joint_mm).filter(|(_, v)| v.is_finite()).map(|(n, v)| json!({"joint": n, "mpjpe_mm": v})).collect::<Vec<_>>(),
+            "smoothed": smoothed.as_ref().map(|s| json!({"mpjpe_mm": s.paper.mpjpe_mm, "pa_mpjpe_mm": s.paper.pa_mpjpe_mm, "mpjae_deg": s.paper.mpjae_deg, "jitter": s.paper.jitter, "min_cutoff_hz": filter.min_cutoff, "beta": filter.beta})),
         }));
     }
     println!(
@@ -245,7 +269,11 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
         seqs.len()
     );
     println!("{:>12} {:>8} {:>11} {:>10} {:>12}", "frames", "MPJPE", "PA-MPJPE", "MPJAE", "jitter");
-    for (label, e) in [("paper", &sc.paper), ("all frames", &sc.all)] {
+    let mut rows = vec![("paper", &sc.paper), ("all frames", &sc.all)];
+    if let Some(s) = &smoothed {
+        rows.push(("smoothed", &s.paper));
+    }
+    for (label, e) in rows {
         println!(
             "{label:>10} {:>7} {:>6.1} mm {:>7.1} mm {:>7.1}° {:>8.0} m/s³",
             e.frames, e.mpjpe_mm, e.pa_mpjpe_mm, e.mpjae_deg, e.jitter
@@ -275,6 +303,9 @@ pub struct InferArgs {
     /// Run frame by frame with the state carried.
     #[arg(long)]
     causal: bool,
+    /// Smooth the poses causally (One-Euro filter, default parameters).
+    #[arg(long)]
+    smooth: bool,
     /// Overwrite an existing output.
     #[arg(long)]
     force: bool,
@@ -302,7 +333,10 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         fps: fps_of(&rec.timestamps),
     };
     let start = Instant::now();
-    let poses = run_estimator(&est, &seq, a.causal)?;
+    let mut poses = run_estimator(&est, &seq, a.causal)?;
+    if a.smooth {
+        poses = PoseSmoother::smooth(OneEuro::default(), seq.fps, &poses);
+    }
     let seconds = start.elapsed().as_secs_f64();
     let j = est.model.num_joints();
     let mut betas = vec![0.0; est.model.shape_dims];

@@ -14,6 +14,7 @@ pub mod gradient;
 pub mod input;
 pub mod layout;
 pub mod nets;
+pub mod smooth;
 pub mod synth;
 
 pub use config::{Arch, Inputs, ModelConfig, Reference, Sizes};
@@ -21,6 +22,7 @@ pub use estimator::{loss_config, rig_for, Estimator, Stream};
 pub use gradient::{joint_loss, LgdGradient};
 pub use input::{Normalised, Normaliser};
 pub use layout::ParamLayout;
+pub use smooth::{OneEuro, PoseSmoother};
 
 /// An error loading or running a checkpoint, naming the file and what was wrong.
 #[derive(Debug, thiserror::Error)]

@@ -252,9 +252,14 @@ impl PRelu {
 
 /// PReLU in place: x for x >= 0, a x otherwise.
 pub fn prelu(x: &mut [f32], slopes: &[f32]) {
-    for (i, v) in x.iter_mut().enumerate() {
-        if *v < 0.0 {
-            *v *= if slopes.len() == 1 { slopes[0] } else { slopes[i] };
+    // Branch-free, so it vectorises: max(x, 0) + a min(x, 0).
+    if let [a] = slopes {
+        for v in x.iter_mut() {
+            *v = v.max(0.0) + a * v.min(0.0);
+        }
+    } else {
+        for (v, a) in x.iter_mut().zip(slopes) {
+            *v = v.max(0.0) + a * v.min(0.0);
         }
     }
 }
