@@ -69,9 +69,14 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize) -> Result<serde_json:
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     // Warm up, then time the batched mode on one thread.
     pool.install(|| est.estimate(&seq.readings[..10 * s], &seq.mask[..10 * s]))?;
-    let start = Instant::now();
-    pool.install(|| est.estimate(&seq.readings, &seq.mask))?;
-    let offline_fps = n as f64 / start.elapsed().as_secs_f64();
+    // Best of three passes (the VM is shared; the minimum is the least disturbed).
+    let mut best = f64::INFINITY;
+    for _ in 0..3 {
+        let start = Instant::now();
+        pool.install(|| est.estimate(&seq.readings, &seq.mask))?;
+        best = best.min(start.elapsed().as_secs_f64());
+    }
+    let offline_fps = n as f64 / best;
     let mut latencies = Vec::with_capacity(n);
     let causal = est.config.arch.causal();
     if causal {

@@ -134,3 +134,51 @@ impl Normaliser {
         Normalised { x, measured, mask: present, rotation, origin }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reading(p: [f64; 3], r: Vec3) -> SensorReading {
+        SensorReading { position: Vec3::from(p), rotation: rotation::exp(&r) }
+    }
+
+    #[test]
+    fn frames_are_centred_and_rotated_by_the_anchor() {
+        let yaw = Vec3::new(0.0, 0.7, 0.0);
+        let frame = [reading([1.0, 1.0, 2.0], yaw), reading([1.0, 1.5, 2.0], yaw)];
+        for reference in [Reference::EveryFrame, Reference::FirstFrame, Reference::Smoothed] {
+            let mut n = Normaliser::new(0, Mat3::identity(), reference, Inputs::default());
+            let out = n.push(&frame, &[true, true]);
+            // Anchor at the origin with identity orientation; the other 0.5 m above it.
+            assert!(out.measured[0].position.norm() < 1e-12);
+            assert!((out.measured[0].rotation - Mat3::identity()).norm() < 1e-12);
+            assert!((out.measured[1].position - Vec3::new(0.0, 0.5, 0.0)).norm() < 1e-12);
+            // Layout: positions first, then row-major orientations.
+            assert_eq!(out.x.len(), 24);
+            assert!((out.x[4] - 0.5).abs() < 1e-6);
+            assert!((out.x[6] - 1.0).abs() < 1e-6 && (out.x[10] - 1.0).abs() < 1e-6);
+            assert!((out.to_world(&out.measured[1].position) - frame[1].position).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn smoothed_reference_follows_a_turn_with_lag_and_missing_sensors_are_zero() {
+        let mut n = Normaliser::new(0, Mat3::identity(), Reference::Smoothed, Inputs::default());
+        let still = [reading([0.0; 3], Vec3::zeros()), reading([0.0, 1.0, 0.0], Vec3::zeros())];
+        n.push(&still, &[true, true]);
+        let turned = [reading([0.0; 3], Vec3::new(0.0, 1.0, 0.0)), reading([0.0, 1.0, 0.0], Vec3::zeros())];
+        let first = n.push(&turned, &[true, false]);
+        let angle = rotation::log(&first.rotation).norm();
+        assert!(angle > 0.05 && angle < 0.5, "one frame after a 1 rad turn the reference moved {angle} rad");
+        assert!(first.x[3..6].iter().all(|&v| v == 0.0) && !first.mask[1]);
+        let mut last = first;
+        for _ in 0..120 {
+            last = n.push(&turned, &[true, true]);
+        }
+        assert!((rotation::log(&last.rotation).norm() - 1.0).abs() < 1e-3, "it converges to the anchor");
+        // A missing anchor holds its last reading.
+        let held = n.push(&[reading([5.0, 5.0, 5.0], Vec3::zeros()), still[1]], &[false, true]);
+        assert!(held.origin.norm() < 1e-12);
+    }
+}
