@@ -48,6 +48,7 @@ RUNS = [
 
 
 def main():
+    global EMPOSE
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="motion directory with manifest.json")
     p.add_argument("--runs", required=True, help="where the comparison runs go")
@@ -57,7 +58,9 @@ def main():
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default=os.path.join(ROOT, "docs", "results.md"))
     p.add_argument("--jobs", type=int, default=1, help="trainings run side by side (threads each = threads / jobs)")
+    p.add_argument("--empose", default=None, help="the empose binary (default: target/release/empose, built with --features train)")
     a = p.parse_args()
+    EMPOSE = a.empose or EMPOSE
     os.makedirs(a.runs, exist_ok=True)
     per_job = max(1, a.threads // a.jobs)
     pending = []

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
-use empose_body::{BodyModel, Pose};
+use empose_body::BodyModel;
 use empose_eval::{evaluate, JointSets};
 use empose_model::gradient::{joint_loss, Scratch};
 use empose_model::{config::FORMAT, Arch, Estimator, Inputs, ModelConfig, Normaliser, ParamLayout, Reference, Sizes};
@@ -475,11 +475,6 @@ impl Trainer {
         self.export(out)
     }
 
-    /// Truth and estimates on the fixed validation sequences (for tests).
-    pub fn validation_sequences(&self) -> &[Sequence] {
-        &self.data.validation
-    }
-
     /// The tch network in eval mode on inputs (B, T, D): every estimate Omega^(0..=N)
     /// (B, T, |Omega|), with the gradient input computed as in training (for parity tests).
     pub fn forward_eval(&mut self, batch: &[Prepared]) -> Vec<Tensor> {
@@ -490,13 +485,7 @@ impl Trainer {
         let mut omega = self.net.initial(&x, false);
         let mut all = vec![omega.shallow_clone()];
         if self.data.config.arch.uses_lgd() {
-            let grad_input = empose_model::LgdGradient {
-                model: &self.data.model,
-                rig: &self.data.sensors.rig,
-                offsets: &[],
-                config: empose_model::loss_config(&self.data.config),
-                layout: &self.data.layout,
-            };
+            let grad_input = self.data.gradient_input();
             for _ in 0..self.data.config.sizes.iterations {
                 let values: Vec<f32> = Vec::<f32>::try_from(omega.detach().reshape([-1])).expect("f32 omega");
                 let mut g = vec![0.0f32; values.len()];
@@ -524,14 +513,20 @@ impl Trainer {
         let clip = &self.data.train.clips[clip];
         self.data.synthesis.sequence(&self.data.model, &self.data.sensors, clip, 0.0, frames.min(clip.frames()), seed)
     }
-
-    /// World poses of the truth (for tests).
-    pub fn truth(seq: &Sequence) -> &[Pose] {
-        &seq.truth
-    }
 }
 
 impl Data {
+    /// The LGD gradient input, as the estimator computes it (on skin-frame sensors).
+    fn gradient_input(&self) -> empose_model::LgdGradient<'_> {
+        empose_model::LgdGradient {
+            model: &self.model,
+            rig: &self.sensors.rig,
+            offsets: &[],
+            config: empose_model::loss_config(&self.config),
+            layout: &self.layout,
+        }
+    }
+
     /// Frames of the training clips.
     pub fn train_frames(&self) -> usize {
         self.train.frames()
@@ -560,13 +555,7 @@ impl Data {
         let n = self.layout.len();
         let t = self.options.window;
         let frames = batch.len() * t;
-        let grad_input = empose_model::LgdGradient {
-            model: &self.model,
-            rig: &self.sensors.rig,
-            offsets: &[],
-            config: empose_model::loss_config(&self.config),
-            layout: &self.layout,
-        };
+        let grad_input = self.gradient_input();
         let w = self.options.weights;
         let per_frame: Vec<(Vec<f32>, Vec<f32>, f64, f64)> = (0..frames)
             .into_par_iter()
