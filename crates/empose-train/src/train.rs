@@ -356,9 +356,10 @@ impl Trainer {
         let saved: TrainOptions = serde_json::from_value(meta["options"].clone())
             .with_context(|| format!("{}: no training options", meta_path.display()))?;
         let (mut a, mut b) = (serde_json::to_value(&saved)?, serde_json::to_value(&self.data.options)?);
-        // The step budget, validation cadence and weight storage may change on
-        // resume; everything else must be the same run.
-        for key in ["steps", "f16", "validate_every", "validation_clips"] {
+        // The step budget, learning rate (a schedule by hand), validation cadence
+        // and weight storage may change on resume; everything else must be the
+        // same run. The same sequence of commands gives the same weights.
+        for key in ["steps", "lr", "f16", "validate_every", "validation_clips"] {
             a[key] = 0.into();
             b[key] = 0.into();
         }
@@ -459,6 +460,16 @@ impl Trainer {
                         "step {}: validation MPJPE {:.1} mm, PA-MPJPE {:.1} mm, MPJAE {:.1} deg",
                         self.step, v.mpjpe_mm, v.pa_mpjpe_mm, v.mpjae_deg
                     ));
+                    // Keep the checkpoint that validates best so far in best/.
+                    if best_mpjpe(out).is_none_or(|b| v.mpjpe_mm < b) {
+                        self.export(&out.join("best"))?;
+                        let tmp = out.join("best").join("validation.json.tmp");
+                        std::fs::write(
+                            &tmp,
+                            serde_json::to_string(&serde_json::json!({"step": self.step, "validation": v}))?,
+                        )?;
+                        std::fs::rename(&tmp, out.join("best").join("validation.json"))?;
+                    }
                 }
                 (acc, count) = (StepLosses::default(), 0);
             }
@@ -584,6 +595,12 @@ impl Data {
         }
         (g_r, g_loss, fk / frames as f64, r / frames as f64)
     }
+}
+
+/// Validation MPJPE of the checkpoint in `out/best`, if any.
+fn best_mpjpe(out: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(out.join("best").join("validation.json")).ok()?;
+    serde_json::from_str::<serde_json::Value>(&text).ok()?["validation"]["mpjpe_mm"].as_f64()
 }
 
 /// Drops log rows after `step` (a resumed run rewrites them identically).

@@ -135,7 +135,7 @@ fn resume_refuses_other_options() {
     let t = trainer(small(Arch::LgdRnn, &PRESET_12));
     t.save_state(dir.path()).unwrap();
     let mut o = small(Arch::LgdRnn, &PRESET_12);
-    o.lr *= 2.0;
+    o.batch += 1;
     let mut other = trainer(o);
     let e = other.load_state(dir.path()).unwrap_err().to_string();
     assert!(e.contains("other options"), "{e}");
