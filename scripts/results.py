@@ -92,23 +92,36 @@ def main():
     models = [(name, os.path.join(a.runs, name)) for name, _, _ in RUNS]
     models += [("shipped lgd-rnn-12", os.path.join(ROOT, "assets/models/lgd-rnn-12")),
                ("shipped lgd-rnn-6", os.path.join(ROOT, "assets/models/lgd-rnn-6"))]
-    results = {}
+    # Each measurement is cached beside the runs, keyed by the weights it used.
+    cache_dir = os.path.join(a.runs, "measurements")
+    os.makedirs(cache_dir, exist_ok=True)
+
+    def measured(key, ckpt, args):
+        path = os.path.join(cache_dir, key.replace(" ", "_") + ".json")
+        stamp = os.path.getmtime(os.path.join(ckpt, "weights.safetensors"))
+        if os.path.exists(path) and os.path.getmtime(path) > stamp:
+            return json.load(open(path))
+        value = json.loads(run(args, capture=True))
+        with open(path + ".tmp", "w") as f:
+            json.dump(value, f)
+        os.replace(path + ".tmp", path)
+        return value
+
+    results, bench = {}, {}
     for name, ckpt in models:
         for em in (False, True):
             args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--clips", str(a.clips), "--json", "--seed", "7"]
             if em:
                 args.append("--em")
-            results[(name, em)] = json.loads(run(args, capture=True))
-    bench = {}
-    for name, ckpt in models:
-        bench[name] = json.loads(run(["bench", "infer", "--checkpoint", ckpt, "--json"], capture=True))
+            results[(name, em)] = measured(f"{name}-{a.clips}{'-em' if em else ''}", ckpt, args)
+        bench[name] = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
 
     def row(name):
         ideal, em = results[(name, False)], results[(name, True)]
         b = bench[name]
         causal = "yes" if ideal["causal"] else "no"
-        lat = b["causal_latency_ms"]["median"]
-        lat = f"{lat:.2f}" if lat == lat else "—"
+        lat = b["causal_latency_ms"]
+        lat = f"{lat['median']:.2f}" if lat else "—"
         return (f"| {name} | {ideal['sensors']} | {causal} | {ideal['mpjpe_mm']:.1f} | {ideal['pa_mpjpe_mm']:.1f} | "
                 f"{ideal['mpjae_deg']:.1f} | {em['mpjpe_mm']:.1f} | {em['pa_mpjpe_mm']:.1f} | {em['mpjae_deg']:.1f} | "
                 f"{em['jitter']:.0f} | {b['offline_frames_per_s']:.0f} | {lat} |")

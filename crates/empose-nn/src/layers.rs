@@ -103,6 +103,68 @@ unsafe fn dot_half_f16c(a: &[half::f16], b: &[f32]) -> f32 {
     total
 }
 
+/// `out[r] += w[r] . x` for every row of the row-major f16 matrix `w` (`x.len()`
+/// columns): one feature check per matrix, four rows per pass over `x`.
+pub fn matvec_half_add(w: &[half::f16], x: &[f32], out: &mut [f32]) {
+    let cols = x.len();
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("fma")
+            && std::is_x86_feature_detected!("f16c")
+        {
+            assert!(w.len() >= out.len() * cols, "matrix smaller than rows x columns");
+            // SAFETY: features detected; the matrix holds out.len() rows of x.len() values.
+            unsafe { matvec_half_f16c(w, x, out) };
+            return;
+        }
+    }
+    for (r, o) in out.iter_mut().enumerate() {
+        *o += dot_half(&w[r * cols..(r + 1) * cols], x);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma,f16c")]
+unsafe fn matvec_half_f16c(w: &[half::f16], x: &[f32], out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let cols = x.len();
+    let rows = out.len();
+    let px = x.as_ptr();
+    let load = |p: *const half::f16| _mm256_cvtph_ps(_mm_loadu_si128(p as *const __m128i));
+    let hsum = |v: __m256| {
+        let mut lanes = [0.0f32; 8];
+        _mm256_storeu_ps(lanes.as_mut_ptr(), v);
+        lanes.iter().sum::<f32>()
+    };
+    let body = cols - cols % 8;
+    let mut r = 0;
+    while r + 4 <= rows {
+        let p = [0, 1, 2, 3].map(|k| w.as_ptr().add((r + k) * cols));
+        let mut s = [_mm256_setzero_ps(); 4];
+        let mut i = 0;
+        while i < body {
+            let xv = _mm256_loadu_ps(px.add(i));
+            for k in 0..4 {
+                s[k] = _mm256_fmadd_ps(load(p[k].add(i)), xv, s[k]);
+            }
+            i += 8;
+        }
+        for k in 0..4 {
+            let mut t = hsum(s[k]);
+            for j in body..cols {
+                t += (*p[k].add(j)).to_f32() * x[j];
+            }
+            out[r + k] += t;
+        }
+        r += 4;
+    }
+    while r < rows {
+        out[r] += dot_half_f16c(&w[r * cols..(r + 1) * cols], x);
+        r += 1;
+    }
+}
+
 /// A row-major matrix in f32, or in f16 when its file stored it so.
 #[derive(Debug, Clone, PartialEq)]
 enum Rows {
@@ -119,11 +181,16 @@ impl Rows {
         }
     }
 
-    /// Row `r` (of width `w`) dotted with `x`.
-    fn dot(&self, r: usize, w: usize, x: &[f32]) -> f32 {
+    /// `out[r] += row_r . x` for every row (rows of `x.len()` values).
+    fn matvec_add(&self, x: &[f32], out: &mut [f32]) {
+        let w = x.len();
         match self {
-            Self::F32(v) => dot(&v[r * w..(r + 1) * w], x),
-            Self::F16(v) => dot_half(&v[r * w..(r + 1) * w], x),
+            Self::F32(v) => {
+                for (r, o) in out.iter_mut().enumerate() {
+                    *o += dot(&v[r * w..(r + 1) * w], x);
+                }
+            }
+            Self::F16(v) => matvec_half_add(v, x, out),
         }
     }
 }
@@ -141,6 +208,11 @@ mod tests {
             let h: Vec<half::f16> = a.iter().map(|&v| half::f16::from_f32(v)).collect();
             let plain_h: f64 = h.iter().zip(&b).map(|(x, y)| (x.to_f32() as f64) * (*y as f64)).sum();
             assert!((super::dot_half(&h, &b) as f64 - plain_h).abs() < 1e-5, "n = {n}");
+            // Matrix-vector over 7 rows of the same (rows 4-6 take the one-row path).
+            let m: Vec<half::f16> = (0..7).flat_map(|_| h.iter().copied()).collect();
+            let mut out = vec![1.0f32; 7];
+            super::matvec_half_add(&m, &b, &mut out);
+            assert!(out.iter().all(|&o| (o as f64 - 1.0 - plain_h).abs() < 1e-5), "n = {n}");
         }
     }
 }
@@ -218,13 +290,17 @@ impl Linear {
 
     /// y = W x + b into `out`.
     pub fn forward(&self, x: &[f32], out: &mut [f32]) {
-        for (o, y) in out.iter_mut().enumerate().take(self.outputs()) {
-            let range = o * self.inputs..(o + 1) * self.inputs;
-            *y = self.bias[o]
-                + match &self.half {
-                    Some(h) => dot_half(&h[range], x),
-                    None => dot(&self.weight[range], x),
-                };
+        let out = &mut out[..self.outputs()];
+        match &self.half {
+            Some(h) => {
+                out.copy_from_slice(&self.bias);
+                matvec_half_add(h, &x[..self.inputs], out);
+            }
+            None => {
+                for (o, y) in out.iter_mut().enumerate() {
+                    *y = self.bias[o] + dot(&self.weight[o * self.inputs..(o + 1) * self.inputs], x);
+                }
+            }
         }
     }
 }
@@ -302,9 +378,9 @@ impl LstmLayer {
     /// One step of one layer: `h`, `c` updated in place from input `x`.
     fn step(&self, x: &[f32], h: &mut [f32], c: &mut [f32], gates: &mut [f32]) {
         let hsz = h.len();
-        for (g, gate) in gates.iter_mut().enumerate() {
-            *gate = self.bias[g] + self.w_ih.dot(g, self.inputs, x) + self.w_hh.dot(g, hsz, h);
-        }
+        gates.copy_from_slice(&self.bias);
+        self.w_ih.matvec_add(&x[..self.inputs], gates);
+        self.w_hh.matvec_add(h, gates);
         for j in 0..hsz {
             let i = sigmoid(gates[j]);
             let f = sigmoid(gates[hsz + j]);
