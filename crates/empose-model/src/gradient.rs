@@ -26,10 +26,13 @@ pub struct Scratch {
 }
 
 impl Scratch {
-    fn pose_and_grad(&mut self, model: &BodyModel) -> (&mut Pose, &mut PoseGradient) {
+    /// Writes Omega = `params` (zero translation) into the scratch pose and makes
+    /// sure a gradient buffer exists.
+    fn set_pose(&mut self, model: &BodyModel, layout: &ParamLayout, params: &[f32]) {
         let pose = self.pose.get_or_insert_with(|| Pose::rest(model));
-        let grad = self.grad.get_or_insert_with(|| PoseGradient::zeros(model));
-        (pose, grad)
+        layout.write_pose(params, pose);
+        pose.trans = Vec3::zeros();
+        self.grad.get_or_insert_with(|| PoseGradient::zeros(model));
     }
 }
 
@@ -77,11 +80,7 @@ impl LgdGradient<'_> {
         out: &mut [f32],
     ) -> (f64, Vec3) {
         let model = self.model;
-        {
-            let (pose, _) = scratch.pose_and_grad(model);
-            self.layout.write_pose(params, pose);
-            pose.trans = Vec3::zeros();
-        }
+        scratch.set_pose(model, self.layout, params);
         let pose = scratch.pose.as_ref().expect("set above");
         self.rig.read(model, pose, self.offsets, &mut scratch.rig);
         let t = best_translation(&scratch.rig.readings, measured, mask);
@@ -105,11 +104,8 @@ impl LgdGradient<'_> {
         mask: &[bool],
         scratch: &mut Scratch,
     ) -> Vec3 {
-        let model = self.model;
-        let (pose, _) = scratch.pose_and_grad(model);
-        self.layout.write_pose(params, pose);
-        pose.trans = Vec3::zeros();
-        let pose = scratch.pose.as_ref().expect("set above");
+        scratch.set_pose(self.model, self.layout, params);
+        let (model, pose) = (self.model, scratch.pose.as_ref().expect("set above"));
         self.rig.read(model, pose, self.offsets, &mut scratch.rig);
         best_translation(&scratch.rig.readings, measured, mask)
     }
@@ -117,9 +113,7 @@ impl LgdGradient<'_> {
 
 /// Positions of the layout's joints at zero translation for Omega = `params`.
 pub fn joint_positions(model: &BodyModel, layout: &ParamLayout, params: &[f32], scratch: &mut Scratch) -> Vec<Vec3> {
-    let (pose, _) = scratch.pose_and_grad(model);
-    layout.write_pose(params, pose);
-    pose.trans = Vec3::zeros();
+    scratch.set_pose(model, layout, params);
     let pose = scratch.pose.as_ref().expect("set above");
     scratch.kin.update(model, pose);
     layout.joints.iter().map(|&j| scratch.kin.positions[j]).collect()
@@ -135,11 +129,7 @@ pub fn joint_loss(
     scratch: &mut Scratch,
     out: &mut [f32],
 ) -> f64 {
-    {
-        let (pose, _) = scratch.pose_and_grad(model);
-        layout.write_pose(params, pose);
-        pose.trans = Vec3::zeros();
-    }
+    scratch.set_pose(model, layout, params);
     let pose = scratch.pose.as_ref().expect("set above");
     scratch.kin.update(model, pose);
     scratch.force.clear();
