@@ -152,8 +152,8 @@ unsafe fn matvec_half_f16c(w: &[half::f16], x: &[f32], out: &mut [f32]) {
         }
         for k in 0..4 {
             let mut t = hsum(s[k]);
-            for j in body..cols {
-                t += (*p[k].add(j)).to_f32() * x[j];
+            for (j, xj) in x.iter().enumerate().skip(body) {
+                t += (*p[k].add(j)).to_f32() * xj;
             }
             out[r + k] += t;
         }
