@@ -163,6 +163,9 @@ pub struct Trainer {
     pub step: usize,
 }
 
+/// Serialises weight initialisation (see [`Trainer::with_clips`]).
+static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn mix(seed: u64, step: u64, k: u64) -> u64 {
     // SplitMix64 of the triple: independent streams per (seed, step, window).
     let mut z = seed ^ step.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ k.wrapping_mul(0xD1B5_4A32_D192_ED03);
@@ -216,9 +219,15 @@ impl Trainer {
             em: options.em.then(empose_em::EmConfig::default),
             ..Synthesis::default()
         };
-        tch::manual_seed(options.seed as i64);
-        let vs = VarStore::new(Device::Cpu);
-        let net = Network::new(&vs.root(), &config);
+        // libtorch's generator is global: hold a lock from seeding to the last
+        // initial draw, so trainers made on other threads cannot interleave draws.
+        let (vs, net) = {
+            let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
+            tch::manual_seed(options.seed as i64);
+            let vs = VarStore::new(Device::Cpu);
+            let net = Network::new(&vs.root(), &config);
+            (vs, net)
+        };
         let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         named.sort_by(|a, b| a.0.cmp(&b.0));
         let adam = Adam::new(named, options.lr);
