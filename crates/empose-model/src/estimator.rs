@@ -115,12 +115,12 @@ impl Estimator {
     }
 
     /// Readings with the subject's offsets removed.
-    fn skin(&self, readings: &[SensorReading]) -> Vec<SensorReading> {
+    fn skin<'r>(&self, readings: &'r [SensorReading]) -> std::borrow::Cow<'r, [SensorReading]> {
         if self.offsets.is_empty() {
-            return readings.to_vec();
+            return readings.into();
         }
         let s = self.rig.len();
-        readings.iter().enumerate().map(|(i, r)| self.offsets[i % s].remove(r)).collect()
+        readings.iter().enumerate().map(|(i, r)| self.offsets[i % s].remove(r)).collect::<Vec<_>>().into()
     }
 
     /// The N learned gradient steps of Eq. 5 on one frame, in place.

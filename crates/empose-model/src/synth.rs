@@ -60,8 +60,6 @@ impl Clips {
 /// How synthetic windows are made.
 #[derive(Debug, Clone)]
 pub struct Synthesis {
-    /// Window length in frames.
-    pub frames: usize,
     /// Frame rate, Hz.
     pub fps: f64,
     /// Random subject offsets per sequence (off: sensors on the skin).
@@ -77,7 +75,7 @@ pub struct Synthesis {
 
 impl Default for Synthesis {
     fn default() -> Self {
-        Self { frames: 32, fps: 60.0, offsets: true, em: None, calibration_sigma: (0.003, 0.02), shape_sigma: 1.0 }
+        Self { fps: 60.0, offsets: true, em: None, calibration_sigma: (0.003, 0.02), shape_sigma: 1.0 }
     }
 }
 

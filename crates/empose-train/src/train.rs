@@ -214,7 +214,6 @@ impl Trainer {
         let normaliser =
             Normaliser::for_rig(&model, &sensors.rig, config.anchor_index(), options.reference, options.inputs);
         let synthesis = Synthesis {
-            frames: options.window,
             offsets: options.offsets,
             em: options.em.then(empose_em::EmConfig::default),
             ..Synthesis::default()
@@ -265,13 +264,13 @@ impl Trainer {
     /// One optimiser step on the batch of the current step.
     pub fn train_step(&mut self) -> StepLosses {
         let batch = self.data.batch(self.step);
-        let losses = self.losses(&batch, true);
+        let losses = self.learn(&batch);
         self.step += 1;
         losses
     }
 
-    /// Forward (and, when `learn`, backward and update) on a batch.
-    fn losses(&mut self, batch: &[Prepared], learn: bool) -> StepLosses {
+    /// Forward, backward and one Adam update on a batch.
+    fn learn(&mut self, batch: &[Prepared]) -> StepLosses {
         let (b, t) = (batch.len() as i64, self.data.options.window as i64);
         let (d, n) = (self.data.config.input_len() as i64, self.data.layout.len() as i64);
         let pl = self.data.layout.pose_len() as i64;
@@ -281,7 +280,7 @@ impl Trainer {
             .reshape([b, t, n]);
         let (tp, ts) = (target.narrow(2, 0, pl), target.narrow(2, pl, n - pl));
         let w = self.data.options.weights;
-        let mut omega = self.net.initial(&x, learn);
+        let mut omega = self.net.initial(&x, true);
         let estimates = if self.data.config.arch.uses_lgd() { self.data.config.sizes.iterations + 1 } else { 1 };
         let mut total = Tensor::zeros([], (Kind::Float, Device::Cpu));
         let mut out = StepLosses::default();
@@ -299,20 +298,17 @@ impl Trainer {
             out.shape += lsv;
             out.joint_m += fk / self.data.layout.joints.len() as f64;
             out.r += r;
-            let uses_r = self.data.config.arch.uses_lgd();
-            out.total += w.pose * lpv + w.shape * lsv + w.fk * fk + if uses_r { w.r * r } else { 0.0 };
+            out.total += w.pose * lpv + w.shape * lsv + w.fk * fk + w.r * r;
             if k + 1 < estimates {
                 let g = Tensor::from_slice(&g_r).reshape([b, t, n]);
-                omega = self.net.update(&x, &omega, &g, self.data.config.sizes.alpha as f64, learn);
+                omega = self.net.update(&x, &omega, &g, self.data.config.sizes.alpha as f64, true);
             }
         }
         let e = estimates as f64;
-        if learn {
-            let loss = total / e;
-            self.adam.zero_grad();
-            loss.backward();
-            self.adam.step();
-        }
+        let loss = total / e;
+        self.adam.zero_grad();
+        loss.backward();
+        self.adam.step();
         StepLosses {
             total: out.total / e,
             pose: out.pose / e,
@@ -577,14 +573,21 @@ impl Data {
         let frames = batch.len() * t;
         let grad_input = self.gradient_input();
         let w = self.options.weights;
+        let uses_lgd = self.config.arch.uses_lgd();
         let per_frame: Vec<(Vec<f32>, Vec<f32>, f64, f64)> = (0..frames)
             .into_par_iter()
             .map_init(Scratch::default, |scratch, i| {
                 let (b, f) = (i / t, i % t);
                 let params = &omega[i * n..(i + 1) * n];
                 let frame = &batch[b].frames[f];
+                // L_r (the LGD input, and a loss term) exists only for LGD architectures;
+                // the baselines are supervised on pose, shape and joints alone.
                 let mut g_r = vec![0.0f32; n];
-                let (lr, _) = grad_input.evaluate(params, &frame.measured, &frame.mask, scratch, &mut g_r);
+                let lr = if uses_lgd {
+                    grad_input.evaluate(params, &frame.measured, &frame.mask, scratch, &mut g_r).0
+                } else {
+                    0.0
+                };
                 let mut g_fk = vec![0.0f32; n];
                 let lfk = joint_loss(&self.model, &self.layout, params, &batch[b].joints[f], scratch, &mut g_fk);
                 let scale = 1.0 / frames as f32;
