@@ -47,10 +47,10 @@ impl Pose {
 /// Gradient of a scalar loss with respect to a [`Pose`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct PoseGradient {
-    /// dL/dR for each local rotation matrix, projected on the rotation manifold's
-    /// tangent space (R [w]x / 2): exact for any parameterisation that stays on it
-    /// (matrices kept orthonormal, 6D via `rotation::from_6d_backward`).
-    pub local: Vec<Mat3>,
+    /// Body-frame rotation gradient of each joint: the `w_j` with `dL = w_j . d`
+    /// for the perturbation `R_j exp([d]x)`, whatever parameterises `R_j`
+    /// ([`Self::matrix`] turns it into dL/dR_j).
+    pub body: Vec<Vec3>,
     /// dL/dr for each axis-angle rotation.
     pub rotations: Vec<Vec3>,
     /// dL/dtrans.
@@ -64,16 +64,24 @@ impl PoseGradient {
     pub fn zeros(model: &BodyModel) -> Self {
         let nj = model.num_joints();
         Self {
-            local: vec![Mat3::zeros(); nj],
+            body: vec![Vec3::zeros(); nj],
             rotations: vec![Vec3::zeros(); nj],
             trans: Vec3::zeros(),
             betas: vec![0.0; model.shape_dims],
         }
     }
 
+    /// dL/dR_j for local rotation matrix `local` of joint `j`, projected on the
+    /// rotation manifold's tangent space (`R [w]x / 2`): exact for any
+    /// parameterisation that stays on it (matrices kept orthonormal, 6D via
+    /// `rotation::from_6d_backward`).
+    pub fn matrix(&self, j: usize, local: &Mat3) -> Mat3 {
+        local * rotation::skew(&self.body[j]) * 0.5
+    }
+
     /// Sets every entry to zero, keeping the allocations.
     pub fn clear(&mut self) {
-        self.local.iter_mut().for_each(|m| *m = Mat3::zeros());
+        self.body.iter_mut().for_each(|w| *w = Vec3::zeros());
         self.rotations.iter_mut().for_each(|r| *r = Vec3::zeros());
         self.trans = Vec3::zeros();
         self.betas.iter_mut().for_each(|b| *b = 0.0);
@@ -188,9 +196,7 @@ impl Kinematics {
             }
             let torque = m - self.positions[j].cross(&f);
             let w = self.global[j].tr_mul(&torque) + extra;
-            // dL/dR projected on the tangent space: any rotation parameterisation
-            // (matrix, 6D) gets its exact gradient from it.
-            grad.local[j] = self.local[j] * rotation::skew(&w) * 0.5;
+            grad.body[j] = w;
             if let Some(rots) = pose_rotations {
                 let coeffs = self.coeffs.get(j).copied().unwrap_or_else(|| rotation::exp_map(&rots[j]).1);
                 grad.rotations[j] = rotation::right_jacobian_transpose_mul(&rots[j], coeffs, &w);

@@ -18,18 +18,66 @@ pub fn pose_features(model: &BodyModel, kin: &Kinematics) -> Vec<f64> {
     f
 }
 
-/// Dot product with four independent accumulators, so it pipelines (and
-/// vectorises) although float addition is not associative.
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0; 4];
-    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
-    let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
-    for (x, y) in ca.zip(cb) {
-        for k in 0..4 {
-            acc[k] += x[k] * y[k];
+/// The two loops over the whole shape basis (`B x 3n` multiply-adds each way)
+/// run compiled for AVX2 where the CPU has it: the same code, so the same
+/// results bit for bit (no FMA contraction), at twice the SSE2 width.
+macro_rules! avx2_where_present {
+    ($(#[$doc:meta])* fn $name:ident / $wide:ident ($($arg:ident: $ty:ty),*) $(-> $ret:ty)? $body:block) => {
+        $(#[$doc])*
+        fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: AVX2 was just detected.
+                return unsafe { $wide($($arg),*) };
+            }
+            $body
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        fn $wide($($arg: $ty),*) $(-> $ret)? $body
+    };
+}
+
+avx2_where_present! {
+    /// Dot product with eight independent accumulators, so it pipelines (and
+    /// vectorises) although float addition is not associative.
+    fn dot / dot_avx2(a: &[f64], b: &[f64]) -> f64 {
+        const LANES: usize = 8;
+        let mut acc = [0.0; LANES];
+        let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+        let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+        for (x, y) in ca.zip(cb) {
+            for k in 0..LANES {
+                acc[k] += x[k] * y[k];
+            }
+        }
+        acc.iter().sum::<f64>() + tail
+    }
+}
+
+avx2_where_present! {
+    /// Shape blend of a flat point set: `out = template + sum_k betas[k] basis[k]`
+    /// with `basis` laid out (B, len). Each block of coordinates stays in registers
+    /// across all coefficients, so `out` is written once rather than once per beta.
+    fn blend_shapes / blend_shapes_avx2(template: &[f64], basis: &[f64], betas: &[f64], out: &mut [f64]) {
+        const BLOCK: usize = 8;
+        let n = template.len();
+        let full = n / BLOCK * BLOCK;
+        for c in (0..full).step_by(BLOCK) {
+            let mut acc: [f64; BLOCK] = template[c..c + BLOCK].try_into().expect("block of BLOCK");
+            for (row, &beta) in basis.chunks_exact(n).zip(betas) {
+                let row: &[f64; BLOCK] = row[c..c + BLOCK].try_into().expect("block of BLOCK");
+                for (a, d) in acc.iter_mut().zip(row) {
+                    *a += d * beta;
+                }
+            }
+            out[c..c + BLOCK].copy_from_slice(&acc);
+        }
+        for c in full..n {
+            out[c] = template[c] + basis.chunks_exact(n).zip(betas).map(|(row, beta)| row[c] * beta).sum::<f64>();
         }
     }
-    acc[0] + acc[1] + acc[2] + acc[3] + tail
 }
 
 /// A posed body: all skinned vertices and the posed joints.
@@ -97,6 +145,12 @@ pub struct VertexSubset {
     /// `weights[weight_start[i]..weight_start[i + 1]]`.
     weights: Vec<(u32, f64)>,
     weight_start: Vec<usize>,
+    /// The same weights grouped by joint, for the backward pass: joint
+    /// `influences[k].0` moves subset vertices `pairs[influences[k].1..influences[k + 1].1]`.
+    /// Accumulating each joint's load in registers, rather than scattering every
+    /// vertex's into per-joint memory, avoids store-to-load chains.
+    influences: Vec<(usize, usize)>,
+    pairs: Vec<(u32, f64)>,
     /// The joints these vertices depend on, with their ancestors, parents first
     /// (all joints when pose correctives couple every joint to every vertex).
     joints: Vec<usize>,
@@ -110,6 +164,7 @@ pub struct SubsetState {
     pub kin: Kinematics,
     /// Posed subset vertices.
     pub vertices: Vec<Vec3>,
+    /// Rest vertices as skinned (shape and pose correctives applied).
     rest: Vec<Vec3>,
     /// Shaped rest vertices and their gradient, flat (3n).
     shaped: Vec<f64>,
@@ -150,6 +205,8 @@ impl VertexSubset {
                 .as_ref()
                 .map(|pd| ids.iter().flat_map(|&v| pd[v * 3 * p..(v + 1) * 3 * p].iter().copied()).collect()),
             weights: ids.iter().flat_map(|&v| model.weights[v].iter().copied()).collect(),
+            influences: Self::group_by_joint(model, ids).0,
+            pairs: Self::group_by_joint(model, ids).1,
             weight_start: std::iter::once(0)
                 .chain(ids.iter().scan(0, |acc, &v| {
                     *acc += model.weights[v].len();
@@ -159,6 +216,24 @@ impl VertexSubset {
             shape_dims: b,
             joints: model.order.iter().copied().filter(|&j| needed[j]).collect(),
         }
+    }
+
+    /// The skin weights of `ids` grouped by joint (see `influences`), with a
+    /// closing sentinel entry.
+    fn group_by_joint(model: &BodyModel, ids: &[usize]) -> (Vec<(usize, usize)>, Vec<(u32, f64)>) {
+        let mut by_joint = vec![Vec::new(); model.num_joints()];
+        for (i, &v) in ids.iter().enumerate() {
+            for &(j, w) in &model.weights[v] {
+                by_joint[j as usize].push((i as u32, w));
+            }
+        }
+        let (mut influences, mut pairs) = (Vec::new(), Vec::new());
+        for (j, list) in by_joint.into_iter().enumerate().filter(|(_, l)| !l.is_empty()) {
+            influences.push((j, pairs.len()));
+            pairs.extend(list);
+        }
+        influences.push((usize::MAX, pairs.len()));
+        (influences, pairs)
     }
 
     /// Number of vertices in the subset.
@@ -199,13 +274,8 @@ impl VertexSubset {
         state.rest.resize(n, Vec3::zeros());
         state.blend.resize(n, Mat3::zeros());
         state.vertices.resize(n, Vec3::zeros());
-        state.shaped.clear();
-        state.shaped.extend_from_slice(&self.template);
-        for (basis, &beta) in self.shape_basis.chunks_exact((3 * n).max(1)).zip(&betas[..b.min(betas.len())]) {
-            for (x, d) in state.shaped.iter_mut().zip(basis) {
-                *x += d * beta;
-            }
-        }
+        state.shaped.resize(3 * n, 0.0);
+        blend_shapes(&self.template, &self.shape_basis, &betas[..b.min(betas.len())], &mut state.shaped);
         let p = state.feat.len();
         let kin = &state.kin;
         for i in 0..n {
@@ -249,33 +319,31 @@ impl VertexSubset {
         state.g_shaped.resize(3 * self.len(), 0.0);
         let mut g_feat = vec![0.0; if self.posedirs.is_some() { p } else { 0 }];
         let kin = &state.kin;
-        for (i, gv) in grad_vertices.iter().enumerate() {
-            if gv.x == 0.0 && gv.y == 0.0 && gv.z == 0.0 {
-                continue;
+        for ((g_rest, blend), g) in state.g_shaped.chunks_exact_mut(3).zip(&state.blend).zip(grad_vertices) {
+            g_rest.copy_from_slice(blend.tr_mul(g).as_slice());
+        }
+        // v_i = sum_j w_ij (G_j x_i + c_j): joint j's load is the force F_j =
+        // sum_i w_ij g_i and the moment sum_i (G_j x_i + c_j) x w_ij g_i, which
+        // follows from F_j and X_j = sum_i x_i (w_ij g_i)^T by one product with G_j.
+        for group in self.influences.windows(2) {
+            let (j, range) = (group[0].0, group[0].1..group[1].1);
+            let (mut force, mut outer) = (Vec3::zeros(), Mat3::zeros());
+            for &(i, w) in &self.pairs[range] {
+                let g = grad_vertices[i as usize] * w;
+                force += g;
+                outer.ger(1.0, &state.rest[i as usize], &g, 1.0);
             }
-            match &self.weights[self.weight_start[i]..self.weight_start[i + 1]] {
-                [(j, _)] => {
-                    state.force[*j as usize] += gv;
-                    state.moment[*j as usize] += state.vertices[i].cross(gv);
-                }
-                many => {
-                    let rest = state.rest[i];
-                    for &(j, w) in many {
-                        let j = j as usize;
-                        let wg = gv * w;
-                        let moved = kin.global[j] * rest + kin.offsets[j];
-                        state.force[j] += wg;
-                        state.moment[j] += moved.cross(&wg);
-                    }
-                }
-            }
-            let g_rest_vertex = state.blend[i].tr_mul(gv);
-            state.g_shaped[3 * i..3 * i + 3].copy_from_slice(g_rest_vertex.as_slice());
-            if let Some(pd) = &self.posedirs {
+            let a = kin.global[j] * outer;
+            let about_joint_origin = Vec3::new(a.m23 - a.m32, a.m31 - a.m13, a.m12 - a.m21);
+            state.force[j] = force;
+            state.moment[j] = about_joint_origin + kin.offsets[j].cross(&force);
+        }
+        if let Some(pd) = &self.posedirs {
+            for (i, g_rest) in state.g_shaped.chunks_exact(3).enumerate() {
                 let pd = &pd[i * 3 * p..(i + 1) * 3 * p];
                 for d in 0..3 {
                     for (gf, a) in g_feat.iter_mut().zip(&pd[d * p..(d + 1) * p]) {
-                        *gf += a * g_rest_vertex[d];
+                        *gf += a * g_rest[d];
                     }
                 }
             }

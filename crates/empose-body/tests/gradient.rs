@@ -121,7 +121,7 @@ fn matrix_and_6d_paths_agree_with_axis_angle() {
     subset.backward(&model, None, &mut st6, &c, &mut g6);
     // 6D gradient of one joint against finite differences through from_6d.
     let j = model.joint("LeftForeArm").unwrap();
-    let ga = rotation::from_6d_backward(&six[j], &g6.local[j]);
+    let ga = rotation::from_6d_backward(&six[j], &g6.matrix(j, &local[j]));
     let h = 1e-6;
     for k in 0..6 {
         let mut l = local.clone();
@@ -138,7 +138,8 @@ fn matrix_and_6d_paths_agree_with_axis_angle() {
         assert!((fd - ga[k]).abs() < 1e-6 * (1.0 + fd.abs()), "6D component {k}: fd {fd} analytic {}", ga[k]);
     }
     for j in 0..model.num_joints() {
-        assert!((g.local[j] - g6.local[j]).norm() < 1e-9);
+        assert!((g.body[j] - g6.body[j]).norm() < 1e-9);
+        assert!((g.matrix(j, &local[j]) - g6.matrix(j, &local[j])).norm() < 1e-9);
     }
 }
 

@@ -14,9 +14,8 @@ use crate::{SensorError, SensorOffset, SensorReading};
 struct SensorTopology {
     vertex: usize,
     neighbor: usize,
-    faces: Vec<[usize; 3]>,
-    /// Where this sensor's face normals start in [`RigState`]'s flat list.
-    face_start: usize,
+    /// This sensor's incident faces: `SensorRig::faces[faces.clone()]`.
+    faces: std::ops::Range<usize>,
 }
 
 /// The sensors of a placement table bound to a body model: which vertices to pose
@@ -31,6 +30,8 @@ pub struct SensorRig {
     pub neighbors: Vec<usize>,
     subset: VertexSubset,
     sensors: Vec<SensorTopology>,
+    /// The incident faces of all sensors back to back, in subset-local indices.
+    faces: Vec<[usize; 3]>,
 }
 
 /// Reusable scratch for reading sensors and their gradients.
@@ -44,18 +45,23 @@ pub struct RigState {
     pub readings: Vec<SensorReading>,
     pub(crate) grad_vertices: Vec<Vec3>,
     frames: Vec<Frame>,
-    /// Unit normal and area-length of every incident face of every sensor.
+    /// Unit normal of every face in `SensorRig::faces`, and the inverse length
+    /// of its unnormalised normal.
     face_normals: Vec<(Vec3, f64)>,
     pub(crate) reading_grads: Vec<(Mat3, Vec3)>,
 }
 
-/// Intermediate values of Eq. 3 for one sensor, kept for the backward pass.
-#[derive(Debug, Clone, Copy)]
+/// Intermediate values of Eq. 3 for one sensor, kept for the backward pass:
+/// `n = m / |m|` (m the sum of unit face normals), `y = u / |u|` with `u = n x e`
+/// (e the edge), `x = y x n`.
+#[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct Frame {
     m: Vec3,
+    inv_m: f64,
     n: Vec3,
     e: Vec3,
     u: Vec3,
+    inv_u: f64,
     y: Vec3,
     x: Vec3,
 }
@@ -65,22 +71,19 @@ fn face_cross(v: &[Vec3], f: &[usize; 3]) -> Vec3 {
     (v[f[1]] - v[f[0]]).cross(&(v[f[2]] - v[f[0]]))
 }
 
-fn normalize_or_zero(v: &Vec3) -> (Vec3, f64) {
+/// `1 / |v|`, or 0 for a zero vector (whose direction is then taken as zero).
+fn inverse_norm(v: &Vec3) -> f64 {
     let len = v.norm();
     if len > 0.0 {
-        (v * (1.0 / len), len)
+        1.0 / len
     } else {
-        (Vec3::zeros(), 0.0)
+        0.0
     }
 }
 
-/// Backward of y = v / |v|: dL/dv from dL/dy.
-fn normalize_backward(y: &Vec3, len: f64, gy: &Vec3) -> Vec3 {
-    if len > 0.0 {
-        (gy - y * y.dot(gy)) * (1.0 / len)
-    } else {
-        Vec3::zeros()
-    }
+/// Backward of y = v / |v|: dL/dv from dL/dy, given `1 / |v|`.
+fn normalize_backward(y: &Vec3, inv_len: f64, gy: &Vec3) -> Vec3 {
+    (gy - y * y.dot(gy)) * inv_len
 }
 
 impl SensorRig {
@@ -102,6 +105,7 @@ impl SensorRig {
             })
         };
         let mut sensors = Vec::new();
+        let mut all_faces = Vec::new();
         let mut neighbors = Vec::new();
         for s in &placement.sensors {
             let bad = |message: String| SensorError::Sensor { name: s.name.clone(), message };
@@ -131,9 +135,9 @@ impl SensorRig {
             };
             let vertex = add(s.vertex, &mut ids);
             let nb = add(neighbor, &mut ids);
-            let local_faces = faces.iter().map(|&f| model.faces[f].map(|v| add(v as usize, &mut ids))).collect();
-            let face_start = sensors.iter().map(|t: &SensorTopology| t.faces.len()).sum();
-            sensors.push(SensorTopology { vertex, neighbor: nb, faces: local_faces, face_start });
+            let start = all_faces.len();
+            all_faces.extend(faces.iter().map(|&f| model.faces[f].map(|v| add(v as usize, &mut ids))));
+            sensors.push(SensorTopology { vertex, neighbor: nb, faces: start..all_faces.len() });
             neighbors.push(neighbor);
         }
         Ok(Self {
@@ -142,6 +146,7 @@ impl SensorRig {
             neighbors,
             subset: VertexSubset::new(model, &ids),
             sensors,
+            faces: all_faces,
         })
     }
 
@@ -160,38 +165,37 @@ impl SensorRig {
         self.subset.len()
     }
 
-    fn frame(&self, s: &SensorTopology, v: &[Vec3], face_normals: &mut Vec<(Vec3, f64)>) -> Frame {
-        let mut m = Vec3::zeros();
-        for f in &s.faces {
-            let unit = normalize_or_zero(&face_cross(v, f));
-            m += unit.0;
-            face_normals.push(unit);
-        }
-        let n = normalize_or_zero(&m).0;
-        let e = v[s.neighbor] - v[s.vertex];
-        let u = n.cross(&e);
-        let y = normalize_or_zero(&u).0;
-        let x = y.cross(&n);
-        Frame { m, n, e, u, y, x }
-    }
-
     /// Sensor poses for `pose` (Eq. 3) with subject offsets applied (Eq. 4):
     /// `R_v = R~ R_off`, `p_v = p~ + R~ t_off`. Results land in `state.readings`.
     pub fn read(&self, model: &BodyModel, pose: &Pose, offsets: &[SensorOffset], state: &mut RigState) {
         self.subset.forward(model, pose, &mut state.body);
+        let v = &state.body.vertices;
+        // Eq. 3 in passes over all sensors rather than one sensor at a time: the
+        // ~100 square roots and divisions are then independent of each other and
+        // overlap in the pipeline instead of waiting on one another.
+        state.face_normals.clear();
+        state.face_normals.extend(self.faces.iter().map(|f| {
+            let c = face_cross(v, f);
+            let inv = inverse_norm(&c);
+            (c * inv, inv)
+        }));
+        state.frames.clear();
+        state.frames.extend(self.sensors.iter().map(|s| {
+            let m = state.face_normals[s.faces.clone()].iter().fold(Vec3::zeros(), |m, (unit, _)| m + unit);
+            Frame { m, inv_m: inverse_norm(&m), e: v[s.neighbor] - v[s.vertex], ..Frame::default() }
+        }));
+        for f in &mut state.frames {
+            f.n = f.m * f.inv_m;
+            f.u = f.n.cross(&f.e);
+            f.inv_u = inverse_norm(&f.u);
+        }
         state.raw.clear();
         state.readings.clear();
-        state.frames.clear();
-        state.face_normals.clear();
-        for (i, s) in self.sensors.iter().enumerate() {
-            let f = self.frame(s, &state.body.vertices, &mut state.face_normals);
-            state.frames.push(f);
-            let raw = SensorReading {
-                position: state.body.vertices[s.vertex],
-                rotation: Mat3::from_columns(&[f.x, f.y, f.n]),
-            };
-            let off = offsets.get(i).copied().unwrap_or_default();
-            state.readings.push(off.apply(&raw));
+        for (i, (s, f)) in self.sensors.iter().zip(&mut state.frames).enumerate() {
+            f.y = f.u * f.inv_u;
+            f.x = f.y.cross(&f.n);
+            let raw = SensorReading { position: v[s.vertex], rotation: Mat3::from_columns(&[f.x, f.y, f.n]) };
+            state.readings.push(offsets.get(i).map_or(raw, |off| off.apply(&raw)));
             state.raw.push(raw);
         }
     }
@@ -227,9 +231,11 @@ impl SensorRig {
             if g_rot == Mat3::zeros() && g_pos == Vec3::zeros() {
                 continue;
             }
-            let off = offsets.get(i).copied().unwrap_or_default();
             // Eq. 4: R_v = R~ R_off, p_v = p~ + R~ t_off
-            let g_raw_rot = g_rot * off.rotation.transpose() + g_pos * off.translation.transpose();
+            let g_raw_rot = match offsets.get(i) {
+                Some(off) => g_rot * off.rotation.transpose() + g_pos * off.translation.transpose(),
+                None => g_rot,
+            };
             let v = &state.body.vertices;
             let f = state.frames[i];
             let gv = &mut state.grad_vertices;
@@ -240,16 +246,15 @@ impl SensorRig {
             let gy = gy0 + f.n.cross(&gx);
             let mut gn = gn0 + gx.cross(&f.y);
             // y = u / |u|, u = n x e
-            let gu = normalize_backward(&f.y, f.u.norm(), &gy);
+            let gu = normalize_backward(&f.y, f.inv_u, &gy);
             gn += f.e.cross(&gu);
             let ge = gu.cross(&f.n);
             gv[s.neighbor] += ge;
             gv[s.vertex] -= ge;
             // n = m / |m|, m = sum_f c_f / |c_f|, c_f = (b - a) x (c - a)
-            let gm = normalize_backward(&f.n, f.m.norm(), &gn);
-            for (k, tri) in s.faces.iter().enumerate() {
-                let (unit, len) = state.face_normals[s.face_start + k];
-                let gc = normalize_backward(&unit, len, &gm);
+            let gm = normalize_backward(&f.n, f.inv_m, &gn);
+            for (tri, (unit, inv)) in self.faces[s.faces.clone()].iter().zip(&state.face_normals[s.faces.clone()]) {
+                let gc = normalize_backward(unit, *inv, &gm);
                 let p = v[tri[1]] - v[tri[0]];
                 let q = v[tri[2]] - v[tri[0]];
                 let gp = q.cross(&gc);
