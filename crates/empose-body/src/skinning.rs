@@ -40,10 +40,10 @@ macro_rules! avx2_where_present {
 }
 
 avx2_where_present! {
-    /// Dot product with eight independent accumulators, so it pipelines (and
+    /// Dot product with sixteen independent accumulators, so it pipelines (and
     /// vectorises) although float addition is not associative.
     fn dot / dot_avx2(a: &[f64], b: &[f64]) -> f64 {
-        const LANES: usize = 8;
+        const LANES: usize = 16;
         let mut acc = [0.0; LANES];
         let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
         let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
@@ -61,13 +61,14 @@ avx2_where_present! {
     /// with `basis` laid out (B, len). Each block of coordinates stays in registers
     /// across all coefficients, so `out` is written once rather than once per beta.
     fn blend_shapes / blend_shapes_avx2(template: &[f64], basis: &[f64], betas: &[f64], out: &mut [f64]) {
-        const BLOCK: usize = 8;
+        const BLOCK: usize = 16;
         let n = template.len();
+        let betas = &betas[..betas.len().min(basis.len() / n.max(1))];
         let full = n / BLOCK * BLOCK;
         for c in (0..full).step_by(BLOCK) {
             let mut acc: [f64; BLOCK] = template[c..c + BLOCK].try_into().expect("block of BLOCK");
-            for (row, &beta) in basis.chunks_exact(n).zip(betas) {
-                let row: &[f64; BLOCK] = row[c..c + BLOCK].try_into().expect("block of BLOCK");
+            for (k, &beta) in betas.iter().enumerate() {
+                let row = &basis[k * n + c..k * n + c + BLOCK];
                 for (a, d) in acc.iter_mut().zip(row) {
                     *a += d * beta;
                 }
@@ -75,7 +76,7 @@ avx2_where_present! {
             out[c..c + BLOCK].copy_from_slice(&acc);
         }
         for c in full..n {
-            out[c] = template[c] + basis.chunks_exact(n).zip(betas).map(|(row, beta)| row[c] * beta).sum::<f64>();
+            out[c] = template[c] + betas.iter().enumerate().map(|(k, beta)| basis[k * n + c] * beta).sum::<f64>();
         }
     }
 }
@@ -151,6 +152,9 @@ pub struct VertexSubset {
     /// vertex's into per-joint memory, avoids store-to-load chains.
     influences: Vec<(usize, usize)>,
     pairs: Vec<(u32, f64)>,
+    /// Subset vertices by number of skin weights: skinning them in this order
+    /// keeps the inner loop's trip count, and so its branches, predictable.
+    skin_order: Vec<usize>,
     /// The joints these vertices depend on, with their ancestors, parents first
     /// (all joints when pose correctives couple every joint to every vertex).
     joints: Vec<usize>,
@@ -205,6 +209,11 @@ impl VertexSubset {
                 .as_ref()
                 .map(|pd| ids.iter().flat_map(|&v| pd[v * 3 * p..(v + 1) * 3 * p].iter().copied()).collect()),
             weights: ids.iter().flat_map(|&v| model.weights[v].iter().copied()).collect(),
+            skin_order: {
+                let mut order: Vec<usize> = (0..ids.len()).collect();
+                order.sort_by_key(|&i| model.weights[ids[i]].len());
+                order
+            },
             influences: Self::group_by_joint(model, ids).0,
             pairs: Self::group_by_joint(model, ids).1,
             weight_start: std::iter::once(0)
@@ -278,7 +287,7 @@ impl VertexSubset {
         blend_shapes(&self.template, &self.shape_basis, &betas[..b.min(betas.len())], &mut state.shaped);
         let p = state.feat.len();
         let kin = &state.kin;
-        for i in 0..n {
+        for &i in &self.skin_order {
             let mut rest = Vec3::new(state.shaped[3 * i], state.shaped[3 * i + 1], state.shaped[3 * i + 2]);
             if let Some(pd) = &self.posedirs {
                 add_posedirs(&mut rest, &pd[i * 3 * p..(i + 1) * 3 * p], &state.feat);

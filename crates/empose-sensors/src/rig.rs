@@ -136,7 +136,15 @@ impl SensorRig {
             let vertex = add(s.vertex, &mut ids);
             let nb = add(neighbor, &mut ids);
             let start = all_faces.len();
-            all_faces.extend(faces.iter().map(|&f| model.faces[f].map(|v| add(v as usize, &mut ids))));
+            // Each face turned (keeping its winding) to start at the sensor vertex,
+            // so the backward pass can sum that vertex's gradient in a register.
+            all_faces.extend(faces.iter().map(|&f| {
+                let mut tri = model.faces[f];
+                while tri[0] as usize != s.vertex {
+                    tri.rotate_left(1);
+                }
+                tri.map(|v| add(v as usize, &mut ids))
+            }));
             sensors.push(SensorTopology { vertex, neighbor: nb, faces: start..all_faces.len() });
             neighbors.push(neighbor);
         }
@@ -239,30 +247,30 @@ impl SensorRig {
             let v = &state.body.vertices;
             let f = state.frames[i];
             let gv = &mut state.grad_vertices;
-            gv[s.vertex] += g_pos;
             let (gx, gy0, gn0) =
                 (g_raw_rot.column(0).into_owned(), g_raw_rot.column(1).into_owned(), g_raw_rot.column(2).into_owned());
             // x = y x n
             let gy = gy0 + f.n.cross(&gx);
             let mut gn = gn0 + gx.cross(&f.y);
-            // y = u / |u|, u = n x e
+            // y = u / |u|, u = n x e, e = v_neighbor - v_sensor
             let gu = normalize_backward(&f.y, f.inv_u, &gy);
             gn += f.e.cross(&gu);
             let ge = gu.cross(&f.n);
             gv[s.neighbor] += ge;
-            gv[s.vertex] -= ge;
-            // n = m / |m|, m = sum_f c_f / |c_f|, c_f = (b - a) x (c - a)
+            let mut g_sensor_vertex = g_pos - ge;
+            // n = m / |m|, m = sum_f c_f / |c_f|, c_f = (b - a) x (c - a), a = v_sensor
             let gm = normalize_backward(&f.n, f.inv_m, &gn);
+            let a = v[s.vertex];
             for (tri, (unit, inv)) in self.faces[s.faces.clone()].iter().zip(&state.face_normals[s.faces.clone()]) {
                 let gc = normalize_backward(unit, *inv, &gm);
-                let p = v[tri[1]] - v[tri[0]];
-                let q = v[tri[2]] - v[tri[0]];
+                let (p, q) = (v[tri[1]] - a, v[tri[2]] - a);
                 let gp = q.cross(&gc);
                 let gq = gc.cross(&p);
-                gv[tri[0]] -= gp + gq;
+                g_sensor_vertex -= gp + gq;
                 gv[tri[1]] += gp;
                 gv[tri[2]] += gq;
             }
+            gv[s.vertex] += g_sensor_vertex;
         }
         let RigState { body, grad_vertices, .. } = state;
         self.subset.backward(model, Some(&pose.rotations), body, grad_vertices, grad);
