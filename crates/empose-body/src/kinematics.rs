@@ -104,6 +104,9 @@ pub struct Kinematics {
     pub offsets: Vec<Vec3>,
     /// Right-Jacobian coefficients of each local rotation (axis-angle input only).
     coeffs: Vec<rotation::JacobianCoeffs>,
+    /// Rest joints J(beta) and, in the backward pass, dL/dJ, flat (padded).
+    rest_flat: Vec<f64>,
+    g_rest_flat: Vec<f64>,
 }
 
 impl Kinematics {
@@ -144,8 +147,9 @@ impl Kinematics {
         self.global.resize(nj, Mat3::identity());
         self.positions.resize(nj, Vec3::zeros());
         self.offsets.resize(nj, Vec3::zeros());
+        model.joint_space.blend(betas, &mut self.rest_flat);
         for &j in joints {
-            self.rest_joints[j] = model.shaped_joint(j, betas);
+            self.rest_joints[j] = crate::shape::point(&self.rest_flat, j);
         }
         let rest = &self.rest_joints;
         empose_math::chain::forward(
@@ -173,7 +177,7 @@ impl Kinematics {
     /// body-frame rotation gradient (pose correctives). `force` and `moment` are
     /// consumed: they end as subtree sums.
     pub fn backward(
-        &self,
+        &mut self,
         model: &BodyModel,
         pose_rotations: Option<&[Vec3]>,
         force: &mut [Vec3],
@@ -181,7 +185,22 @@ impl Kinematics {
         local_extra: &[Vec3],
         grad: &mut PoseGradient,
     ) {
-        let b = model.shape_dims;
+        self.chain_backward(model, pose_rotations, force, moment, local_extra, grad);
+        model.joint_space.backward(&self.g_rest_flat, &mut grad.betas);
+    }
+
+    /// [`Self::backward`] up to dL/dJ: that lands in `g_rest_flat`, not yet in betas.
+    fn chain_backward(
+        &mut self,
+        model: &BodyModel,
+        pose_rotations: Option<&[Vec3]>,
+        force: &mut [Vec3],
+        moment: &mut [Vec3],
+        local_extra: &[Vec3],
+        grad: &mut PoseGradient,
+    ) {
+        self.g_rest_flat.clear();
+        self.g_rest_flat.resize(model.joint_space.stride(), 0.0);
         for &j in model.order.iter().rev() {
             let (f, m) = (force[j], moment[j]);
             if let Some(p) = model.parents[j] {
@@ -203,11 +222,7 @@ impl Kinematics {
             }
             let parent_rot = model.parents[j].map_or_else(Mat3::identity, |p| self.global[p]);
             let g_joint = (parent_rot - self.global[j]).tr_mul(&f);
-            crate::model::shaped_backward(
-                &model.joint_shapedirs[j * 3 * b..(j + 1) * 3 * b],
-                &g_joint,
-                &mut grad.betas,
-            );
+            self.g_rest_flat[3 * j..3 * j + 3].copy_from_slice(g_joint.as_slice());
         }
     }
 
@@ -215,7 +230,7 @@ impl Kinematics {
     /// dL/dt_j`. Unlike skin points, a joint's own rest position J_j moves it by
     /// `G_parent` (its subtree moves by `G_parent - G_j`), hence the extra term.
     pub fn backward_joints(
-        &self,
+        &mut self,
         model: &BodyModel,
         pose_rotations: Option<&[Vec3]>,
         joint_grads: &[Vec3],
@@ -223,16 +238,13 @@ impl Kinematics {
     ) {
         let mut force = joint_grads.to_vec();
         let mut moment: Vec<Vec3> = joint_grads.iter().zip(&self.positions).map(|(g, t)| t.cross(g)).collect();
-        self.backward(model, pose_rotations, &mut force, &mut moment, &[], grad);
-        let b = model.shape_dims;
+        self.chain_backward(model, pose_rotations, &mut force, &mut moment, &[], grad);
         for (j, g) in joint_grads.iter().enumerate() {
-            if *g != Vec3::zeros() {
-                crate::model::shaped_backward(
-                    &model.joint_shapedirs[j * 3 * b..(j + 1) * 3 * b],
-                    &self.global[j].tr_mul(g),
-                    &mut grad.betas,
-                );
+            let own = self.global[j].tr_mul(g);
+            for (acc, d) in self.g_rest_flat[3 * j..3 * j + 3].iter_mut().zip(own.iter()) {
+                *acc += d;
             }
         }
+        model.joint_space.backward(&self.g_rest_flat, &mut grad.betas);
     }
 }

@@ -10,6 +10,7 @@ pub mod kinematics;
 mod load;
 pub mod mesh;
 pub mod model;
+mod shape;
 pub mod skinning;
 
 pub use kinematics::{Kinematics, Pose, PoseGradient};

@@ -7,6 +7,7 @@
 //! `J_template` (J, 3) + `J_shapedirs` (J, 3, B) instead of a regressor,
 //! `articulated` (J,), `up_axis` ("y" | "z"), `model_id`, `rest_pose`, `tpose` (J, 3).
 
+use crate::shape::ShapeSpace;
 use empose_npz::NpzReader;
 
 use crate::model::{BodyModel, ModelError, UpAxis, SMPL_JOINT_NAMES};
@@ -102,6 +103,10 @@ pub(crate) fn from_reader(mut r: NpzReader) -> Result<BodyModel, ModelError> {
         v_template: vec3s(&vt.data),
         shapedirs: sd.data,
         posedirs,
+        joint_space: ShapeSpace::new(
+            j_template.iter().zip(joint_shapedirs.chunks_exact(3 * shape_dims.max(1))).map(|(t, d)| (*t, d)),
+            shape_dims,
+        ),
         j_template,
         joint_shapedirs,
         weights,

@@ -66,6 +66,8 @@ pub struct BodyModel {
     pub j_template: Vec<Vec3>,
     /// Joint shape basis, flat (J, 3, B): joints are exactly linear in shape.
     pub joint_shapedirs: Vec<f64>,
+    /// `j_template` and `joint_shapedirs` laid out for posing all joints at once.
+    pub(crate) joint_space: crate::shape::ShapeSpace,
     /// Skin weights per vertex, sparse: (joint, weight), weights summing to 1.
     pub weights: Vec<Vec<(u32, f64)>>,
     /// Triangles, counter-clockwise seen from outside.
@@ -178,16 +180,6 @@ pub(crate) fn shaped(template: &Vec3, dirs: &[f64], betas: &[f64]) -> Vec3 {
         z += a2 * c;
     }
     Vec3::new(x, y, z)
-}
-
-/// Backward of [`shaped`]: `g_betas += dirs^T g`.
-pub(crate) fn shaped_backward(dirs: &[f64], g: &Vec3, g_betas: &mut [f64]) {
-    let b = dirs.len() / 3;
-    let (d0, rest) = dirs.split_at(b);
-    let (d1, d2) = rest.split_at(b);
-    for (((gb, &a0), &a1), &a2) in g_betas.iter_mut().zip(d0).zip(d1).zip(d2) {
-        *gb += a0 * g.x + a1 * g.y + a2 * g.z;
-    }
 }
 
 /// The SMPL pose-corrective feature of one joint: `R - I`, row-major.

@@ -5,6 +5,7 @@ use rayon::prelude::*;
 
 use crate::kinematics::{Kinematics, Pose, PoseGradient};
 use crate::model::{pose_feature, shaped, BodyModel};
+use crate::shape::{self, ShapeSpace};
 use crate::{Mat3, Vec3};
 
 /// The SMPL pose-corrective feature of a posed skeleton: `R_j - I` of every
@@ -16,69 +17,6 @@ pub fn pose_features(model: &BodyModel, kin: &Kinematics) -> Vec<f64> {
         f.extend_from_slice(&pose_feature(&kin.local[j]));
     }
     f
-}
-
-/// The two loops over the whole shape basis (`B x 3n` multiply-adds each way)
-/// run compiled for AVX2 where the CPU has it: the same code, so the same
-/// results bit for bit (no FMA contraction), at twice the SSE2 width.
-macro_rules! avx2_where_present {
-    ($(#[$doc:meta])* fn $name:ident / $wide:ident ($($arg:ident: $ty:ty),*) $(-> $ret:ty)? $body:block) => {
-        $(#[$doc])*
-        fn $name($($arg: $ty),*) $(-> $ret)? {
-            #[cfg(target_arch = "x86_64")]
-            if std::is_x86_feature_detected!("avx2") {
-                // SAFETY: AVX2 was just detected.
-                return unsafe { $wide($($arg),*) };
-            }
-            $body
-        }
-
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2")]
-        fn $wide($($arg: $ty),*) $(-> $ret)? $body
-    };
-}
-
-avx2_where_present! {
-    /// Dot product with sixteen independent accumulators, so it pipelines (and
-    /// vectorises) although float addition is not associative.
-    fn dot / dot_avx2(a: &[f64], b: &[f64]) -> f64 {
-        const LANES: usize = 16;
-        let mut acc = [0.0; LANES];
-        let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
-        let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
-        for (x, y) in ca.zip(cb) {
-            for k in 0..LANES {
-                acc[k] += x[k] * y[k];
-            }
-        }
-        acc.iter().sum::<f64>() + tail
-    }
-}
-
-avx2_where_present! {
-    /// Shape blend of a flat point set: `out = template + sum_k betas[k] basis[k]`
-    /// with `basis` laid out (B, len). Each block of coordinates stays in registers
-    /// across all coefficients, so `out` is written once rather than once per beta.
-    fn blend_shapes / blend_shapes_avx2(template: &[f64], basis: &[f64], betas: &[f64], out: &mut [f64]) {
-        const BLOCK: usize = 16;
-        let n = template.len();
-        let betas = &betas[..betas.len().min(basis.len() / n.max(1))];
-        let full = n / BLOCK * BLOCK;
-        for c in (0..full).step_by(BLOCK) {
-            let mut acc: [f64; BLOCK] = template[c..c + BLOCK].try_into().expect("block of BLOCK");
-            for (k, &beta) in betas.iter().enumerate() {
-                let row = &basis[k * n + c..k * n + c + BLOCK];
-                for (a, d) in acc.iter_mut().zip(row) {
-                    *a += d * beta;
-                }
-            }
-            out[c..c + BLOCK].copy_from_slice(&acc);
-        }
-        for c in full..n {
-            out[c] = template[c] + betas.iter().enumerate().map(|(k, beta)| basis[k * n + c] * beta).sum::<f64>();
-        }
-    }
 }
 
 /// A posed body: all skinned vertices and the posed joints.
@@ -137,10 +75,8 @@ pub fn pose_bodies(model: &BodyModel, poses: &[Pose]) -> Vec<PosedBody> {
 pub struct VertexSubset {
     /// Model vertex ids, in subset order.
     pub ids: Vec<usize>,
-    /// Rest vertices at the mean shape, flat (3n).
-    template: Vec<f64>,
-    /// Shape basis by coefficient, flat (B, 3n): one contiguous axpy per beta.
-    shape_basis: Vec<f64>,
+    /// Rest vertices and their shape basis.
+    shape: ShapeSpace,
     posedirs: Option<Vec<f64>>,
     /// Skin weights of all subset vertices back to back; vertex i owns
     /// `weights[weight_start[i]..weight_start[i + 1]]`.
@@ -170,7 +106,7 @@ pub struct SubsetState {
     pub vertices: Vec<Vec3>,
     /// Rest vertices as skinned (shape and pose correctives applied).
     rest: Vec<Vec3>,
-    /// Shaped rest vertices and their gradient, flat (3n).
+    /// Shaped rest vertices and their gradient, flat (3n, padded).
     shaped: Vec<f64>,
     g_shaped: Vec<f64>,
     /// Blended rotation part sum_j w_j G_j of each subset vertex.
@@ -200,10 +136,10 @@ impl VertexSubset {
         let p = model.pose_feature_len();
         Self {
             ids: ids.to_vec(),
-            template: ids.iter().flat_map(|&v| model.v_template[v].iter().copied().collect::<Vec<_>>()).collect(),
-            shape_basis: (0..b)
-                .flat_map(|k| ids.iter().flat_map(move |&v| (0..3).map(move |d| model.shapedirs[(v * 3 + d) * b + k])))
-                .collect(),
+            shape: ShapeSpace::new(
+                ids.iter().map(|&v| (model.v_template[v], &model.shapedirs[v * 3 * b..(v + 1) * 3 * b])),
+                b,
+            ),
             posedirs: model
                 .posedirs
                 .as_ref()
@@ -283,12 +219,11 @@ impl VertexSubset {
         state.rest.resize(n, Vec3::zeros());
         state.blend.resize(n, Mat3::zeros());
         state.vertices.resize(n, Vec3::zeros());
-        state.shaped.resize(3 * n, 0.0);
-        blend_shapes(&self.template, &self.shape_basis, &betas[..b.min(betas.len())], &mut state.shaped);
+        self.shape.blend(&betas[..b.min(betas.len())], &mut state.shaped);
         let p = state.feat.len();
         let kin = &state.kin;
         for &i in &self.skin_order {
-            let mut rest = Vec3::new(state.shaped[3 * i], state.shaped[3 * i + 1], state.shaped[3 * i + 2]);
+            let mut rest = shape::point(&state.shaped, i);
             if let Some(pd) = &self.posedirs {
                 add_posedirs(&mut rest, &pd[i * 3 * p..(i + 1) * 3 * p], &state.feat);
             }
@@ -325,7 +260,7 @@ impl VertexSubset {
         state.local_extra.clear();
         let p = state.feat.len();
         state.g_shaped.clear();
-        state.g_shaped.resize(3 * self.len(), 0.0);
+        state.g_shaped.resize(self.shape.stride(), 0.0);
         let mut g_feat = vec![0.0; if self.posedirs.is_some() { p } else { 0 }];
         let kin = &state.kin;
         for ((g_rest, blend), g) in state.g_shaped.chunks_exact_mut(3).zip(&state.blend).zip(grad_vertices) {
@@ -348,7 +283,7 @@ impl VertexSubset {
             state.moment[j] = about_joint_origin + kin.offsets[j].cross(&force);
         }
         if let Some(pd) = &self.posedirs {
-            for (i, g_rest) in state.g_shaped.chunks_exact(3).enumerate() {
+            for (i, g_rest) in state.g_shaped[..3 * self.len()].chunks_exact(3).enumerate() {
                 let pd = &pd[i * 3 * p..(i + 1) * 3 * p];
                 for d in 0..3 {
                     for (gf, a) in g_feat.iter_mut().zip(&pd[d * p..(d + 1) * p]) {
@@ -357,9 +292,7 @@ impl VertexSubset {
                 }
             }
         }
-        for (g, basis) in grad.betas.iter_mut().zip(self.shape_basis.chunks_exact((3 * self.len()).max(1))) {
-            *g += dot(basis, &state.g_shaped);
-        }
+        self.shape.backward(&state.g_shaped, &mut grad.betas);
         if self.posedirs.is_some() {
             let root = model.order[0];
             state.local_extra.resize(nj, Vec3::zeros());
