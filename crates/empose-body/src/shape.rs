@@ -138,7 +138,11 @@ mod tests {
         let mut gb = vec![0.0; dims];
         space.backward(&g, &mut gb);
         for (k, gk) in gb.iter().enumerate() {
-            let want: f64 = pts.iter().enumerate().map(|(i, (_, d))| (0..3).map(|c| d[c * dims + k] * g[3 * i + c]).sum::<f64>()).sum();
+            let want: f64 = pts
+                .iter()
+                .enumerate()
+                .map(|(i, (_, d))| (0..3).map(|c| d[c * dims + k] * g[3 * i + c]).sum::<f64>())
+                .sum();
             assert!((gk - want).abs() < 1e-12);
         }
     }

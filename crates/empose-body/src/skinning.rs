@@ -82,12 +82,8 @@ pub struct VertexSubset {
     /// `weights[weight_start[i]..weight_start[i + 1]]`.
     weights: Vec<(u32, f64)>,
     weight_start: Vec<usize>,
-    /// The same weights grouped by joint, for the backward pass: joint
-    /// `influences[k].0` moves subset vertices `pairs[influences[k].1..influences[k + 1].1]`.
-    /// Accumulating each joint's load in registers, rather than scattering every
-    /// vertex's into per-joint memory, avoids store-to-load chains.
-    influences: Vec<(usize, usize)>,
-    pairs: Vec<(u32, f64)>,
+    /// The same weights grouped by joint, for the backward pass.
+    influences: JointInfluences,
     /// Subset vertices by number of skin weights: skinning them in this order
     /// keeps the inner loop's trip count, and so its branches, predictable.
     skin_order: Vec<usize>,
@@ -95,6 +91,34 @@ pub struct VertexSubset {
     /// (all joints when pose correctives couple every joint to every vertex).
     joints: Vec<usize>,
     shape_dims: usize,
+}
+
+/// Skin weights grouped by joint: joint `starts[k].0` moves subset vertices
+/// `pairs[starts[k].1..starts[k + 1].1]` (vertex, weight); the last entry closes
+/// the list. Accumulating each joint's load in registers, rather than scattering
+/// every vertex's into per-joint memory, avoids store-to-load chains.
+#[derive(Debug, Clone)]
+struct JointInfluences {
+    starts: Vec<(usize, usize)>,
+    pairs: Vec<(u32, f64)>,
+}
+
+impl JointInfluences {
+    fn new(model: &BodyModel, ids: &[usize]) -> Self {
+        let mut by_joint = vec![Vec::new(); model.num_joints()];
+        for (i, &v) in ids.iter().enumerate() {
+            for &(j, w) in &model.weights[v] {
+                by_joint[j as usize].push((i as u32, w));
+            }
+        }
+        let (mut starts, mut pairs) = (Vec::new(), Vec::new());
+        for (j, list) in by_joint.into_iter().enumerate().filter(|(_, l)| !l.is_empty()) {
+            starts.push((j, pairs.len()));
+            pairs.extend(list);
+        }
+        starts.push((usize::MAX, pairs.len()));
+        Self { starts, pairs }
+    }
 }
 
 /// Scratch and results of posing a [`VertexSubset`]; reuse it across frames.
@@ -150,8 +174,7 @@ impl VertexSubset {
                 order.sort_by_key(|&i| model.weights[ids[i]].len());
                 order
             },
-            influences: Self::group_by_joint(model, ids).0,
-            pairs: Self::group_by_joint(model, ids).1,
+            influences: JointInfluences::new(model, ids),
             weight_start: std::iter::once(0)
                 .chain(ids.iter().scan(0, |acc, &v| {
                     *acc += model.weights[v].len();
@@ -161,24 +184,6 @@ impl VertexSubset {
             shape_dims: b,
             joints: model.order.iter().copied().filter(|&j| needed[j]).collect(),
         }
-    }
-
-    /// The skin weights of `ids` grouped by joint (see `influences`), with a
-    /// closing sentinel entry.
-    fn group_by_joint(model: &BodyModel, ids: &[usize]) -> (Vec<(usize, usize)>, Vec<(u32, f64)>) {
-        let mut by_joint = vec![Vec::new(); model.num_joints()];
-        for (i, &v) in ids.iter().enumerate() {
-            for &(j, w) in &model.weights[v] {
-                by_joint[j as usize].push((i as u32, w));
-            }
-        }
-        let (mut influences, mut pairs) = (Vec::new(), Vec::new());
-        for (j, list) in by_joint.into_iter().enumerate().filter(|(_, l)| !l.is_empty()) {
-            influences.push((j, pairs.len()));
-            pairs.extend(list);
-        }
-        influences.push((usize::MAX, pairs.len()));
-        (influences, pairs)
     }
 
     /// Number of vertices in the subset.
@@ -269,18 +274,19 @@ impl VertexSubset {
         // v_i = sum_j w_ij (G_j x_i + c_j): joint j's load is the force F_j =
         // sum_i w_ij g_i and the moment sum_i (G_j x_i + c_j) x w_ij g_i, which
         // follows from F_j and X_j = sum_i x_i (w_ij g_i)^T by one product with G_j.
-        for group in self.influences.windows(2) {
+        for group in self.influences.starts.windows(2) {
             let (j, range) = (group[0].0, group[0].1..group[1].1);
             let (mut force, mut outer) = (Vec3::zeros(), Mat3::zeros());
-            for &(i, w) in &self.pairs[range] {
+            for &(i, w) in &self.influences.pairs[range] {
                 let g = grad_vertices[i as usize] * w;
                 force += g;
                 outer.ger(1.0, &state.rest[i as usize], &g, 1.0);
             }
             let a = kin.global[j] * outer;
-            let about_joint_origin = Vec3::new(a.m23 - a.m32, a.m31 - a.m13, a.m12 - a.m21);
+            // sum_i (G_j x_i) x g_i is the axial vector of A^T - A, A = G_j X_j.
+            let rotated = Vec3::new(a.m23 - a.m32, a.m31 - a.m13, a.m12 - a.m21);
             state.force[j] = force;
-            state.moment[j] = about_joint_origin + kin.offsets[j].cross(&force);
+            state.moment[j] = rotated + kin.offsets[j].cross(&force);
         }
         if let Some(pd) = &self.posedirs {
             for (i, g_rest) in state.g_shaped[..3 * self.len()].chunks_exact(3).enumerate() {

@@ -137,9 +137,9 @@ fn matrix_and_6d_paths_agree_with_axis_angle() {
         let fd = (lp - lm) / (2.0 * h);
         assert!((fd - ga[k]).abs() < 1e-6 * (1.0 + fd.abs()), "6D component {k}: fd {fd} analytic {}", ga[k]);
     }
-    for j in 0..model.num_joints() {
+    for (j, r) in local.iter().enumerate() {
         assert!((g.body[j] - g6.body[j]).norm() < 1e-9);
-        assert!((g.matrix(j, &local[j]) - g6.matrix(j, &local[j])).norm() < 1e-9);
+        assert!((g.matrix(j, r) - g6.matrix(j, r)).norm() < 1e-9);
     }
 }
 

@@ -59,26 +59,48 @@ pub fn body(frames: usize, json_out: bool) -> Result<()> {
     let measured = rig.read_batch(&model, &others, &[]);
     let all = rayon::current_num_threads();
     pass(&model, &rig, &poses, &measured, 1); // warm-up
-    let one = (0..3).map(|_| pass(&model, &rig, &poses, &measured, 1)).fold(0.0, f64::max);
-    let many = (0..3).map(|_| pass(&model, &rig, &poses, &measured, all)).fold(0.0, f64::max);
+                                              // The machine is a shared VM: the best of several passes is the least
+                                              // disturbed one; the median says how much the others were.
+    let one = Passes::run(PASSES, || pass(&model, &rig, &poses, &measured, 1));
+    let many = Passes::run(PASSES, || pass(&model, &rig, &poses, &measured, all));
     if json_out {
         return crate::print_json(&json!({
             "benchmark": "L_r + gradient, 12 sensors, open body model",
             "frames": frames,
+            "passes": PASSES,
             "posed_vertices_per_frame": rig.posed_vertex_count(),
-            "single_thread_frames_per_s": one,
-            "all_threads_frames_per_s": many,
+            "single_thread_frames_per_s": one.best,
+            "single_thread_frames_per_s_median": one.median,
+            "all_threads_frames_per_s": many.best,
+            "all_threads_frames_per_s_median": many.median,
             "threads": all,
-            "single_thread_us_per_frame": 1e6 / one,
+            "single_thread_us_per_frame": 1e6 / one.best,
         }));
     }
     println!(
-        "L_r + gradient, 12 sensors ({} posed vertices per frame), {frames} frames, best of 3:",
+        "L_r + gradient, 12 sensors ({} posed vertices per frame), {frames} distinct frames, best (median) of {PASSES} passes:",
         rig.posed_vertex_count()
     );
-    println!("  1 thread   {one:>10.0} frames/s  ({:.2} us/frame)", 1e6 / one);
-    println!("  {all} threads  {many:>10.0} frames/s");
+    println!("  1 thread   {:>10.0} ({:.0}) frames/s  ({:.2} us/frame)", one.best, one.median, 1e6 / one.best);
+    println!("  {all} threads  {:>10.0} ({:.0}) frames/s", many.best, many.median);
     Ok(())
+}
+
+/// Timed passes per thread count.
+const PASSES: usize = 7;
+
+/// Best and median of repeated frames/s measurements.
+struct Passes {
+    best: f64,
+    median: f64,
+}
+
+impl Passes {
+    fn run(n: usize, mut once: impl FnMut() -> f64) -> Self {
+        let mut v: Vec<f64> = (0..n).map(|_| once()).collect();
+        v.sort_by(f64::total_cmp);
+        Self { best: v[n - 1], median: v[n / 2] }
+    }
 }
 
 /// Simulation speed: the demo clip through the EM tracker (12 sensors, 120 Hz,
