@@ -12,7 +12,7 @@ const LANES: usize = 16;
 /// at run time: the same code, so the same results bit for bit (no FMA
 /// contraction), at twice the SSE2 width.
 macro_rules! avx2_where_present {
-    ($(#[$doc:meta])* fn $name:ident / $wide:ident ($($arg:ident: $ty:ty),*) $(-> $ret:ty)? $body:block) => {
+    ($(#[$doc:meta])* fn $name:ident / $wide:ident / $base:ident ($($arg:ident: $ty:ty),*) $(-> $ret:ty)? $body:block) => {
         $(#[$doc])*
         fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
@@ -20,12 +20,15 @@ macro_rules! avx2_where_present {
                 // SAFETY: AVX2 was just detected.
                 return unsafe { $wide($($arg),*) };
             }
-            $body
+            $base($($arg),*)
         }
 
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
         fn $wide($($arg: $ty),*) $(-> $ret)? $body
+
+        #[inline(always)]
+        fn $base($($arg: $ty),*) $(-> $ret)? $body
     };
 }
 
@@ -82,7 +85,7 @@ pub(crate) fn point(flat: &[f64], i: usize) -> Vec3 {
 avx2_where_present! {
     /// `out = template + sum_k betas[k] basis[k]` over whole blocks: each block
     /// stays in registers across all coefficients, so `out` is written once.
-    fn blend / blend_avx2(template: &[f64], basis: &[f64], betas: &[f64], out: &mut [f64]) {
+    fn blend / blend_avx2 / blend_baseline(template: &[f64], basis: &[f64], betas: &[f64], out: &mut [f64]) {
         let n = template.len();
         for c in (0..n).step_by(LANES) {
             let mut acc: [f64; LANES] = template[c..c + LANES].try_into().expect("whole blocks");
@@ -99,7 +102,7 @@ avx2_where_present! {
 avx2_where_present! {
     /// Dot product over whole blocks with one accumulator per lane, so it
     /// pipelines (and vectorises) although float addition is not associative.
-    fn dot / dot_avx2(a: &[f64], b: &[f64]) -> f64 {
+    fn dot / dot_avx2 / dot_baseline(a: &[f64], b: &[f64]) -> f64 {
         let mut acc = [0.0; LANES];
         for (x, y) in a.chunks_exact(LANES).zip(b.chunks_exact(LANES)) {
             for k in 0..LANES {
@@ -113,6 +116,26 @@ avx2_where_present! {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn avx2_and_baseline_agree_bit_for_bit() {
+        if !std::is_x86_feature_detected!("avx2") {
+            eprintln!("SKIPPED: this CPU has no AVX2, only the baseline path runs");
+            return;
+        }
+        let n = 3 * LANES;
+        let template: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
+        let basis: Vec<f64> = (0..5 * n).map(|i| (i as f64 * 0.11).cos()).collect();
+        let betas = [0.3, -1.1, 2.2, 0.01, -0.7];
+        let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
+        blend_baseline(&template, &basis, &betas, &mut a);
+        // SAFETY: AVX2 was just detected.
+        unsafe { blend_avx2(&template, &basis, &betas, &mut b) };
+        assert_eq!(a, b);
+        // SAFETY: as above.
+        assert_eq!(dot_baseline(&basis, &template).to_bits(), unsafe { dot_avx2(&basis, &template) }.to_bits());
+    }
 
     #[test]
     fn blend_and_backward_match_the_per_point_formula() {
