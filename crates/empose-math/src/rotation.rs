@@ -29,7 +29,8 @@ pub fn exp_map(r: &Vec3) -> (Mat3, JacobianCoeffs) {
     } else {
         let t = t2.sqrt();
         let (s, co) = t.sin_cos();
-        (s / t, (1.0 - co) / t2, (t - s) / (t2 * t))
+        let inv = 1.0 / t;
+        (s * inv, (1.0 - co) * inv * inv, (t - s) * (inv * inv * inv))
     };
     // R = I + a [r]x + b [r]x^2, with [r]x^2 = r r^T - |r|^2 I.
     let d = 1.0 - b * t2;
@@ -52,7 +53,9 @@ pub fn exp_map(r: &Vec3) -> (Mat3, JacobianCoeffs) {
 pub fn log(m: &Mat3) -> Vec3 {
     let c = ((m.trace() - 1.0) * 0.5).clamp(-1.0, 1.0);
     let v = Vec3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]);
-    let angle = c.acos();
+    // v = 2 sin(angle) axis: atan2 keeps the angle accurate near 0 and pi,
+    // where acos(c) is ill-conditioned.
+    let angle = (0.5 * v.norm()).atan2(c);
     if angle < SMALL_ANGLE {
         return v * 0.5;
     }
@@ -228,7 +231,7 @@ mod tests {
             assert!((m.transpose() * m - Mat3::identity()).norm() < 1e-12);
             assert!((m.determinant() - 1.0).abs() < 1e-12);
             let back = exp(&log(&m));
-            assert!((back - m).norm() < 1e-9, "r = {r:?}");
+            assert!((back - m).norm() < 1e-12, "r = {r:?}");
         }
     }
 
