@@ -78,15 +78,14 @@ pub struct VertexSubset {
     /// Rest vertices and their shape basis.
     shape: ShapeSpace,
     posedirs: Option<Vec<f64>>,
-    /// Skin weights of all subset vertices back to back; vertex i owns
-    /// `weights[weight_start[i]..weight_start[i + 1]]`.
-    weights: Vec<(u32, f64)>,
-    weight_start: Vec<usize>,
+    /// Skin weights by vertex: those that follow one joint, and the others with
+    /// their weights in `blend_weights`. Separate loops keep each one's branches
+    /// predictable.
+    rigid: Vec<(usize, usize)>,
+    blended: Vec<(usize, std::ops::Range<usize>)>,
+    blend_weights: Vec<(usize, f64)>,
     /// The same weights grouped by joint, for the backward pass.
     influences: JointInfluences,
-    /// Subset vertices by number of skin weights: skinning them in this order
-    /// keeps the inner loop's trip count, and so its branches, predictable.
-    skin_order: Vec<usize>,
     /// The joints these vertices depend on, with their ancestors, parents first
     /// (all joints when pose correctives couple every joint to every vertex).
     joints: Vec<usize>,
@@ -168,19 +167,30 @@ impl VertexSubset {
                 .posedirs
                 .as_ref()
                 .map(|pd| ids.iter().flat_map(|&v| pd[v * 3 * p..(v + 1) * 3 * p].iter().copied()).collect()),
-            weights: ids.iter().flat_map(|&v| model.weights[v].iter().copied()).collect(),
-            skin_order: {
-                let mut order: Vec<usize> = (0..ids.len()).collect();
-                order.sort_by_key(|&i| model.weights[ids[i]].len());
-                order
-            },
-            influences: JointInfluences::new(model, ids),
-            weight_start: std::iter::once(0)
-                .chain(ids.iter().scan(0, |acc, &v| {
-                    *acc += model.weights[v].len();
-                    Some(*acc)
-                }))
+            rigid: ids
+                .iter()
+                .enumerate()
+                .filter_map(|(i, &v)| match model.weights[v][..] {
+                    [(j, _)] => Some((i, j as usize)),
+                    _ => None,
+                })
                 .collect(),
+            blended: ids
+                .iter()
+                .enumerate()
+                .filter(|(_, &v)| model.weights[v].len() > 1)
+                .scan(0, |start, (i, &v)| {
+                    let range = *start..*start + model.weights[v].len();
+                    *start = range.end;
+                    Some((i, range))
+                })
+                .collect(),
+            blend_weights: ids
+                .iter()
+                .filter(|&&v| model.weights[v].len() > 1)
+                .flat_map(|&v| model.weights[v].iter().map(|&(j, w)| (j as usize, w)))
+                .collect(),
+            influences: JointInfluences::new(model, ids),
             shape_dims: b,
             joints: model.order.iter().copied().filter(|&j| needed[j]).collect(),
         }
@@ -226,22 +236,25 @@ impl VertexSubset {
         state.vertices.resize(n, Vec3::zeros());
         self.shape.blend(&betas[..b.min(betas.len())], &mut state.shaped);
         let p = state.feat.len();
-        let kin = &state.kin;
-        for &i in &self.skin_order {
-            let mut rest = shape::point(&state.shaped, i);
+        for (i, rest) in state.rest.iter_mut().enumerate() {
+            *rest = shape::point(&state.shaped, i);
             if let Some(pd) = &self.posedirs {
-                add_posedirs(&mut rest, &pd[i * 3 * p..(i + 1) * 3 * p], &state.feat);
+                add_posedirs(rest, &pd[i * 3 * p..(i + 1) * 3 * p], &state.feat);
             }
-            // v = (sum_j w_j G_j) x + sum_j w_j c_j; most vertices follow one joint.
-            let (m, t) = match &self.weights[self.weight_start[i]..self.weight_start[i + 1]] {
-                [(j, _)] => (kin.global[*j as usize], kin.offsets[*j as usize]),
-                many => many.iter().fold((Mat3::zeros(), Vec3::zeros()), |(m, t), &(j, w)| {
-                    (m + kin.global[j as usize] * w, t + kin.offsets[j as usize] * w)
-                }),
-            };
-            state.rest[i] = rest;
-            state.blend[i] = m;
-            state.vertices[i] = m * rest + t;
+        }
+        // v = (sum_j w_j G_j) x + sum_j w_j c_j; most vertices follow one joint.
+        let kin = &state.kin;
+        for &(i, j) in &self.rigid {
+            state.blend[i] = kin.global[j];
+            state.vertices[i] = kin.global[j] * state.rest[i] + kin.offsets[j];
+        }
+        for (i, range) in &self.blended {
+            let (m, t) =
+                self.blend_weights[range.clone()].iter().fold((Mat3::zeros(), Vec3::zeros()), |(m, t), &(j, w)| {
+                    (m + kin.global[j] * w, t + kin.offsets[j] * w)
+                });
+            state.blend[*i] = m;
+            state.vertices[*i] = m * state.rest[*i] + t;
         }
     }
 
