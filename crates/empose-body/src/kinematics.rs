@@ -185,20 +185,6 @@ impl Kinematics {
         local_extra: &[Vec3],
         grad: &mut PoseGradient,
     ) {
-        self.chain_backward(model, pose_rotations, force, moment, local_extra, grad);
-        model.joint_space.backward(&self.g_rest_flat, &mut grad.betas);
-    }
-
-    /// [`Self::backward`] up to dL/dJ: that lands in `g_rest_flat`, not yet in betas.
-    fn chain_backward(
-        &mut self,
-        model: &BodyModel,
-        pose_rotations: Option<&[Vec3]>,
-        force: &mut [Vec3],
-        moment: &mut [Vec3],
-        local_extra: &[Vec3],
-        grad: &mut PoseGradient,
-    ) {
         self.g_rest_flat.clear();
         self.g_rest_flat.resize(model.joint_space.stride(), 0.0);
         for &j in model.order.iter().rev() {
@@ -224,6 +210,7 @@ impl Kinematics {
             let g_joint = (parent_rot - self.global[j]).tr_mul(&f);
             self.g_rest_flat[3 * j..3 * j + 3].copy_from_slice(g_joint.as_slice());
         }
+        model.joint_space.backward(&self.g_rest_flat, &mut grad.betas);
     }
 
     /// Reverse mode for a loss on the posed joint positions, `joint_grads[j] =
@@ -238,12 +225,11 @@ impl Kinematics {
     ) {
         let mut force = joint_grads.to_vec();
         let mut moment: Vec<Vec3> = joint_grads.iter().zip(&self.positions).map(|(g, t)| t.cross(g)).collect();
-        self.chain_backward(model, pose_rotations, &mut force, &mut moment, &[], grad);
+        self.backward(model, pose_rotations, &mut force, &mut moment, &[], grad);
+        // The joints' own term, through the joint shape basis once more.
+        self.g_rest_flat.fill(0.0);
         for (j, g) in joint_grads.iter().enumerate() {
-            let own = self.global[j].tr_mul(g);
-            for (acc, d) in self.g_rest_flat[3 * j..3 * j + 3].iter_mut().zip(own.iter()) {
-                *acc += d;
-            }
+            self.g_rest_flat[3 * j..3 * j + 3].copy_from_slice(self.global[j].tr_mul(g).as_slice());
         }
         model.joint_space.backward(&self.g_rest_flat, &mut grad.betas);
     }

@@ -78,9 +78,8 @@ pub struct VertexSubset {
     /// Rest vertices and their shape basis.
     shape: ShapeSpace,
     posedirs: Option<Vec<f64>>,
-    /// Skin weights by vertex: those that follow one joint, and the others with
-    /// their weights in `blend_weights`. Separate loops keep each one's branches
-    /// predictable.
+    /// Skin weights by vertex: (vertex, joint) for those that follow one joint,
+    /// and (vertex, range of `blend_weights`) for the others.
     rigid: Vec<(usize, usize)>,
     blended: Vec<(usize, std::ops::Range<usize>)>,
     blend_weights: Vec<(usize, f64)>,

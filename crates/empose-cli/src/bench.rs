@@ -59,8 +59,9 @@ pub fn body(frames: usize, json_out: bool) -> Result<()> {
     let measured = rig.read_batch(&model, &others, &[]);
     let all = rayon::current_num_threads();
     pass(&model, &rig, &poses, &measured, 1); // warm-up
-                                              // The machine is a shared VM: the best of several passes is the least
-                                              // disturbed one; the median says how much the others were.
+
+    // The machine is a shared VM: the best of several passes is the least
+    // disturbed one; the median says how much the others were.
     let one = Passes::run(PASSES, || pass(&model, &rig, &poses, &measured, 1));
     let many = Passes::run(PASSES, || pass(&model, &rig, &poses, &measured, all));
     if json_out {

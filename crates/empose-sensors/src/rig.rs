@@ -51,9 +51,10 @@ pub struct RigState {
     pub(crate) reading_grads: Vec<(Mat3, Vec3)>,
 }
 
-/// Intermediate values of Eq. 3 for one sensor, kept for the backward pass:
-/// `n = m / |m|` (m the sum of unit face normals), `y = u / |u|` with `u = n x e`
-/// (e the edge), `x = y x n`.
+/// Intermediate values of Eq. 3 for one sensor: `n = m / |m|` (m the sum of unit
+/// face normals), `y = u / |u|` with `u = n x e` (e the edge), `x = y x n`. `m`
+/// and `u` carry `read` from one pass to the next; the rest is for the backward
+/// pass.
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct Frame {
     m: Vec3,
@@ -63,7 +64,6 @@ pub(crate) struct Frame {
     u: Vec3,
     inv_u: f64,
     y: Vec3,
-    x: Vec3,
 }
 
 /// Unnormalised face normal `(b - a) x (c - a)`.
@@ -201,8 +201,8 @@ impl SensorRig {
         state.readings.clear();
         for (i, (s, f)) in self.sensors.iter().zip(&mut state.frames).enumerate() {
             f.y = f.u * f.inv_u;
-            f.x = f.y.cross(&f.n);
-            let raw = SensorReading { position: v[s.vertex], rotation: Mat3::from_columns(&[f.x, f.y, f.n]) };
+            let x = f.y.cross(&f.n);
+            let raw = SensorReading { position: v[s.vertex], rotation: Mat3::from_columns(&[x, f.y, f.n]) };
             state.readings.push(offsets.get(i).map_or(raw, |off| off.apply(&raw)));
             state.raw.push(raw);
         }
