@@ -12,6 +12,7 @@ pub mod mesh;
 pub mod model;
 mod shape;
 pub mod skinning;
+mod wide;
 
 pub use kinematics::{Kinematics, Pose, PoseGradient};
 pub use model::{BodyModel, ModelError, UpAxis, OPEN_MODEL_ID};

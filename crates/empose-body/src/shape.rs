@@ -3,34 +3,11 @@
 //! blend (forward) and `dL/dbeta = basis . dL/dpoints` (backward). Both the
 //! sensor vertices and the joints of the model are posed through one.
 
+use crate::wide::avx2_where_present;
 use crate::Vec3;
 
 /// The width both loops work in; coordinates are zero-padded to whole blocks.
 const LANES: usize = 16;
-
-/// Compiles a function twice, once for the baseline and once for AVX2, and picks
-/// at run time: the same code, so the same results bit for bit (no FMA
-/// contraction), at twice the SSE2 width.
-macro_rules! avx2_where_present {
-    ($(#[$doc:meta])* fn $name:ident / $wide:ident / $base:ident ($($arg:ident: $ty:ty),*) $(-> $ret:ty)? $body:block) => {
-        $(#[$doc])*
-        fn $name($($arg: $ty),*) $(-> $ret)? {
-            #[cfg(target_arch = "x86_64")]
-            if std::is_x86_feature_detected!("avx2") {
-                // SAFETY: AVX2 was just detected.
-                return unsafe { $wide($($arg),*) };
-            }
-            $base($($arg),*)
-        }
-
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2")]
-        fn $wide($($arg: $ty),*) $(-> $ret)? $body
-
-        #[inline(always)]
-        fn $base($($arg: $ty),*) $(-> $ret)? $body
-    };
-}
 
 /// A shape space over `len` points, with coordinates flat and zero-padded to
 /// `stride`; the basis is laid out by coefficient, (B, stride).
@@ -85,13 +62,13 @@ pub(crate) fn point(flat: &[f64], i: usize) -> Vec3 {
 avx2_where_present! {
     /// `out = template + sum_k betas[k] basis[k]` over whole blocks: each block
     /// stays in registers across all coefficients, so `out` is written once.
-    fn blend / blend_avx2 / blend_baseline(template: &[f64], basis: &[f64], betas: &[f64], out: &mut [f64]) {
+    fn blend / blend_avx2 / blend_baseline(template: &[f64], basis: &[f64], betas: &[f64], out: &mut [f64]) |madd| {
         let n = template.len();
         for c in (0..n).step_by(LANES) {
             let mut acc: [f64; LANES] = template[c..c + LANES].try_into().expect("whole blocks");
             for (k, &beta) in betas.iter().enumerate() {
                 for (a, d) in acc.iter_mut().zip(&basis[k * n + c..k * n + c + LANES]) {
-                    *a += d * beta;
+                    *a = madd(*d, beta, *a);
                 }
             }
             out[c..c + LANES].copy_from_slice(&acc);
@@ -102,11 +79,11 @@ avx2_where_present! {
 avx2_where_present! {
     /// Dot product over whole blocks with one accumulator per lane, so it
     /// pipelines (and vectorises) although float addition is not associative.
-    fn dot / dot_avx2 / dot_baseline(a: &[f64], b: &[f64]) -> f64 {
+    fn dot / dot_avx2 / dot_baseline(a: &[f64], b: &[f64]) -> f64 |madd| {
         let mut acc = [0.0; LANES];
         for (x, y) in a.chunks_exact(LANES).zip(b.chunks_exact(LANES)) {
             for k in 0..LANES {
-                acc[k] += x[k] * y[k];
+                acc[k] = madd(x[k], y[k], acc[k]);
             }
         }
         acc.iter().sum()
@@ -119,9 +96,9 @@ mod tests {
 
     #[test]
     #[cfg(target_arch = "x86_64")]
-    fn avx2_and_baseline_agree_bit_for_bit() {
-        if !std::is_x86_feature_detected!("avx2") {
-            eprintln!("SKIPPED: this CPU has no AVX2, only the baseline path runs");
+    fn avx2_and_baseline_agree() {
+        if !crate::wide::avx2_fma() {
+            eprintln!("SKIPPED: this CPU has no AVX2 and FMA, only the baseline path runs");
             return;
         }
         let n = 3 * LANES;
@@ -130,11 +107,14 @@ mod tests {
         let betas = [0.3, -1.1, 2.2, 0.01, -0.7];
         let (mut a, mut b) = (vec![0.0; n], vec![0.0; n]);
         blend_baseline(&template, &basis, &betas, &mut a);
-        // SAFETY: AVX2 was just detected.
+        // SAFETY: AVX2 and FMA were just detected.
         unsafe { blend_avx2(&template, &basis, &betas, &mut b) };
-        assert_eq!(a, b);
-        // SAFETY: as above.
-        assert_eq!(dot_baseline(&basis, &template).to_bits(), unsafe { dot_avx2(&basis, &template) }.to_bits());
+        // Fused multiply-adds round once where the baseline rounds twice.
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() <= 1e-14 * (1.0 + x.abs()), "{x} vs {y}");
+        }
+        let (x, y) = (dot_baseline(&basis, &template), unsafe { dot_avx2(&basis, &template) });
+        assert!(x != 0.0 && (x - y).abs() <= 1e-13 * x.abs(), "{x} vs {y}");
     }
 
     #[test]

@@ -5,7 +5,8 @@ use rayon::prelude::*;
 
 use crate::kinematics::{Kinematics, Pose, PoseGradient};
 use crate::model::{pose_feature, shaped, BodyModel};
-use crate::shape::{self, ShapeSpace};
+use crate::shape::ShapeSpace;
+use crate::wide::{apply, avx2_where_present, axpy, Affine, Lanes};
 use crate::{Mat3, Vec3};
 
 /// The SMPL pose-corrective feature of a posed skeleton: `R_j - I` of every
@@ -127,12 +128,14 @@ pub struct SubsetState {
     /// Posed subset vertices.
     pub vertices: Vec<Vec3>,
     /// Rest vertices as skinned (shape and pose correctives applied).
-    rest: Vec<Vec3>,
+    rest: Vec<Lanes>,
     /// Shaped rest vertices and their gradient, flat (3n, padded).
     shaped: Vec<f64>,
     g_shaped: Vec<f64>,
-    /// Blended rotation part sum_j w_j G_j of each subset vertex.
-    blend: Vec<Mat3>,
+    /// Each joint's skinning map `x -> G_j x + c_j`.
+    transforms: Vec<Affine>,
+    /// Each subset vertex's blended map `sum_j w_j (G_j, c_j)`.
+    blend: Vec<Affine>,
     feat: Vec<f64>,
     /// Per joint: force sum_i w_ij g_i and moment sum_i w_ij p_ij x g_i.
     force: Vec<Vec3>,
@@ -230,31 +233,30 @@ impl VertexSubset {
         if self.posedirs.is_some() {
             state.feat = pose_features(model, &state.kin);
         }
-        state.rest.resize(n, Vec3::zeros());
-        state.blend.resize(n, Mat3::zeros());
+        state.rest.resize(n, [0.0; 4]);
+        state.blend.resize(n, [[0.0; 4]; 4]);
         state.vertices.resize(n, Vec3::zeros());
         self.shape.blend(&betas[..b.min(betas.len())], &mut state.shaped);
         let p = state.feat.len();
-        for (i, rest) in state.rest.iter_mut().enumerate() {
-            *rest = shape::point(&state.shaped, i);
+        for (i, (rest, x)) in state.rest.iter_mut().zip(state.shaped.chunks_exact(3)).enumerate() {
+            let mut x = Vec3::new(x[0], x[1], x[2]);
             if let Some(pd) = &self.posedirs {
-                add_posedirs(rest, &pd[i * 3 * p..(i + 1) * 3 * p], &state.feat);
+                add_posedirs(&mut x, &pd[i * 3 * p..(i + 1) * 3 * p], &state.feat);
             }
+            *rest = lanes(&x);
         }
-        // v = (sum_j w_j G_j) x + sum_j w_j c_j; most vertices follow one joint.
         let kin = &state.kin;
-        for &(i, j) in &self.rigid {
-            state.blend[i] = kin.global[j];
-            state.vertices[i] = kin.global[j] * state.rest[i] + kin.offsets[j];
+        state.transforms.resize(model.num_joints(), [[0.0; 4]; 4]);
+        for &j in &self.joints {
+            let g = &kin.global[j];
+            state.transforms[j] = [
+                lanes(&g.column(0).into_owned()),
+                lanes(&g.column(1).into_owned()),
+                lanes(&g.column(2).into_owned()),
+                lanes(&kin.offsets[j]),
+            ];
         }
-        for (i, range) in &self.blended {
-            let (m, t) =
-                self.blend_weights[range.clone()].iter().fold((Mat3::zeros(), Vec3::zeros()), |(m, t), &(j, w)| {
-                    (m + kin.global[j] * w, t + kin.offsets[j] * w)
-                });
-            state.blend[*i] = m;
-            state.vertices[*i] = m * state.rest[*i] + t;
-        }
+        skin_subset(self, state);
     }
 
     /// Reverse mode: given dL/dv for each posed subset vertex, writes dL/dOmega into
@@ -279,27 +281,7 @@ impl VertexSubset {
         state.g_shaped.clear();
         state.g_shaped.resize(self.shape.stride(), 0.0);
         let mut g_feat = vec![0.0; if self.posedirs.is_some() { p } else { 0 }];
-        let kin = &state.kin;
-        for ((g_rest, blend), g) in state.g_shaped.chunks_exact_mut(3).zip(&state.blend).zip(grad_vertices) {
-            g_rest.copy_from_slice(blend.tr_mul(g).as_slice());
-        }
-        // v_i = sum_j w_ij (G_j x_i + c_j): joint j's load is the force F_j =
-        // sum_i w_ij g_i and the moment sum_i (G_j x_i + c_j) x w_ij g_i, which
-        // follows from F_j and X_j = sum_i x_i (w_ij g_i)^T by one product with G_j.
-        for group in self.influences.starts.windows(2) {
-            let (j, range) = (group[0].0, group[0].1..group[1].1);
-            let (mut force, mut outer) = (Vec3::zeros(), Mat3::zeros());
-            for &(i, w) in &self.influences.pairs[range] {
-                let g = grad_vertices[i as usize] * w;
-                force += g;
-                outer.ger(1.0, &state.rest[i as usize], &g, 1.0);
-            }
-            let a = kin.global[j] * outer;
-            // sum_i (G_j x_i) x g_i is the axial vector of A^T - A, A = G_j X_j.
-            let rotated = Vec3::new(a.m23 - a.m32, a.m31 - a.m13, a.m12 - a.m21);
-            state.force[j] = force;
-            state.moment[j] = rotated + kin.offsets[j].cross(&force);
-        }
+        skin_subset_backward(&self.influences, grad_vertices, state);
         if let Some(pd) = &self.posedirs {
             for (i, g_rest) in state.g_shaped[..3 * self.len()].chunks_exact(3).enumerate() {
                 let pd = &pd[i * 3 * p..(i + 1) * 3 * p];
@@ -311,6 +293,7 @@ impl VertexSubset {
             }
         }
         self.shape.backward(&state.g_shaped, &mut grad.betas);
+        let kin = &state.kin;
         if self.posedirs.is_some() {
             let root = model.order[0];
             state.local_extra.resize(nj, Vec3::zeros());
@@ -320,5 +303,75 @@ impl VertexSubset {
             }
         }
         state.kin.backward(model, rotations, &mut state.force, &mut state.moment, &state.local_extra, grad);
+    }
+}
+
+/// A point as lanes (x, y, z, 0).
+fn lanes(v: &Vec3) -> Lanes {
+    [v.x, v.y, v.z, 0.0]
+}
+
+avx2_where_present! {
+    /// LBS of the subset's vertices: `v = (sum_j w_j G_j) x + sum_j w_j c_j`, the
+    /// blended map kept for the backward pass. Most vertices follow one joint.
+    fn skin_subset / skin_subset_avx2 / skin_subset_baseline(subset: &VertexSubset, state: &mut SubsetState) |madd| {
+        let SubsetState { transforms, rest, blend, vertices, .. } = state;
+        let point = |m: &Affine, x: &Lanes| {
+            let p = apply(madd, m, x);
+            Vec3::new(p[0], p[1], p[2])
+        };
+        for &(i, j) in &subset.rigid {
+            blend[i] = transforms[j];
+            vertices[i] = point(&transforms[j], &rest[i]);
+        }
+        for (i, range) in &subset.blended {
+            let mut m = [[0.0; 4]; 4];
+            for &(j, w) in &subset.blend_weights[range.clone()] {
+                m = std::array::from_fn(|c| axpy(madd, &transforms[j][c], w, &m[c]));
+            }
+            blend[*i] = m;
+            vertices[*i] = point(&m, &rest[*i]);
+        }
+    }
+}
+
+avx2_where_present! {
+    /// Backward of [`skin_subset`]: dL/dx = M^T g per vertex (into `g_shaped`,
+    /// flat), and for each joint the force F_j = sum_i w_ij g_i and the moment
+    /// sum_i (G_j x_i + c_j) x w_ij g_i. The moment follows from F_j and the
+    /// rank-1 sum X_j = sum_i x_i (w_ij g_i)^T by one product with G_j, so each
+    /// joint's load stays in registers instead of being scattered per vertex.
+    fn skin_subset_backward / skin_subset_backward_avx2 / skin_subset_backward_baseline(
+        influences: &JointInfluences,
+        grad_vertices: &[Vec3],
+        state: &mut SubsetState
+    ) |madd| {
+        let SubsetState { transforms, rest, blend, g_shaped, force, moment, .. } = state;
+        for ((g_rest, m), g) in g_shaped.chunks_exact_mut(3).zip(&*blend).zip(grad_vertices) {
+            for (c, out) in g_rest.iter_mut().enumerate() {
+                *out = madd(m[c][2], g.z, madd(m[c][1], g.y, m[c][0] * g.x));
+            }
+        }
+        for group in influences.starts.windows(2) {
+            let (j, range) = (group[0].0, group[0].1..group[1].1);
+            let (mut f, mut x) = ([0.0; 4], [[0.0; 4]; 3]);
+            for &(i, w) in &influences.pairs[range] {
+                let g = grad_vertices[i as usize];
+                let wg = [g.x * w, g.y * w, g.z * w, 0.0];
+                f = std::array::from_fn(|k| f[k] + wg[k]);
+                let p = &rest[i as usize];
+                x = std::array::from_fn(|r| axpy(madd, &wg, p[r], &x[r]));
+            }
+            // Rows of A = G_j X_j; sum_i (G_j x_i) x g_i is the axial vector of A^T - A.
+            let t = &transforms[j];
+            let a: [Lanes; 3] = std::array::from_fn(|r| {
+                let row = axpy(madd, &x[0], t[0][r], &[0.0; 4]);
+                let row = axpy(madd, &x[1], t[1][r], &row);
+                axpy(madd, &x[2], t[2][r], &row)
+            });
+            let rotated = Vec3::new(a[1][2] - a[2][1], a[2][0] - a[0][2], a[0][1] - a[1][0]);
+            force[j] = Vec3::new(f[0], f[1], f[2]);
+            moment[j] = rotated + Vec3::new(t[3][0], t[3][1], t[3][2]).cross(&force[j]);
+        }
     }
 }

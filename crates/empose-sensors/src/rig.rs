@@ -67,6 +67,7 @@ pub(crate) struct Frame {
 }
 
 /// Unnormalised face normal `(b - a) x (c - a)`.
+#[inline]
 fn face_cross(v: &[Vec3], f: &[usize; 3]) -> Vec3 {
     (v[f[1]] - v[f[0]]).cross(&(v[f[2]] - v[f[0]]))
 }
