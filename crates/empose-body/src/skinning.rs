@@ -375,3 +375,50 @@ avx2_where_present! {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn avx2_and_baseline_skinning_agree() {
+        if !crate::wide::avx2_fma() {
+            eprintln!("SKIPPED: this CPU has no AVX2 and FMA, only the baseline path runs");
+            return;
+        }
+        let model = BodyModel::open_default();
+        let ids: Vec<usize> = (0..model.num_vertices()).step_by(37).collect();
+        let subset = VertexSubset::new(&model, &ids);
+        assert!(!subset.rigid.is_empty() && !subset.blended.is_empty(), "both kinds of vertex are covered");
+        let mut pose = Pose::rest(&model);
+        for (j, r) in pose.rotations.iter_mut().enumerate() {
+            *r = Vec3::new(0.3, -0.2, 0.5) * ((j as f64 * 0.7).sin());
+        }
+        pose.betas.iter_mut().enumerate().for_each(|(k, b)| *b = 0.4 - 0.1 * k as f64);
+        let mut wide = SubsetState::default();
+        subset.forward(&model, &pose, &mut wide);
+        let mut base = wide.clone();
+        skin_subset_baseline(&subset, &mut base);
+        // SAFETY: AVX2 and FMA were just detected.
+        unsafe { skin_subset_avx2(&subset, &mut wide) };
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * (1.0 + a.abs());
+        for (a, b) in base.vertices.iter().zip(&wide.vertices) {
+            assert!(a.iter().zip(b.iter()).all(|(x, y)| close(*x, *y)), "{a} vs {b}");
+        }
+        let g: Vec<Vec3> = (0..ids.len()).map(|i| Vec3::new(1.0, -0.5, 0.25) * (i as f64 * 0.3).cos()).collect();
+        for st in [&mut base, &mut wide] {
+            st.g_shaped = vec![0.0; subset.shape.stride()];
+            st.force = vec![Vec3::zeros(); model.num_joints()];
+            st.moment = st.force.clone();
+        }
+        skin_subset_backward_baseline(&subset.influences, &g, &mut base);
+        // SAFETY: as above.
+        unsafe { skin_subset_backward_avx2(&subset.influences, &g, &mut wide) };
+        assert!(base.g_shaped.iter().zip(&wide.g_shaped).all(|(x, y)| close(*x, *y)));
+        for (a, b) in base.force.iter().chain(&base.moment).zip(wide.force.iter().chain(&wide.moment)) {
+            assert!(a.iter().zip(b.iter()).all(|(x, y)| close(*x, *y)), "{a} vs {b}");
+        }
+        assert!(base.moment.iter().any(|m| m.norm() > 1e-3), "the loads are not trivially zero");
+    }
+}

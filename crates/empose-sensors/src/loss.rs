@@ -124,3 +124,26 @@ impl Objective<'_> {
         loss
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn usable_refuses_every_non_finite_value_and_only_those() {
+        let good = SensorReading { position: Vec3::new(1e300, -0.0, 3.0), rotation: Mat3::identity() * -1e-300 };
+        assert!(usable(&good, true));
+        assert!(!usable(&good, false));
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for k in 0..12 {
+                let mut r = good;
+                if k < 3 {
+                    r.position[k] = bad;
+                } else {
+                    r.rotation[k - 3] = bad;
+                }
+                assert!(!usable(&r, true), "{bad} at {k}");
+            }
+        }
+    }
+}
