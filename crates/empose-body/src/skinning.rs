@@ -383,8 +383,7 @@ mod tests {
     #[test]
     #[cfg(target_arch = "x86_64")]
     fn avx2_and_baseline_skinning_agree() {
-        if !crate::wide::avx2_fma() {
-            eprintln!("SKIPPED: this CPU has no AVX2 and FMA, only the baseline path runs");
+        if crate::wide::skip_without_avx2_fma() {
             return;
         }
         let model = BodyModel::open_default();

@@ -17,6 +17,17 @@ pub(crate) fn avx2_fma() -> bool {
     std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
 }
 
+/// For the tests that compare the two copies: true, with a visible message,
+/// where the CPU cannot run the wide one.
+#[cfg(all(test, target_arch = "x86_64"))]
+pub(crate) fn skip_without_avx2_fma() -> bool {
+    let skip = !avx2_fma();
+    if skip {
+        eprintln!("SKIPPED: this CPU has no AVX2 and FMA, only the baseline path runs");
+    }
+    skip
+}
+
 /// Defines `$name` and its two copies, `$wide` (AVX2 + FMA) and `$base`
 /// (baseline); `$name` picks one at run time. The body sees `$madd(a, b, c)` =
 /// `a * b + c`, fused in the wide copy.
