@@ -136,7 +136,7 @@ fn measure_train(steps: usize, threads: usize) -> Result<serde_json::Value> {
     tch::set_num_threads(threads as i32);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
     let names: Vec<String> = PRESET_12.iter().map(|s| s.to_string()).collect();
-    let clips = || Clips { clips: vec![crate::demo::demo_clip()], names: vec!["demo".into()] };
+    let clips = || Clips::new(vec![crate::demo::demo_clip()], vec!["demo".into()]);
     let mut rows = Vec::new();
     for (label, hidden) in [("authors (LSTM 512, MLP 512, N=4)", 512), ("shipped (LSTM 256, MLP 256, N=4)", 256)] {
         let mut o = TrainOptions::authors(Arch::LgdRnn, names.clone());

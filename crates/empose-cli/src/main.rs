@@ -8,6 +8,7 @@ mod demo;
 mod em_cmd;
 mod model_cmd;
 mod motion_cmd;
+mod render_cmd;
 mod sensors_cmd;
 #[cfg(feature = "train")]
 mod train_cmd;
@@ -52,6 +53,8 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Draw a clip, or an estimate next to its truth, as a PNG contact sheet or an animated GIF (front and side).
+    Render(render_cmd::RenderArgs),
     /// Synthesise a sensor recording from a motion clip (ideal, or through the EM physics with --em).
     Simulate(em_cmd::SimulateArgs),
     /// Estimate a subject's sensor offsets from a calibration recording with reference poses.
@@ -94,6 +97,8 @@ enum MotionCommand {
     Import(motion_cmd::ImportArgs),
     /// Write a clip as BVH on the body model's skeleton, or as OBJ frames.
     Export(motion_cmd::ExportArgs),
+    /// Print a joint map's `[reference]` rotations derived from a frame where the actor stands naturally.
+    Reference(motion_cmd::ReferenceArgs),
     /// Frames, fps, duration, joints and source of a motion clip.
     Info {
         /// Motion clip .npz.
@@ -160,8 +165,10 @@ fn main() {
     let result = match cli.command {
         Command::Body { command: BodyCommand::Info { model, json } } => body_cmd::info(model.as_deref(), json),
         Command::Body { command: BodyCommand::Export(args) } => body_cmd::export(&args),
+        Command::Render(args) => render_cmd::render(&args),
         Command::Motion { command: MotionCommand::Import(args) } => motion_cmd::import(&args),
         Command::Motion { command: MotionCommand::Export(args) } => motion_cmd::export(&args),
+        Command::Motion { command: MotionCommand::Reference(args) } => motion_cmd::reference(&args),
         Command::Motion { command: MotionCommand::Info { file, json } } => motion_cmd::info(&file, json),
         Command::Sensors { command: SensorsCommand::Show { preset, model, json } } => {
             sensors_cmd::show(&preset, model.as_deref(), json)

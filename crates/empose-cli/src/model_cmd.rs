@@ -313,15 +313,20 @@ pub struct InferArgs {
     json: bool,
 }
 
-pub fn infer(a: &InferArgs) -> Result<()> {
-    if a.out.exists() && !a.force {
-        bail!("{} exists; pass --force to overwrite it", a.out.display());
-    }
-    let est = Estimator::load(&a.checkpoint, BodyModel::open_default())?;
+/// Poses estimated from a sensor recording by a checkpoint (offline or causal,
+/// optionally smoothed), with the estimator and the recording's frame rate.
+pub fn estimate_recording(
+    checkpoint: &Path,
+    input: &Path,
+    subject: Option<&Path>,
+    causal: bool,
+    smooth: bool,
+) -> Result<(Estimator, Vec<Pose>, f64)> {
+    let est = Estimator::load(checkpoint, BodyModel::open_default())?;
     let names = est.config.sensors.clone();
-    let rec = Recording::read(&a.input)?;
-    let (readings, mask) = reorder(&rec, &names, &a.input)?;
-    let offsets = match &a.subject {
+    let rec = Recording::read(input)?;
+    let (readings, mask) = reorder(&rec, &names, input)?;
+    let offsets = match subject {
         Some(p) => Subject::from_file(p)?.mean_offsets(&names)?,
         None => recording_offsets(&rec, &names),
     };
@@ -332,11 +337,19 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         truth: vec![Pose::rest(&est.model); rec.frames()],
         fps: fps_of(&rec.timestamps),
     };
-    let start = Instant::now();
-    let mut poses = run_estimator(&est, &seq, a.causal)?;
-    if a.smooth {
+    let mut poses = run_estimator(&est, &seq, causal)?;
+    if smooth {
         poses = PoseSmoother::smooth(OneEuro::default(), seq.fps, &poses);
     }
+    Ok((est, poses, seq.fps))
+}
+
+pub fn infer(a: &InferArgs) -> Result<()> {
+    if a.out.exists() && !a.force {
+        bail!("{} exists; pass --force to overwrite it", a.out.display());
+    }
+    let start = Instant::now();
+    let (est, poses, fps) = estimate_recording(&a.checkpoint, &a.input, a.subject.as_deref(), a.causal, a.smooth)?;
     let seconds = start.elapsed().as_secs_f64();
     let j = est.model.num_joints();
     let mut betas = vec![0.0; est.model.shape_dims];
@@ -350,7 +363,7 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         poses: poses.iter().flat_map(|p| p.rotations.iter().copied()).collect(),
         trans: poses.iter().map(|p| p.trans).collect::<Vec<Vec3>>(),
         betas,
-        fps: seq.fps,
+        fps,
         source: format!(
             "estimated by {} ({}) from {}",
             est.config.arch.name(),
@@ -358,6 +371,7 @@ pub fn infer(a: &InferArgs) -> Result<()> {
             a.input.display()
         ),
         retarget_deg: None,
+        retarget_check: None,
     };
     debug_assert_eq!(clip.poses.len(), poses.len() * j);
     clip.write(&a.out)?;

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use serde_json::json;
 
 use empose_body::{rotation, BodyModel};
-use empose_motion::{Bvh, JointMap, MotionClip, Retargeter, TargetSkeleton};
+use empose_motion::{Bvh, JointLimits, JointMap, LimitsReport, MotionClip, ReferenceCheck, Retargeter, TargetSkeleton};
 
 /// The body model's skeleton as a retarget target (mean shape, T-pose reference).
 pub fn target_skeleton(m: &BodyModel) -> TargetSkeleton {
@@ -35,9 +35,29 @@ pub struct ImportArgs {
     /// Output folder (one .npz per input), or a .npz file for a single input.
     #[arg(long)]
     out: PathBuf,
-    /// Joint map TOML; default: the built-in map that matches the file's joints.
+    /// Joint map TOML (repeatable): each file takes the one that covers its joints;
+    /// default: the built-in maps.
     #[arg(long)]
-    map: Option<PathBuf>,
+    map: Vec<PathBuf>,
+    /// Anatomical limits TOML; default: the built-in table of the open model.
+    #[arg(long)]
+    limits: Option<PathBuf>,
+    /// Warn about clips whose reference pose is further than this from the T-pose (degrees).
+    #[arg(long, default_value_t = 10.0)]
+    warn_reference_deg: f64,
+    /// Warn about clips with more than this fraction of frames outside the limits.
+    #[arg(long, default_value_t = 0.01)]
+    warn_outside: f64,
+    /// Clips with more than this fraction of frames outside the anatomical limits
+    /// are marked `quarantined` in the manifest, and training leaves them out.
+    #[arg(long, default_value_t = 0.05)]
+    quarantine: f64,
+    /// Training sampling weight per frame of a dataset (the input folder's name), e.g. `cmu-iclone=4` (repeatable).
+    #[arg(long, value_parser = parse_weight)]
+    weight: Vec<(String, f64)>,
+    /// Write each file's reference pose, retargeted (one frame), instead of its motion: to look at.
+    #[arg(long)]
+    reference_pose: bool,
     /// Output frame rate (SLERP resampling); the training rate is 60.
     #[arg(long, default_value_t = 60.0)]
     fps: f64,
@@ -57,8 +77,18 @@ pub struct ImportArgs {
     json: bool,
 }
 
-/// The BVH files named by the inputs, folders expanded recursively, sorted.
-fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
+fn parse_weight(s: &str) -> Result<(String, f64), String> {
+    let (name, w) = s.split_once('=').ok_or_else(|| format!("expected DATASET=WEIGHT, found '{s}'"))?;
+    let w: f64 = w.parse().map_err(|_| format!("weight of '{name}' is not a number: '{w}'"))?;
+    if !(w.is_finite() && w > 0.0) {
+        return Err(format!("weight of '{name}' must be positive, found {w}"));
+    }
+    Ok((name.to_string(), w))
+}
+
+/// The BVH files named by the inputs, folders expanded recursively, sorted, each
+/// with its dataset (the name of the folder given, or of the file's folder).
+fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<(PathBuf, String)>> {
     fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
         for entry in std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))? {
             let path = entry?.path();
@@ -70,15 +100,18 @@ fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>> {
         }
         Ok(())
     }
+    let name_of = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let mut files = Vec::new();
     for input in inputs {
         if input.is_dir() {
             let mut found = Vec::new();
             walk(input, &mut found)?;
             found.sort();
-            files.extend(found);
+            let dataset = name_of(&input.canonicalize().unwrap_or_else(|_| input.clone()));
+            files.extend(found.into_iter().map(|f| (f, dataset.clone())));
         } else {
-            files.push(input.clone());
+            let dataset = input.parent().and_then(|p| p.canonicalize().ok()).map(|p| name_of(&p)).unwrap_or_default();
+            files.push((input.clone(), dataset));
         }
     }
     Ok(files)
@@ -89,8 +122,12 @@ fn is_bvh(p: &Path) -> bool {
     name.ends_with(".bvh") || name.ends_with(".bvh.gz")
 }
 
+fn single_file(a: &ImportArgs) -> bool {
+    a.inputs.len() == 1 && !a.inputs[0].is_dir() && a.out.extension().is_some_and(|e| e == "npz")
+}
+
 fn output_path(a: &ImportArgs, input: &Path) -> PathBuf {
-    if a.inputs.len() == 1 && !a.inputs[0].is_dir() && a.out.extension().is_some_and(|e| e == "npz") {
+    if single_file(a) {
         return a.out.clone();
     }
     let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -100,65 +137,105 @@ fn output_path(a: &ImportArgs, input: &Path) -> PathBuf {
 
 struct Imported {
     input: String,
+    dataset: String,
     output: String,
+    map: String,
     frames_in: usize,
     frames_out: usize,
     fps: f64,
     mean_deg: f64,
     max_deg: f64,
+    reference: ReferenceCheck,
+    limits: Option<LimitsReport>,
 }
 
-fn import_one(a: &ImportArgs, input: &Path, target: &TargetSkeleton, map: Option<&JointMap>) -> Result<Imported> {
+impl Imported {
+    fn outside_frac(&self) -> Option<f64> {
+        self.limits.as_ref().map(|l| l.outside_frac)
+    }
+
+    fn to_json(&self) -> serde_json::Value {
+        json!({"input": self.input, "dataset": self.dataset, "output": self.output, "map": self.map,
+               "frames_in": self.frames_in, "frames_out": self.frames_out, "fps": self.fps,
+               "retarget_mean_deg": self.mean_deg, "retarget_max_deg": self.max_deg,
+               "reference_max_deg": self.reference.max_deg, "reference_joint": self.reference.joint,
+               "reference_swing_deg": self.reference.swing_deg, "reference_twist_deg": self.reference.twist_deg,
+               "outside_limits_frac": self.outside_frac(),
+               "worst_limit_joint": self.limits.as_ref().and_then(|l| l.worst.as_ref().map(|w| w.0.clone())),
+               "worst_limit_joint_frac": self.limits.as_ref().and_then(|l| l.worst.as_ref().map(|w| w.1))})
+    }
+}
+
+struct Setup<'a> {
+    target: &'a TargetSkeleton,
+    maps: &'a [JointMap],
+    limits: Option<&'a JointLimits>,
+}
+
+fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result<Imported> {
     let out = output_path(a, input);
     let bvh = Bvh::read(input)?;
-    if a.resume {
-        if let Ok(done) = MotionClip::read(&out) {
-            let [mean_deg, max_deg] = done.retarget_deg.unwrap_or([f64::NAN; 2]);
-            return Ok(Imported {
-                input: input.display().to_string(),
-                output: out.display().to_string(),
-                frames_in: bvh.frames(),
-                frames_out: done.frames(),
-                fps: done.fps,
-                mean_deg,
-                max_deg,
-            });
-        }
-    }
-    let detected;
-    let map = match map {
-        Some(m) => m,
+    let map = JointMap::choose(cx.maps, &bvh).with_context(|| {
+        let names: Vec<&str> = cx.maps.iter().map(|m| m.name.as_str()).collect();
+        format!("{}: none of the joint maps {names:?} covers its joints; pass --map", input.display())
+    })?;
+    let retargeter = Retargeter::new(&bvh, map, cx.target).with_context(|| input.display().to_string())?;
+    let done = if a.resume { MotionClip::read(&out).ok() } else { None };
+    let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let (clip, quality) = match done {
+        // A kept clip is scored again: the checks are cheap next to reading the BVH.
+        Some(done) => (done, retargeter.run(&bvh, "", cx.limits).1),
         None => {
-            detected = JointMap::detect(&bvh).with_context(|| {
-                format!("{}: no built-in joint map matches its joints; pass --map", input.display())
-            })?;
-            &detected
+            let (clip, quality) = retargeter.run(&bvh, &format!("{name} (joint map {})", map.name), cx.limits);
+            let clip = if a.reference_pose {
+                retargeter.reference_clip(&format!("{name}: reference pose of joint map {}", map.name))
+            } else {
+                clip.resample(a.fps)
+            };
+            let mirror_out = out.with_file_name(format!(
+                "{}_mirror.npz",
+                out.file_stem().map(|s| s.to_string_lossy()).unwrap_or_default()
+            ));
+            for p in std::iter::once(&out).chain(a.mirror.then_some(&mirror_out)) {
+                if p.exists() && !a.force {
+                    bail!("{} exists; pass --force to overwrite it or --resume to keep it", p.display());
+                }
+            }
+            clip.write(&out)?;
+            if a.mirror {
+                clip.mirrored().write(&mirror_out)?;
+            }
+            (clip, quality)
         }
     };
-    let retargeter = Retargeter::new(&bvh, map, target).with_context(|| input.display().to_string())?;
-    let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let (clip, quality) = retargeter.run(&bvh, &format!("{name} (joint map {})", map.name));
-    let clip = clip.resample(a.fps);
-    let mirror_out =
-        out.with_file_name(format!("{}_mirror.npz", out.file_stem().map(|s| s.to_string_lossy()).unwrap_or_default()));
-    for p in std::iter::once(&out).chain(a.mirror.then_some(&mirror_out)) {
-        if p.exists() && !a.force {
-            bail!("{} exists; pass --force to overwrite it or --resume to keep it", p.display());
-        }
-    }
-    clip.write(&out)?;
-    if a.mirror {
-        clip.mirrored().write(&mirror_out)?;
-    }
     Ok(Imported {
         input: input.display().to_string(),
+        dataset: dataset.to_string(),
         output: out.display().to_string(),
+        map: map.name.clone(),
         frames_in: bvh.frames(),
         frames_out: clip.frames(),
         fps: clip.fps,
         mean_deg: quality.mean_deg,
         max_deg: quality.max_deg,
+        reference: quality.reference,
+        limits: quality.limits,
     })
+}
+
+/// The limits table for the model: `--limits`, or the built-in one when the model is the open model.
+fn load_limits(path: Option<&Path>, model: &BodyModel, target: &TargetSkeleton) -> Result<Option<JointLimits>> {
+    let limits = match path {
+        Some(p) => Some(JointLimits::from_file(p, target)?),
+        None if model.id == "empose-open-cmu_mb" => Some(JointLimits::open_model(target)?),
+        None => None,
+    };
+    if let Some(l) = &limits {
+        if l.model != model.id {
+            bail!("the limits table is for body model '{}', not '{}'", l.model, model.id);
+        }
+    }
+    Ok(limits)
 }
 
 pub fn import(a: &ImportArgs) -> Result<()> {
@@ -167,10 +244,21 @@ pub fn import(a: &ImportArgs) -> Result<()> {
     }
     let model = BodyModel::load_or_default(a.model.as_deref())?;
     let target = target_skeleton(&model);
-    let map = a.map.as_deref().map(JointMap::from_file).transpose()?;
-    let single_file = a.inputs.len() == 1 && !a.inputs[0].is_dir() && a.out.extension().is_some_and(|e| e == "npz");
-    if !single_file {
-        std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let maps = if a.map.is_empty() {
+        JointMap::builtin()
+    } else {
+        a.map.iter().map(|p| JointMap::from_file(p)).collect::<Result<_, _>>()?
+    };
+    let limits = load_limits(a.limits.as_deref(), &model, &target)?;
+    if limits.is_none() {
+        eprintln!(
+            "note: no anatomical limits table for body model '{}'; outside_limits_frac is not measured",
+            model.id
+        );
+    }
+    let dir = if single_file(a) { a.out.parent().map(Path::to_path_buf).unwrap_or_default() } else { a.out.clone() };
+    if !dir.as_os_str().is_empty() {
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let inputs = expand_inputs(&a.inputs)?;
     if inputs.is_empty() {
@@ -181,59 +269,126 @@ pub fn import(a: &ImportArgs) -> Result<()> {
         ProgressStyle::with_template("{bar:40} {pos}/{len} clips, {elapsed} elapsed, eta {eta}").expect("template"),
     );
     let start = std::time::Instant::now();
-    let results: Vec<Result<Imported>> = inputs
+    let cx = Setup { target: &target, maps: &maps, limits: limits.as_ref() };
+    let results: Vec<(String, Result<Imported>)> = inputs
         .par_iter()
-        .map(|input| {
-            let r = import_one(a, input, &target, map.as_ref());
+        .map(|(input, dataset)| {
+            let r = import_one(a, input, dataset, &cx);
             bar.inc(1);
-            r
+            (input.display().to_string(), r)
         })
         .collect();
     bar.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     let mut ok = Vec::new();
     let mut failed = Vec::new();
-    for r in results {
+    for (input, r) in results {
         match r {
             Ok(i) => ok.push(i),
-            Err(e) => failed.push(format!("{e:#}")),
+            Err(e) => failed.push((input, format!("{e:#}"))),
         }
     }
+    let warnings = warnings(a, &ok);
+    let summary = ImportSummary::of(&ok);
     let frames_in: usize = ok.iter().map(|i| i.frames_in).sum();
     if a.json {
-        let items: Vec<_> = ok
-            .iter()
-            .map(|i| json!({"input": i.input, "output": i.output, "frames_in": i.frames_in, "frames_out": i.frames_out, "fps": i.fps,
-                           "retarget_mean_deg": i.mean_deg, "retarget_max_deg": i.max_deg}))
-            .collect();
-        crate::print_json(
-            &json!({"imported": items, "failed": failed, "seconds": secs, "frames_per_s": frames_in as f64 / secs}),
-        )?;
+        crate::print_json(&json!({
+            "imported": ok.iter().map(Imported::to_json).collect::<Vec<_>>(),
+            "failed": failed.iter().map(|(i, e)| json!({"input": i, "error": e})).collect::<Vec<_>>(),
+            "warnings": warnings,
+            "reference_max_deg": summary.reference_max_deg,
+            "outside_limits_frac": summary.outside_frac,
+            "seconds": secs,
+            "frames_per_s": frames_in as f64 / secs,
+        }))?;
     } else {
         for i in &ok {
             println!(
-                "{} -> {}: {} frames at {:.1} fps, retarget mean {:.2}° max {:.2}°",
-                i.input, i.output, i.frames_out, i.fps, i.mean_deg, i.max_deg
+                "{} -> {}: {} frames at {:.1} fps, map {}, bones {:.2}° mean {:.2}° max, reference {:.1}° ({}), outside limits {}",
+                i.input,
+                i.output,
+                i.frames_out,
+                i.fps,
+                i.map,
+                i.mean_deg,
+                i.max_deg,
+                i.reference.max_deg,
+                i.reference.joint,
+                i.outside_frac().map_or("not measured".into(), |f| format!("{:.2}%", 100.0 * f)),
             );
         }
-        for f in &failed {
-            eprintln!("error: {f}");
-        }
-        eprintln!("{} clips, {frames_in} frames in {secs:.1} s ({:.0} frames/s)", ok.len(), frames_in as f64 / secs);
+        eprintln!(
+            "{} clips, {frames_in} frames in {secs:.1} s ({:.0} frames/s); reference max {:.1}°, outside limits {}",
+            ok.len(),
+            frames_in as f64 / secs,
+            summary.reference_max_deg,
+            summary.outside_frac.map_or("not measured".into(), |f| format!("{:.3}%", 100.0 * f)),
+        );
     }
-    // A manifest describes a complete import; a failed one leaves the old manifest alone.
-    if !single_file && failed.is_empty() {
-        write_manifest(&a.out, &ok)?;
+    for w in &warnings {
+        eprintln!("warning: {w}");
+    }
+    for (_, e) in &failed {
+        eprintln!("error: {e}");
+    }
+    if !single_file(a) {
+        write_manifest(&a.out, &ok, &failed, &a.weight, a.quarantine)?;
     }
     if !failed.is_empty() {
-        bail!("{} of {} inputs failed", failed.len(), inputs.len());
+        bail!("{} of {} inputs failed (listed in the manifest)", failed.len(), inputs.len());
     }
     Ok(())
 }
 
-/// `manifest.json` beside the clips: every clip with its content type and split,
-/// and clip and frame counts per split.
-fn write_manifest(dir: &Path, clips: &[Imported]) -> Result<()> {
+/// Whole-import figures: the largest reference deviation and the frame-weighted outside fraction.
+struct ImportSummary {
+    reference_max_deg: f64,
+    outside_frac: Option<f64>,
+}
+
+impl ImportSummary {
+    fn of(ok: &[Imported]) -> Self {
+        let reference_max_deg = ok.iter().map(|i| i.reference.max_deg).fold(0.0, f64::max);
+        let frames: usize = ok.iter().map(|i| i.frames_in).sum();
+        let outside: Option<f64> =
+            ok.iter().map(|i| i.outside_frac().map(|f| f * i.frames_in as f64)).sum::<Option<f64>>();
+        Self { reference_max_deg, outside_frac: outside.map(|o| o / frames.max(1) as f64) }
+    }
+}
+
+fn warnings(a: &ImportArgs, ok: &[Imported]) -> Vec<String> {
+    let mut out = Vec::new();
+    for i in ok {
+        if i.reference.max_deg > a.warn_reference_deg {
+            out.push(format!(
+                "{}: the reference pose is {:.1}° from the T-pose at {} (swing {:.1}°, twist {:.1}°); the map's [reference] is no T-pose for this file",
+                i.input, i.reference.max_deg, i.reference.joint, i.reference.swing_deg, i.reference.twist_deg
+            ));
+        }
+        if let Some(l) = &i.limits {
+            if l.outside_frac > a.warn_outside {
+                let (joint, frac) = l.worst.clone().unwrap_or_default();
+                out.push(format!(
+                    "{}: {:.1}% of frames are outside the anatomical limits (most often {joint}, {:.1}%)",
+                    i.input,
+                    100.0 * l.outside_frac,
+                    100.0 * frac
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// `manifest.json` beside the clips: every clip with its dataset, content type,
+/// split, checks and sampling weight; the failed inputs; counts per split.
+fn write_manifest(
+    dir: &Path,
+    clips: &[Imported],
+    failed: &[(String, String)],
+    weights: &[(String, f64)],
+    quarantine: f64,
+) -> Result<()> {
     use empose_motion::split::{assign, content_of, Split};
     let names: Vec<(String, String)> = clips
         .iter()
@@ -243,29 +398,75 @@ fn write_manifest(dir: &Path, clips: &[Imported]) -> Result<()> {
             (name, content)
         })
         .collect();
-    let splits = assign(&names);
+    // Splits are assigned per dataset, so that each keeps its own validation and test clips.
+    let mut splits = vec![Split::Train; clips.len()];
+    let mut datasets: Vec<&str> = clips.iter().map(|c| c.dataset.as_str()).collect();
+    datasets.sort();
+    datasets.dedup();
+    for d in &datasets {
+        let members: Vec<usize> = (0..clips.len()).filter(|&i| clips[i].dataset == *d).collect();
+        let own: Vec<(String, String)> = members.iter().map(|&i| names[i].clone()).collect();
+        for (&i, s) in members.iter().zip(assign(&own)) {
+            splits[i] = s;
+        }
+    }
+    let weight_of = |d: &str| weights.iter().rev().find(|(n, _)| n == d).map_or(1.0, |(_, w)| *w);
     let entries: Vec<_> = clips
         .iter()
         .zip(&names)
         .zip(&splits)
         .map(|((c, (name, content)), s)| {
             let file = Path::new(&c.output).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            json!({"file": file, "source": name, "content": content, "split": s, "frames": c.frames_out, "fps": c.fps,
-                   "retarget_mean_deg": c.mean_deg, "retarget_max_deg": c.max_deg})
+            json!({"file": file, "source": name, "dataset": c.dataset, "content": content, "split": s,
+                   "frames": c.frames_out, "fps": c.fps, "map": c.map, "weight": weight_of(&c.dataset),
+                   "retarget_mean_deg": c.mean_deg, "retarget_max_deg": c.max_deg,
+                   "reference_max_deg": c.reference.max_deg, "outside_limits_frac": c.outside_frac(),
+                   "quarantined": c.outside_frac().is_some_and(|f| f > quarantine)})
         })
         .collect();
     let summary = |want: Split| {
+        let mut per = serde_json::Map::new();
+        for d in &datasets {
+            let (n, f) = clips
+                .iter()
+                .zip(&splits)
+                .filter(|(c, s)| **s == want && c.dataset == *d)
+                .fold((0, 0), |(n, f), (c, _)| (n + 1, f + c.frames_out));
+            per.insert(d.to_string(), json!({"clips": n, "frames": f}));
+        }
         let (n, f) = clips
             .iter()
             .zip(&splits)
             .filter(|(_, s)| **s == want)
             .fold((0, 0), |(n, f), (c, _)| (n + 1, f + c.frames_out));
-        json!({"clips": n, "frames": f})
+        json!({"clips": n, "frames": f, "datasets": per})
     };
+    // Each dataset's share of the training windows: frames times weight, quarantined clips left out.
+    let train_mass = |d: &str| -> f64 {
+        clips
+            .iter()
+            .zip(&splits)
+            .filter(|(c, s)| **s == Split::Train && c.dataset == d && !c.outside_frac().is_some_and(|f| f > quarantine))
+            .map(|(c, _)| c.frames_out as f64)
+            .sum::<f64>()
+            * weight_of(d)
+    };
+    let total: f64 = datasets.iter().map(|d| train_mass(d)).sum();
+    let shares: serde_json::Map<String, serde_json::Value> = datasets
+        .iter()
+        .map(|d| (d.to_string(), json!({"weight": weight_of(d), "train_share": train_mass(d) / total.max(1e-12)})))
+        .collect();
+    let import = ImportSummary::of(clips);
     let manifest = json!({
         "clips": entries,
+        "failed": failed.iter().map(|(i, e)| json!({"input": i, "error": e})).collect::<Vec<_>>(),
         "splits": {"train": summary(Split::Train), "validation": summary(Split::Validation), "test": summary(Split::Test)},
-        "split_rule": "FNV-1a hash of the source file name: 80/10/10, then every content type with 3+ clips gets a validation and a test clip",
+        "datasets": shares,
+        "reference_max_deg": import.reference_max_deg,
+        "outside_limits_frac": import.outside_frac,
+        "quarantine_above_outside_frac": quarantine,
+        "quarantined": clips.iter().filter(|c| c.outside_frac().is_some_and(|f| f > quarantine)).count(),
+        "split_rule": "per dataset: FNV-1a hash of the source file name: 80/10/10, then every content type with 3+ clips gets a validation and a test clip",
     });
     let path = dir.join("manifest.json");
     let tmp = dir.join("manifest.json.tmp");
@@ -357,5 +558,92 @@ pub fn export(a: &ExportArgs) -> Result<()> {
     std::fs::write(&tmp, bvh.to_text()).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, &a.out).with_context(|| format!("writing {}", a.out.display()))?;
     eprintln!("wrote {} ({} frames)", a.out.display(), clip.frames());
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct ReferenceArgs {
+    /// BVH files of one rig whose frame `--frame` shows the actor standing naturally (arms down); the result is their mean.
+    #[arg(required = true)]
+    files: Vec<PathBuf>,
+    /// The standing frame: a number, or `auto` for each file's frame nearest a person standing at ease.
+    #[arg(long, default_value = "auto")]
+    frame: String,
+    /// Takes of the same rig whose every frame is used to fit the elbow and knee
+    /// hinge axes (which set the twist of the upper arm and thigh); default: the standing files.
+    #[arg(long, num_args = 1..)]
+    hinges: Vec<PathBuf>,
+    /// Joint map TOML whose joints to use; default: the built-in map that covers the file.
+    #[arg(long)]
+    map: Option<PathBuf>,
+    /// Body-model .npz; default: the embedded open model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+}
+
+/// Prints a `[reference]` table (rotations that make the zero pose a T-pose),
+/// derived from a standing frame, to paste into a joint map.
+pub fn reference(a: &ReferenceArgs) -> Result<()> {
+    let model = BodyModel::load_or_default(a.model.as_deref())?;
+    let target = target_skeleton(&model);
+    let maps = match &a.map {
+        Some(p) => vec![JointMap::from_file(p)?],
+        None => JointMap::builtin(),
+    };
+    let mut takes = Vec::new();
+    let mut map_name = String::new();
+    let mut first = None;
+    for file in &a.files {
+        let bvh = Bvh::read(file)?;
+        let map = JointMap::choose(&maps, &bvh)
+            .with_context(|| format!("{}: no joint map covers its joints; pass --map", file.display()))?;
+        if !map_name.is_empty() && map_name != map.name {
+            bail!(
+                "{}: takes map '{}', the files before it '{map_name}'; give files of one rig",
+                file.display(),
+                map.name
+            );
+        }
+        map_name = map.name.clone();
+        let frame = match a.frame.as_str() {
+            "auto" => {
+                let (f, deg) = empose_motion::standing_frame(&bvh, map, &target)?;
+                println!("# {}: standing frame {f} ({deg:.1}° from at-ease on average)", file.display());
+                f
+            }
+            n => n.parse().with_context(|| format!("--frame: expected a frame number or 'auto', found '{n}'"))?,
+        };
+        takes.push(
+            empose_motion::standing_rotations(&bvh, map, &target, frame).with_context(|| file.display().to_string())?,
+        );
+        first.get_or_insert((bvh, map.clone()));
+    }
+    let (bvh, map) = first.expect("at least one file");
+    let mut locals = empose_motion::mean_rotations(&takes);
+    let hinge_files = if a.hinges.is_empty() { &a.files } else { &a.hinges };
+    let motion = hinge_files.iter().map(Bvh::read).collect::<Result<Vec<_>, _>>()?;
+    let fits = empose_motion::align_hinges(&mut locals, &bvh, &map, &target, &motion)?;
+    let reference = empose_motion::reference_of(&locals);
+    let names: Vec<String> =
+        a.files.iter().map(|f| f.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()).collect();
+    println!(
+        "# derived by `empose motion reference --frame {}` (map {map_name}) from the mean of: {}",
+        a.frame,
+        names.join(" ")
+    );
+    println!("# hinge axes fitted over every frame of {} takes:", motion.len());
+    for f in &fits {
+        println!(
+            "#   {}: twist {:+.1}° (flexion {:.0}° RMS, {:.0}% about one axis)",
+            f.joint,
+            f.twist_deg,
+            f.rms_flexion_deg,
+            100.0 * f.planarity
+        );
+    }
+    println!("[reference]\npose = \"rotations\"\norder = \"ZXY\"\n\n[reference.rotations]");
+    for (joint, [z, x, y]) in &reference.rotations {
+        println!("{joint} = [{z}, {x}, {y}]");
+    }
     Ok(())
 }

@@ -75,6 +75,10 @@ pub struct TrainArgs {
     /// Store inference weights as f16.
     #[arg(long)]
     f16: bool,
+    /// Weight of the joint-acceleration loss against the truth's over each window
+    /// (0: the authors' loss; it makes the raw estimate smooth, docs/estimator.md).
+    #[arg(long, default_value_t = 0.0)]
+    acc_weight: f64,
     /// Threads (torch and rayon); default: all cores.
     #[arg(long)]
     threads: Option<usize>,
@@ -128,6 +132,10 @@ pub fn train(a: &TrainArgs) -> Result<()> {
     if let Some(lr) = a.lr {
         o.lr = lr;
     }
+    if !(a.acc_weight.is_finite() && a.acc_weight >= 0.0) {
+        bail!("--acc-weight must be zero or positive, found {}", a.acc_weight);
+    }
+    o.weights.acc = a.acc_weight;
     let state = a.out.join("state.json");
     if state.exists() && !a.resume && !a.force {
         bail!("{} holds a run; pass --resume to continue it or --force to start over", a.out.display());

@@ -223,26 +223,19 @@ fn bandai_walk_imports_with_a_small_retarget_error_and_round_trips_through_bvh()
     );
     assert!((info["duration_s"].as_f64().unwrap() - 509.0 / 60.0).abs() < 1e-9);
 
-    // Export as BVH on the model's skeleton, re-import it with an identity map:
-    // every joint lands where it was.
+    // Natural bodies: the reference pose is a T-pose, the motion inside the anatomical limits.
+    assert!(item["reference_max_deg"].as_f64().unwrap() <= 10.0, "{item}");
+    assert!(item["outside_limits_frac"].as_f64().unwrap() < 0.01, "{item}");
+
+    // Export as BVH on the model's skeleton and re-import it with the automatic
+    // map (the model's own skeleton, referenced to its T-pose): the clip comes back.
     let bvh = dir.path().join("walk.bvh");
     let (ok, _, err) = empose(&["motion", "export", clip.to_str().unwrap(), "--out", bvh.to_str().unwrap()]);
     assert!(ok, "{err}");
     let model = BodyModel::open_default();
-    let map: String = model.joint_names.iter().map(|n| format!("{n} = \"{n}\"\n")).collect();
-    let map_path = dir.path().join("identity.toml");
-    std::fs::write(&map_path, format!("name = \"identity\"\nunits = 1.0\nup = \"y\"\n[joints]\n{map}")).unwrap();
     let back = dir.path().join("back.npz");
-    let v = json(&[
-        "motion",
-        "import",
-        bvh.to_str().unwrap(),
-        "--out",
-        back.to_str().unwrap(),
-        "--map",
-        map_path.to_str().unwrap(),
-        "--json",
-    ]);
+    let v = json(&["motion", "import", bvh.to_str().unwrap(), "--out", back.to_str().unwrap(), "--json"]);
+    assert_eq!(v["imported"][0]["map"], "empose-open", "{v}");
     assert!(v["imported"][0]["retarget_max_deg"].as_f64().unwrap() < 0.01, "{v}");
     let a = empose_motion::MotionClip::read(&clip).unwrap();
     let b = empose_motion::MotionClip::read(&back).unwrap();
@@ -257,6 +250,13 @@ fn bandai_walk_imports_with_a_small_retarget_error_and_round_trips_through_bvh()
         let (ja, jb) = (pose(&a), pose(&b));
         let worst = ja.iter().zip(&jb).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
         assert!(worst < 1e-4, "frame {f}: joints differ by {worst} m");
+        for (j, (x, y)) in a.frame(f).iter().zip(b.frame(f)).enumerate() {
+            let d = empose_body::rotation::log(
+                &(empose_body::rotation::exp(x).transpose() * empose_body::rotation::exp(y)),
+            )
+            .norm();
+            assert!(d < 1e-4, "frame {f} joint {j}: rotations {d} rad apart");
+        }
     }
 }
 
@@ -309,6 +309,7 @@ fn z_up_sources_in_other_units_land_upright() {
         fps: 30.0,
         source: "t".into(),
         retarget_deg: None,
+        retarget_check: None,
     };
     // Y-up metres -> Z-up centimetres: (x, y, z) -> 100 (x, -z, y).
     let to_z = empose_body::Mat3::new(1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0);
@@ -329,17 +330,16 @@ fn z_up_sources_in_other_units_land_upright() {
             row[k..k + 3].copy_from_slice(&[z.to_degrees(), x.to_degrees(), y.to_degrees()]);
         }
     }
-    let mut map = empose_motion::JointMap::parse(
+    let map = empose_motion::JointMap::parse(
         &format!(
-            "name = \"z\"\nunits = 0.01\nup = \"z\"\ncalibration_frame = 0\n[joints]\n{}",
+            "name = \"z\"\nunits = 0.01\nup = \"z\"\n[reference]\npose = \"frame\"\nframe = 0\n[joints]\n{}",
             model.joint_names.iter().map(|n| format!("{n} = \"{n}\"\n")).collect::<String>()
         ),
         "z",
     )
     .unwrap();
-    map.calibration_frame = Some(0);
     let r = empose_motion::Retargeter::new(&bvh, &map, &target).unwrap();
-    let (out, q) = r.run(&bvh, "z");
+    let (out, q) = r.run(&bvh, "z", None);
     assert!(q.max_deg < 1e-3, "{q:?}");
     for f in 0..frames {
         assert!((out.trans[f] - clip.trans[f]).norm() < 1e-6, "frame {f}: {:?} vs {:?}", out.trans[f], clip.trans[f]);
@@ -483,6 +483,7 @@ fn blind_calibration_from_a_t_pose_and_range_of_motion() {
         fps: 60.0,
         source: "ROM".into(),
         retarget_deg: None,
+        retarget_check: None,
     };
     let dir = tempfile::tempdir().unwrap();
     let clip_path = dir.path().join("rom.npz");

@@ -111,7 +111,7 @@ impl LgdGradient<'_> {
     }
 }
 
-/// Positions of the layout's joints at zero translation for Omega = `params`.
+/// The layout's joint positions at zero translation, as [`joint_loss`] sees them.
 pub fn joint_positions(model: &BodyModel, layout: &ParamLayout, params: &[f32], scratch: &mut Scratch) -> Vec<Vec3> {
     scratch.set_pose(model, layout, params);
     let pose = scratch.pose.as_ref().expect("set above");
@@ -120,12 +120,15 @@ pub fn joint_positions(model: &BodyModel, layout: &ParamLayout, params: &[f32], 
 }
 
 /// The joint term of the training loss: `sum_j ||J_j(Omega) - target_j||` over the
-/// layout's joints at zero translation, with its gradient dL/dOmega into `out`.
+/// layout's joints at zero translation, with the gradient of `weight` times it,
+/// plus `sum_j extra_j . J_j` (other terms' dL/dJ, e.g. temporal ones; empty for
+/// none), w.r.t. Omega into `out`.
 pub fn joint_loss(
     model: &BodyModel,
     layout: &ParamLayout,
     params: &[f32],
     target: &[Vec3],
+    (weight, extra): (f64, &[Vec3]),
     scratch: &mut Scratch,
     out: &mut [f32],
 ) -> f64 {
@@ -140,7 +143,10 @@ pub fn joint_loss(
         let len = d.norm();
         loss += len;
         if len > 0.0 {
-            scratch.force[j] = d / len;
+            scratch.force[j] = d * (weight / len);
+        }
+        if let Some(e) = extra.get(k) {
+            scratch.force[j] += e;
         }
     }
     let grad = scratch.grad.as_mut().expect("set above");

@@ -23,11 +23,15 @@ pub struct Clips {
     pub clips: Vec<MotionClip>,
     /// Their file names.
     pub names: Vec<String>,
+    /// Training sampling weight per frame of each clip (the manifest's `weight`, default 1).
+    pub weights: Vec<f64>,
 }
 
 impl Clips {
     /// Loads every clip of `split` ("train", "validation", "test") listed in
-    /// `DIR/manifest.json`, at most `limit` of them (in manifest order).
+    /// `DIR/manifest.json`, at most `limit` of them (in manifest order). Training
+    /// leaves out clips the import quarantined (motion outside the anatomical
+    /// limits); validation and test keep every clip.
     pub fn load(dir: &Path, split: &str, limit: Option<usize>) -> Result<Self> {
         let path = dir.join("manifest.json");
         let text = std::fs::read_to_string(&path)
@@ -35,12 +39,17 @@ impl Clips {
         let manifest: serde_json::Value =
             serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
         let entries = manifest["clips"].as_array().with_context(|| format!("{}: no 'clips' list", path.display()))?;
-        let files: Vec<String> = entries
+        let listed: Vec<(String, f64)> = entries
             .iter()
             .filter(|c| c["split"] == split)
-            .filter_map(|c| c["file"].as_str().map(String::from))
+            .filter(|c| split != "train" || c["quarantined"] != true)
+            .filter_map(|c| Some((c["file"].as_str()?.to_string(), c["weight"].as_f64().unwrap_or(1.0))))
             .take(limit.unwrap_or(usize::MAX))
             .collect();
+        if let Some((f, w)) = listed.iter().find(|(_, w)| !(w.is_finite() && *w > 0.0)) {
+            bail!("{}: clip '{f}' has weight {w}; weights must be positive", path.display());
+        }
+        let (files, weights): (Vec<String>, Vec<f64>) = listed.into_iter().unzip();
         if files.is_empty() {
             bail!("{}: no clips in split '{split}'", path.display());
         }
@@ -48,7 +57,13 @@ impl Clips {
             .par_iter()
             .map(|f| MotionClip::read(&dir.join(f)).map_err(anyhow::Error::from))
             .collect::<Result<Vec<_>>>()?;
-        Ok(Self { clips, names: files })
+        Ok(Self { clips, names: files, weights })
+    }
+
+    /// Clips of equal weight.
+    pub fn new(clips: Vec<MotionClip>, names: Vec<String>) -> Self {
+        let weights = vec![1.0; clips.len()];
+        Self { clips, names, weights }
     }
 
     /// Total frames.

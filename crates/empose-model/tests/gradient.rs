@@ -63,22 +63,29 @@ fn joint_loss_matches_finite_differences() {
     let target_params = random_params(&layout, &mut rng, 1.0);
     let target = joint_positions(&model, &layout, &target_params, &mut scratch);
     let params = random_params(&layout, &mut rng, 1.0);
+    // The weighted joint term plus a linear term in the joints (how temporal terms enter).
+    let weight = 0.7;
+    let extra: Vec<Vec3> =
+        (0..layout.joints.len()).map(|k| Vec3::new((k as f64).sin(), 0.5, -(k as f64 * 0.3).cos()) * 0.4).collect();
     let mut grad = vec![0.0; layout.len()];
-    let l = joint_loss(&model, &layout, &params, &target, &mut scratch, &mut grad);
+    let l = joint_loss(&model, &layout, &params, &target, (weight, &extra), &mut scratch, &mut grad);
     assert!(l > 0.0);
+    let mut tmp = vec![0.0; layout.len()];
+    let mut objective = |p: &[f32], scratch: &mut Scratch| {
+        let l = joint_loss(&model, &layout, p, &target, (weight, &[]), scratch, &mut tmp);
+        let j = joint_positions(&model, &layout, p, scratch);
+        weight * l + j.iter().zip(&extra).map(|(a, e)| a.dot(e)).sum::<f64>()
+    };
     let h = 1e-3f32;
     for k in 0..layout.len() {
         let (mut a, mut b) = (params.clone(), params.clone());
         a[k] += h;
         b[k] -= h;
-        let mut tmp = vec![0.0; layout.len()];
-        let fa = joint_loss(&model, &layout, &a, &target, &mut scratch, &mut tmp);
-        let fb = joint_loss(&model, &layout, &b, &target, &mut scratch, &mut tmp);
-        let fd = (fa - fb) / (2.0 * h as f64);
+        let fd = (objective(&a, &mut scratch) - objective(&b, &mut scratch)) / (2.0 * h as f64);
         assert!((fd - grad[k] as f64).abs() < 2e-3 * (1.0 + fd.abs()), "dOmega[{k}]: analytic {} vs FD {fd}", grad[k]);
     }
     // Zero at the target.
-    assert!(joint_loss(&model, &layout, &target_params, &target, &mut scratch, &mut grad) < 1e-9);
+    assert!(joint_loss(&model, &layout, &target_params, &target, (1.0, &[]), &mut scratch, &mut grad) < 1e-9);
 }
 
 #[test]

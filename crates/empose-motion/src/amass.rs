@@ -45,6 +45,7 @@ impl MotionClip {
             fps,
             source: format!("AMASS {name}"),
             retarget_deg: None,
+            retarget_check: None,
         })
     }
 }

@@ -23,6 +23,10 @@ pub struct MotionClip {
     pub source: String,
     /// Mean and max retarget bone-direction error in degrees, for retargeted clips.
     pub retarget_deg: Option<[f64; 2]>,
+    /// For retargeted clips checked against anatomical limits: the reference
+    /// pose's largest rotation away from the T-pose (degrees) and the fraction of
+    /// frames outside the limits.
+    pub retarget_check: Option<[f64; 2]>,
 }
 
 fn flat(v: &[Vec3]) -> Vec<f32> {
@@ -64,6 +68,9 @@ impl MotionClip {
         if let Some(q) = self.retarget_deg {
             out.f64("retarget_deg", &[2], q.to_vec());
         }
+        if let Some(q) = self.retarget_check {
+            out.f64("retarget_check", &[2], q.to_vec());
+        }
         out.write_atomic(path)
     }
 
@@ -94,6 +101,11 @@ impl MotionClip {
             Some(q) => return Err(r.shape_error("retarget_deg", &q.shape, &[Some(2)])),
             None => None,
         };
+        let retarget_check = match r.floats("retarget_check")? {
+            Some(q) if q.data.len() == 2 => Some([q.data[0], q.data[1]]),
+            Some(q) => return Err(r.shape_error("retarget_check", &q.shape, &[Some(2)])),
+            None => None,
+        };
         Ok(Self {
             joint_names: names.data,
             poses: vec3s(&poses.data),
@@ -102,6 +114,7 @@ impl MotionClip {
             fps,
             source,
             retarget_deg,
+            retarget_check,
         })
     }
 }

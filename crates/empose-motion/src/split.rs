@@ -34,12 +34,17 @@ fn by_hash(h: u64) -> Split {
 }
 
 /// The content type of a clip from its file name: Bandai Namco's
-/// `dataset-N_<content>_<style>_<take>` gives `<content>`; other names give "all".
+/// `dataset-N_<content>_<style>_<take>` gives `<content>`; CMU's `SSS_TT`
+/// (subject, trial) gives `subject-SSS` (a CMU subject's trials share a theme);
+/// other names give "all".
 pub fn content_of(file_name: &str) -> String {
     let stem = file_name.split('.').next().unwrap_or(file_name);
     let parts: Vec<&str> = stem.split('_').collect();
+    let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit());
     if parts.len() == 4 && parts[0].starts_with("dataset-") {
         parts[1].to_string()
+    } else if parts.len() == 2 && digits(parts[0]) && digits(parts[1]) {
+        format!("subject-{}", parts[0])
     } else {
         "all".to_string()
     }

@@ -1,10 +1,12 @@
 //! Retargeting and clips: exact recovery through BVH on the target's own
 //! skeleton, bone-direction agreement, BVH export and clip round trips.
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 
 use empose_math::{rotation, Mat3, Vec3};
-use empose_motion::{bvh_from_clip, Bvh, JointMap, MotionClip, Retargeter, TargetSkeleton};
+use empose_motion::{
+    bvh_from_clip, Bvh, JointMap, MotionClip, ReferenceKind, ReferencePose, Retargeter, TargetSkeleton,
+};
 
 /// A small humanoid: pelvis, spine, head, two arms, two legs.
 fn skeleton() -> TargetSkeleton {
@@ -70,16 +72,32 @@ fn random_clip(t: &TargetSkeleton, frames: usize) -> MotionClip {
         fps: 60.0,
         source: "test".into(),
         retarget_deg: None,
+        retarget_check: None,
     }
 }
 
-fn identity_map(t: &TargetSkeleton, calibration_frame: Option<usize>) -> JointMap {
+fn identity_map(t: &TargetSkeleton, reference: ReferencePose) -> JointMap {
     JointMap {
         name: "identity".into(),
         units: 1.0,
         up: "y".into(),
-        calibration_frame,
-        joints: t.names.iter().map(|n| (n.clone(), n.clone())).collect::<HashMap<_, _>>(),
+        reference,
+        joints: t.names.iter().map(|n| (n.clone(), n.clone())).collect::<BTreeMap<_, _>>(),
+        optional_joints: BTreeMap::new(),
+    }
+}
+
+fn reference(pose: ReferenceKind, frame: Option<usize>) -> ReferencePose {
+    ReferencePose { pose, frame, order: None, rotations: BTreeMap::new() }
+}
+
+fn assert_same_motion(a: &MotionClip, b: &MotionClip, tol: f64) {
+    for f in 0..a.frames() {
+        for (j, (x, y)) in a.frame(f).iter().zip(b.frame(f)).enumerate() {
+            let d = rotation::log(&(rotation::exp(x).transpose() * rotation::exp(y))).norm();
+            assert!(d < tol, "frame {f} joint {j}: {d} rad apart");
+        }
+        assert!((a.trans[f] - b.trans[f]).norm() < 1e-5);
     }
 }
 
@@ -88,28 +106,140 @@ fn retarget_onto_the_same_skeleton_recovers_the_motion() {
     let t = skeleton();
     let clip = random_clip(&t, 12);
     let bvh = Bvh::parse(&bvh_from_clip(&clip, &t.parents, &t.rest_joints).to_text()).unwrap();
-    // Frame 0 is the reference (T-)pose: calibrating on it makes the retarget exact.
-    let r = Retargeter::new(&bvh, &identity_map(&t, Some(0)), &t).unwrap();
-    let (out, q) = r.run(&bvh, "x");
-    assert!(q.mean_deg < 1e-3 && q.max_deg < 1e-2, "{q:?}");
-    for f in 0..clip.frames() {
-        for (a, b) in clip.frame(f).iter().zip(out.frame(f)) {
-            assert!((rotation::exp(a) - rotation::exp(b)).norm() < 1e-5, "frame {f}");
-        }
-        assert!((clip.trans[f] - out.trans[f]).norm() < 1e-5);
+    // Frame 0 is the T-pose; the model's own T-pose is the same pose declared.
+    for r in [reference(ReferenceKind::Frame, Some(0)), reference(ReferenceKind::ModelTpose, None)] {
+        let map = identity_map(&t, r);
+        let ret = Retargeter::new(&bvh, &map, &t).unwrap();
+        let (out, q) = ret.run(&bvh, "x", None);
+        assert!(q.mean_deg < 1e-3 && q.max_deg < 1e-2, "{q:?}");
+        assert!(q.reference.max_deg < 1e-3, "{:?}", q.reference);
+        assert_same_motion(&clip, &out, 1e-5);
     }
 }
 
+/// The clip's skeleton rigged the way Bandai's and Character Creator's are: every
+/// joint's local frame turned by a constant rotation `q[j]` (joint orient), so the
+/// same motion has other local rotations and offsets, and the zero pose is no pose.
+fn rerig(clip: &MotionClip, t: &TargetSkeleton, q: &[Mat3]) -> Bvh {
+    let mut bvh = bvh_from_clip(clip, &t.parents, &t.rest_joints);
+    for (j, joint) in bvh.joints.iter_mut().enumerate() {
+        if let Some(p) = t.parents[j] {
+            joint.offset = q[p].transpose() * joint.offset;
+        }
+    }
+    let c = bvh.channel_count();
+    for f in 0..clip.frames() {
+        for (j, r) in clip.frame(f).iter().enumerate() {
+            let parent = t.parents[j].map_or_else(Mat3::identity, |p| q[p]);
+            let local = parent.transpose() * rotation::exp(r) * q[j];
+            let (z, x, y) = rotation::to_euler_zxy(&local);
+            let k = if j == 0 { 3 } else { 6 + 3 * (j - 1) };
+            bvh.values[f * c + k..f * c + k + 3].copy_from_slice(&[z.to_degrees(), x.to_degrees(), y.to_degrees()]);
+        }
+    }
+    bvh
+}
+
+fn joint_orients(n: usize) -> Vec<Mat3> {
+    (0..n)
+        .map(|j| rotation::exp(&(Vec3::new(0.9, -1.7, 0.4 + 0.3 * j as f64).normalize() * (1.2 + 0.1 * j as f64))))
+        .collect()
+}
+
 #[test]
-fn zero_pose_calibration_lays_bones_along_the_source() {
+fn declared_rotations_carry_twist_and_the_rest_pose_does_not() {
     let t = skeleton();
-    let clip = random_clip(&t, 8);
+    let clip = random_clip(&t, 10);
+    let q = joint_orients(t.names.len());
+    let bvh = rerig(&clip, &t, &q);
+    // The T-pose in the rerigged skeleton's local rotations.
+    let rotations = (0..t.names.len())
+        .map(|j| {
+            let parent = t.parents[j].map_or_else(Mat3::identity, |p| q[p]);
+            let (z, x, y) = rotation::to_euler_zxy(&(parent.transpose() * t.reference[j] * q[j]));
+            (t.names[j].clone(), [z.to_degrees(), x.to_degrees(), y.to_degrees()])
+        })
+        .collect();
+    let declared = ReferencePose { pose: ReferenceKind::Rotations, frame: None, order: Some("ZXY".into()), rotations };
+    let good = Retargeter::new(&bvh, &identity_map(&t, declared), &t).unwrap();
+    let (out, q_good) = good.run(&bvh, "x", None);
+    assert!(q_good.reference.max_deg < 1e-3, "{:?}", q_good.reference);
+    assert_same_motion(&clip, &out, 1e-6);
+
+    // Calibrating on the degenerate zero pose lays the bones (the direction figure
+    // stays small) but twists them; the reference check sees it.
+    let bad = Retargeter::new(&bvh, &identity_map(&t, reference(ReferenceKind::Rest, None)), &t).unwrap();
+    let (wrong, q_bad) = bad.run(&bvh, "x", None);
+    assert!(q_bad.mean_deg < 5.0, "{q_bad:?}");
+    assert!(q_bad.reference.max_deg > 30.0, "{:?}", q_bad.reference);
+    let worst = (0..clip.frames())
+        .flat_map(|f| {
+            clip.frame(f)
+                .iter()
+                .zip(wrong.frame(f))
+                .map(|(a, b)| rotation::log(&(rotation::exp(a).transpose() * rotation::exp(b))).norm())
+                .collect::<Vec<_>>()
+        })
+        .fold(0.0, f64::max);
+    assert!(worst > 0.5, "the rest-pose calibration should twist joints, worst {worst} rad");
+}
+
+#[test]
+fn a_standing_frame_gives_the_reference_rotations() {
+    // The test skeleton's rest is an A-pose, its T-pose the arms swung up about
+    // the forward axis: deriving the reference from a standing (rest) frame of
+    // the rerigged skeleton gives back the T-pose, so the motion comes back.
+    let t = skeleton();
+    let mut clip = random_clip(&t, 6);
+    let n = t.names.len();
+    clip.poses[..n].fill(Vec3::zeros());
+    let q = joint_orients(n);
+    let bvh = rerig(&clip, &t, &q);
+    let map = identity_map(&t, reference(ReferenceKind::Rest, None));
+    let locals = empose_motion::standing_rotations(&bvh, &map, &t, 0).unwrap();
+    let derived = identity_map(&t, empose_motion::reference_of(&empose_motion::mean_rotations(&[locals])));
+    let text = toml::to_string(&derived.reference.rotations).unwrap();
+    assert!(!text.is_empty());
+    let r = Retargeter::new(&bvh, &derived, &t).unwrap();
+    let (out, quality) = r.run(&bvh, "x", None);
+    // Euler angles are rounded to 0.01 degrees in the map.
+    assert!(quality.reference.max_deg < 0.1, "{:?}", quality.reference);
+    assert_same_motion(&clip, &out, 3e-3);
+    assert_eq!(empose_motion::standing_frame(&bvh, &map, &t).unwrap().0, 0, "the rest frame is the most at-ease one");
+}
+
+#[test]
+fn a_reference_frame_past_the_end_is_an_error() {
+    let t = skeleton();
+    let clip = random_clip(&t, 4);
     let bvh = bvh_from_clip(&clip, &t.parents, &t.rest_joints);
-    // Calibrating on the zero (A-)pose instead: bones still point the same way.
-    let r = Retargeter::new(&bvh, &identity_map(&t, None), &t).unwrap();
-    let (_, q) = r.run(&bvh, "x");
-    // Joints with one child align exactly; Hips and Spine have several (best fit).
-    assert!(q.mean_deg < 5.0, "{q:?}");
+    let err = Retargeter::new(&bvh, &identity_map(&t, reference(ReferenceKind::Frame, Some(4))), &t).err().unwrap();
+    assert!(err.to_string().contains("reference frame 4 is past the end of the file (4 frames)"), "{err}");
+}
+
+#[test]
+fn optional_joints_map_where_present_and_maps_choose_by_coverage() {
+    let t = skeleton();
+    let clip = random_clip(&t, 3);
+    let bvh = bvh_from_clip(&clip, &t.parents, &t.rest_joints);
+    let text = |extra: &str| {
+        format!(
+            "name = \"m\"\nunits = 1.0\nup = \"y\"\n[reference]\npose = \"rest\"\n[joints]\n{}[optional_joints]\n{extra}",
+            t.names.iter().map(|n| format!("{n} = \"{n}\"\n")).collect::<String>()
+        )
+    };
+    let with_missing = JointMap::parse(&text(""), "a").unwrap();
+    let mut other = JointMap::parse(&text(""), "b").unwrap();
+    other.name = "other".into();
+    other.joints.insert("NotThere".into(), "Head".into());
+    // `other` needs a joint the file lacks: the first map covers the file.
+    let maps = [other, with_missing];
+    assert_eq!(JointMap::choose(&maps, &bvh).unwrap().name, "m");
+    let mut opt = JointMap::parse(&text(""), "c").unwrap();
+    opt.joints.remove("Head");
+    opt.optional_joints.insert("Head".into(), "Head".into());
+    opt.optional_joints.insert("Tail".into(), "Head".into());
+    assert!(Retargeter::new(&bvh, &opt, &t).is_ok(), "an absent optional joint is skipped");
 }
 
 #[test]
@@ -149,22 +279,46 @@ fn clip_round_trips_through_npz() {
 fn bad_maps_are_refused() {
     let t = skeleton();
     let bvh = bvh_from_clip(&random_clip(&t, 2), &t.parents, &t.rest_joints);
-    let mut m = identity_map(&t, None);
+    let mut m = identity_map(&t, reference(ReferenceKind::Rest, None));
     m.joints.insert("Tail".into(), "Hips".into());
     let e = Retargeter::new(&bvh, &m, &t).err().unwrap().to_string();
     assert!(e.contains("source joint 'Tail'"), "{e}");
-    let mut m = identity_map(&t, None);
+    let mut m = identity_map(&t, reference(ReferenceKind::Rest, None));
     m.joints.insert("Head".into(), "Skull".into());
     let e = Retargeter::new(&bvh, &m, &t).err().unwrap().to_string();
     assert!(e.contains("target joint 'Skull'"), "{e}");
-    let mut m = identity_map(&t, None);
+    let mut m = identity_map(&t, reference(ReferenceKind::Rest, None));
     m.joints.remove("Hips");
     let e = Retargeter::new(&bvh, &m, &t).err().unwrap().to_string();
     assert!(e.contains("root"), "{e}");
-    let e = JointMap::parse("name = \"x\"\nunits = -1\nup = \"y\"\n[joints]\n", "m.toml").unwrap_err().to_string();
+    let rest = "[reference]\npose = \"rest\"\n";
+    let e = JointMap::parse(&format!("name = \"x\"\nunits = -1\nup = \"y\"\n{rest}[joints]\n"), "m.toml")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("m.toml") && e.contains("units"), "{e}");
-    let e = JointMap::parse("name = \"x\"\nunits = 1\nup = \"x\"\n[joints]\n", "m.toml").unwrap_err().to_string();
+    let e = JointMap::parse(&format!("name = \"x\"\nunits = 1\nup = \"x\"\n{rest}[joints]\n"), "m.toml")
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("up"), "{e}");
+    // A map must declare its reference pose, and declare it whole.
+    let e = JointMap::parse("name = \"x\"\nunits = 1\nup = \"y\"\n[joints]\n", "m.toml").unwrap_err().to_string();
+    assert!(e.contains("reference"), "{e}");
+    let e = JointMap::parse("name = \"x\"\nunits = 1\nup = \"y\"\n[reference]\npose = \"frame\"\n[joints]\n", "m.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("frame"), "{e}");
+    let e = JointMap::parse(
+        "name = \"x\"\nunits = 1\nup = \"y\"\n[reference]\npose = \"rotations\"\norder = \"ZZY\"\n[joints]\n",
+        "m.toml",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("order"), "{e}");
+    // The old key names what replaced it.
+    let e = JointMap::parse("name = \"x\"\nunits = 1\nup = \"y\"\ncalibration_frame = 0\n[joints]\n", "m.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("calibration_frame"), "{e}");
 }
 
 #[test]
@@ -191,6 +345,7 @@ fn resampling_preserves_an_analytic_motion() {
         fps,
         source: "analytic".into(),
         retarget_deg: None,
+        retarget_check: None,
     };
     let up = clip.resample(60.0);
     assert_eq!(up.frames(), 61);
@@ -222,6 +377,7 @@ fn slerp_takes_the_short_way_across_pi() {
         fps: 1.0,
         source: String::new(),
         retarget_deg: None,
+        retarget_check: None,
     };
     let mid = clip.resample(2.0);
     let r = rotation::exp(&mid.frame(1)[0]);
@@ -330,6 +486,7 @@ fn empty_clips_do_not_panic() {
         fps: 30.0,
         source: String::new(),
         retarget_deg: None,
+        retarget_check: None,
     };
     assert_eq!(clip.resample(60.0).frames(), 0);
     assert_eq!(clip.sample(1.0).0.len(), 1);

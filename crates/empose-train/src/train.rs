@@ -14,9 +14,9 @@ use serde::{Deserialize, Serialize};
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
-use empose_body::BodyModel;
+use empose_body::{BodyModel, Vec3};
 use empose_eval::{evaluate, JointSets};
-use empose_model::gradient::{joint_loss, Scratch};
+use empose_model::gradient::{joint_loss, joint_positions, Scratch};
 use empose_model::{config::FORMAT, Arch, Estimator, Inputs, ModelConfig, Normaliser, ParamLayout, Reference, Sizes};
 
 use crate::adam::Adam;
@@ -34,11 +34,17 @@ pub struct LossWeights {
     pub fk: f64,
     /// Reconstruction loss L_r.
     pub r: f64,
+    /// Joint acceleration against the truth's over each window (not in the
+    /// paper; 0 = the authors' loss): `sum_t sum_j ||A_tj - A*_tj||`, with
+    /// `A_t = J_{t+1} - 2 J_t + J_{t-1}`. It penalises frame-to-frame noise the
+    /// truth does not have while leaving real accelerations free.
+    #[serde(default)]
+    pub acc: f64,
 }
 
 impl Default for LossWeights {
     fn default() -> Self {
-        Self { pose: 10.0, shape: 1.0, fk: 0.1, r: 0.01 }
+        Self { pose: 10.0, shape: 1.0, fk: 0.1, r: 0.01, acc: 0.0 }
     }
 }
 
@@ -149,6 +155,8 @@ pub struct Data {
     train: Clips,
     /// (clip, first frame) of every window start, for uniform sampling.
     starts: Vec<(u32, u32)>,
+    /// Cumulative sampling weight over `starts` (each start weighs its clip's weight).
+    cumulative: Vec<f64>,
     validation: Vec<Sequence>,
 }
 
@@ -231,9 +239,14 @@ impl Trainer {
         named.sort_by(|a, b| a.0.cmp(&b.0));
         let adam = Adam::new(named, options.lr);
         let mut starts = Vec::new();
+        let mut cumulative = Vec::new();
+        let mut total = 0.0;
         for (c, clip) in train.clips.iter().enumerate() {
+            let w = train.weights.get(c).copied().unwrap_or(1.0);
             for f in 0..clip.frames().saturating_sub(options.window - 1) {
                 starts.push((c as u32, f as u32));
+                total += w;
+                cumulative.push(total);
             }
         }
         if starts.is_empty() {
@@ -252,7 +265,19 @@ impl Trainer {
                     .collect()
             })
             .unwrap_or_default();
-        let data = Data { options, model, config, sensors, layout, normaliser, synthesis, train, starts, validation };
+        let data = Data {
+            options,
+            model,
+            config,
+            sensors,
+            layout,
+            normaliser,
+            synthesis,
+            train,
+            starts,
+            cumulative,
+            validation,
+        };
         Ok(Self { data, vs, net, adam, step: 0 })
     }
 
@@ -286,7 +311,7 @@ impl Trainer {
         let mut out = StepLosses::default();
         for k in 0..estimates {
             let values: Vec<f32> = Vec::<f32>::try_from(omega.detach().reshape([-1])).expect("f32 omega");
-            let (g_r, g_loss, fk, r) = self.data.analytic_terms(batch, &values);
+            let (g_r, g_loss, (fk, r, acc)) = self.data.analytic_terms(batch, &values);
             let (op, os) = (omega.narrow(2, 0, pl), omega.narrow(2, pl, n - pl));
             let (lp, ls) = (l1(&op, &tp), l1(&os, &ts));
             let g_loss = Tensor::from_slice(&g_loss).reshape([b, t, n]);
@@ -298,7 +323,7 @@ impl Trainer {
             out.shape += lsv;
             out.joint_m += fk / self.data.layout.joints.len() as f64;
             out.r += r;
-            out.total += w.pose * lpv + w.shape * lsv + w.fk * fk + w.r * r;
+            out.total += w.pose * lpv + w.shape * lsv + w.fk * fk + w.r * r + acc;
             if k + 1 < estimates {
                 let g = Tensor::from_slice(&g_r).reshape([b, t, n]);
                 omega = self.net.update(&x, &omega, &g, self.data.config.sizes.alpha as f64, true);
@@ -556,7 +581,9 @@ impl Data {
             .map(|k| {
                 let seed = mix(self.options.seed, step as u64, k as u64);
                 let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-                let (c, f) = self.starts[rng.random_range(0..self.starts.len())];
+                let u = rng.random_range(0.0..*self.cumulative.last().expect("starts"));
+                let i = self.cumulative.partition_point(|&c| c <= u).min(self.starts.len() - 1);
+                let (c, f) = self.starts[i];
                 let clip = &self.train.clips[c as usize];
                 let start = f as f64 / clip.fps;
                 let seq = self.synthesis.sequence(&self.model, &self.sensors, clip, start, self.options.window, seed);
@@ -566,14 +593,17 @@ impl Data {
     }
 
     /// The Rust side of one estimate: per frame, the L_r gradient (the LGD input)
-    /// and the gradient of the fk and r loss terms, plus their values.
-    fn analytic_terms(&self, batch: &[Prepared], omega: &[f32]) -> (Vec<f32>, Vec<f32>, f64, f64) {
+    /// and the gradient of the fk, r and acceleration loss terms, plus their
+    /// values (fk and r per frame, acceleration per frame of each window).
+    fn analytic_terms(&self, batch: &[Prepared], omega: &[f32]) -> (Vec<f32>, Vec<f32>, (f64, f64, f64)) {
         let n = self.layout.len();
         let t = self.options.window;
         let frames = batch.len() * t;
         let grad_input = self.gradient_input();
         let w = self.options.weights;
         let uses_lgd = self.config.arch.uses_lgd();
+        let (temporal, acc) = if w.acc > 0.0 { self.acceleration_forces(batch, omega) } else { (Vec::new(), 0.0) };
+        let nj = self.layout.joints.len();
         let per_frame: Vec<(Vec<f32>, Vec<f32>, f64, f64)> = (0..frames)
             .into_par_iter()
             .map_init(Scratch::default, |scratch, i| {
@@ -588,11 +618,12 @@ impl Data {
                 } else {
                     0.0
                 };
+                let extra = temporal.get(i * nj..(i + 1) * nj).unwrap_or(&[]);
                 let mut g_fk = vec![0.0f32; n];
-                let lfk = joint_loss(&self.model, &self.layout, params, &batch[b].joints[f], scratch, &mut g_fk);
+                let target = &batch[b].joints[f];
+                let lfk = joint_loss(&self.model, &self.layout, params, target, (w.fk, extra), scratch, &mut g_fk);
                 let scale = 1.0 / frames as f32;
-                let g_loss: Vec<f32> =
-                    g_fk.iter().zip(&g_r).map(|(a, r)| scale * (w.fk as f32 * a + w.r as f32 * r)).collect();
+                let g_loss: Vec<f32> = g_fk.iter().zip(&g_r).map(|(a, r)| scale * (a + w.r as f32 * r)).collect();
                 (g_r, g_loss, lfk, lr)
             })
             .collect();
@@ -605,8 +636,54 @@ impl Data {
             fk += lf;
             r += lr;
         }
-        (g_r, g_loss, fk / frames as f64, r / frames as f64)
+        (g_r, g_loss, (fk / frames as f64, r / frames as f64, acc / frames as f64))
     }
+
+    /// dL_acc/dJ (weighted) for every frame and layout joint, frame-major, and the
+    /// weighted L_acc summed over the batch.
+    fn acceleration_forces(&self, batch: &[Prepared], omega: &[f32]) -> (Vec<Vec3>, f64) {
+        let (n, t, nj) = (self.layout.len(), self.options.window, self.layout.joints.len());
+        let joints: Vec<Vec<Vec3>> = (0..batch.len() * t)
+            .into_par_iter()
+            .map_init(Scratch::default, |scratch, i| {
+                joint_positions(&self.model, &self.layout, &omega[i * n..(i + 1) * n], scratch)
+            })
+            .collect();
+        let w = self.options.weights.acc;
+        let mut force = Vec::with_capacity(batch.len() * t * nj);
+        let mut loss = 0.0;
+        for (b, p) in batch.iter().enumerate() {
+            let (f, l) = acceleration_loss(&joints[b * t..(b + 1) * t], &p.joints, w);
+            force.extend(f.into_iter().flatten());
+            loss += l;
+        }
+        (force, loss)
+    }
+}
+
+/// The acceleration term over one window: `w sum_t sum_j ||A_tj - A*_tj||` for
+/// estimated joints `est[t][j]` and true ones `truth[t][j]`, with `A_t = J_{t+1} -
+/// 2 J_t + J_{t-1}`, and its gradient w.r.t. every estimated joint.
+fn acceleration_loss(est: &[Vec<Vec3>], truth: &[Vec<Vec3>], w: f64) -> (Vec<Vec<Vec3>>, f64) {
+    let t = est.len();
+    let mut force: Vec<Vec<Vec3>> = est.iter().map(|f| vec![Vec3::zeros(); f.len()]).collect();
+    let mut loss = 0.0;
+    for c in 1..t.saturating_sub(1) {
+        for k in 0..est[c].len() {
+            let a = est[c + 1][k] - 2.0 * est[c][k] + est[c - 1][k];
+            let a_true = truth[c + 1][k] - 2.0 * truth[c][k] + truth[c - 1][k];
+            let d = a - a_true;
+            let len = d.norm();
+            loss += w * len;
+            if len > 0.0 {
+                let u = d * (w / len);
+                force[c + 1][k] += u;
+                force[c][k] -= 2.0 * u;
+                force[c - 1][k] += u;
+            }
+        }
+    }
+    (force, loss)
 }
 
 /// Validation MPJPE of the checkpoint in `out/best`, if any.
@@ -626,4 +703,44 @@ fn truncate_log(path: &Path, step: usize) -> Result<()> {
     std::fs::write(&tmp, kept.join("\n") + "\n")?;
     std::fs::rename(&tmp, path)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn acceleration_loss_matches_finite_differences_and_vanishes_on_the_truth() {
+        let joints = |f: usize, k: usize, s: f64| {
+            Vec3::new((f as f64 * 0.3 + k as f64).sin(), 0.1 * (f * f) as f64, s * (k as f64 + f as f64).cos())
+        };
+        let truth: Vec<Vec<Vec3>> = (0..6).map(|f| (0..3).map(|k| joints(f, k, 0.5)).collect()).collect();
+        let est: Vec<Vec<Vec3>> =
+            (0..6).map(|f| (0..3).map(|k| joints(f, k, 0.8) + Vec3::x() * 0.01 * (f % 2) as f64).collect()).collect();
+        let (g, l) = acceleration_loss(&est, &truth, 0.3);
+        assert!(l > 0.0);
+        let h = 1e-6;
+        for f in 0..6 {
+            for k in 0..3 {
+                for axis in 0..3 {
+                    let (mut a, mut b) = (est.clone(), est.clone());
+                    a[f][k][axis] += h;
+                    b[f][k][axis] -= h;
+                    let fd = (acceleration_loss(&a, &truth, 0.3).1 - acceleration_loss(&b, &truth, 0.3).1) / (2.0 * h);
+                    assert!(
+                        (fd - g[f][k][axis]).abs() < 1e-6,
+                        "frame {f} joint {k} axis {axis}: {} vs {fd}",
+                        g[f][k][axis]
+                    );
+                }
+            }
+        }
+        // A constant offset or a constant velocity added to the truth costs nothing.
+        let shifted: Vec<Vec<Vec3>> = truth
+            .iter()
+            .enumerate()
+            .map(|(f, j)| j.iter().map(|p| p + Vec3::new(0.2, -0.1, 0.05 * f as f64)).collect())
+            .collect();
+        assert!(acceleration_loss(&shifted, &truth, 1.0).1 < 1e-12);
+    }
 }

@@ -12,7 +12,7 @@ use empose_train::{TrainOptions, Trainer};
 
 fn demo_clips() -> Clips {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
-    Clips { clips: vec![MotionClip::read(&path).unwrap()], names: vec!["demo-walk".into()] }
+    Clips::new(vec![MotionClip::read(&path).unwrap()], vec!["demo-walk".into()])
 }
 
 fn small(arch: Arch, sensors: &[&str]) -> TrainOptions {

@@ -1,0 +1,155 @@
+//! Retargeting that gets twist right, checked where it can fail: the anatomical
+//! limits see a twisted neck and a backwards knee; the old Bandai map (calibrated
+//! in Bandai's degenerate zero pose) fails the checks and the shipped one passes;
+//! the CMU clips on the Character Creator rig import through their map; a folder
+//! with a broken file still gets its manifest.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use empose_body::{rotation, BodyModel, Mat3, Vec3};
+use empose_motion::{JointLimits, TargetSkeleton};
+use serde_json::Value;
+
+fn empose(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_empose")).args(args).output().expect("run empose");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn json(args: &[&str]) -> Value {
+    let (ok, stdout, stderr) = empose(args);
+    assert!(ok, "empose {args:?} failed: {stderr}");
+    serde_json::from_str(&stdout).unwrap_or_else(|e| panic!("not JSON ({e}): {stdout}"))
+}
+
+fn shared(rel: &str) -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data").join(rel);
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("SKIPPED: needs ../shared/data/{rel}");
+        None
+    }
+}
+
+fn open_target() -> (BodyModel, TargetSkeleton) {
+    let m = BodyModel::open_default();
+    let reference = m.tpose.as_ref().unwrap().iter().map(rotation::exp).collect();
+    let t = TargetSkeleton {
+        names: m.joint_names.clone(),
+        parents: m.parents.clone(),
+        rest_joints: m.shaped_joints(&[0.0; 10]),
+        reference,
+        up_axis: 1,
+    };
+    (m, t)
+}
+
+#[test]
+fn the_limits_pass_the_t_pose_and_catch_a_twisted_neck_and_a_backwards_knee() {
+    let (_, t) = open_target();
+    let limits = JointLimits::open_model(&t).unwrap();
+    assert!(limits.len() >= 20, "both sides of every limb, the spine and the neck");
+    assert!(limits.violations(&t.reference).is_empty(), "the T-pose is inside every limit");
+    let with = |joint: &str, world_turn: Mat3| {
+        // Turn `joint` by `world_turn` (T-pose world axes) with its parent held.
+        let j = t.index(joint).unwrap();
+        let (world, _) = t.pose(&t.reference, Vec3::zeros());
+        let parent = world[t.parents[j].unwrap()];
+        let mut local = t.reference.clone();
+        local[j] = parent.transpose() * world_turn * parent * t.reference[j];
+        limits.violations(&local).into_iter().map(|k| t.names[k].clone()).collect::<Vec<_>>()
+    };
+    let deg = |d: f64| d.to_radians();
+    // The head turned sideways, as the old Bandai import had it (Neck +110°).
+    assert_eq!(with("Neck", rotation::exp(&(Vec3::y() * deg(110.0)))), ["Neck"]);
+    // A 60° look over the shoulder is a neck's range.
+    assert!(with("Neck", rotation::exp(&(Vec3::y() * deg(60.0)))).is_empty());
+    // Knee: 90° flexion is fine, 40° hyperextension is not; a thigh wrung by 160° is not.
+    assert!(with("LeftLeg", rotation::exp(&(Vec3::x() * deg(90.0)))).is_empty());
+    assert_eq!(with("LeftLeg", rotation::exp(&(Vec3::x() * deg(-40.0)))), ["LeftLeg"]);
+    assert_eq!(with("RightLeg", rotation::exp(&(Vec3::x() * deg(-40.0)))), ["RightLeg"]);
+    assert_eq!(with("RightUpLeg", rotation::exp(&(Vec3::y() * deg(160.0)))), ["RightUpLeg"]);
+    // Elbow: flexes forward (palms down in the T-pose), never backwards.
+    assert!(with("LeftForeArm", rotation::exp(&(Vec3::y() * deg(-100.0)))).is_empty());
+    assert!(with("RightForeArm", rotation::exp(&(Vec3::y() * deg(100.0)))).is_empty());
+    assert_eq!(with("LeftForeArm", rotation::exp(&(Vec3::y() * deg(60.0)))), ["LeftForeArm"]);
+}
+
+#[test]
+fn the_old_bandai_map_fails_the_twist_checks_and_the_shipped_one_passes() {
+    let Some(src) = shared("bandai-namco/dataset-2/data/dataset-2_walk_normal_001.bvh.gz") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    // The map as it was: the same joints, calibrated in Bandai's zero pose.
+    let shipped = include_str!("../../../assets/maps/bandai-namco.toml");
+    let joints = &shipped[shipped.find("[joints]").unwrap()..];
+    let old = dir.path().join("old.toml");
+    std::fs::write(&old, format!("name = \"old\"\nunits = 0.01\nup = \"y\"\n[reference]\npose = \"rest\"\n{joints}"))
+        .unwrap();
+    let import = |map: Option<&Path>, out: &str| {
+        let out = dir.path().join(out);
+        let mut args = vec!["motion", "import", src.to_str().unwrap(), "--out", out.to_str().unwrap(), "--json"];
+        if let Some(m) = map {
+            args.extend(["--map", m.to_str().unwrap()]);
+        }
+        json(&args)
+    };
+    let bad = import(Some(&old), "old.npz");
+    let good = import(None, "new.npz");
+    let field = |v: &Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+    // Both lay the bones equally well: the direction figure cannot tell them apart.
+    let (bi, gi) = (&bad["imported"][0], &good["imported"][0]);
+    assert!((field(bi, "retarget_mean_deg") - field(gi, "retarget_mean_deg")).abs() < 0.5, "{bi} {gi}");
+    assert!(field(&bad, "reference_max_deg") > 45.0, "{bad}");
+    assert!(field(&bad, "outside_limits_frac") > 0.5, "{bad}");
+    assert!(!bad["warnings"].as_array().unwrap().is_empty());
+    assert!(field(&good, "reference_max_deg") <= 10.0, "{good}");
+    assert!(field(&good, "outside_limits_frac") < 0.01, "{good}");
+    assert!(good["warnings"].as_array().unwrap().is_empty(), "{good}");
+}
+
+#[test]
+fn cmu_clips_on_the_character_creator_rig_import_through_their_map() {
+    let Some(src) = shared("cmu-iclone/bvh/006_02.bvh.gz") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("nested/dir/dribble.npz");
+    let v = json(&["motion", "import", src.to_str().unwrap(), "--out", out.to_str().unwrap(), "--json"]);
+    let item = &v["imported"][0];
+    assert_eq!(item["map"], "cc-base", "{item}");
+    assert!(out.exists(), "--out a/b/x.npz creates a/b");
+    assert!(item["reference_max_deg"].as_f64().unwrap() <= 10.0, "{item}");
+    assert!(item["outside_limits_frac"].as_f64().unwrap() < 0.01, "{item}");
+    // The dribbler stands upright: the head above the hips, feet near the floor.
+    let clip = empose_motion::MotionClip::read(&out).unwrap();
+    let (m, _) = open_target();
+    let pose = empose_body::Pose::from_parts(&m, clip.frame(0), clip.trans[0], &clip.betas);
+    let joints = empose_body::pose_body(&m, &pose).joints;
+    let (head, hips, foot) = (m.joint("Head").unwrap(), m.joint("Hips").unwrap(), m.joint("LeftFoot").unwrap());
+    assert!(joints[head].y > joints[hips].y + 0.4 && joints[foot].y < joints[hips].y - 0.6, "{joints:?}");
+}
+
+#[test]
+fn a_broken_file_does_not_withhold_the_manifest_of_the_others() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in");
+    std::fs::create_dir_all(&input).unwrap();
+    // One good file (the demo walk exported on the model's skeleton), one broken.
+    let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+    let (ok, _, err) =
+        empose(&["motion", "export", demo.to_str().unwrap(), "--out", input.join("walk.bvh").to_str().unwrap()]);
+    assert!(ok, "{err}");
+    std::fs::write(input.join("broken.bvh"), "HIERARCHY\nROOT a\n{\nOFFSET 0 0\n").unwrap();
+    let out = dir.path().join("out");
+    let (ok, _, err) = empose(&["motion", "import", input.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(!ok && err.contains("broken.bvh") && err.contains("1 of 2 inputs failed"), "{err}");
+    let manifest: Value = serde_json::from_str(&std::fs::read_to_string(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["clips"].as_array().unwrap().len(), 1);
+    assert_eq!(manifest["clips"][0]["map"], "empose-open");
+    assert_eq!(manifest["clips"][0]["dataset"], "in");
+    let failed = manifest["failed"].as_array().unwrap();
+    assert!(failed.len() == 1 && failed[0]["input"].as_str().unwrap().ends_with("broken.bvh"), "{manifest}");
+}

@@ -1,0 +1,328 @@
+//! Anatomical reading of a pose on the target skeleton: each joint's rotation
+//! relative to its T-pose, with the parent held at its T-pose, split into a
+//! swing of the bone and a twist about it, and per-joint limits on both.
+//!
+//! Why this form: twist about a bone is invisible in joint positions and bone
+//! directions, which is how a retarget can be wrong by 90° and still lay every
+//! bone exactly. Measured against the T-pose in the T-pose's world axes (+X the
+//! body's left, +Y up, +Z forward for the open model), the numbers read as
+//! goniometry does: knee flexion is a swing about X, forearm pronation a twist.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Deserialize;
+
+use empose_math::{Mat3, Vec3};
+
+use crate::retarget::TargetSkeleton;
+
+/// One joint's rotation away from its T-pose: `delta = swing * twist`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SwingTwist {
+    /// Swing as a rotation vector (radians) in the T-pose world axes; perpendicular to the bone.
+    pub swing: Vec3,
+    /// Signed twist about the bone's T-pose direction, radians in (-pi, pi].
+    pub twist: f64,
+}
+
+impl SwingTwist {
+    /// The whole rotation's angle, radians.
+    pub fn angle(&self) -> f64 {
+        let (s, t) = (self.swing.norm(), self.twist.abs());
+        // cos(total/2) = cos(s/2) cos(t/2) for a swing perpendicular to the twist axis.
+        2.0 * ((s / 2.0).cos() * (t / 2.0).cos()).clamp(-1.0, 1.0).acos()
+    }
+}
+
+/// Per-joint T-pose frames of a target skeleton, for [`SwingTwist`] readings.
+#[derive(Debug, Clone)]
+pub struct JointFrames {
+    /// T-pose world rotation of each joint's parent (identity for the root).
+    parent_ref: Vec<Mat3>,
+    /// T-pose local rotation of each joint.
+    local_ref: Vec<Mat3>,
+    /// T-pose world direction of each joint's bone.
+    axis: Vec<Vec3>,
+}
+
+impl JointFrames {
+    /// The bone of joint `j` runs to `axis_child[j]` if named, else to its only
+    /// child, else (several children) to the first; a leaf continues its parent's bone.
+    pub fn new(target: &TargetSkeleton, axis_child: &BTreeMap<usize, usize>) -> Self {
+        let n = target.names.len();
+        let root = target.parents.iter().position(Option::is_none).unwrap_or(0);
+        let (world, pos) = target.pose(&target.reference, target.rest_joints[root]);
+        let axis = (0..n)
+            .map(|j| {
+                let child = axis_child.get(&j).copied().or_else(|| target.parents.iter().position(|p| *p == Some(j)));
+                let dir = match (child, target.parents[j]) {
+                    (Some(c), _) => pos[c] - pos[j],
+                    (None, Some(p)) => pos[j] - pos[p],
+                    (None, None) => Vec3::y(),
+                };
+                dir.try_normalize(1e-9).unwrap_or_else(Vec3::y)
+            })
+            .collect();
+        let parent_ref = (0..n).map(|j| target.parents[j].map_or_else(Mat3::identity, |p| world[p])).collect();
+        Self { parent_ref, local_ref: target.reference.clone(), axis }
+    }
+
+    /// Joint `j` with local rotation `local`, read against its T-pose.
+    pub fn read(&self, j: usize, local: &Mat3) -> SwingTwist {
+        let g = &self.parent_ref[j];
+        let delta = g * local * self.local_ref[j].transpose() * g.transpose();
+        swing_twist(&delta, &self.axis[j])
+    }
+}
+
+/// Swing-twist decomposition of `r` about the unit axis `b` (`r = swing * twist`).
+pub fn swing_twist(r: &Mat3, b: &Vec3) -> SwingTwist {
+    let q = nalgebra::UnitQuaternion::from_matrix(r);
+    let (w, v) = (q.w, q.imag());
+    let along = v.dot(b);
+    let twist = 2.0 * along.atan2(w);
+    let twist = if twist > std::f64::consts::PI { twist - 2.0 * std::f64::consts::PI } else { twist };
+    let twist = if twist <= -std::f64::consts::PI { twist + 2.0 * std::f64::consts::PI } else { twist };
+    let twist_rot = empose_math::rotation::exp(&(b * twist));
+    let swing = empose_math::rotation::log(&(r * twist_rot.transpose()));
+    SwingTwist { swing, twist }
+}
+
+/// Range of one reading, degrees.
+pub type Range = [f64; 2];
+
+/// Limits of one joint (left side; the right side is its mirror image).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointLimit {
+    /// The child joint the bone runs to (needed where a joint has several children).
+    pub axis: Option<String>,
+    /// Twist about the bone, degrees.
+    pub twist: Range,
+    /// Largest swing angle, degrees.
+    pub swing: f64,
+    /// Swing components about the world X, Y, Z axes, degrees (each optional).
+    pub swing_x: Option<Range>,
+    pub swing_y: Option<Range>,
+    pub swing_z: Option<Range>,
+}
+
+/// A limits file (TOML): the body model it is for, its sources, and per-joint limits.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LimitsFile {
+    model: String,
+    #[allow(dead_code)]
+    sources: Vec<String>,
+    joints: BTreeMap<String, JointLimit>,
+}
+
+/// The open model's limits, built in.
+pub const OPEN_MODEL_LIMITS: &str = include_str!("../../../assets/limits/empose-open.toml");
+
+/// An error reading a limits table.
+#[derive(Debug, thiserror::Error)]
+#[error("{origin}: {message}")]
+pub struct LimitsError {
+    origin: String,
+    message: String,
+}
+
+/// Anatomical joint limits bound to a target skeleton.
+#[derive(Debug, Clone)]
+pub struct JointLimits {
+    /// The body-model id the table is written for.
+    pub model: String,
+    frames: JointFrames,
+    /// (joint, limit in radians, mirrored) for every limited joint.
+    limits: Vec<(usize, JointLimit, bool)>,
+    names: Vec<String>,
+}
+
+/// The right-side name of a left-side joint of the open model (`LeftArm` -> `RightArm`).
+fn mirror_name(name: &str) -> Option<String> {
+    let short = name.strip_prefix('L').filter(|r| r.starts_with(|c: char| c.is_ascii_uppercase()));
+    name.strip_prefix("Left").map(|r| format!("Right{r}")).or_else(|| short.map(|r| format!("R{r}")))
+}
+
+/// A left limit seen in the mirror (x -> -x): rotation vectors map (x, y, z) -> (x, -y, -z),
+/// and a twist about the mirrored bone changes sign.
+fn mirrored(l: &JointLimit) -> JointLimit {
+    let neg = |r: Range| [-r[1], -r[0]];
+    JointLimit {
+        axis: l.axis.as_deref().and_then(mirror_name),
+        twist: neg(l.twist),
+        swing: l.swing,
+        swing_x: l.swing_x,
+        swing_y: l.swing_y.map(neg),
+        swing_z: l.swing_z.map(neg),
+    }
+}
+
+impl JointLimits {
+    /// Parses a limits table for `target`; every joint it names must exist.
+    pub fn parse(text: &str, origin: &str, target: &TargetSkeleton) -> Result<Self, LimitsError> {
+        let err = |message: String| LimitsError { origin: origin.into(), message };
+        let file: LimitsFile = toml::from_str(text).map_err(|e| err(e.to_string()))?;
+        let index = |n: &str| target.names.iter().position(|x| x == n);
+        let mut limits = Vec::new();
+        let mut axis_child = BTreeMap::new();
+        for (name, limit) in &file.joints {
+            let sides = std::iter::once((name.clone(), limit.clone(), false))
+                .chain(mirror_name(name).map(|m| (m, mirrored(limit), true)));
+            for (n, l, mirror) in sides {
+                let j = index(&n).ok_or_else(|| err(format!("joint '{n}' is not in the skeleton")))?;
+                if l.twist[0] > l.twist[1] || l.swing.is_nan() || l.swing <= 0.0 {
+                    return Err(err(format!("joint '{n}': twist must be [min, max] and swing positive")));
+                }
+                if let Some(a) = &l.axis {
+                    let c =
+                        index(a).ok_or_else(|| err(format!("joint '{n}': axis joint '{a}' is not in the skeleton")))?;
+                    axis_child.insert(j, c);
+                }
+                limits.push((j, l, mirror));
+            }
+        }
+        limits.sort_by_key(|(j, _, _)| *j);
+        Ok(Self {
+            model: file.model,
+            frames: JointFrames::new(target, &axis_child),
+            limits,
+            names: target.names.clone(),
+        })
+    }
+
+    /// The built-in table for the open model.
+    pub fn open_model(target: &TargetSkeleton) -> Result<Self, LimitsError> {
+        Self::parse(OPEN_MODEL_LIMITS, "assets/limits/empose-open.toml", target)
+    }
+
+    /// Reads a limits file.
+    pub fn from_file(path: &Path, target: &TargetSkeleton) -> Result<Self, LimitsError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| LimitsError { origin: origin.clone(), message: e.to_string() })?;
+        Self::parse(&text, &origin, target)
+    }
+
+    /// The T-pose frames the limits are read in.
+    pub fn frames(&self) -> &JointFrames {
+        &self.frames
+    }
+
+    /// The limited joints of a pose (local rotations) that are outside their limits.
+    pub fn violations(&self, local: &[Mat3]) -> Vec<usize> {
+        let inside = |v: f64, r: &Range| v >= r[0] && v <= r[1];
+        self.limits
+            .iter()
+            .filter(|(j, l, _)| {
+                let st = self.frames.read(*j, &local[*j]);
+                let s = st.swing.map(f64::to_degrees);
+                let ok = inside(st.twist.to_degrees(), &l.twist)
+                    && s.norm() <= l.swing
+                    && l.swing_x.is_none_or(|r| inside(s.x, &r))
+                    && l.swing_y.is_none_or(|r| inside(s.y, &r))
+                    && l.swing_z.is_none_or(|r| inside(s.z, &r));
+                !ok
+            })
+            .map(|(j, _, _)| *j)
+            .collect()
+    }
+
+    /// Name of joint `j`.
+    pub fn joint_name(&self, j: usize) -> &str {
+        &self.names[j]
+    }
+
+    /// Number of limited joints.
+    pub fn len(&self) -> usize {
+        self.limits.len()
+    }
+
+    /// Whether no joint is limited.
+    pub fn is_empty(&self) -> bool {
+        self.limits.is_empty()
+    }
+}
+
+/// How much of a clip lies outside the limits.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct LimitsReport {
+    /// Fraction of frames with at least one joint outside its limits.
+    pub outside_frac: f64,
+    /// The joint outside its limits in the most frames, and that fraction of frames.
+    pub worst: Option<(String, f64)>,
+}
+
+/// Counts frames outside the limits.
+#[derive(Debug, Clone, Default)]
+pub struct LimitsTally {
+    frames: usize,
+    outside: usize,
+    per_joint: BTreeMap<usize, usize>,
+}
+
+impl LimitsTally {
+    /// Adds one frame's local rotations.
+    pub fn add(&mut self, limits: &JointLimits, local: &[Mat3]) {
+        let bad = limits.violations(local);
+        self.frames += 1;
+        self.outside += usize::from(!bad.is_empty());
+        for j in bad {
+            *self.per_joint.entry(j).or_default() += 1;
+        }
+    }
+
+    /// The report so far.
+    pub fn report(&self, limits: &JointLimits) -> LimitsReport {
+        let n = self.frames.max(1) as f64;
+        let worst = self
+            .per_joint
+            .iter()
+            .max_by_key(|(j, c)| (**c, std::cmp::Reverse(**j)))
+            .map(|(j, c)| (limits.joint_name(*j).to_string(), *c as f64 / n));
+        LimitsReport { outside_frac: self.outside as f64 / n, worst }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use empose_math::rotation;
+
+    #[test]
+    fn swing_twist_recomposes_and_separates() {
+        let b = Vec3::new(1.0, 0.0, 0.0);
+        for (twist, swing) in
+            [(0.7, Vec3::new(0.0, 0.3, -0.5)), (-2.9, Vec3::new(0.0, -1.2, 0.1)), (0.0, Vec3::zeros())]
+        {
+            let r = rotation::exp(&swing) * rotation::exp(&(b * twist));
+            let st = swing_twist(&r, &b);
+            assert!((st.twist - twist).abs() < 1e-9, "{st:?}");
+            assert!((st.swing - swing).norm() < 1e-9, "{st:?}");
+            assert!(st.swing.dot(&b).abs() < 1e-9);
+            let total = rotation::log(&r).norm();
+            assert!((st.angle() - total).abs() < 1e-9, "{} vs {total}", st.angle());
+        }
+    }
+
+    #[test]
+    fn mirrored_limits_swap_and_negate() {
+        let l = JointLimit {
+            axis: Some("LeftFingerBase".into()),
+            twist: [-10.0, 30.0],
+            swing: 90.0,
+            swing_x: Some([-5.0, 80.0]),
+            swing_y: Some([-20.0, 40.0]),
+            swing_z: None,
+        };
+        let m = mirrored(&l);
+        assert_eq!(m.axis.as_deref(), Some("RightFingerBase"));
+        assert_eq!(m.twist, [-30.0, 10.0]);
+        assert_eq!(m.swing_x, Some([-5.0, 80.0]));
+        assert_eq!(m.swing_y, Some([-40.0, 20.0]));
+        assert_eq!(mirror_name("LThumb").as_deref(), Some("RThumb"));
+        assert_eq!(mirror_name("LowerBack"), None);
+    }
+}
