@@ -1,27 +1,10 @@
 //! The command contract: `--json` output of each command, the OBJ export round
 //! trip, and clear errors for bad arguments.
 
-use std::process::Command;
-
 use empose_body::mesh::parse_obj;
 use empose_body::{pose_body, BodyModel, Pose, Vec3};
-use serde_json::Value;
-
-fn empose(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_empose")).args(args).output().expect("run empose");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn json(args: &[&str]) -> Value {
-    let (ok, stdout, stderr) = empose(args);
-    assert!(ok, "empose {args:?} failed: {stderr}");
-    serde_json::from_str(&stdout)
-        .unwrap_or_else(|e| panic!("stdout of {args:?} is not one JSON object ({e}): {stdout}"))
-}
+mod common;
+use common::{empose, json};
 
 #[test]
 fn body_info_json() {

@@ -5,26 +5,13 @@
 //! with a broken file still gets its manifest.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use empose_body::{rotation, BodyModel, Mat3, Vec3};
 use empose_motion::{JointLimits, TargetSkeleton};
 use serde_json::Value;
 
-fn empose(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_empose")).args(args).output().expect("run empose");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn json(args: &[&str]) -> Value {
-    let (ok, stdout, stderr) = empose(args);
-    assert!(ok, "empose {args:?} failed: {stderr}");
-    serde_json::from_str(&stdout).unwrap_or_else(|e| panic!("not JSON ({e}): {stdout}"))
-}
+mod common;
+use common::{empose, json};
 
 fn shared(rel: &str) -> Option<PathBuf> {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data").join(rel);
