@@ -88,9 +88,10 @@ fn the_old_bandai_map_fails_the_twist_checks_and_the_shipped_one_passes() {
     let bad = import(Some(&old), "old.npz");
     let good = import(None, "new.npz");
     let field = |v: &Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
-    // Both lay the bones equally well: the direction figure cannot tell them apart.
+    // The old map lays the bones *closer* to the source's directions (it bent
+    // the trunk onto them): the direction figure cannot see what is wrong.
     let (bi, gi) = (&bad["imported"][0], &good["imported"][0]);
-    assert!((field(bi, "retarget_mean_deg") - field(gi, "retarget_mean_deg")).abs() < 0.5, "{bi} {gi}");
+    assert!(field(bi, "retarget_mean_deg") < field(gi, "retarget_mean_deg"), "{bi} {gi}");
     assert!(field(&bad, "reference_max_deg") > 45.0, "{bad}");
     assert!(field(&bad, "outside_limits_frac") > 0.5, "{bad}");
     assert!(!bad["warnings"].as_array().unwrap().is_empty());
