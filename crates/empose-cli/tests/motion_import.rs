@@ -141,3 +141,67 @@ fn a_broken_file_does_not_withhold_the_manifest_of_the_others() {
     let failed = manifest["failed"].as_array().unwrap();
     assert!(failed.len() == 1 && failed[0]["input"].as_str().unwrap().ends_with("broken.bvh"), "{manifest}");
 }
+
+#[test]
+fn render_draws_a_body_and_an_estimate_next_to_its_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+    let png = dir.path().join("sheet.png");
+    let (ok, _, err) = empose(&[
+        "render",
+        "--motion",
+        demo.to_str().unwrap(),
+        "--frames",
+        "0:90",
+        "--every",
+        "30",
+        "--size",
+        "80x120",
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let img = image::open(&png).unwrap().to_rgb8();
+    // Three frames in a row, front and side below each other, 2 px gaps.
+    assert_eq!((img.width(), img.height()), (3 * 84, 2 * 120 + 4));
+    let grey = img.pixels().filter(|p| p[0] < 220 && p[0].abs_diff(p[2]) < 30).count();
+    assert!(grey > 1000, "a body is drawn ({grey} grey pixels)");
+    // The same clip as its own "estimate": every joint error is zero, so the estimate is all green.
+    let gif = dir.path().join("compare.gif");
+    let (ok, _, err) = empose(&[
+        "render",
+        "--motion",
+        demo.to_str().unwrap(),
+        "--truth",
+        demo.to_str().unwrap(),
+        "--frames",
+        "0:4",
+        "--size",
+        "64x96",
+        "--out",
+        gif.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let frames =
+        image::codecs::gif::GifDecoder::new(std::io::BufReader::new(std::fs::File::open(&gif).unwrap())).unwrap();
+    let frames = image::AnimationDecoder::into_frames(frames).collect_frames().unwrap();
+    assert_eq!(frames.len(), 2, "frames 0 and 2 (every 2nd by default)");
+    let f = frames[0].buffer();
+    assert_eq!((f.width(), f.height()), (2 * 64, 2 * 96));
+    // Truth (left half of each row) grey; estimate (right half) green; red only on the sensors of both.
+    let count = |left: bool, pred: &dyn Fn(&image::Rgba<u8>) -> bool| {
+        f.enumerate_pixels().filter(|(x, _, p)| (*x < 64) == left && pred(p)).count()
+    };
+    let is_green = |p: &image::Rgba<u8>| p[1] as i32 > p[0] as i32 + 40 && p[1] as i32 > p[2] as i32 + 40;
+    let is_red = |p: &image::Rgba<u8>| p[0] as i32 > p[1] as i32 + 80;
+    assert!(count(false, &is_green) > 300, "the estimate is coloured by its (zero) error");
+    assert_eq!(count(true, &is_green), 0, "the truth is grey");
+    let (red_truth, red_estimate) = (count(true, &is_red), count(false, &is_red));
+    assert!(red_truth > 0 && red_truth.abs_diff(red_estimate) < 60, "red: truth {red_truth}, estimate {red_estimate}");
+    // Refusals name what is wrong.
+    let (ok, _, err) = empose(&["render", "--motion", demo.to_str().unwrap(), "--out", png.to_str().unwrap()]);
+    assert!(!ok && err.contains("exists"), "{err}");
+    let (ok, _, err) =
+        empose(&["render", "--motion", demo.to_str().unwrap(), "--out", dir.path().join("x.jpg").to_str().unwrap()]);
+    assert!(!ok && err.contains(".png") && err.contains(".gif"), "{err}");
+}
