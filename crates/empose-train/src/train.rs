@@ -386,13 +386,16 @@ impl Trainer {
         let saved: TrainOptions = serde_json::from_value(meta["options"].clone())
             .with_context(|| format!("{}: no training options", meta_path.display()))?;
         let (mut a, mut b) = (serde_json::to_value(&saved)?, serde_json::to_value(&self.data.options)?);
-        // The step budget, learning rate (a schedule by hand), validation cadence
-        // and weight storage may change on resume; everything else must be the
-        // same run. The same sequence of commands gives the same weights.
+        // The step budget, learning rate (a schedule by hand), the acceleration
+        // weight (a fine-tune), validation cadence and weight storage may change on
+        // resume; everything else must be the same run. The same sequence of
+        // commands gives the same weights.
         for key in ["steps", "lr", "f16", "validate_every", "validation_clips"] {
             a[key] = 0.into();
             b[key] = 0.into();
         }
+        a["weights"]["acc"] = 0.into();
+        b["weights"]["acc"] = 0.into();
         if a != b {
             bail!("{}: the checkpoint was made with other options ({a}) than these ({b})", meta_path.display());
         }
