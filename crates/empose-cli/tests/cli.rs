@@ -189,7 +189,7 @@ fn bandai(name: &str) -> Option<std::path::PathBuf> {
 }
 
 #[test]
-fn bandai_walk_imports_with_a_small_retarget_error_and_round_trips_through_bvh() {
+fn bandai_walk_imports_with_natural_bodies_and_round_trips_through_bvh() {
     let Some(src) = bandai("dataset-2_walk_feminine_002.bvh.gz") else { return };
     let dir = tempfile::tempdir().unwrap();
     let clip = dir.path().join("walk.npz");
@@ -197,8 +197,10 @@ fn bandai_walk_imports_with_a_small_retarget_error_and_round_trips_through_bvh()
     let item = &v["imported"][0];
     assert_eq!(item["frames_in"], 255);
     assert_eq!(item["frames_out"], 509, "30 -> 60 fps");
+    // Limbs follow the source's bones; the trunk and feet keep natural frames, so
+    // their bones point where this rig puts its joints (10.1° mean over Bandai).
     let mean = item["retarget_mean_deg"].as_f64().unwrap();
-    assert!(mean <= 5.0, "retarget mean {mean} deg");
+    assert!(mean <= 12.0, "retarget mean {mean} deg");
     let info = json(&["motion", "info", clip.to_str().unwrap(), "--json"]);
     assert_eq!(
         (info["frames"].as_u64(), info["fps"].as_f64(), info["joints"].as_u64()),

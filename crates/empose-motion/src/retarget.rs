@@ -432,15 +432,15 @@ impl Mapping {
                 let along = |c: usize| (pos[c] - pos[s]).try_normalize(1e-9).map_or(-2.0, |b| b.dot(&d));
                 bones.iter().map(|b| b.0).max_by(|a, b| along(*a).total_cmp(&along(*b)))
             }
-            None => bones.iter().map(|b| b.0).max_by_key(|&c| self.mapped_descendants(bvh, children, c)),
+            None => bones.iter().map(|b| b.0).max_by_key(|&c| Self::mapped_descendants(children, c)),
         };
         let pairs: Vec<(Vec3, Vec3, f64)> =
             bones.iter().map(|&(c, u, v)| (u, v, if Some(c) == primary { CHAIN_WEIGHT } else { 1.0 })).collect();
         Some((align(&pairs), bones.iter().map(|b| b.0).collect()))
     }
 
-    fn mapped_descendants(&self, bvh: &Bvh, children: &[Vec<usize>], s: usize) -> usize {
-        children[s].iter().map(|&c| 1 + self.mapped_descendants(bvh, children, c)).sum()
+    fn mapped_descendants(children: &[Vec<usize>], s: usize) -> usize {
+        children[s].iter().map(|&c| 1 + Self::mapped_descendants(children, c)).sum()
     }
 
     /// Mapped children (through unmapped joints) of each source joint.
