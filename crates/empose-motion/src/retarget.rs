@@ -404,7 +404,7 @@ impl Mapping {
     /// parent's bone; at the root, the one leading to the most joints) is laid
     /// exactly and the others only set the twist about it: the rigs' rest
     /// geometry differs most in the short side bones (clavicles, hip offsets),
-    /// and an equal-weight fit tilted the Bandai chest by 25°.
+    /// and an equal-weight fit tilted the Bandai chest by about 10°.
     pub(crate) fn bone_turn(
         &self,
         bvh: &Bvh,
