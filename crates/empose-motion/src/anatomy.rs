@@ -206,11 +206,6 @@ impl JointLimits {
         Self::parse(&text, &origin, target)
     }
 
-    /// The T-pose frames the limits are read in.
-    pub fn frames(&self) -> &JointFrames {
-        &self.frames
-    }
-
     /// The limited joints of a pose (local rotations) that are outside their limits.
     pub fn violations(&self, local: &[Mat3]) -> Vec<usize> {
         let inside = |v: f64, r: &Range| v >= r[0] && v <= r[1];

@@ -42,6 +42,15 @@ pub fn standing_rotations(
     if frame >= bvh.frames() {
         return Err(RetargetError::ReferenceFrame { map: map.name.clone(), frame, frames: bvh.frames() });
     }
+    // The limbs to swing are named for the open model's rig; on another skeleton
+    // nothing would be swung and the "reference" would keep the arms down.
+    if let Some(missing) = SWUNG.iter().find(|n| target.index(n).is_none()) {
+        return Err(RetargetError::UnknownJoint {
+            map: map.name.clone(),
+            side: "target (reference derivation knows the open model's limbs)",
+            joint: missing.to_string(),
+        });
+    }
     let mapping = Mapping::new(bvh, map, target)?;
     let axes = axis_change(&map.up, target.up_axis);
     let (s_rot, s_pos) = bvh.world(frame);

@@ -589,11 +589,6 @@ impl<'a> Retargeter<'a> {
             .fold(ReferenceCheck::default(), |a, b| if b.max_deg > a.max_deg { b } else { a })
     }
 
-    /// The retargeted reference pose against the T-pose.
-    pub fn reference_check(&self) -> &ReferenceCheck {
-        &self.reference
-    }
-
     /// The source's reference pose retargeted, as a one-frame clip (to look at).
     pub fn reference_clip(&self, source: &str) -> MotionClip {
         let t = self.target;

@@ -209,6 +209,20 @@ fn a_standing_frame_gives_the_reference_rotations() {
 }
 
 #[test]
+fn deriving_a_reference_for_a_skeleton_without_the_named_limbs_is_an_error() {
+    let mut t = skeleton();
+    let clip = random_clip(&t, 2);
+    let bvh = bvh_from_clip(&clip, &t.parents, &t.rest_joints);
+    // The map itself is fine (it names the renamed joint): only the derivation's limbs are missing.
+    let mut map = identity_map(&t, reference(ReferenceKind::Rest, None));
+    map.joints.insert("LeftArm".into(), "L_Shoulder".into());
+    t.names[3] = "L_Shoulder".into();
+    assert!(Retargeter::new(&bvh, &map, &t).is_ok());
+    let err = empose_motion::standing_rotations(&bvh, &map, &t, 0).err().unwrap().to_string();
+    assert!(err.contains("reference derivation") && err.contains("'LeftArm'"), "{err}");
+}
+
+#[test]
 fn a_reference_frame_past_the_end_is_an_error() {
     let t = skeleton();
     let clip = random_clip(&t, 4);
