@@ -1,15 +1,17 @@
 #!/usr/bin/env python3
-"""Results tables of docs/results.md, from one script (issue 5, item 6).
+"""Results tables of docs/results.md, from one script (issue 5, item 6; issue 11, item 8).
 
 Trains the comparison models of Table 2 (ResNet, BiRNN, LGD-RNN; 6 and 12
-sensors) and the Table 3 ablations that apply (no RNN, positions only,
-orientations only, no offset augmentation), all with the same budget, then
-evaluates them and the shipped models on the test split with and without the
-EM tracker model, and writes the tables.
+sensors), the Table 3 ablations that apply (no RNN, positions only,
+orientations only, no offset augmentation, the temporal gate) and the
+cross-dataset models (LGD-RNN trained on Bandai Namco alone), all with the same
+budget on one import of both datasets, then evaluates them and the shipped
+models on the Bandai test split with and without the EM tracker model, on the
+CMU test clips, and (cross-dataset) on all CMU clips, and writes the tables.
 
   source <(scripts/install-libtorch.sh --env)
   cargo build --release -p empose-cli --features train
-  python3 scripts/results.py --data data/bandai --runs runs/ --steps 1000 --clips 60
+  python3 scripts/results.py --data data/motion --runs runs/results --steps 1500 --jobs 2
 
 Runs that already have a checkpoint are not retrained (delete them to redo).
 """
@@ -44,7 +46,11 @@ RUNS = [
     ("ablation-pos-only-12", 12, ["--arch", "lgd-rnn", "--pos-only"]),
     ("ablation-ori-only-12", 12, ["--arch", "lgd-rnn", "--ori-only"]),
     ("ablation-no-offsets-12", 12, ["--arch", "lgd-rnn", "--no-offsets"]),
+    ("ablation-gate-12", 12, ["--arch", "lgd-rnn", "--gate"]),
+    ("lgd-rnn-6-bandai-only", 6, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
+    ("lgd-rnn-12-bandai-only", 12, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
 ]
+BANDAI, CMU = "bandai-namco", "cmu-iclone"
 
 
 def main():
@@ -52,9 +58,9 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="motion directory with manifest.json")
     p.add_argument("--runs", required=True, help="where the comparison runs go")
-    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--steps", type=int, default=1500)
     p.add_argument("--hidden", type=int, default=256, help="LSTM / MLP width of every model")
-    p.add_argument("--clips", type=int, default=60, help="test clips evaluated (0: all)")
+    p.add_argument("--clips", type=int, default=0, help="Bandai test clips evaluated (0: all)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default=os.path.join(ROOT, "docs", "results.md"))
     p.add_argument("--jobs", type=int, default=1, help="trainings run side by side (threads each = threads / jobs)")
@@ -107,39 +113,54 @@ def main():
         os.replace(path + ".tmp", path)
         return value
 
+    manifest = json.load(open(os.path.join(a.data, "manifest.json")))
+    all_cmu = [os.path.join(a.data, c["file"]) for c in manifest["clips"] if c["dataset"] == CMU]
     results, bench = {}, {}
     for name, ckpt in models:
         for em in (False, True):
-            args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--clips", str(a.clips), "--json", "--seed", "7"]
-            if em:
-                args.append("--em")
-            results[(name, em)] = measured(f"{name}-{a.clips}{'-em' if em else ''}", ckpt, args)
+            args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--dataset", BANDAI, "--clips", str(a.clips),
+                    "--json", "--seed", "7"] + (["--em"] if em else [])
+            results[(name, "bandai-em" if em else "bandai")] = measured(
+                f"{name}-{a.clips}{'-em' if em else ''}", ckpt, args)
+        args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--dataset", CMU, "--json", "--seed", "7", "--em"]
+        results[(name, "cmu-test")] = measured(f"{name}-cmu-test-em", ckpt, args)
+        if name.startswith("lgd-rnn") or name.startswith("shipped"):
+            args = ["eval", "--checkpoint", ckpt, "--data"] + all_cmu + ["--json", "--seed", "7", "--em"]
+            results[(name, "cmu-all")] = measured(f"{name}-cmu-all-em", ckpt, args)
         bench[name] = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
 
     def row(name):
-        ideal, em = results[(name, False)], results[(name, True)]
+        ideal, em, cmu = results[(name, "bandai")], results[(name, "bandai-em")], results[(name, "cmu-test")]
         b = bench[name]
         causal = "yes" if ideal["causal"] else "no"
         lat = b["causal_latency_ms"]
         lat = f"{lat['median']:.2f}" if lat else "—"
         return (f"| {name} | {ideal['sensors']} | {causal} | {ideal['mpjpe_mm']:.1f} | {ideal['pa_mpjpe_mm']:.1f} | "
                 f"{ideal['mpjae_deg']:.1f} | {em['mpjpe_mm']:.1f} | {em['pa_mpjpe_mm']:.1f} | {em['mpjae_deg']:.1f} | "
-                f"{em['jitter']:.0f} | {b['offline_frames_per_s']:.0f} | {lat} |")
+                f"{em['jitter']:.0f} ({em['jitter'] / em['truth_jitter']:.1f}x) | {cmu['mpjpe_mm']:.1f} | "
+                f"{cmu['mpjpe_mm'] / em['mpjpe_mm']:.2f} | {b['offline_frames_per_s']:.0f} | {lat} |")
 
     head = ("| model | sensors | causal | MPJPE mm | PA-MPJPE mm | MPJAE ° | EM: MPJPE mm | EM: PA-MPJPE mm | "
-            "EM: MPJAE ° | EM: jitter m/s³ | offline frames/s | causal ms/frame |\n|" + "---|" * 12)
-    any_em = results[(models[0][0], True)]
+            "EM: MPJAE ° | EM: jitter m/s³ (x truth) | CMU test, EM: MPJPE mm | CMU / Bandai | offline frames/s | "
+            "causal ms/frame |\n|" + "---|" * 14)
+    first = models[0][0]
+    any_em = results[(first, "bandai-em")]
+    cmu_test = results[(first, "cmu-test")]
     lines = [
         "# Results",
         "",
-        "Generated by `scripts/results.py` (do not edit by hand). Test split of the Bandai Namco",
-        f"motion ({a.clips or 'all'} clips, {results[(models[0][0], False)]['frames']} frames at 60 fps), each clip worn by a",
-        "random subject (seeded) whose offsets are removed by a simulated calibration (3 mm / 1.1° error).",
-        "Ideal: virtual sensors only. EM: the EM tracker model of docs/em.md (physics, noise, drops); the",
-        "paper protocol drops frames with any sensor missing "
-        f"({any_em['frames']} of {any_em['all_frames']['frames']} frames remain for the first model).",
-        f"Comparison models: {a.steps} steps each (batch 16 x 32 frames, EM noise on), width {a.hidden}",
-        f"(baselines {2 * a.hidden}), seed 1, same data and offsets. Speed: one thread of this 2-core VM,",
+        "Generated by `scripts/results.py` (do not edit by hand) on the import of docs/motion.md (Bandai",
+        "Namco and CMU in one manifest, CMU weighted 6 per frame). Bandai: its test split",
+        f"({a.clips or 'all'} clips, {results[(first, 'bandai')]['frames']} frames at 60 fps); CMU test: the "
+        f"{cmu_test['sequences'] if 'sequences' in cmu_test else 5} CMU test clips",
+        f"({cmu_test['all_frames']['frames']} frames). Each clip is worn by a random subject (seeded) whose offsets are",
+        "removed by a simulated calibration (3 mm / 1.1° error). Ideal: virtual sensors only. EM: the EM",
+        "tracker model of docs/em.md (physics, noise, drops); the paper protocol drops frames with any",
+        f"sensor missing ({any_em['frames']} of {any_em['all_frames']['frames']} Bandai frames remain for the first model).",
+        f"Jitter: mean third difference of the joints x fps³ (the truth's on the Bandai test split: {any_em['truth_jitter']:.0f}).",
+        f"Comparison models: {a.steps} steps each (batch 16 x 32 frames, EM noise on, the authors' loss, no",
+        f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1, same data and offsets. The shipped models",
+        "are trained longer with the recipe of assets/models/README.md. Speed: one thread of this 2-core VM,",
         "offline = a whole recording at once, causal = one frame in, one pose out.",
         "",
         "## Table 2: architectures",
@@ -151,15 +172,32 @@ def main():
         lines.append(row(name))
     lines += ["", "## Table 3: ablations (12 sensors, same budget as lgd-rnn-12 above)", "", head]
     for name in ["lgd-rnn-12", "ablation-no-rnn-12", "ablation-pos-only-12", "ablation-ori-only-12",
-                 "ablation-no-offsets-12"]:
+                 "ablation-no-offsets-12", "ablation-gate-12"]:
         lines.append(row(name))
+    lines += [
+        "",
+        "## Cross-dataset: motion from a studio the model never saw",
+        "",
+        "LGD-RNN trained on Bandai Namco alone (`--dataset bandai-namco`) against the same budget on both",
+        f"datasets, and the shipped models; EM, MPJPE / PA-MPJPE in mm. All CMU: the {len(all_cmu)} CMU clips",
+        "(the with-CMU models trained on the unquarantined ones of the train split).",
+        "",
+        "| model | sensors | Bandai test | CMU test | all CMU | CMU test / Bandai |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in ["lgd-rnn-6-bandai-only", "lgd-rnn-6", "shipped lgd-rnn-6", "lgd-rnn-12-bandai-only", "lgd-rnn-12",
+                 "shipped lgd-rnn-12"]:
+        bd, ct, ca = results[(name, "bandai-em")], results[(name, "cmu-test")], results[(name, "cmu-all")]
+        lines.append(f"| {name} | {bd['sensors']} | {bd['mpjpe_mm']:.1f} / {bd['pa_mpjpe_mm']:.1f} | "
+                     f"{ct['mpjpe_mm']:.1f} / {ct['pa_mpjpe_mm']:.1f} | {ca['mpjpe_mm']:.1f} / {ca['pa_mpjpe_mm']:.1f} | "
+                     f"{ct['mpjpe_mm'] / bd['mpjpe_mm']:.2f} |")
     lines.append("")
     tmp = a.out + ".tmp"
     with open(tmp, "w") as f:
         f.write("\n".join(lines))
     os.replace(tmp, a.out)
     with open(os.path.join(a.runs, "results.json"), "w") as f:
-        json.dump({f"{k[0]}{' em' if k[1] else ''}": v for k, v in results.items()}, f, indent=1)
+        json.dump({f"{k[0]} {k[1]}": v for k, v in results.items()}, f, indent=1)
     print(f"wrote {a.out}", file=sys.stderr)
 
 

@@ -38,6 +38,9 @@ pub struct EvalArgs {
     /// Split of a motion directory: test, validation or train.
     #[arg(long, default_value = "test")]
     split: String,
+    /// Clips of these datasets of a motion directory's manifest only (repeatable; default: all).
+    #[arg(long = "dataset")]
+    datasets: Vec<String>,
     /// Also smooth the poses causally (One-Euro filter) and report both.
     #[arg(long)]
     smooth: bool,
@@ -113,6 +116,7 @@ pub fn sequences(
     seed: u64,
     max_clips: usize,
     split: &str,
+    datasets: &[String],
 ) -> Result<Vec<EvalSequence>> {
     let model = &est.model;
     let names = &est.config.sensors;
@@ -133,7 +137,7 @@ pub fn sequences(
     let mut out = Vec::new();
     for path in paths {
         if path.is_dir() {
-            let clips = Clips::load(path, split, (max_clips > 0).then_some(max_clips))?;
+            let clips = Clips::load(path, split, (max_clips > 0).then_some(max_clips), datasets)?;
             for (k, clip) in clips.clips.iter().enumerate() {
                 if clip.frames() >= 2 {
                     out.push(simulate(clip, out.len() as u64 + k as u64));
@@ -242,7 +246,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     if a.causal && !est.config.arch.causal() {
         bail!("--causal: '{}' is not a causal architecture", est.config.arch.name());
     }
-    let seqs = sequences(&est, &a.data, a.em, a.seed, a.clips, &a.split)?;
+    let seqs = sequences(&est, &a.data, a.em, a.seed, a.clips, &a.split, &a.datasets)?;
     if seqs.is_empty() {
         bail!("no sequences to evaluate");
     }

@@ -79,6 +79,30 @@ pub struct TrainArgs {
     /// (0: the authors' loss; it makes the raw estimate smooth, docs/estimator.md).
     #[arg(long, default_value_t = 0.0)]
     acc_weight: f64,
+    /// End LGD-RNN in the temporal gate: the estimator's own learned smoothing
+    /// (docs/estimator.md); may be added when resuming a run without it.
+    #[arg(long)]
+    gate: bool,
+    /// Augmentation: draw half the windows from left/right mirrored motion.
+    #[arg(long)]
+    mirror: bool,
+    /// Augmentation: play motion at a random speed in [1/W, W] (1: off).
+    #[arg(long, default_value_t = 1.0)]
+    time_warp: f64,
+    /// Augmentation: sensors slip on the skin by up to this much over a window,
+    /// mm (standard deviation per axis).
+    #[arg(long, default_value_t = 0.0)]
+    slip_mm: f64,
+    /// Augmentation: sensors turn on the skin by this much over a window, degrees.
+    #[arg(long, default_value_t = 0.0)]
+    slip_deg: f64,
+    /// Train (and validate) on these datasets of the manifest only (repeatable;
+    /// default: all), e.g. `--dataset bandai-namco` for a cross-dataset check.
+    #[arg(long = "dataset")]
+    datasets: Vec<String>,
+    /// Standard deviation of the random body shapes (1: the shape space's own).
+    #[arg(long, default_value_t = 1.0)]
+    shape_sigma: f64,
     /// Threads (torch and rayon); default: all cores.
     #[arg(long)]
     threads: Option<usize>,
@@ -119,6 +143,10 @@ pub fn train(a: &TrainArgs) -> Result<()> {
     if let Some(h) = a.mlp_hidden {
         o.sizes.mlp_hidden = h;
     }
+    if a.gate && arch != Arch::LgdRnn {
+        bail!("--gate needs --arch lgd-rnn (the gate reads the RNN's state)");
+    }
+    o.sizes.gate = a.gate;
     if let Some(n) = a.iterations {
         o.sizes.iterations = n;
     }
@@ -136,6 +164,23 @@ pub fn train(a: &TrainArgs) -> Result<()> {
         bail!("--acc-weight must be zero or positive, found {}", a.acc_weight);
     }
     o.weights.acc = a.acc_weight;
+    for (flag, v, min) in [
+        ("--time-warp", a.time_warp, 1.0),
+        ("--slip-mm", a.slip_mm, 0.0),
+        ("--slip-deg", a.slip_deg, 0.0),
+        ("--shape-sigma", a.shape_sigma, 0.0),
+    ] {
+        if !(v.is_finite() && v >= min) {
+            bail!("{flag} must be at least {min}, found {v}");
+        }
+    }
+    o.shape_sigma = a.shape_sigma;
+    o.datasets = a.datasets.clone();
+    o.augment = empose_model::synth::Augment {
+        mirror: a.mirror,
+        time_warp: a.time_warp,
+        slip: (a.slip_mm / 1000.0, a.slip_deg.to_radians()),
+    };
     let state = a.out.join("state.json");
     if state.exists() && !a.resume && !a.force {
         bail!("{} holds a run; pass --resume to continue it or --force to start over", a.out.display());

@@ -76,6 +76,10 @@ pub struct Sizes {
     pub resnet_hidden: usize,
     /// ResNet residual blocks (authors: 2).
     pub resnet_blocks: usize,
+    /// The temporal gate on the final estimate (LGD-RNN only; not in the paper,
+    /// see `gate`): the estimator's own smoothing, learned end to end.
+    #[serde(default)]
+    pub gate: bool,
 }
 
 impl Default for Sizes {
@@ -90,6 +94,7 @@ impl Default for Sizes {
             birnn_hidden: 1024,
             resnet_hidden: 1024,
             resnet_blocks: 2,
+            gate: false,
         }
     }
 }
@@ -199,6 +204,9 @@ impl ModelConfig {
         }
         if c.sensors.is_empty() || !c.sensors.contains(&c.anchor) {
             return Err(err(format!("anchor sensor '{}' is not among the sensors {:?}", c.anchor, c.sensors)));
+        }
+        if c.sizes.gate && c.arch != Arch::LgdRnn {
+            return Err(err(format!("sizes.gate needs the lgd-rnn architecture, not '{}'", c.arch.name())));
         }
         if c.arch.uses_lgd() && !(c.sizes.alpha.is_finite()) {
             return Err(err("sizes.alpha must be finite".into()));

@@ -202,18 +202,7 @@ impl Estimator {
         let mut norm = self.normaliser();
         let normalised: Vec<Normalised> =
             (0..frames).map(|f| norm.push(&readings[f * s..(f + 1) * s], &mask[f * s..(f + 1) * s])).collect();
-        let d = self.config.input_len();
-        let features: Option<(Vec<f32>, usize)> = match &self.net.init {
-            Initialiser::Rnn { rnn, .. } => {
-                let xs: Vec<f32> = normalised.iter().flat_map(|n| n.x.iter().copied()).collect();
-                Some((rnn.forward(&xs, d), rnn.hidden))
-            }
-            Initialiser::BiRnn { rnn, .. } => {
-                let xs: Vec<f32> = normalised.iter().flat_map(|n| n.x.iter().copied()).collect();
-                Some((rnn.forward(&xs), 2 * rnn.hidden))
-            }
-            _ => None,
-        };
+        let features = self.hidden(&normalised);
         let n = self.layout.len();
         let params = (0..frames)
             .into_par_iter()
@@ -228,7 +217,40 @@ impl Estimator {
                 params
             })
             .collect();
+        let params = match (&self.net.gate, &features) {
+            (Some(_), Some((h, w))) => self.gated(&normalised, h, *w, params),
+            _ => params,
+        };
         Ok((normalised, params))
+    }
+
+    /// The temporal gate over a whole recording (`gate`), frame after frame: the
+    /// refined estimates `params` become the gated outputs.
+    pub fn gated(
+        &self,
+        frames: &[Normalised],
+        hidden: &[f32],
+        width: usize,
+        mut params: Vec<Vec<f32>>,
+    ) -> Vec<Vec<f32>> {
+        let Some(gate) = &self.net.gate else { return params };
+        let mut state = None;
+        for (f, p) in params.iter_mut().enumerate() {
+            gate.apply(&hidden[f * width..(f + 1) * width], &frames[f].rotation, &mut state, p);
+        }
+        params
+    }
+
+    /// The recurrent features of the initialiser per frame (frames x width, and
+    /// the width) for LGD-RNN and BiRNN; `None` for the others.
+    pub fn hidden(&self, frames: &[Normalised]) -> Option<(Vec<f32>, usize)> {
+        let d = self.config.input_len();
+        let xs = || frames.iter().flat_map(|n| n.x.iter().copied()).collect::<Vec<f32>>();
+        match &self.net.init {
+            Initialiser::Rnn { rnn, .. } => Some((rnn.forward(&xs(), d), rnn.hidden)),
+            Initialiser::BiRnn { rnn, .. } => Some((rnn.forward(&xs()), 2 * rnn.hidden)),
+            _ => None,
+        }
     }
 
     /// A causal stream: one frame in, one pose out, state carried. Refused for the
@@ -241,7 +263,7 @@ impl Estimator {
             Initialiser::Rnn { rnn, .. } => Some(rnn.zero_state()),
             _ => None,
         };
-        Ok(Stream { est: self, norm: self.normaliser(), lstm, scratch: Scratch::default() })
+        Ok(Stream { est: self, norm: self.normaliser(), lstm, scratch: Scratch::default(), gate: None })
     }
 }
 
@@ -252,6 +274,8 @@ pub struct Stream<'a> {
     norm: Normaliser,
     lstm: Option<LstmState>,
     scratch: Scratch,
+    /// The temporal gate's state.
+    gate: Option<crate::gate::GateState>,
 }
 
 impl Stream<'_> {
@@ -269,20 +293,28 @@ impl Stream<'_> {
         }
         let frame = self.norm.push(&est.skin(readings), mask);
         let mut params = vec![0.0f32; est.layout.len()];
-        match (&est.net.init, &mut self.lstm) {
+        let hidden = match (&est.net.init, &mut self.lstm) {
             (Initialiser::Rnn { rnn, .. }, Some(state)) => {
                 let h = rnn.step(state, &frame.x).to_vec();
                 frame_head(&est.net.init, &h, &mut params);
+                h
             }
-            (init, _) => frame_head(init, &frame.x, &mut params),
-        }
+            (init, _) => {
+                frame_head(init, &frame.x, &mut params);
+                Vec::new()
+            }
+        };
         est.refine(&frame, &mut params, &mut self.scratch);
+        if let Some(gate) = &est.net.gate {
+            gate.apply(&hidden, &frame.rotation, &mut self.gate, &mut params);
+        }
         Ok(est.world_pose(&frame, &params, &mut self.scratch))
     }
 
     /// Starts over (a new recording).
     pub fn reset(&mut self) {
         self.norm.reset();
+        self.gate = None;
         if let (Initialiser::Rnn { rnn, .. }, Some(s)) = (&self.est.net.init, &mut self.lstm) {
             *s = rnn.zero_state();
         }

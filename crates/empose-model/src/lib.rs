@@ -10,6 +10,7 @@
 
 pub mod config;
 pub mod estimator;
+pub mod gate;
 pub mod gradient;
 pub mod input;
 pub mod layout;

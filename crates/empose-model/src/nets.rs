@@ -160,6 +160,8 @@ pub struct Network {
     pub init: Initialiser,
     /// N, when the architecture refines by LGD.
     pub step: Option<LgdStep>,
+    /// The temporal gate on the final estimate, when the checkpoint has one.
+    pub gate: Option<crate::gate::TemporalGate>,
 }
 
 impl Network {
@@ -189,7 +191,9 @@ impl Network {
         } else {
             None
         };
-        Ok(Self { init, step })
+        let gate =
+            if s.gate { Some(crate::gate::TemporalGate::load(w, s.rnn_hidden, config.param_len())?) } else { None };
+        Ok(Self { init, step, gate })
     }
 }
 

@@ -29,10 +29,11 @@ pub struct Clips {
 
 impl Clips {
     /// Loads every clip of `split` ("train", "validation", "test") listed in
-    /// `DIR/manifest.json`, at most `limit` of them (in manifest order). Training
-    /// leaves out clips the import quarantined (motion outside the anatomical
-    /// limits); validation and test keep every clip.
-    pub fn load(dir: &Path, split: &str, limit: Option<usize>) -> Result<Self> {
+    /// `DIR/manifest.json`, of the manifest's `datasets` (empty: all), at most
+    /// `limit` of them (in manifest order). Training leaves out clips the import
+    /// quarantined (motion outside the anatomical limits); validation and test
+    /// keep every clip.
+    pub fn load(dir: &Path, split: &str, limit: Option<usize>, datasets: &[String]) -> Result<Self> {
         let path = dir.join("manifest.json");
         let text = std::fs::read_to_string(&path)
             .with_context(|| format!("{}: no manifest; make one with `empose motion import`", path.display()))?;
@@ -43,6 +44,7 @@ impl Clips {
             .iter()
             .filter(|c| c["split"] == split)
             .filter(|c| split != "train" || c["quarantined"] != true)
+            .filter(|c| datasets.is_empty() || datasets.iter().any(|d| c["dataset"] == d.as_str()))
             .filter_map(|c| Some((c["file"].as_str()?.to_string(), c["weight"].as_f64().unwrap_or(1.0))))
             .take(limit.unwrap_or(usize::MAX))
             .collect();
@@ -50,6 +52,14 @@ impl Clips {
             bail!("{}: clip '{f}' has weight {w}; weights must be positive", path.display());
         }
         let (files, weights): (Vec<String>, Vec<f64>) = listed.into_iter().unzip();
+        if files.is_empty() && !datasets.is_empty() {
+            let known: std::collections::BTreeSet<&str> =
+                entries.iter().filter_map(|c| c["dataset"].as_str()).collect();
+            bail!(
+                "{}: no clips of datasets {datasets:?} in split '{split}' (the manifest has {known:?})",
+                path.display()
+            );
+        }
         if files.is_empty() {
             bail!("{}: no clips in split '{split}'", path.display());
         }
@@ -86,12 +96,73 @@ pub struct Synthesis {
     pub calibration_sigma: (f64, f64),
     /// Standard deviation of the random shape coefficients.
     pub shape_sigma: f64,
+    /// Augmentation of the motion and the sensors (training only).
+    pub augment: Augment,
 }
 
 impl Default for Synthesis {
     fn default() -> Self {
-        Self { fps: 60.0, offsets: true, em: None, calibration_sigma: (0.003, 0.02), shape_sigma: 1.0 }
+        Self {
+            fps: 60.0,
+            offsets: true,
+            em: None,
+            calibration_sigma: (0.003, 0.02),
+            shape_sigma: 1.0,
+            augment: Augment::default(),
+        }
     }
+}
+
+/// Augmentation for training on motion from other studios and real sensors
+/// (issue 11, item 6). Off by default, and drawn from its own random stream, so
+/// that sequences without it are exactly those of earlier versions.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Augment {
+    /// Draw half the training windows from the left/right mirrored clip (the
+    /// trainer picks the clip; see `MotionClip::mirrored`).
+    #[serde(default)]
+    pub mirror: bool,
+    /// Play the motion at a random speed, log-uniform in `[1 / w, w]` (1 or 0: off).
+    #[serde(default)]
+    pub time_warp: f64,
+    /// Sensors slipping on the skin: each offset drifts linearly over the
+    /// sequence by a random translation (m) and rotation (rad) of these standard
+    /// deviations per axis, away from where calibration found it (paper Sec. 5.2).
+    #[serde(default)]
+    pub slip: (f64, f64),
+}
+
+impl Augment {
+    /// Speed factor of one sequence.
+    fn speed(&self, rng: &mut impl Rng) -> f64 {
+        if self.time_warp > 1.0 {
+            let l = self.time_warp.ln();
+            rng.random_range(-l..l).exp()
+        } else {
+            1.0
+        }
+    }
+
+    /// Per-sensor drift (translation, rotation vector) reached at the end of a sequence.
+    fn drift(&self, sensors: usize, rng: &mut impl Rng) -> Vec<(Vec3, Vec3)> {
+        let (st, sr) = self.slip;
+        if st <= 0.0 && sr <= 0.0 {
+            return Vec::new();
+        }
+        let mut v = |s: f64| Vec3::new(gaussian(rng), gaussian(rng), gaussian(rng)) * s;
+        (0..sensors).map(|_| (v(st), v(sr))).collect()
+    }
+}
+
+/// `offsets` slipped by the fraction `a` of their drift (none: unchanged).
+fn slipped(offsets: &[SensorOffset], drift: &[(Vec3, Vec3)], a: f64, out: &mut Vec<SensorOffset>) {
+    out.clear();
+    out.extend(offsets.iter().enumerate().map(|(i, o)| match drift.get(i) {
+        Some((dt, dr)) => {
+            SensorOffset { translation: o.translation + dt * a, rotation: o.rotation * rotation::exp(&(dr * a)) }
+        }
+        None => *o,
+    }));
 }
 
 /// One synthetic sequence: calibrated readings (subject's estimated mean offsets
@@ -175,14 +246,27 @@ impl Synthesis {
                 SensorOffset { translation: o.translation + dt, rotation: o.rotation * rotation::exp(&dr) }
             })
             .collect();
-        let times: Vec<f64> = (0..frames).map(|f| start + f as f64 / self.fps).collect();
-        let truth: Vec<Pose> = times.iter().map(|&t| pose_at(model, clip, t, &betas)).collect();
+        let mut aug = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5A17_A060_0000_0001);
+        let speed = self.augment.speed(&mut aug);
+        let drift = self.augment.drift(s, &mut aug);
+        let duration = (frames.max(1) - 1) as f64 / self.fps;
+        // A faster playback covers more of the clip: start earlier so it still fits.
+        let start = if speed > 1.0 {
+            start.min(((clip.frames().max(1) - 1) as f64 / clip.fps - duration * speed).max(0.0))
+        } else {
+            start
+        };
+        let clip_time = |t: f64| start + t * speed;
+        let times: Vec<f64> = (0..frames).map(|f| f as f64 / self.fps).collect();
+        let truth: Vec<Pose> = times.iter().map(|&t| pose_at(model, clip, clip_time(t), &betas)).collect();
+        let mut worn = Vec::with_capacity(s + 1);
         let (raw, mask) = match &self.em {
             None => {
                 let mut state = RigState::default();
                 let mut out = Vec::with_capacity(frames * s);
-                for p in &truth {
-                    sensors.rig.read(model, p, &drawn, &mut state);
+                for (p, &t) in truth.iter().zip(&times) {
+                    slipped(&drawn, &drift, t / duration.max(1e-9), &mut worn);
+                    sensors.rig.read(model, p, &worn, &mut state);
                     out.extend_from_slice(&state.readings);
                 }
                 (out, vec![true; frames * s])
@@ -197,10 +281,10 @@ impl Synthesis {
                 let prior: Vec<Vec3> =
                     st.readings[..s].iter().map(|r| e0.rotation.transpose() * (r.position - e0.position)).collect();
                 let mut clean = |t: f64| {
-                    rig.read(model, &pose_at(model, clip, start + t, &betas), &full, &mut st);
+                    slipped(&full, &drift, t / duration.max(1e-9), &mut worn);
+                    rig.read(model, &pose_at(model, clip, clip_time(t), &betas), &worn, &mut st);
                     (st.readings[s], st.readings[..s].to_vec())
                 };
-                let duration = (frames - 1) as f64 / self.fps;
                 let sim = empose_em::simulate(config, duration, self.fps, &prior, seed, &mut clean);
                 let mut readings = sim.readings;
                 let mut mask = sim.mask;
@@ -246,4 +330,128 @@ pub fn prepare(model: &BodyModel, layout: &ParamLayout, normaliser: &Normaliser,
         frames.push(n);
     }
     Prepared { x, frames, targets, joints }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn setup() -> (BodyModel, Sensors, MotionClip) {
+        let model = BodyModel::open_default();
+        let names: Vec<String> =
+            ["back", "head", "left_lower_arm", "right_lower_arm", "left_lower_leg", "right_lower_leg"]
+                .map(String::from)
+                .into();
+        let sensors = Sensors::new(&model, &names).unwrap();
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+        (model, sensors, MotionClip::read(&path).unwrap())
+    }
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn clips_load_by_split_and_dataset() {
+        let (_, _, clip) = setup();
+        let dir = tempfile::tempdir().unwrap();
+        let mut entries = Vec::new();
+        for (file, dataset, split, quarantined) in [
+            ("a.npz", "studio-a", "train", false),
+            ("b.npz", "studio-b", "train", false),
+            ("c.npz", "studio-b", "train", true),
+            ("d.npz", "studio-b", "test", false),
+        ] {
+            clip.write(&dir.path().join(file)).unwrap();
+            entries.push(
+                serde_json::json!({"file": file, "dataset": dataset, "split": split, "quarantined": quarantined}),
+            );
+        }
+        let manifest = serde_json::json!({ "clips": entries });
+        std::fs::write(dir.path().join("manifest.json"), manifest.to_string()).unwrap();
+        let names = |split: &str, datasets: &[&str]| {
+            let d: Vec<String> = datasets.iter().map(|s| s.to_string()).collect();
+            Clips::load(dir.path(), split, None, &d).map(|c| c.names)
+        };
+        assert_eq!(names("train", &[]).unwrap(), ["a.npz", "b.npz"], "quarantined clips are not trained on");
+        assert_eq!(names("train", &["studio-b"]).unwrap(), ["b.npz"]);
+        assert_eq!(names("test", &["studio-b", "studio-a"]).unwrap(), ["d.npz"]);
+        let e = names("test", &["studio-a"]).unwrap_err().to_string();
+        assert!(e.contains("no clips of datasets") && e.contains("studio-b"), "{e}");
+    }
+
+    #[test]
+    fn time_warp_plays_the_clip_at_the_drawn_speed() {
+        let (model, sensors, clip) = setup();
+        let synth = Synthesis { augment: Augment { time_warp: 1.25, ..Augment::default() }, ..Synthesis::default() };
+        let mut speeds = Vec::new();
+        for seed in 0..40u64 {
+            let s = synth.augment.speed(&mut rand::rngs::StdRng::seed_from_u64(seed ^ 0x5A17_A060_0000_0001));
+            assert!((0.8 - 1e-9..=1.25 + 1e-9).contains(&s), "speed {s}");
+            speeds.push(s);
+        }
+        assert!(speeds.iter().any(|&s| s < 0.9) && speeds.iter().any(|&s| s > 1.1), "{speeds:?}");
+        let seed = (0..40).max_by(|&a, &b| speeds[a].total_cmp(&speeds[b])).unwrap() as u64;
+        let seq = synth.sequence(&model, &sensors, &clip, 0.5, 30, seed);
+        let plain = Synthesis::default().sequence(&model, &sensors, &clip, 0.5, 30, seed);
+        let betas = &seq.truth[0].betas;
+        for f in [0, 10, 29] {
+            let want = pose_at(&model, &clip, 0.5 + f as f64 / 60.0 * speeds[seed as usize], betas);
+            for (a, b) in seq.truth[f].rotations.iter().zip(&want.rotations) {
+                assert!((a - b).norm() < 1e-9, "frame {f}");
+            }
+        }
+        // The same subject and frame 0, but later frames of the clip.
+        let apart = |f: usize| -> f64 {
+            seq.truth[f]
+                .rotations
+                .iter()
+                .zip(&plain.truth[f].rotations)
+                .map(|(a, b)| (a - b).norm())
+                .fold(0.0, f64::max)
+        };
+        assert!(apart(0) < 1e-12 && apart(29) > 1e-2, "{} {}", apart(0), apart(29));
+    }
+
+    #[test]
+    fn slipping_sensors_start_where_calibrated_and_drift_away() {
+        let (model, sensors, clip) = setup();
+        let slip = Synthesis { augment: Augment { slip: (0.005, 0.05), ..Augment::default() }, ..Synthesis::default() };
+        let a = slip.sequence(&model, &sensors, &clip, 0.2, 32, 3);
+        let b = Synthesis::default().sequence(&model, &sensors, &clip, 0.2, 32, 3);
+        let s = sensors.rig.len();
+        let moved = |f: usize| -> f64 {
+            (0..s).map(|i| (a.readings[f * s + i].position - b.readings[f * s + i].position).norm()).fold(0.0, f64::max)
+        };
+        assert!(moved(0) < 1e-12, "no slip at the start: {}", moved(0));
+        assert!(moved(16) > 1e-4 && moved(31) > moved(16), "{} {}", moved(16), moved(31));
+        assert!(moved(31) < 0.05, "a few mm, not a different body: {}", moved(31));
+    }
+
+    #[test]
+    fn the_network_input_does_not_see_the_heading() {
+        // Random heading is no augmentation here: the input is expressed in the
+        // anchor sensor's frame and the EM emitter is worn, so turning the whole
+        // motion about the vertical changes nothing the network sees.
+        let (model, sensors, clip) = setup();
+        let turn = rotation::exp(&Vec3::new(0.0, 1.3, 0.0));
+        let root = clip.joint_names.iter().position(|n| n == &model.joint_names[model.order[0]]).unwrap();
+        let mut turned = clip.clone();
+        for f in 0..clip.frames() {
+            let k = f * clip.joints() + root;
+            turned.poses[k] = rotation::log(&(turn * rotation::exp(&clip.poses[k])));
+            turned.trans[f] = turn * clip.trans[f];
+        }
+        let layout = ParamLayout::articulated(&model);
+        let normaliser =
+            Normaliser::for_rig(&model, &sensors.rig, 0, crate::Reference::Smoothed, crate::Inputs::default());
+        for em in [None, Some(EmConfig::default())] {
+            let synth = Synthesis { em, ..Synthesis::default() };
+            let s = sensors.rig.len();
+            let a = prepare(&model, &layout, &normaliser, &synth.sequence(&model, &sensors, &clip, 0.3, 40, 9), s);
+            let b = prepare(&model, &layout, &normaliser, &synth.sequence(&model, &sensors, &turned, 0.3, 40, 9), s);
+            assert!(max_diff(&a.x, &b.x) < 2e-4, "input differs by {}", max_diff(&a.x, &b.x));
+            assert!(max_diff(&a.targets, &b.targets) < 2e-4, "targets differ by {}", max_diff(&a.targets, &b.targets));
+        }
+    }
 }

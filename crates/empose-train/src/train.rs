@@ -21,7 +21,7 @@ use empose_model::{config::FORMAT, Arch, Estimator, Inputs, ModelConfig, Normali
 
 use crate::adam::Adam;
 use crate::nets::{l1, Network};
-use empose_model::synth::{prepare, Clips, Prepared, Sensors, Sequence, Synthesis};
+use empose_model::synth::{prepare, Augment, Clips, Prepared, Sensors, Sequence, Synthesis};
 
 /// Weights of the training loss terms (the authors' published 6-sensor values).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -37,7 +37,8 @@ pub struct LossWeights {
     /// Joint acceleration against the truth's over each window (not in the
     /// paper; 0 = the authors' loss): `sum_t sum_j ||A_tj - A*_tj||`, with
     /// `A_t = J_{t+1} - 2 J_t + J_{t-1}`. It penalises frame-to-frame noise the
-    /// truth does not have while leaving real accelerations free.
+    /// truth does not have while leaving real accelerations free. On every
+    /// estimate, or with the temporal gate on the gated output only.
     #[serde(default)]
     pub acc: f64,
 }
@@ -83,6 +84,19 @@ pub struct TrainOptions {
     pub validation_clips: usize,
     /// Store the inference weights as f16.
     pub f16: bool,
+    /// Standard deviation of the random shape coefficients per sequence.
+    #[serde(default = "unit")]
+    pub shape_sigma: f64,
+    /// Motion and sensor augmentation (off: the paper's synthesis).
+    #[serde(default)]
+    pub augment: Augment,
+    /// The manifest's datasets trained and validated on (empty: all).
+    #[serde(default)]
+    pub datasets: Vec<String>,
+}
+
+fn unit() -> f64 {
+    1.0
 }
 
 impl TrainOptions {
@@ -110,6 +124,9 @@ impl TrainOptions {
             validate_every: 1000,
             validation_clips: 24,
             f16: false,
+            shape_sigma: 1.0,
+            augment: Augment::default(),
+            datasets: Vec::new(),
         }
     }
 }
@@ -153,6 +170,8 @@ pub struct Data {
     normaliser: Normaliser,
     synthesis: Synthesis,
     train: Clips,
+    /// The training clips mirrored left/right (empty unless `augment.mirror`).
+    mirrored: Vec<empose_motion::MotionClip>,
     /// (clip, first frame) of every window start, for uniform sampling.
     starts: Vec<(u32, u32)>,
     /// Cumulative sampling weight over `starts` (each start weighs its clip's weight).
@@ -185,8 +204,8 @@ fn mix(seed: u64, step: u64, k: u64) -> u64 {
 impl Trainer {
     /// A fresh run (weights from `options.seed`) on the clips of `data`.
     pub fn new(options: TrainOptions, data: &Path, model: BodyModel) -> Result<Self> {
-        let train = Clips::load(data, "train", None)?;
-        let validation_clips = Clips::load(data, "validation", Some(options.validation_clips)).ok();
+        let train = Clips::load(data, "train", None, &options.datasets)?;
+        let validation_clips = Clips::load(data, "validation", Some(options.validation_clips), &options.datasets).ok();
         Self::with_clips(options, train, validation_clips, model)
     }
 
@@ -224,8 +243,14 @@ impl Trainer {
         let synthesis = Synthesis {
             offsets: options.offsets,
             em: options.em.then(empose_em::EmConfig::default),
+            shape_sigma: options.shape_sigma,
+            augment: options.augment,
             ..Synthesis::default()
         };
+        // Validation measures the plain synthesis, whatever the training draws.
+        let plain = Synthesis { augment: Augment::default(), shape_sigma: 1.0, ..synthesis.clone() };
+        let mirrored =
+            if options.augment.mirror { train.clips.par_iter().map(|c| c.mirrored()).collect() } else { Vec::new() };
         // libtorch's generator is global: hold a lock from seeding to the last
         // initial draw, so trainers made on other threads cannot interleave draws.
         let (vs, net) = {
@@ -260,7 +285,7 @@ impl Trainer {
                     .enumerate()
                     .map(|(i, clip)| {
                         let frames = clip.frames().min(600);
-                        synthesis.sequence(&model, &sensors, clip, 0.0, frames, 1_000_003 + i as u64)
+                        plain.sequence(&model, &sensors, clip, 0.0, frames, 1_000_003 + i as u64)
                     })
                     .collect()
             })
@@ -274,6 +299,7 @@ impl Trainer {
             normaliser,
             synthesis,
             train,
+            mirrored,
             starts,
             cumulative,
             validation,
@@ -305,13 +331,18 @@ impl Trainer {
             .reshape([b, t, n]);
         let (tp, ts) = (target.narrow(2, 0, pl), target.narrow(2, pl, n - pl));
         let w = self.data.options.weights;
-        let mut omega = self.net.initial(&x, true);
-        let estimates = if self.data.config.arch.uses_lgd() { self.data.config.sizes.iterations + 1 } else { 1 };
+        let (mut omega, hidden) = self.net.initial(&x, true);
+        let refined = if self.data.config.arch.uses_lgd() { self.data.config.sizes.iterations + 1 } else { 1 };
+        // The gated output is one more estimate, with the same loss terms.
+        let estimates = refined + usize::from(self.net.has_gate());
         let mut total = Tensor::zeros([], (Kind::Float, Device::Cpu));
         let mut out = StepLosses::default();
         for k in 0..estimates {
             let values: Vec<f32> = Vec::<f32>::try_from(omega.detach().reshape([-1])).expect("f32 omega");
-            let (g_r, g_loss, (fk, r, acc)) = self.data.analytic_terms(batch, &values);
+            // With the gate, smoothness is the gate's job: the acceleration term
+            // applies to the gated output only, and the refinement stays per frame.
+            let smooth = !self.net.has_gate() || k + 1 == estimates;
+            let (g_r, g_loss, (fk, r, acc)) = self.data.analytic_terms(batch, &values, smooth);
             let (op, os) = (omega.narrow(2, 0, pl), omega.narrow(2, pl, n - pl));
             let (lp, ls) = (l1(&op, &tp), l1(&os, &ts));
             let g_loss = Tensor::from_slice(&g_loss).reshape([b, t, n]);
@@ -324,9 +355,12 @@ impl Trainer {
             out.joint_m += fk / self.data.layout.joints.len() as f64;
             out.r += r;
             out.total += w.pose * lpv + w.shape * lsv + w.fk * fk + w.r * r + acc;
-            if k + 1 < estimates {
+            if k + 1 < refined {
                 let g = Tensor::from_slice(&g_r).reshape([b, t, n]);
                 omega = self.net.update(&x, &omega, &g, self.data.config.sizes.alpha as f64, true);
+            } else if k + 1 < estimates {
+                let h = hidden.as_ref().expect("the gate follows an RNN");
+                omega = self.net.gate(&omega, h, &turns(batch));
             }
         }
         let e = estimates as f64;
@@ -387,28 +421,38 @@ impl Trainer {
             .with_context(|| format!("{}: no training options", meta_path.display()))?;
         let (mut a, mut b) = (serde_json::to_value(&saved)?, serde_json::to_value(&self.data.options)?);
         // The step budget, learning rate (a schedule by hand), the acceleration
-        // weight (a fine-tune), validation cadence and weight storage may change on
-        // resume; everything else must be the same run. The same sequence of
-        // commands gives the same weights.
-        for key in ["steps", "lr", "f16", "validate_every", "validation_clips"] {
+        // weight and the augmentation (a fine-tune), validation cadence and weight
+        // storage may change on resume; everything else must be the same run. The
+        // same sequence of commands gives the same weights.
+        for key in ["steps", "lr", "f16", "validate_every", "validation_clips", "shape_sigma", "augment"] {
             a[key] = 0.into();
             b[key] = 0.into();
         }
         a["weights"]["acc"] = 0.into();
         b["weights"]["acc"] = 0.into();
+        // A gate may be added to a trained model (it starts nearly open).
+        let adds_gate = !saved.sizes.gate && self.data.options.sizes.gate;
+        if adds_gate {
+            a["sizes"]["gate"] = true.into();
+        }
         if a != b {
             bail!("{}: the checkpoint was made with other options ({a}) than these ({b})", meta_path.display());
         }
         let path = dir.join("state.safetensors");
         let stored: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&path)?.into_iter().collect();
         let get = |name: &str| stored.get(name).with_context(|| format!("{}: missing '{name}'", path.display()));
+        let fresh = |name: &str| adds_gate && name.starts_with("gate.");
         tch::no_grad(|| -> Result<()> {
             for (name, mut var) in self.vs.variables() {
-                var.copy_(get(&name)?);
+                if !fresh(&name) {
+                    var.copy_(get(&name)?);
+                }
             }
             for (name, _, m, v) in &mut self.adam.params {
-                m.copy_(get(&format!("adam.m.{name}"))?);
-                v.copy_(get(&format!("adam.v.{name}"))?);
+                if !fresh(name) {
+                    m.copy_(get(&format!("adam.m.{name}"))?);
+                    v.copy_(get(&format!("adam.v.{name}"))?);
+                }
             }
             Ok(())
         })?;
@@ -526,7 +570,7 @@ impl Trainer {
         let (d, n) = (self.data.config.input_len() as i64, self.data.layout.len() as i64);
         let x =
             Tensor::from_slice(&batch.iter().flat_map(|p| p.x.iter().copied()).collect::<Vec<_>>()).reshape([b, t, d]);
-        let mut omega = self.net.initial(&x, false);
+        let (mut omega, hidden) = self.net.initial(&x, false);
         let mut all = vec![omega.shallow_clone()];
         if self.data.config.arch.uses_lgd() {
             let grad_input = self.data.gradient_input();
@@ -543,6 +587,9 @@ impl Trainer {
                 omega = self.net.update(&x, &omega, &g, self.data.config.sizes.alpha as f64, false);
                 all.push(omega.shallow_clone());
             }
+        }
+        if let (true, Some(h)) = (self.net.has_gate(), &hidden) {
+            all.push(self.net.gate(&omega, h, &turns(batch)));
         }
         all
     }
@@ -587,7 +634,9 @@ impl Data {
                 let u = rng.random_range(0.0..*self.cumulative.last().expect("starts"));
                 let i = self.cumulative.partition_point(|&c| c <= u).min(self.starts.len() - 1);
                 let (c, f) = self.starts[i];
-                let clip = &self.train.clips[c as usize];
+                // A separate stream, so that runs without mirroring keep their batches.
+                let flip = !self.mirrored.is_empty() && mix(seed, 0x4D49_5252, 1) & 1 == 1;
+                let clip = if flip { &self.mirrored[c as usize] } else { &self.train.clips[c as usize] };
                 let start = f as f64 / clip.fps;
                 let seq = self.synthesis.sequence(&self.model, &self.sensors, clip, start, self.options.window, seed);
                 prepare(&self.model, &self.layout, &self.normaliser, &seq, s)
@@ -598,14 +647,15 @@ impl Data {
     /// The Rust side of one estimate: per frame, the L_r gradient (the LGD input)
     /// and the gradient of the fk, r and acceleration loss terms, plus their
     /// values (fk and r per frame, acceleration per frame of each window).
-    fn analytic_terms(&self, batch: &[Prepared], omega: &[f32]) -> (Vec<f32>, Vec<f32>, (f64, f64, f64)) {
+    fn analytic_terms(&self, batch: &[Prepared], omega: &[f32], smooth: bool) -> (Vec<f32>, Vec<f32>, (f64, f64, f64)) {
         let n = self.layout.len();
         let t = self.options.window;
         let frames = batch.len() * t;
         let grad_input = self.gradient_input();
         let w = self.options.weights;
         let uses_lgd = self.config.arch.uses_lgd();
-        let (temporal, acc) = if w.acc > 0.0 { self.acceleration_forces(batch, omega) } else { (Vec::new(), 0.0) };
+        let (temporal, acc) =
+            if w.acc > 0.0 && smooth { self.acceleration_forces(batch, omega) } else { (Vec::new(), 0.0) };
         let nj = self.layout.joints.len();
         let per_frame: Vec<(Vec<f32>, Vec<f32>, f64, f64)> = (0..frames)
             .into_par_iter()
@@ -689,6 +739,23 @@ fn acceleration_loss(est: &[Vec<Vec3>], truth: &[Vec<Vec3>], w: f64) -> (Vec<Vec
     (force, loss)
 }
 
+/// Per window and frame, the quaternion (w, x, y, z) of `R_t^T R_(t-1)` between
+/// consecutive normalised frames (identity at frame 0): (B, T, 4).
+fn turns(batch: &[Prepared]) -> Tensor {
+    let mut q = Vec::with_capacity(batch.len() * batch[0].frames.len() * 4);
+    for p in batch {
+        for (f, frame) in p.frames.iter().enumerate() {
+            let prev = if f == 0 { &frame.rotation } else { &p.frames[f - 1].rotation };
+            let r = empose_body::rotation::log(&(frame.rotation.transpose() * prev));
+            let angle = r.norm();
+            let axis = if angle > 1e-12 { r / angle } else { Vec3::zeros() };
+            let s = (angle / 2.0).sin();
+            q.extend([(angle / 2.0).cos() as f32, (axis.x * s) as f32, (axis.y * s) as f32, (axis.z * s) as f32]);
+        }
+    }
+    Tensor::from_slice(&q).reshape([batch.len() as i64, batch[0].frames.len() as i64, 4])
+}
+
 /// Validation MPJPE of the checkpoint in `out/best`, if any.
 fn best_mpjpe(out: &Path) -> Option<f64> {
     let text = std::fs::read_to_string(out.join("best").join("validation.json")).ok()?;
@@ -711,6 +778,34 @@ fn truncate_log(path: &Path, step: usize) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mirroring_draws_about_half_the_windows_from_the_mirrored_clip() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+        let clips = || Clips::new(vec![empose_motion::MotionClip::read(&path).unwrap()], vec!["walk".into()]);
+        let trainer = |mirror: bool| {
+            let mut o = TrainOptions::authors(Arch::LgdRnn, empose_sensors::PRESET_6.map(String::from).into());
+            o.sizes = Sizes { rnn_hidden: 8, mlp_hidden: 8, mlp_blocks: 1, iterations: 1, ..Sizes::default() };
+            o.batch = 8;
+            o.augment.mirror = mirror;
+            Trainer::with_clips(o, clips(), None, BodyModel::open_default()).unwrap()
+        };
+        let (plain, mirrored) = (trainer(false), trainer(true));
+        let (mut same, mut flipped) = (0, 0);
+        for step in 0..4 {
+            for (a, b) in plain.data.batch(step).iter().zip(mirrored.data.batch(step)) {
+                if a.targets == b.targets {
+                    same += 1;
+                } else {
+                    // A mirrored window: the same motion seen in the mirror, not other motion.
+                    let d = a.targets.iter().zip(&b.targets).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+                    assert!(d > 1e-3, "{d}");
+                    flipped += 1;
+                }
+            }
+        }
+        assert!((8..=24).contains(&flipped) && same + flipped == 32, "{flipped} of 32 windows mirrored");
+    }
 
     #[test]
     fn acceleration_loss_matches_finite_differences_and_vanishes_on_the_truth() {

@@ -35,6 +35,14 @@ fn trainer(o: TrainOptions) -> Trainer {
     Trainer::with_clips(o, demo_clips(), Some(demo_clips()), BodyModel::open_default()).unwrap()
 }
 
+/// Every estimate of tch's forward on one sequence, flattened.
+fn tch_estimates(t: &mut Trainer, prepared: &empose_model::synth::Prepared) -> Vec<Vec<f32>> {
+    t.forward_eval(std::slice::from_ref(prepared))
+        .iter()
+        .map(|e| Vec::<f32>::try_from(e.reshape([-1])).unwrap())
+        .collect()
+}
+
 /// Parity on the same weights and the same inputs: the initial estimate, then each
 /// learned gradient step applied by Rust to tch's previous estimate. (Chaining the
 /// Rust steps on their own estimates is not a parity measure: the Euclidean L_r
@@ -53,11 +61,7 @@ fn rust_inference_equals_tch_forward_for_every_architecture() {
         let est = Estimator::load(dir.path(), t.data.model.clone()).unwrap();
         let seq = t.synthesize(0, 40, 11);
         let prepared = t.prepare(&seq);
-        let estimates: Vec<Vec<f32>> = t
-            .forward_eval(std::slice::from_ref(&prepared))
-            .iter()
-            .map(|e| Vec::<f32>::try_from(e.reshape([-1])).unwrap())
-            .collect();
+        let estimates = tch_estimates(&mut t, &prepared);
         let mut est_offline = est.clone();
         est_offline.config.sizes.iterations = 0;
         let (frames, initial) = est_offline.estimate_params(&seq.readings, &seq.mask).unwrap();
@@ -139,4 +143,53 @@ fn resume_refuses_other_options() {
     let mut other = trainer(o);
     let e = other.load_state(dir.path()).unwrap_err().to_string();
     assert!(e.contains("other options"), "{e}");
+}
+
+/// The temporal gate: Rust applies it to tch's last refined estimate exactly as
+/// tch does; a stream gives what the whole recording gives; it is trained (its
+/// gain leaves the initial value) and can be added to a run trained without it.
+#[test]
+fn temporal_gate_matches_tch_streams_like_offline_and_joins_a_trained_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut plain = trainer(small(Arch::LgdRnn, &PRESET_12));
+    for _ in 0..2 {
+        plain.train_step();
+    }
+    plain.save_state(dir.path()).unwrap();
+    let mut o = small(Arch::LgdRnn, &PRESET_12);
+    o.sizes.gate = true;
+    o.weights.acc = 0.5;
+    let mut t = trainer(o);
+    t.load_state(dir.path()).unwrap();
+    assert_eq!(t.step, 2);
+    for _ in 0..4 {
+        t.train_step();
+    }
+    t.export(dir.path()).unwrap();
+    let est = Estimator::load(dir.path(), t.data.model.clone()).unwrap();
+    assert!(est.config.sizes.gate);
+    let seq = t.synthesize(0, 40, 5);
+    let prepared = t.prepare(&seq);
+    let estimates = tch_estimates(&mut t, &prepared);
+    assert_eq!(estimates.len(), 2 + 2, "N + 1 refined estimates and the gated one");
+    let n = est.layout.len();
+    let (frames, _) = est.estimate_params(&seq.readings, &seq.mask).unwrap();
+    let (hidden, width) = est.hidden(&frames).unwrap();
+    let refined: Vec<Vec<f32>> = estimates[2].chunks(n).map(<[f32]>::to_vec).collect();
+    let gated = est.gated(&frames, &hidden, width, refined.clone());
+    let worst = gated.iter().flatten().zip(&estimates[3]).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "Rust and tch gates differ by {worst}");
+    let moved = gated.iter().flatten().zip(refined.iter().flatten()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(moved > 1e-4, "the gate changes the estimate ({moved})");
+    assert_eq!(gated[0], refined[0], "the first frame has nothing to blend with");
+    // Streaming carries the gate's state as the whole-recording pass does.
+    let offline = est.estimate(&seq.readings, &seq.mask).unwrap();
+    let s = est.rig.len();
+    let mut stream = est.stream().unwrap();
+    for (f, (r, m)) in seq.readings.chunks(s).zip(seq.mask.chunks(s)).enumerate() {
+        let p = stream.push(r, m).unwrap();
+        for (a, b) in p.rotations.iter().zip(&offline[f].rotations) {
+            assert!((a - b).norm() < 1e-5, "frame {f}: {a} vs {b}");
+        }
+    }
 }
