@@ -157,7 +157,7 @@ def main():
         "removed by a simulated calibration (3 mm / 1.1° error). Ideal: virtual sensors only. EM: the EM",
         "tracker model of docs/em.md (physics, noise, drops); the paper protocol drops frames with any",
         f"sensor missing ({any_em['frames']} of {any_em['all_frames']['frames']} Bandai frames remain for the first model).",
-        f"Jitter: mean third difference of the joints x fps³ (the truth's on the Bandai test split: {any_em['truth_jitter']:.0f}).",
+        f"Jitter: mean third difference of the joints x fps³ (the truth's on these Bandai clips: {any_em['truth_jitter']:.0f}).",
         f"Comparison models: {a.steps} steps each (batch 16 x 32 frames, EM noise on, the authors' loss, no",
         f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1, same data and offsets. The shipped models",
         "are trained longer with the recipe of assets/models/README.md. Speed: one thread of this 2-core VM,",

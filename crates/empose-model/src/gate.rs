@@ -62,18 +62,20 @@ impl TemporalGate {
             *state = Some(GateState { output: params.to_vec(), velocity: vec![0.0; n], frame: *frame });
             return;
         };
-        let predicted: Vec<f32> =
-            carry(&st.output, &st.frame, frame).iter().zip(&st.velocity).map(|(y, u)| y + u).collect();
-        let residual: Vec<f32> = params.iter().zip(&predicted).map(|(p, q)| p - q).collect();
+        let mut predicted = carry(&st.output, &st.frame, frame);
+        for (p, u) in predicted.iter_mut().zip(&st.velocity) {
+            *p += u;
+        }
         let mut input = Vec::with_capacity(hidden.len() + n);
         input.extend_from_slice(hidden);
-        input.extend(residual.iter().map(|r| r.abs()));
+        input.extend(params.iter().zip(&predicted).map(|(p, q)| (p - q).abs()));
         let mut z = vec![0.0f32; 2 * n];
         self.lin.forward(&input, &mut z);
         let sigmoid = |z: f32| 1.0 / (1.0 + (-z).exp());
         for k in 0..n {
-            params[k] = predicted[k] + sigmoid(z[k]) * residual[k];
-            st.velocity[k] += sigmoid(z[n + k]) * residual[k];
+            let residual = params[k] - predicted[k];
+            params[k] = predicted[k] + sigmoid(z[k]) * residual;
+            st.velocity[k] += sigmoid(z[n + k]) * residual;
         }
         st.output.copy_from_slice(params);
         st.frame = *frame;

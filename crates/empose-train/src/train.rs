@@ -746,11 +746,10 @@ fn turns(batch: &[Prepared]) -> Tensor {
     for p in batch {
         for (f, frame) in p.frames.iter().enumerate() {
             let prev = if f == 0 { &frame.rotation } else { &p.frames[f - 1].rotation };
-            let r = empose_body::rotation::log(&(frame.rotation.transpose() * prev));
-            let angle = r.norm();
-            let axis = if angle > 1e-12 { r / angle } else { Vec3::zeros() };
-            let s = (angle / 2.0).sin();
-            q.extend([(angle / 2.0).cos() as f32, (axis.x * s) as f32, (axis.y * s) as f32, (axis.z * s) as f32]);
+            let turn = nalgebra::UnitQuaternion::from_scaled_axis(empose_body::rotation::log(
+                &(frame.rotation.transpose() * prev),
+            ));
+            q.extend([turn.w, turn.i, turn.j, turn.k].map(|c| c as f32));
         }
     }
     Tensor::from_slice(&q).reshape([batch.len() as i64, batch[0].frames.len() as i64, 4])
