@@ -9,7 +9,10 @@ use rayon::prelude::*;
 use serde_json::json;
 
 use empose_body::{rotation, BodyModel};
-use empose_motion::{Bvh, JointLimits, JointMap, LimitsReport, MotionClip, ReferenceCheck, Retargeter, TargetSkeleton};
+use empose_motion::{
+    Bvh, JointLimits, JointMap, LimitsReport, MotionClip, ReferenceCheck, RepairReport, Retargeter, TargetSkeleton,
+    TwistRepair,
+};
 
 /// The body model's skeleton as a retarget target (mean shape, T-pose reference).
 pub fn target_skeleton(m: &BodyModel) -> TargetSkeleton {
@@ -52,6 +55,10 @@ pub struct ImportArgs {
     /// are marked `quarantined` in the manifest, and training leaves them out.
     #[arg(long, default_value_t = 0.05)]
     quarantine: f64,
+    /// Keep the twists as retargeted: by default twist that joint positions cannot
+    /// observe is moved along each limb into the anatomical limits (docs/motion.md).
+    #[arg(long)]
+    no_twist_repair: bool,
     /// Training sampling weight per frame of a dataset (the input folder's name), e.g. `cmu-iclone=4` (repeatable).
     #[arg(long, value_parser = parse_weight)]
     weight: Vec<(String, f64)>,
@@ -146,12 +153,24 @@ struct Imported {
     mean_deg: f64,
     max_deg: f64,
     reference: ReferenceCheck,
+    /// Frames outside the limits as retargeted.
     limits: Option<LimitsReport>,
+    /// What the twist repair changed, and the frames outside the limits after it.
+    repaired: Option<(RepairReport, LimitsReport)>,
 }
 
 impl Imported {
     fn outside_frac(&self) -> Option<f64> {
         self.limits.as_ref().map(|l| l.outside_frac)
+    }
+
+    /// Frames outside the limits in the clip as written (after the twist repair).
+    fn written_outside_frac(&self) -> Option<f64> {
+        self.repaired.as_ref().map(|r| r.1.outside_frac).or_else(|| self.outside_frac())
+    }
+
+    fn quarantined(&self, above: f64) -> bool {
+        self.written_outside_frac().is_some_and(|f| f > above)
     }
 
     fn to_json(&self) -> serde_json::Value {
@@ -163,7 +182,11 @@ impl Imported {
                "reference_swing_deg": self.reference.swing_deg, "reference_twist_deg": self.reference.twist_deg,
                "outside_limits_frac": self.outside_frac(),
                "worst_limit_joint": self.limits.as_ref().and_then(|l| l.worst.as_ref().map(|w| w.0.clone())),
-               "worst_limit_joint_frac": self.limits.as_ref().and_then(|l| l.worst.as_ref().map(|w| w.1))})
+               "worst_limit_joint_frac": self.limits.as_ref().and_then(|l| l.worst.as_ref().map(|w| w.1)),
+               "twist_repair_frac": self.repaired.as_ref().map(|r| r.0.changed_frac()),
+               "twist_repair_max_deg": self.repaired.as_ref().map(|r| r.0.max_turn_deg),
+               "outside_limits_frac_repaired": self.repaired.as_ref().map(|r| r.1.outside_frac),
+               "worst_limit_joint_repaired": self.repaired.as_ref().and_then(|r| r.1.worst.as_ref().map(|w| w.0.clone()))})
     }
 }
 
@@ -171,6 +194,7 @@ struct Setup<'a> {
     target: &'a TargetSkeleton,
     maps: &'a [JointMap],
     limits: Option<&'a JointLimits>,
+    repair: Option<TwistRepair<'a>>,
 }
 
 fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result<Imported> {
@@ -183,11 +207,22 @@ fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result
     let retargeter = Retargeter::new(&bvh, map, cx.target).with_context(|| input.display().to_string())?;
     let done = if a.resume { MotionClip::read(&out).ok() } else { None };
     let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let (clip, quality) = match done {
+    // The twist repair acts on the source frames, before resampling.
+    let repair = |clip: &mut MotionClip| {
+        let (repair, limits) = cx.repair.as_ref().zip(cx.limits)?;
+        let n = clip.joint_names.len();
+        let report = repair.repair_poses(&mut clip.poses, n);
+        Some((report, limits.report_poses(&clip.poses, n)))
+    };
+    let (clip, quality, repaired) = match done {
         // A kept clip is scored again: the checks are cheap next to reading the BVH.
-        Some(done) => (done, retargeter.run(&bvh, "", cx.limits).1),
+        Some(done) => {
+            let (mut fresh, quality) = retargeter.run(&bvh, "", cx.limits);
+            (done, quality, repair(&mut fresh))
+        }
         None => {
-            let (clip, quality) = retargeter.run(&bvh, &format!("{name} (joint map {})", map.name), cx.limits);
+            let (mut clip, quality) = retargeter.run(&bvh, &format!("{name} (joint map {})", map.name), cx.limits);
+            let repaired = repair(&mut clip);
             let clip = if a.reference_pose {
                 retargeter.reference_clip(&format!("{name}: reference pose of joint map {}", map.name))
             } else {
@@ -206,7 +241,7 @@ fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result
             if a.mirror {
                 clip.mirrored().write(&mirror_out)?;
             }
-            (clip, quality)
+            (clip, quality, repaired)
         }
     };
     Ok(Imported {
@@ -221,6 +256,7 @@ fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result
         max_deg: quality.max_deg,
         reference: quality.reference,
         limits: quality.limits,
+        repaired,
     })
 }
 
@@ -270,7 +306,8 @@ pub fn import(a: &ImportArgs) -> Result<()> {
         ProgressStyle::with_template("{bar:40} {pos}/{len} clips, {elapsed} elapsed, eta {eta}").expect("template"),
     );
     let start = std::time::Instant::now();
-    let cx = Setup { target: &target, maps: &maps, limits: limits.as_ref() };
+    let repair = limits.as_ref().filter(|_| !a.no_twist_repair).map(|l| TwistRepair::new(l, &target));
+    let cx = Setup { target: &target, maps: &maps, limits: limits.as_ref(), repair };
     let results: Vec<(String, Result<Imported>)> = inputs
         .par_iter()
         .map(|(input, dataset)| {
@@ -299,13 +336,15 @@ pub fn import(a: &ImportArgs) -> Result<()> {
             "warnings": warnings,
             "reference_max_deg": summary.reference_max_deg,
             "outside_limits_frac": summary.outside_frac,
+            "outside_limits_frac_repaired": summary.repaired_outside_frac,
+            "twist_repair_frac": summary.repaired_frac,
             "seconds": secs,
             "frames_per_s": frames_in as f64 / secs,
         }))?;
     } else {
         for i in &ok {
             println!(
-                "{} -> {}: {} frames at {:.1} fps, map {}, bones {:.2}° mean {:.2}° max, reference {:.1}° ({}), outside limits {}",
+                "{} -> {}: {} frames at {:.1} fps, map {}, bones {:.2}° mean {:.2}° max, reference {:.1}° ({}), outside limits {}{}",
                 i.input,
                 i.output,
                 i.frames_out,
@@ -316,14 +355,24 @@ pub fn import(a: &ImportArgs) -> Result<()> {
                 i.reference.max_deg,
                 i.reference.joint,
                 i.outside_frac().map_or("not measured".into(), |f| format!("{:.2}%", 100.0 * f)),
+                i.repaired.as_ref().map_or(String::new(), |r| format!(
+                    " ({:.2}% after twist repair of {:.1}% of frames)",
+                    100.0 * r.1.outside_frac,
+                    100.0 * r.0.changed_frac()
+                )),
             );
         }
         eprintln!(
-            "{} clips, {frames_in} frames in {secs:.1} s ({:.0} frames/s); reference max {:.1}°, outside limits {}",
+            "{} clips, {frames_in} frames in {secs:.1} s ({:.0} frames/s); reference max {:.1}°, outside limits {}{}",
             ok.len(),
             frames_in as f64 / secs,
             summary.reference_max_deg,
             summary.outside_frac.map_or("not measured".into(), |f| format!("{:.3}%", 100.0 * f)),
+            summary.repaired_outside_frac.map_or(String::new(), |f| format!(
+                " ({:.3}% after twist repair of {:.2}% of frames)",
+                100.0 * f,
+                100.0 * summary.repaired_frac.unwrap_or(0.0)
+            )),
         );
     }
     for w in &warnings {
@@ -345,15 +394,25 @@ pub fn import(a: &ImportArgs) -> Result<()> {
 struct ImportSummary {
     reference_max_deg: f64,
     outside_frac: Option<f64>,
+    /// After the twist repair.
+    repaired_outside_frac: Option<f64>,
+    /// Frames the twist repair changed.
+    repaired_frac: Option<f64>,
 }
 
 impl ImportSummary {
     fn of(ok: &[Imported]) -> Self {
         let reference_max_deg = ok.iter().map(|i| i.reference.max_deg).fold(0.0, f64::max);
-        let frames: usize = ok.iter().map(|i| i.frames_in).sum();
-        let outside: Option<f64> =
-            ok.iter().map(|i| i.outside_frac().map(|f| f * i.frames_in as f64)).sum::<Option<f64>>();
-        Self { reference_max_deg, outside_frac: outside.map(|o| o / frames.max(1) as f64) }
+        let frames = ok.iter().map(|i| i.frames_in).sum::<usize>().max(1) as f64;
+        let mean = |f: &dyn Fn(&Imported) -> Option<f64>| {
+            ok.iter().map(|i| f(i).map(|x| x * i.frames_in as f64)).sum::<Option<f64>>().map(|s| s / frames)
+        };
+        Self {
+            reference_max_deg,
+            outside_frac: mean(&|i| i.outside_frac()),
+            repaired_outside_frac: mean(&|i| i.repaired.as_ref().map(|r| r.1.outside_frac)),
+            repaired_frac: mean(&|i| i.repaired.as_ref().map(|r| r.0.changed_frac())),
+        }
     }
 }
 
@@ -369,8 +428,16 @@ fn warnings(a: &ImportArgs, ok: &[Imported]) -> Vec<String> {
         if let Some(l) = &i.limits {
             if l.outside_frac > a.warn_outside {
                 let (joint, frac) = l.worst.clone().unwrap_or_default();
+                let after = i.repaired.as_ref().map_or(String::new(), |(_, r)| {
+                    let (joint, frac) = r.worst.clone().unwrap_or_default();
+                    format!(
+                        "; after the twist repair {:.1}% (most often {joint}, {:.1}%)",
+                        100.0 * r.outside_frac,
+                        100.0 * frac
+                    )
+                });
                 out.push(format!(
-                    "{}: {:.1}% of frames are outside the anatomical limits (most often {joint}, {:.1}%)",
+                    "{}: {:.1}% of frames are outside the anatomical limits (most often {joint}, {:.1}%){after}",
                     i.input,
                     100.0 * l.outside_frac,
                     100.0 * frac
@@ -422,7 +489,9 @@ fn write_manifest(
                    "frames": c.frames_out, "fps": c.fps, "map": c.map, "weight": weight_of(&c.dataset),
                    "retarget_mean_deg": c.mean_deg, "retarget_max_deg": c.max_deg,
                    "reference_max_deg": c.reference.max_deg, "outside_limits_frac": c.outside_frac(),
-                   "quarantined": c.outside_frac().is_some_and(|f| f > quarantine)})
+                   "twist_repair_frac": c.repaired.as_ref().map(|r| r.0.changed_frac()),
+                   "outside_limits_frac_repaired": c.repaired.as_ref().map(|r| r.1.outside_frac),
+                   "quarantined": c.quarantined(quarantine)})
         })
         .collect();
     let summary = |want: Split| {
@@ -447,7 +516,7 @@ fn write_manifest(
         clips
             .iter()
             .zip(&splits)
-            .filter(|(c, s)| **s == Split::Train && c.dataset == d && !c.outside_frac().is_some_and(|f| f > quarantine))
+            .filter(|(c, s)| **s == Split::Train && c.dataset == d && !c.quarantined(quarantine))
             .map(|(c, _)| c.frames_out as f64)
             .sum::<f64>()
             * weight_of(d)
@@ -465,8 +534,11 @@ fn write_manifest(
         "datasets": shares,
         "reference_max_deg": import.reference_max_deg,
         "outside_limits_frac": import.outside_frac,
+        "outside_limits_frac_repaired": import.repaired_outside_frac,
+        "twist_repair_frac": import.repaired_frac,
         "quarantine_above_outside_frac": quarantine,
-        "quarantined": clips.iter().filter(|c| c.outside_frac().is_some_and(|f| f > quarantine)).count(),
+        "quarantine_on": "outside_limits_frac_repaired where the twist repair ran, else outside_limits_frac",
+        "quarantined": clips.iter().filter(|c| c.quarantined(quarantine)).count(),
         "split_rule": "per dataset: FNV-1a hash of the source file name: 80/10/10, then every content type with 3+ clips gets a validation and a test clip",
     });
     let path = dir.join("manifest.json");

@@ -121,6 +121,37 @@ fn cmu_clips_on_the_character_creator_rig_import_through_their_map() {
 }
 
 #[test]
+fn the_converted_ballet_take_loses_its_candy_wrapper_arm_in_the_twist_repair() {
+    // CMU 005_11 as converted to the CC rig: the right upper arm held at 150-180°
+    // of twist with the hand twisting back, while the arm is nearly straight.
+    let Some(src) = shared("cmu-iclone/bvh/005_11.bvh.gz") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str], name: &str| {
+        let out = dir.path().join(name);
+        let mut args = vec!["motion", "import", src.to_str().unwrap(), "--out", out.to_str().unwrap(), "--json"];
+        args.extend(extra);
+        (json(&args)["imported"][0].clone(), empose_motion::MotionClip::read(&out).unwrap())
+    };
+    let (kept, raw) = run(&["--no-twist-repair"], "raw.npz");
+    let (fixed, repaired) = run(&[], "fixed.npz");
+    let field = |v: &Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+    assert_eq!(kept["worst_limit_joint"], "RightArm", "{kept}");
+    assert!(field(&kept, "outside_limits_frac") > 0.7, "{kept}");
+    assert!(kept["outside_limits_frac_repaired"].is_null(), "{kept}");
+    // The retarget check is the same; the written clip is inside but for the feet.
+    assert_eq!(field(&fixed, "outside_limits_frac"), field(&kept, "outside_limits_frac"));
+    assert!(field(&fixed, "outside_limits_frac_repaired") < 0.25, "{fixed}");
+    assert!(field(&fixed, "twist_repair_frac") > 0.5, "{fixed}");
+    assert_eq!(fixed["worst_limit_joint_repaired"], "RightFoot", "{fixed}");
+    // Same joint positions, frame for frame.
+    let (_, t) = open_target();
+    let n = raw.joint_names.len();
+    let (a, b) = (joint_positions(&t, &raw.poses, n), joint_positions(&t, &repaired.poses, n));
+    let moved = a.iter().zip(&b).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
+    assert!(moved < 1e-5, "a joint moved {moved} m");
+}
+
+#[test]
 fn a_broken_file_does_not_withhold_the_manifest_of_the_others() {
     let dir = tempfile::tempdir().unwrap();
     let input = dir.path().join("in");
@@ -204,4 +235,105 @@ fn render_draws_a_body_and_an_estimate_next_to_its_truth() {
     let (ok, _, err) =
         empose(&["render", "--motion", demo.to_str().unwrap(), "--out", dir.path().join("x.jpg").to_str().unwrap()]);
     assert!(!ok && err.contains(".png") && err.contains(".gif"), "{err}");
+}
+
+/// The demo walk with a candy wrapper: LeftArm turned `twist(f)` degrees about its
+/// bone and the turn taken back along the forearm and in the hand, so that every
+/// world rotation but the two bones' own, and every joint position, is unchanged.
+fn candy_wrapper(t: &TargetSkeleton, twist: impl Fn(usize) -> f64) -> (Vec<Vec3>, Vec<Vec3>, usize) {
+    let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+    let clip = empose_motion::MotionClip::read(&demo).unwrap();
+    let n = clip.joint_names.len();
+    let (arm, fore, hand) =
+        (t.index("LeftArm").unwrap(), t.index("LeftForeArm").unwrap(), t.index("LeftHand").unwrap());
+    let bone = |a: usize, b: usize| (t.rest_joints[b] - t.rest_joints[a]).normalize();
+    let (b_arm, b_fore) = (bone(arm, fore), bone(fore, hand));
+    let mut wrapped = clip.poses.clone();
+    for (f, frame) in wrapped.chunks_exact_mut(n).enumerate() {
+        let d = twist(f).to_radians();
+        let turn = |b: Vec3, a: f64| rotation::exp(&(b * a));
+        let l = |j: usize| rotation::exp(&frame[j]);
+        let (la, lf, lh) = (l(arm), l(fore), l(hand));
+        frame[arm] = rotation::log(&(la * turn(b_arm, d)));
+        frame[fore] = rotation::log(&(turn(b_arm, -d) * lf * turn(b_fore, d)));
+        frame[hand] = rotation::log(&(turn(b_fore, -d) * lh));
+    }
+    (clip.poses, wrapped, n)
+}
+
+fn joint_positions(t: &TargetSkeleton, poses: &[Vec3], n: usize) -> Vec<Vec3> {
+    poses
+        .chunks_exact(n)
+        .flat_map(|f| t.pose(&f.iter().map(rotation::exp).collect::<Vec<_>>(), Vec3::zeros()).1)
+        .collect()
+}
+
+#[test]
+fn twist_repair_unwraps_a_candy_wrapper_arm_without_moving_a_joint() {
+    let (_, t) = open_target();
+    let limits = JointLimits::open_model(&t).unwrap();
+    let repair = empose_motion::TwistRepair::new(&limits, &t);
+    // A natural walk is inside the limits and is left exactly as it is.
+    let (natural, wrapped, n) = candy_wrapper(&t, |_| 170.0);
+    let mut kept = natural.clone();
+    let report = repair.repair_poses(&mut kept, n);
+    assert_eq!((report.frames_changed, kept == natural), (0, true), "{report:?}");
+    assert_eq!(limits.report_poses(&natural, n).outside_frac, 0.0);
+    // The wrapped arm: the check sees it, positions cannot.
+    let before = limits.report_poses(&wrapped, n);
+    assert!(before.outside_frac > 0.9, "{before:?}");
+    let (p0, p1) = (joint_positions(&t, &natural, n), joint_positions(&t, &wrapped, n));
+    assert!(p0.iter().zip(&p1).all(|(a, b)| (a - b).norm() < 1e-9));
+    let mut fixed = wrapped.clone();
+    let report = repair.repair_poses(&mut fixed, n);
+    assert!(report.changed_frac() > 0.9, "{report:?}");
+    let after = limits.report_poses(&fixed, n);
+    assert_eq!(after.outside_frac, 0.0, "{after:?}");
+    let p2 = joint_positions(&t, &fixed, n);
+    let moved = p0.iter().zip(&p2).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+    assert!(moved < 1e-9, "no joint moves ({moved} m)");
+    // Only the wrapped chain changed.
+    let chain = ["LeftArm", "LeftForeArm", "LeftHand"].map(|j| t.index(j).unwrap());
+    for (j, (a, b)) in wrapped.iter().zip(&fixed).enumerate() {
+        if !chain.contains(&(j % n)) {
+            assert_eq!(a, b, "joint {} changed", t.names[j % n]);
+        }
+    }
+}
+
+#[test]
+fn twist_repair_stays_continuous_when_the_twist_passes_half_a_turn() {
+    let (_, t) = open_target();
+    let limits = JointLimits::open_model(&t).unwrap();
+    let repair = empose_motion::TwistRepair::new(&limits, &t);
+    // As a solver loses track: the wrapped twist grows from 0 through half a turn to
+    // 220° (-140°) and back over the clip.
+    let (natural, mut poses, n) = candy_wrapper(&t, |f| 220.0 * (1.0 - (f as f64 / 266.0 - 1.0).abs()));
+    repair.repair_poses(&mut poses, n);
+    assert_eq!(limits.report_poses(&poses, n).outside_frac, 0.0);
+    let arm = t.index("LeftArm").unwrap();
+    // Largest frame-to-frame turn of the arm's local rotation, before wrapping and after repair.
+    let step = |p: &[Vec3]| {
+        p.chunks_exact(n)
+            .collect::<Vec<_>>()
+            .windows(2)
+            .map(|w| rotation::log(&(rotation::exp(&w[0][arm]).transpose() * rotation::exp(&w[1][arm]))).norm())
+            .fold(0.0, f64::max)
+            .to_degrees()
+    };
+    let (natural_step, repaired_step) = (step(&natural), step(&poses));
+    assert!(repaired_step < natural_step + 3.0, "a jump: {repaired_step:.1}° per frame against {natural_step:.1}°");
+}
+
+#[test]
+fn a_twist_chain_that_skips_a_joint_is_an_error_naming_it() {
+    let (_, t) = open_target();
+    let table = empose_motion::anatomy::OPEN_MODEL_LIMITS
+        .replace(r#"["LeftArm", "LeftForeArm", "LeftHand"]"#, r#"["LeftArm", "LeftHand"]"#);
+    let err = JointLimits::parse(&table, "limits.toml", &t).unwrap_err().to_string();
+    assert!(err.starts_with("limits.toml: twist chain") && err.contains("LeftHand"), "{err}");
+    assert!(err.contains("each the child of the one before"), "{err}");
+    let table = empose_motion::anatomy::OPEN_MODEL_LIMITS.replace(r#""LeftToeBase"]"#, r#""Nose"]"#);
+    let err = JointLimits::parse(&table, "limits.toml", &t).unwrap_err().to_string();
+    assert!(err.contains("Nose") && err.contains("every joint must be limited"), "{err}");
 }

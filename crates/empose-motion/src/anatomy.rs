@@ -89,6 +89,19 @@ pub fn swing_twist(r: &Mat3, b: &Vec3) -> SwingTwist {
     SwingTwist { swing, twist }
 }
 
+/// One joint of a pose read against its limits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reading {
+    /// The joint.
+    pub joint: usize,
+    /// Its rotation away from the T-pose.
+    pub st: SwingTwist,
+    /// Whether the twist is inside its range.
+    pub twist_ok: bool,
+    /// Whether the swing is inside its cone and component ranges.
+    pub swing_ok: bool,
+}
+
 /// Range of one reading, degrees.
 pub type Range = [f64; 2];
 
@@ -115,6 +128,9 @@ struct LimitsFile {
     model: String,
     #[allow(dead_code)]
     sources: Vec<String>,
+    /// Parent-to-child chains (left side) along which twist may be moved: see `twist_repair`.
+    #[serde(default)]
+    twist_chains: Vec<Vec<String>>,
     joints: BTreeMap<String, JointLimit>,
 }
 
@@ -135,8 +151,12 @@ pub struct JointLimits {
     /// The body-model id the table is written for.
     pub model: String,
     frames: JointFrames,
-    /// (joint, limit in radians, mirrored) for every limited joint.
+    /// (joint, limit in degrees, mirrored) for every limited joint.
     limits: Vec<(usize, JointLimit, bool)>,
+    /// Index into `limits` per joint.
+    by_joint: Vec<Option<usize>>,
+    /// Twist chains, both sides, as joint indices from parent to child.
+    chains: Vec<Vec<usize>>,
     names: Vec<String>,
 }
 
@@ -185,10 +205,33 @@ impl JointLimits {
             }
         }
         limits.sort_by_key(|(j, _, _)| *j);
+        let mut by_joint = vec![None; target.names.len()];
+        for (k, (j, _, _)) in limits.iter().enumerate() {
+            by_joint[*j] = Some(k);
+        }
+        let mut chains = Vec::new();
+        for chain in &file.twist_chains {
+            let mirror: Option<Vec<String>> = chain.iter().map(|n| mirror_name(n)).collect();
+            for names in std::iter::once(chain.clone()).chain(mirror) {
+                let joints = names
+                    .iter()
+                    .map(|n| index(n).filter(|j| by_joint[*j].is_some()))
+                    .collect::<Option<Vec<usize>>>()
+                    .ok_or_else(|| err(format!("twist chain {names:?}: every joint must be limited")))?;
+                if joints.len() < 2 || joints.windows(2).any(|w| target.parents[w[1]] != Some(w[0])) {
+                    return Err(err(format!(
+                        "twist chain {names:?}: needs two or more joints, each the child of the one before"
+                    )));
+                }
+                chains.push(joints);
+            }
+        }
         Ok(Self {
             model: file.model,
             frames: JointFrames::new(target, &axis_child),
             limits,
+            by_joint,
+            chains,
             names: target.names.clone(),
         })
     }
@@ -208,21 +251,53 @@ impl JointLimits {
 
     /// The limited joints of a pose (local rotations) that are outside their limits.
     pub fn violations(&self, local: &[Mat3]) -> Vec<usize> {
+        self.readings(local).filter(|r| !r.twist_ok || !r.swing_ok).map(|r| r.joint).collect()
+    }
+
+    /// Every limited joint of a pose read against its limits.
+    pub fn readings<'s>(&'s self, local: &'s [Mat3]) -> impl Iterator<Item = Reading> + 's {
         let inside = |v: f64, r: &Range| v >= r[0] && v <= r[1];
-        self.limits
-            .iter()
-            .filter(|(j, l, _)| {
-                let st = self.frames.read(*j, &local[*j]);
-                let s = st.swing.map(f64::to_degrees);
-                let ok = inside(st.twist.to_degrees(), &l.twist)
-                    && s.norm() <= l.swing
-                    && l.swing_x.is_none_or(|r| inside(s.x, &r))
-                    && l.swing_y.is_none_or(|r| inside(s.y, &r))
-                    && l.swing_z.is_none_or(|r| inside(s.z, &r));
-                !ok
-            })
-            .map(|(j, _, _)| *j)
-            .collect()
+        self.limits.iter().map(move |(j, l, _)| {
+            let st = self.frames.read(*j, &local[*j]);
+            let s = st.swing.map(f64::to_degrees);
+            let swing_ok = s.norm() <= l.swing
+                && l.swing_x.is_none_or(|r| inside(s.x, &r))
+                && l.swing_y.is_none_or(|r| inside(s.y, &r))
+                && l.swing_z.is_none_or(|r| inside(s.z, &r));
+            Reading { joint: *j, st, twist_ok: inside(st.twist.to_degrees(), &l.twist), swing_ok }
+        })
+    }
+
+    /// How far joint `j` with local rotation `local` is outside its limits narrowed
+    /// by `margin` degrees on every side: degrees past the twist range, the swing cone
+    /// and each swing component, summed; `None` for a joint without limits.
+    pub fn excess_deg(&self, j: usize, local: &Mat3, margin: f64) -> Option<f64> {
+        let (_, l, _) = &self.limits[self.by_joint.get(j).copied().flatten()?];
+        let past = |v: f64, r: &Range| (r[0] + margin - v).max(v - r[1] + margin).max(0.0);
+        let st = self.frames.read(j, local);
+        let s = st.swing.map(f64::to_degrees);
+        Some(
+            past(st.twist.to_degrees(), &l.twist)
+                + (s.norm() - l.swing + margin).max(0.0)
+                + l.swing_x.map_or(0.0, |r| past(s.x, &r))
+                + l.swing_y.map_or(0.0, |r| past(s.y, &r))
+                + l.swing_z.map_or(0.0, |r| past(s.z, &r)),
+        )
+    }
+
+    /// The twist chains (joint indices, parent to child), both sides.
+    pub fn twist_chains(&self) -> &[Vec<usize>] {
+        &self.chains
+    }
+
+    /// Frames of a clip (local axis-angle poses, frame-major) outside the limits.
+    pub fn report_poses(&self, poses: &[Vec3], joints: usize) -> LimitsReport {
+        let mut tally = LimitsTally::default();
+        for frame in poses.chunks_exact(joints.max(1)) {
+            let local: Vec<Mat3> = frame.iter().map(empose_math::rotation::exp).collect();
+            tally.add(self, &local);
+        }
+        tally.report(self)
     }
 
     /// Name of joint `j`.

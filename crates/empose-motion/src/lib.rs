@@ -14,11 +14,13 @@ pub mod derive;
 pub mod resample;
 pub mod retarget;
 pub mod split;
+pub mod twist_repair;
 
-pub use anatomy::{JointLimits, LimitsReport, SwingTwist};
+pub use anatomy::{JointLimits, LimitsReport, Reading, SwingTwist};
 pub use bvh::{Bvh, BvhError, BvhFileError, BvhJoint, Channel};
 pub use clip::{bvh_from_clip, MotionClip};
 pub use derive::{align_hinges, mean_rotations, reference_of, standing_frame, standing_rotations, HingeFit};
 pub use retarget::{
     JointMap, ReferenceCheck, ReferenceKind, ReferencePose, RetargetError, RetargetQuality, Retargeter, TargetSkeleton,
 };
+pub use twist_repair::{RepairReport, TwistRepair};
