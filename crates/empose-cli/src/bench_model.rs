@@ -63,7 +63,7 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize) -> Result<serde_json:
     let sensors = Sensors::new(&model, &est.config.sensors)?;
     let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), ..Synthesis::default() };
     let clip = crate::demo::demo_clip();
-    let n = frames.min((clip.duration_s() * synthesis.fps) as usize);
+    let n = frames.min(clip.frames_at(synthesis.fps));
     let seq = synthesis.sequence(&model, &sensors, &clip, 0.0, n, 1);
     let s = est.rig.len();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;

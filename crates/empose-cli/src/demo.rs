@@ -70,7 +70,7 @@ pub fn run(json_out: bool, obj_dir: Option<&Path>, seed: u64) -> Result<()> {
     let names: Vec<String> = PRESET_12.iter().map(|s| s.to_string()).collect();
     let sensors = Sensors::new(&model, &names)?;
     let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), ..Synthesis::default() };
-    let frames = (clip.duration_s() * synthesis.fps).floor() as usize + 1;
+    let frames = clip.frames_at(synthesis.fps);
     let seq = synthesis.sequence(&model, &sensors, &clip, 0.0, frames, seed);
     let sets = JointSets::for_model(&model)?;
     let mut rows = Vec::new();

@@ -64,6 +64,13 @@ enum Command {
     /// Train an estimator on synthetic sensors (needs a build with --features train).
     #[cfg(feature = "train")]
     Train(train_cmd::TrainArgs),
+    /// Train an estimator (this build has no training: see the message).
+    #[cfg(not(feature = "train"))]
+    #[command(disable_help_flag = true)]
+    Train {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
+        args: Vec<String>,
+    },
     /// Evaluate a checkpoint on recordings with ground truth (MPJPE, PA-MPJPE, MPJAE, jitter).
     Eval(model_cmd::EvalArgs),
     /// Estimate poses from a sensor recording; writes a motion clip.
@@ -178,6 +185,12 @@ fn main() {
         Command::Calibrate(args) => em_cmd::calibrate(&args),
         #[cfg(feature = "train")]
         Command::Train(args) => train_cmd::train(&args),
+        #[cfg(not(feature = "train"))]
+        Command::Train { .. } => Err(anyhow::anyhow!(
+            "this empose was built without training; build the training binary with \
+             `source <(scripts/install-libtorch.sh --env) && cargo build --release -p empose-cli --features train` \
+             (it installs libtorch from PyPI; see README)"
+        )),
         Command::Eval(args) => model_cmd::eval(&args),
         Command::Infer(args) => model_cmd::infer(&args),
         Command::Bench { command: None, json } => bench_model::all(json),

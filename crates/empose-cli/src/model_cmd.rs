@@ -19,6 +19,9 @@ pub struct EvalArgs {
     /// Checkpoint directory (config.json + weights.safetensors).
     #[arg(long)]
     checkpoint: PathBuf,
+    /// Body-model .npz the checkpoint was trained on; default: the embedded open model.
+    #[arg(long)]
+    model: Option<PathBuf>,
     /// Recordings with ground truth (.npz from `empose simulate`), motion clips
     /// (.npz, simulated here), or motion directories (their test split, simulated here).
     #[arg(long, num_args = 1.., required = true)]
@@ -101,11 +104,28 @@ fn recording_offsets(rec: &Recording, names: &[String]) -> Vec<SensorOffset> {
         .collect()
 }
 
-fn fps_of(timestamps: &[f64]) -> f64 {
-    if timestamps.len() < 2 {
-        return 60.0;
+/// The frame rate of a recording, which must be the checkpoint's: the estimator's
+/// temporal parts (LSTM, gate, smoothed reference) learned that rate.
+fn recording_fps(rec: &Recording, est: &Estimator, path: &Path) -> Result<f64> {
+    let t = &rec.timestamps;
+    let fps = match t.len() {
+        0 | 1 => return Ok(est.config.fps),
+        n => {
+            let span = t[n - 1] - t[0];
+            if !(span.is_finite() && span > 0.0) {
+                bail!("{}: timestamps run from {} to {} s; they must increase", path.display(), t[0], t[n - 1]);
+            }
+            (n - 1) as f64 / span
+        }
+    };
+    let want = est.config.fps;
+    if (fps - want).abs() > 0.01 * want {
+        bail!(
+            "{}: recorded at {fps:.2} frames/s, but the checkpoint runs at {want} frames/s (its training rate); resample the recording to {want} frames/s",
+            path.display()
+        );
     }
-    (timestamps.len() - 1) as f64 / (timestamps[timestamps.len() - 1] - timestamps[0]).max(1e-9)
+    Ok(fps)
 }
 
 /// Loads or simulates the evaluation sequences of `paths`.
@@ -121,9 +141,10 @@ pub fn sequences(
     let model = &est.model;
     let names = &est.config.sensors;
     let sensors = Sensors::new(model, names)?;
-    let synthesis = Synthesis { em: em.then(empose_em::EmConfig::default), ..Synthesis::default() };
+    let synthesis =
+        Synthesis { em: em.then(empose_em::EmConfig::default), fps: est.config.fps, ..Synthesis::default() };
     let simulate = |clip: &MotionClip, k: u64| -> EvalSequence {
-        let frames = (clip.duration_s() * synthesis.fps).floor() as usize + 1;
+        let frames = clip.frames_at(synthesis.fps);
         let seq = synthesis.sequence(model, &sensors, clip, 0.0, frames, seed.wrapping_mul(7919).wrapping_add(k));
         // The synthetic readings already have the (slightly wrong) calibration removed.
         EvalSequence {
@@ -164,7 +185,7 @@ pub fn sequences(
                 mask,
                 offsets: recording_offsets(&rec, names),
                 truth: poses,
-                fps: fps_of(&rec.timestamps),
+                fps: recording_fps(&rec, est, path)?,
             });
         } else {
             let clip = MotionClip::from_reader(reader)?;
@@ -242,7 +263,7 @@ pub fn score(est: &Estimator, seqs: &[EvalSequence], pred: &[Vec<Pose>], seconds
 }
 
 pub fn eval(a: &EvalArgs) -> Result<()> {
-    let est = Estimator::load(&a.checkpoint, BodyModel::open_default())?;
+    let est = Estimator::load(&a.checkpoint, BodyModel::load_or_default(a.model.as_deref())?)?;
     if a.causal && !est.config.arch.causal() {
         bail!("--causal: '{}' is not a causal architecture", est.config.arch.name());
     }
@@ -261,7 +282,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             "jitter": sc.paper.jitter, "truth_jitter": sc.truth_jitter, "frames": sc.paper.frames, "causal": causal, "sensors": est.config.sensors.len(),
             "arch": est.config.arch.name(), "sequences": seqs.len(), "frames_per_s": sc.frames_per_s,
             "all_frames": {"mpjpe_mm": sc.all.mpjpe_mm, "pa_mpjpe_mm": sc.all.pa_mpjpe_mm, "mpjae_deg": sc.all.mpjae_deg, "frames": sc.all.frames},
-            "per_joint_mm": est.model.joint_names.iter().zip(&sc.paper.per_joint_mm).filter(|(_, v)| v.is_finite()).map(|(n, v)| json!({"joint": n, "mpjpe_mm": v})).collect::<Vec<_>>(),
+            "per_joint_mm": sc.paper.per_joint.iter().map(|e| json!({"joint": e.joint, "smpl": e.smpl, "mpjpe_mm": e.mpjpe_mm})).collect::<Vec<_>>(),
             "smoothed": smoothed.as_ref().map(|s| json!({"mpjpe_mm": s.paper.mpjpe_mm, "pa_mpjpe_mm": s.paper.pa_mpjpe_mm, "mpjae_deg": s.paper.mpjae_deg, "jitter": s.paper.jitter, "min_cutoff_hz": filter.min_cutoff, "beta": filter.beta})),
         }));
     }
@@ -295,6 +316,9 @@ pub struct InferArgs {
     /// Checkpoint directory.
     #[arg(long)]
     checkpoint: PathBuf,
+    /// Body-model .npz the checkpoint was trained on; default: the embedded open model.
+    #[arg(long)]
+    model: Option<PathBuf>,
     /// Sensor recording (.npz, EM-POSE layout).
     #[arg(long)]
     input: PathBuf,
@@ -321,12 +345,13 @@ pub struct InferArgs {
 /// optionally smoothed), with the estimator and the recording's frame rate.
 pub fn estimate_recording(
     checkpoint: &Path,
+    model: BodyModel,
     input: &Path,
     subject: Option<&Path>,
     causal: bool,
     smooth: bool,
 ) -> Result<(Estimator, Vec<Pose>, f64)> {
-    let est = Estimator::load(checkpoint, BodyModel::open_default())?;
+    let est = Estimator::load(checkpoint, model)?;
     let names = est.config.sensors.clone();
     let rec = Recording::read(input)?;
     let (readings, mask) = reorder(&rec, &names, input)?;
@@ -339,7 +364,7 @@ pub fn estimate_recording(
         mask,
         offsets,
         truth: vec![Pose::rest(&est.model); rec.frames()],
-        fps: fps_of(&rec.timestamps),
+        fps: recording_fps(&rec, &est, input)?,
     };
     let mut poses = run_estimator(&est, &seq, causal)?;
     if smooth {
@@ -353,7 +378,14 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         bail!("{} exists; pass --force to overwrite it", a.out.display());
     }
     let start = Instant::now();
-    let (est, poses, fps) = estimate_recording(&a.checkpoint, &a.input, a.subject.as_deref(), a.causal, a.smooth)?;
+    let (est, poses, fps) = estimate_recording(
+        &a.checkpoint,
+        BodyModel::load_or_default(a.model.as_deref())?,
+        &a.input,
+        a.subject.as_deref(),
+        a.causal,
+        a.smooth,
+    )?;
     let seconds = start.elapsed().as_secs_f64();
     let j = est.model.num_joints();
     let mut betas = vec![0.0; est.model.shape_dims];

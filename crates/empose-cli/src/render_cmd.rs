@@ -112,7 +112,14 @@ fn clip_poses(m: &BodyModel, path: &Path) -> Result<(Vec<Pose>, f64)> {
 fn load(a: &RenderArgs) -> Result<Source> {
     if let Some(rec) = &a.recording {
         let checkpoint = a.checkpoint.as_deref().expect("clap: --recording requires --checkpoint");
-        let (est, poses, fps) = crate::model_cmd::estimate_recording(checkpoint, rec, None, a.causal, false)?;
+        let (est, poses, fps) = crate::model_cmd::estimate_recording(
+            checkpoint,
+            empose_body::BodyModel::open_default(),
+            rec,
+            None,
+            a.causal,
+            false,
+        )?;
         let recording = empose_sensors::Recording::read(rec)?;
         let gt =
             recording.truth.with_context(|| format!("{}: no ground truth (poses) to draw next to", rec.display()))?;

@@ -109,6 +109,9 @@ pub struct TrainArgs {
     /// Overwrite an existing run in --out.
     #[arg(long)]
     force: bool,
+    /// Body-model .npz to train on; default: the embedded open model.
+    #[arg(long)]
+    model: Option<std::path::PathBuf>,
 }
 
 pub fn train(a: &TrainArgs) -> Result<()> {
@@ -116,7 +119,7 @@ pub fn train(a: &TrainArgs) -> Result<()> {
     use empose_train::{TrainOptions, Trainer};
     let arch = Arch::parse(&a.arch)
         .ok_or_else(|| anyhow::anyhow!("--arch: '{}' is not lgd-rnn, lgd, birnn or resnet", a.arch))?;
-    let model = empose_body::BodyModel::open_default();
+    let model = empose_body::BodyModel::load_or_default(a.model.as_deref())?;
     let placement = empose_sensors::Placement::preset(&a.sensors, &model)?;
     if let Some(t) = a.threads {
         tch::set_num_threads(t as i32);

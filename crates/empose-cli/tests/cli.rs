@@ -1,6 +1,8 @@
 //! The command contract: `--json` output of each command, the OBJ export round
 //! trip, and clear errors for bad arguments.
 
+use std::path::Path;
+
 use empose_body::mesh::parse_obj;
 use empose_body::{pose_body, BodyModel, Pose, Vec3};
 mod common;
@@ -93,6 +95,15 @@ fn bad_arguments_are_named() {
     assert!(!out.exists());
 }
 
+#[cfg(not(feature = "train"))]
+#[test]
+fn train_in_a_build_without_training_says_how_to_build_it() {
+    for args in [&["train", "--arch", "lgd-rnn", "--steps", "3"][..], &["train", "--help"]] {
+        let (ok, _, err) = empose(args);
+        assert!(!ok && err.contains("--features train") && err.contains("install-libtorch.sh"), "{err}");
+    }
+}
+
 #[test]
 fn demo_json() {
     let v = json(&["demo", "--json"]);
@@ -147,6 +158,38 @@ fn eval_and_infer_contract() {
     // A motion clip is simulated on the fly.
     let m = json(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--em", "--json"]);
     assert!(m["frames"].as_u64().unwrap() > 100);
+    // A recording at another rate than the checkpoint's is refused, naming both.
+    let fast = dir.path().join("fast.npz");
+    let (ok, _, err) = empose(&[
+        "simulate",
+        "--motion",
+        DEMO_CLIP,
+        "--sensors",
+        "12",
+        "--fps",
+        "120",
+        "--out",
+        fast.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", fast.to_str().unwrap()]);
+    assert!(!ok && err.contains("fast.npz") && err.contains("120.00 frames/s") && err.contains("runs at 60"), "{err}");
+    // --model reaches the estimator: a checkpoint of the open model refuses another body.
+    let smpl = concat!(env!("CARGO_MANIFEST_DIR"), "/../empose-body/tests/data/smpl_tiny.npz");
+    let never = dir.path().join("never.npz");
+    for args in [
+        vec!["eval", "--checkpoint", TINY, "--model", smpl, "--data", rec_s],
+        vec!["infer", "--checkpoint", TINY, "--model", smpl, "--input", rec_s, "--out", never.to_str().unwrap()],
+    ] {
+        let (ok, _, err) = empose(&args);
+        assert!(!ok && err.contains("empose-open-cmu_mb") && !never.exists(), "{args:?}: {err}");
+    }
+    // Every frame of the clip once, none repeated.
+    let clip = empose_motion::MotionClip::read(Path::new(DEMO_CLIP)).unwrap();
+    assert_eq!(m["all_frames"]["frames"].as_u64(), Some(clip.frames() as u64), "{m}");
+    // Per joint under the model's names: the 20 MPJPE joints.
+    let names: Vec<&str> = m["per_joint_mm"].as_array().unwrap().iter().map(|j| j["joint"].as_str().unwrap()).collect();
+    assert!(names.len() == 20 && names.contains(&"RightUpLeg") && !names.contains(&"LHipJoint"), "{names:?}");
 
     let out = dir.path().join("est.npz");
     let out_s = out.to_str().unwrap();

@@ -9,4 +9,4 @@ pub mod joints;
 pub mod metrics;
 
 pub use joints::JointSets;
-pub use metrics::{evaluate, jitter, Evaluation};
+pub use metrics::{evaluate, jitter, Evaluation, JointError};

@@ -18,8 +18,19 @@ pub struct Evaluation {
     pub jitter: f64,
     /// Frames evaluated.
     pub frames: usize,
-    /// MPJPE per body joint (SMPL names of `JointSets::names`), mm; NaN for joints not in the set.
-    pub per_joint_mm: Vec<f64>,
+    /// MPJPE per joint of the MPJPE set, in the set's order.
+    pub per_joint: Vec<JointError>,
+}
+
+/// One joint's MPJPE.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointError {
+    /// The body model's name of the joint.
+    pub joint: String,
+    /// Its SMPL name (the protocol's).
+    pub smpl: &'static str,
+    /// Mean position error, mm.
+    pub mpjpe_mm: f64,
 }
 
 /// Joints posed with zero translation (the protocol removes it) and the global
@@ -82,8 +93,17 @@ pub fn evaluate(
         frames += 1;
     }
     let n = frames.max(1) as f64;
-    let per_joint_mm: Vec<f64> =
-        sets.body.iter().map(|&j| if sets.mpjpe.contains(&j) { per_joint[j] / n * 1000.0 } else { f64::NAN }).collect();
+    let per_joint_mm = sets
+        .body
+        .iter()
+        .zip(&sets.names)
+        .filter(|(j, _)| sets.mpjpe.contains(j))
+        .map(|(&j, &smpl)| JointError {
+            joint: model.joint_names[j].clone(),
+            smpl,
+            mpjpe_mm: per_joint[j] / n * 1000.0,
+        })
+        .collect();
     let mpjpe_mm = sets.mpjpe.iter().map(|&j| per_joint[j] / n).sum::<f64>() / sets.mpjpe.len() as f64 * 1000.0;
     Evaluation {
         mpjpe_mm,
@@ -91,6 +111,6 @@ pub fn evaluate(
         mpjae_deg: ang_sum / n,
         jitter: jitter(&pred_tracks, fps),
         frames,
-        per_joint_mm,
+        per_joint: per_joint_mm,
     }
 }

@@ -59,6 +59,22 @@ fn known_errors() {
     let across = Vec3::new(v.x, v.y, 0.0).norm();
     let chord = 2.0 * across * (15f64.to_radians()).sin();
     assert!((e.mpjpe_mm - chord / 20.0 * 1000.0).abs() < 1e-6);
+    // Per joint, under the model's names: the error is the left wrist's, and
+    // the list is the 20 MPJPE joints (no fixed joints, both thighs and arms).
+    let names: Vec<&str> = e.per_joint.iter().map(|j| j.joint.as_str()).collect();
+    assert_eq!(names.len(), 20);
+    for present in ["RightUpLeg", "LeftArm", "LeftHand", "Head"] {
+        assert!(names.contains(&present), "{present} in {names:?}");
+    }
+    for absent in ["LHipJoint", "LThumb", "Neck1", "LeftToeBase", "RightToeBase"] {
+        assert!(!names.contains(&absent), "{absent} in {names:?}");
+    }
+    for j in &e.per_joint {
+        let expected = if j.joint == "LeftHand" { chord * 1000.0 } else { 0.0 };
+        assert!((j.mpjpe_mm - expected).abs() < 1e-6, "{j:?}");
+    }
+    let wrist = e.per_joint.iter().find(|j| j.joint == "LeftHand").unwrap();
+    assert_eq!(wrist.smpl, "left_wrist");
     // Excluded frames do not count.
     let e = evaluate(&m, &s, &[yaw, truth.clone()], &[truth.clone(), truth], &[false, true], 60.0);
     assert_eq!(e.frames, 1);

@@ -159,10 +159,21 @@ pub struct ModelConfig {
     /// Which sensor quantities are used.
     #[serde(default)]
     pub inputs: Inputs,
+    /// Frame rate the estimator runs at, frames/s: the rate of its training windows
+    /// (sidecars without it were trained at 60).
+    #[serde(default = "default_fps")]
+    pub fps: f64,
     /// How the weights were made (command, data, steps, seed); free-form record.
     #[serde(default)]
     pub training: serde_json::Value,
 }
+
+fn default_fps() -> f64 {
+    60.0
+}
+
+/// Frame rates a checkpoint may declare, frames/s.
+pub const FPS_RANGE: std::ops::RangeInclusive<f64> = 1.0..=1000.0;
 
 /// The sidecar format this code reads and writes.
 pub const FORMAT: u32 = 1;
@@ -208,6 +219,9 @@ impl ModelConfig {
         if c.sizes.gate && c.arch != Arch::LgdRnn {
             return Err(err(format!("sizes.gate needs the lgd-rnn architecture, not '{}'", c.arch.name())));
         }
+        if !FPS_RANGE.contains(&c.fps) {
+            return Err(err(format!("fps must be within 1..=1000 frames/s, found {}", c.fps)));
+        }
         if c.arch.uses_lgd() && !(c.sizes.alpha.is_finite()) {
             return Err(err("sizes.alpha must be finite".into()));
         }
@@ -219,5 +233,25 @@ impl ModelConfig {
         let tmp = path.with_extension("json.tmp");
         std::fs::write(&tmp, serde_json::to_string_pretty(self).map_err(std::io::Error::other)?)?;
         std::fs::rename(&tmp, path)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SIDECAR: &str = r#"{"format": 1, "arch": "lgd-rnn", "sizes": {"rnn_hidden": 8},
+        "sensors": ["back", "head"], "anchor": "back", "body_model": "empose-open-cmu_mb",
+        "joints": ["Hips"], "shape_dims": 10, "reference": "smoothed"}"#;
+
+    #[test]
+    fn the_frame_rate_defaults_to_sixty_and_must_be_sane() {
+        assert_eq!(ModelConfig::parse(SIDECAR, "c.json").unwrap().fps, 60.0);
+        let with = |fps: &str| SIDECAR.replacen("\"format\": 1", &format!("\"format\": 1, \"fps\": {fps}"), 1);
+        assert_eq!(ModelConfig::parse(&with("120"), "c.json").unwrap().fps, 120.0);
+        for bad in ["0", "-60", "1e9"] {
+            let err = ModelConfig::parse(&with(bad), "c.json").unwrap_err().to_string();
+            assert!(err.contains("c.json") && err.contains("fps must be within"), "{bad}: {err}");
+        }
     }
 }

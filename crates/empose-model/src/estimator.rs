@@ -76,7 +76,7 @@ impl Estimator {
         let rig = rig_for(&model, &config.sensors)?;
         let net = Network::load(&config, weights)?;
         let anchor = config.anchor_index();
-        let normaliser = Normaliser::for_rig(&model, &rig, anchor, config.reference, config.inputs);
+        let normaliser = Normaliser::for_rig(&model, &rig, anchor, config.reference, config.inputs, config.fps);
         Ok(Self { config, model, rig, layout, net, normaliser, offsets: Vec::new() })
     }
 

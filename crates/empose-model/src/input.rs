@@ -51,17 +51,24 @@ impl Normaliser {
     /// orientation on the body at rest: the frame is rotated by `R_anchor
     /// alignment^T`, so the root orientation the network sees stays near identity
     /// (no axis-angle wrap-around, whatever the sensor's own axes are).
-    pub fn new(anchor: usize, alignment: Mat3, reference: Reference, inputs: Inputs) -> Self {
-        // Frames come at the model rate (60 fps).
-        let blend = 1.0 - (-1.0 / (60.0 * SMOOTHING_TAU_S)).exp();
+    /// Frames come at `fps`.
+    pub fn new(anchor: usize, alignment: Mat3, reference: Reference, inputs: Inputs, fps: f64) -> Self {
+        let blend = 1.0 - (-1.0 / (fps * SMOOTHING_TAU_S)).exp();
         Self { anchor, alignment, reference, inputs, held: None, first: None, blend }
     }
 
     /// The normaliser of a checkpoint's sensors on `model`.
-    pub fn for_rig(model: &BodyModel, rig: &SensorRig, anchor: usize, reference: Reference, inputs: Inputs) -> Self {
+    pub fn for_rig(
+        model: &BodyModel,
+        rig: &SensorRig,
+        anchor: usize,
+        reference: Reference,
+        inputs: Inputs,
+        fps: f64,
+    ) -> Self {
         let mut st = RigState::default();
         rig.read(model, &Pose::rest(model), &[], &mut st);
-        Self::new(anchor, st.readings[anchor].rotation, reference, inputs)
+        Self::new(anchor, st.readings[anchor].rotation, reference, inputs, fps)
     }
 
     /// Forgets the stream (a new window or recording starts).
@@ -148,7 +155,7 @@ mod tests {
         let yaw = Vec3::new(0.0, 0.7, 0.0);
         let frame = [reading([1.0, 1.0, 2.0], yaw), reading([1.0, 1.5, 2.0], yaw)];
         for reference in [Reference::EveryFrame, Reference::FirstFrame, Reference::Smoothed] {
-            let mut n = Normaliser::new(0, Mat3::identity(), reference, Inputs::default());
+            let mut n = Normaliser::new(0, Mat3::identity(), reference, Inputs::default(), 60.0);
             let out = n.push(&frame, &[true, true]);
             // Anchor at the origin with identity orientation; the other 0.5 m above it.
             assert!(out.measured[0].position.norm() < 1e-12);
@@ -164,7 +171,7 @@ mod tests {
 
     #[test]
     fn smoothed_reference_follows_a_turn_with_lag_and_missing_sensors_are_zero() {
-        let mut n = Normaliser::new(0, Mat3::identity(), Reference::Smoothed, Inputs::default());
+        let mut n = Normaliser::new(0, Mat3::identity(), Reference::Smoothed, Inputs::default(), 60.0);
         let still = [reading([0.0; 3], Vec3::zeros()), reading([0.0, 1.0, 0.0], Vec3::zeros())];
         n.push(&still, &[true, true]);
         let turned = [reading([0.0; 3], Vec3::new(0.0, 1.0, 0.0)), reading([0.0, 1.0, 0.0], Vec3::zeros())];

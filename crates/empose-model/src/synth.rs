@@ -444,7 +444,7 @@ mod tests {
         }
         let layout = ParamLayout::articulated(&model);
         let normaliser =
-            Normaliser::for_rig(&model, &sensors.rig, 0, crate::Reference::Smoothed, crate::Inputs::default());
+            Normaliser::for_rig(&model, &sensors.rig, 0, crate::Reference::Smoothed, crate::Inputs::default(), 60.0);
         for em in [None, Some(EmConfig::default())] {
             let synth = Synthesis { em, ..Synthesis::default() };
             let s = sensors.rig.len();

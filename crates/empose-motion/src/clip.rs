@@ -55,6 +55,15 @@ impl MotionClip {
         self.frames() as f64 / self.fps
     }
 
+    /// Frames when sampled at `fps` from the first frame to the last (times
+    /// `k / fps` up to `(frames - 1) / self.fps`): `frames()` at the clip's own rate.
+    pub fn frames_at(&self, fps: f64) -> usize {
+        match self.frames() {
+            0 => 0,
+            n => ((n - 1) as f64 / self.fps * fps + 1e-9).floor() as usize + 1,
+        }
+    }
+
     /// Writes the clip atomically (temporary file, then rename).
     pub fn write(&self, path: &Path) -> Result<(), NpzError> {
         let (f, j) = (self.frames(), self.joints());

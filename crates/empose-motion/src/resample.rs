@@ -12,8 +12,7 @@ impl MotionClip {
         if self.frames() == 0 || fps.is_nan() || fps <= 0.0 || (fps - self.fps).abs() < 1e-9 {
             return MotionClip { fps: if fps > 0.0 { fps } else { self.fps }, ..self.clone() };
         }
-        let last = (self.frames() - 1) as f64;
-        let count = (last * fps / self.fps + 1e-9).floor() as usize + 1;
+        let count = self.frames_at(fps);
         let mut poses = Vec::with_capacity(count * self.joints());
         let mut trans = Vec::with_capacity(count);
         for k in 0..count {

@@ -235,11 +235,18 @@ impl Trainer {
             shape_dims: layout.shape_dims,
             reference: options.reference,
             inputs: options.inputs,
+            fps: Synthesis::default().fps,
             training: serde_json::to_value(&options)?,
         };
         let sensors = Sensors::new(&model, &options.sensors)?;
-        let normaliser =
-            Normaliser::for_rig(&model, &sensors.rig, config.anchor_index(), options.reference, options.inputs);
+        let normaliser = Normaliser::for_rig(
+            &model,
+            &sensors.rig,
+            config.anchor_index(),
+            options.reference,
+            options.inputs,
+            config.fps,
+        );
         let synthesis = Synthesis {
             offsets: options.offsets,
             em: options.em.then(empose_em::EmConfig::default),
