@@ -47,11 +47,9 @@ pub fn obj_string(header: &str, groups: &[ObjGroup<'_>]) -> String {
     s
 }
 
-/// Writes OBJ text to `path` via a temporary file and a rename.
+/// Writes OBJ text to `path` atomically.
 pub fn write_atomic(path: &Path, text: &str) -> io::Result<()> {
-    let tmp = path.with_extension(format!("{}.tmp", path.extension().and_then(|e| e.to_str()).unwrap_or("")));
-    std::fs::write(&tmp, text)?;
-    std::fs::rename(&tmp, path)
+    empose_io::write_bytes(path, text.as_bytes())
 }
 
 /// A parsed OBJ: object names with their vertex and face ranges.

@@ -122,9 +122,7 @@ pub fn sensor_marker(r: &SensorReading) -> (Vec<Vec3>, Vec<[u32; 3]>) {
 }
 
 pub fn export(a: &ExportArgs) -> Result<()> {
-    if a.out.exists() && !a.force {
-        bail!("{} exists; pass --force to overwrite it", a.out.display());
-    }
+    empose_io::check_output(&a.out, a.force)?;
     let m = BodyModel::load_or_default(a.model.as_deref())?;
     let pose = pose_from_args(&m, a.shape.as_deref(), &a.pose, a.tpose)?;
     let placement = if a.sensors == "none" {

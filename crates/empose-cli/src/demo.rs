@@ -4,7 +4,7 @@
 //! for 12 and for 6 sensors estimate pose and shape causally, frame by frame;
 //! the EM-POSE metrics against the motion's ground truth are printed.
 
-use std::path::Path;
+use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -63,7 +63,8 @@ struct Row {
     poses: Vec<Pose>,
 }
 
-pub fn run(json_out: bool, obj_dir: Option<&Path>, seed: u64) -> Result<()> {
+/// `obj_dir`: the folder for OBJ frames and whether files there may be overwritten.
+pub fn run(json_out: bool, obj_dir: Option<(PathBuf, bool)>, seed: u64) -> Result<()> {
     let model = BodyModel::open_default();
     let clip = demo_clip();
     // One recording of all 12 sensors; the 6-sensor model reads its subset of it.
@@ -109,8 +110,14 @@ pub fn run(json_out: bool, obj_dir: Option<&Path>, seed: u64) -> Result<()> {
     }
     let truth_jitter = evaluate(&model, &sets, &seq.truth, &seq.truth, &vec![true; frames], synthesis.fps).jitter;
     let present = seq.mask.iter().filter(|&&m| m).count() as f64 / seq.mask.len() as f64;
-    if let Some(dir) = obj_dir {
+    if let Some((dir, force)) = &obj_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        // Every output is checked before the first is written: a refusal leaves no partial set.
+        for f in (0..frames).step_by(10) {
+            for kind in ["estimate", "truth"] {
+                empose_io::check_output(&dir.join(format!("{kind}_{f:04}.obj")), *force)?;
+            }
+        }
         for f in (0..frames).step_by(10) {
             let readings = &seq.readings[f * 12..(f + 1) * 12];
             crate::body_cmd::write_posed_obj(

@@ -57,9 +57,7 @@ fn pose_at(m: &BodyModel, clip: &MotionClip, t: f64) -> Pose {
 }
 
 pub fn simulate(a: &SimulateArgs) -> Result<()> {
-    if a.out.exists() && !a.force {
-        bail!("{} exists; pass --force to overwrite it", a.out.display());
-    }
+    empose_io::check_output(&a.out, a.force)?;
     if !(a.fps > 0.0 && a.fps.is_finite()) {
         bail!("--fps must be positive");
     }
@@ -295,15 +293,25 @@ pub struct CalibrateArgs {
 
 /// `empose calibrate`: subject offsets from a recording with reference poses.
 pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
-    if a.out.exists() && !a.force {
-        bail!("{} exists; pass --force to overwrite it", a.out.display());
-    }
+    empose_io::check_output(&a.out, a.force)?;
     let m = BodyModel::load_or_default(a.model.as_deref())?;
     let rec = Recording::read(&a.recording)?;
     let reference_poses = || -> Result<Vec<Pose>> {
         Ok(match &a.reference {
             Some(path) => {
                 let clip = MotionClip::read(path)?;
+                // The reference must cover the recording: poses are not extrapolated.
+                let covers = clip.frames().saturating_sub(1) as f64 / clip.fps;
+                let needs = rec.timestamps.last().copied().unwrap_or(0.0);
+                if covers + 0.5 / clip.fps < needs {
+                    bail!(
+                        "{}: the reference covers {covers:.3} s ({} frames at {} fps), but {} runs to {needs:.3} s",
+                        path.display(),
+                        clip.frames(),
+                        clip.fps,
+                        a.recording.display()
+                    );
+                }
                 rec.timestamps.iter().map(|&t| pose_at(&m, &clip, t)).collect()
             }
             None => {
@@ -355,7 +363,7 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
             a.rounds,
             &name,
         )
-        .context("blind calibration needs the model's T-pose and sensors present in the first frame")?;
+        .with_context(|| format!("{}: --blind", a.recording.display()))?;
         eprintln!("mean L_r per sensor after each round: {:?}", result.loss_per_round);
         result.subject
     } else {
@@ -367,10 +375,12 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
             &reference_poses()?,
             &name,
         )
+        .with_context(|| {
+            let reference = a.reference.as_ref().map_or("its own ground truth".into(), |p| p.display().to_string());
+            format!("{}: calibration against {reference}", a.recording.display())
+        })?
     };
-    let tmp = a.out.with_extension("toml.tmp");
-    std::fs::write(&tmp, subject.to_toml()).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &a.out).with_context(|| format!("writing {}", a.out.display()))?;
+    empose_io::write_bytes(&a.out, subject.to_toml().as_bytes())?;
     // Against the offsets that made a simulated recording, when it has them.
     let errors: Option<Vec<(f64, f64)>> = rec.offsets.as_ref().map(|truth| {
         let est = subject.mean_offsets(&rec.sensor_names).unwrap_or_default();

@@ -52,6 +52,9 @@ enum Command {
         /// Seed of the subject and the EM noise.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Overwrite OBJ files already in --obj-dir.
+        #[arg(long)]
+        force: bool,
     },
     /// Draw a clip, or an estimate next to its truth, as a PNG contact sheet or an animated GIF (front and side).
     Render(render_cmd::RenderArgs),
@@ -194,7 +197,7 @@ fn main() {
         Command::Eval(args) => model_cmd::eval(&args),
         Command::Infer(args) => model_cmd::infer(&args),
         Command::Bench { command: None, json } => bench_model::all(json),
-        Command::Demo { json, obj_dir, seed } => demo::run(json, obj_dir.as_deref(), seed),
+        Command::Demo { json, obj_dir, seed, force } => demo::run(json, obj_dir.map(|d| (d, force)), seed),
         Command::Bench { command: Some(BenchCommand::Body { frames, json }), .. } => bench::body(frames, json),
         Command::Bench { command: Some(BenchCommand::Em { json }), .. } => bench::em(json),
         Command::Bench { command: Some(BenchCommand::Infer { checkpoint, frames, json }), .. } => {

@@ -374,9 +374,7 @@ pub fn estimate_recording(
 }
 
 pub fn infer(a: &InferArgs) -> Result<()> {
-    if a.out.exists() && !a.force {
-        bail!("{} exists; pass --force to overwrite it", a.out.display());
-    }
+    empose_io::check_output(&a.out, a.force)?;
     let start = Instant::now();
     let (est, poses, fps) = estimate_recording(
         &a.checkpoint,

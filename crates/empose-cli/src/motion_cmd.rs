@@ -236,6 +236,7 @@ fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result
                 if p.exists() && !a.force {
                     bail!("{} exists; pass --force to overwrite it or --resume to keep it", p.display());
                 }
+                empose_io::check_output(p, true)?;
             }
             clip.write(&out)?;
             if a.mirror {
@@ -542,10 +543,7 @@ fn write_manifest(
         "split_rule": "per dataset: FNV-1a hash of the source file name: 80/10/10, then every content type with 3+ clips gets a validation and a test clip",
     });
     let path = dir.join("manifest.json");
-    let tmp = dir.join("manifest.json.tmp");
-    std::fs::write(&tmp, serde_json::to_string_pretty(&manifest)?)
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
+    empose_io::write_bytes(&path, serde_json::to_string_pretty(&manifest)?.as_bytes())?;
     eprintln!("wrote {}", path.display());
     Ok(())
 }
@@ -610,11 +608,12 @@ pub fn export(a: &ExportArgs) -> Result<()> {
         std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
         let rig = empose_sensors::SensorRig::new(&m, &empose_sensors::Placement::preset("12", &m)?)?;
         let mut st = empose_sensors::RigState::default();
+        // Every output is checked before the first is written: a refusal leaves no partial set.
+        for f in (0..clip.frames()).step_by(every) {
+            empose_io::check_output(&a.out.join(format!("frame_{f:05}.obj")), a.force)?;
+        }
         for f in (0..clip.frames()).step_by(every) {
             let path = a.out.join(format!("frame_{f:05}.obj"));
-            if path.exists() && !a.force {
-                bail!("{} exists; pass --force to overwrite it", path.display());
-            }
             let pose = clip_pose(&m, &clip, f);
             rig.read(&m, &pose, &[], &mut st);
             crate::body_cmd::write_posed_obj(&m, &pose, &rig, &st.readings, &path)?;
@@ -622,14 +621,10 @@ pub fn export(a: &ExportArgs) -> Result<()> {
         eprintln!("wrote {} OBJ frames to {}", clip.frames().div_ceil(every), a.out.display());
         return Ok(());
     }
-    if a.out.exists() && !a.force {
-        bail!("{} exists; pass --force to overwrite it", a.out.display());
-    }
+    empose_io::check_output(&a.out, a.force)?;
     let target = target_skeleton(&m);
     let bvh = empose_motion::bvh_from_clip(&clip, &target.parents, &target.rest_joints);
-    let tmp = a.out.with_extension("bvh.tmp");
-    std::fs::write(&tmp, bvh.to_text()).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, &a.out).with_context(|| format!("writing {}", a.out.display()))?;
+    empose_io::write_bytes(&a.out, bvh.to_text().as_bytes())?;
     eprintln!("wrote {} ({} frames)", a.out.display(), clip.frames());
     Ok(())
 }

@@ -167,9 +167,7 @@ pub fn render(a: &RenderArgs) -> Result<()> {
         Some("gif") => true,
         _ => bail!("--out {}: expected a .png (contact sheet) or .gif (animation)", a.out.display()),
     };
-    if a.out.exists() && !a.force {
-        bail!("{} exists; pass --force to overwrite it", a.out.display());
-    }
+    empose_io::check_output(&a.out, a.force)?;
     let (width, height) = panel_size(&a.size)?;
     let src = load(a)?;
     let m = &src.model;

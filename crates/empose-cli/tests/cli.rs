@@ -474,6 +474,37 @@ fn calibration_with_reference_poses_recovers_the_offsets() {
     ]);
     let (ok, _, err) = empose(&["calibrate", "--recording", rec.to_str().unwrap(), "--out", subject.to_str().unwrap()]);
     assert!(!ok && err.contains("--force"), "{err}");
+
+    // Calibrations that cannot be made fail, naming why, and write nothing.
+    let never = dir.path().join("never.toml");
+    let calibrate = |extra: &[&str]| {
+        let mut args = vec!["calibrate", "--out", never.to_str().unwrap()];
+        args.extend(extra);
+        let (ok, _, err) = empose(&args);
+        assert!(!ok && !never.exists(), "{extra:?}: {err}");
+        err
+    };
+    // A sensor that is never present (all masked), or has one frame.
+    let mut r = empose_sensors::Recording::read(&rec).unwrap();
+    let s = r.sensors();
+    let k = r.sensor_names.iter().position(|n| n == "head").unwrap();
+    for f in 0..r.frames() {
+        r.mask[f * s + k] = f == 7;
+    }
+    let masked = dir.path().join("masked.npz");
+    r.write(&masked).unwrap();
+    let err = calibrate(&["--recording", masked.to_str().unwrap()]);
+    assert!(err.contains("masked.npz") && err.contains("sensor 'head' has 1 usable frames"), "{err}");
+    // A one-frame reference for a recording of hundreds of frames.
+    let one = dir.path().join("one.npz");
+    let mut c = empose_motion::MotionClip::read(&clip).unwrap();
+    c.poses.truncate(c.joint_names.len());
+    c.trans.truncate(1);
+    c.write(&one).unwrap();
+    let err = calibrate(&["--recording", rec.to_str().unwrap(), "--reference", one.to_str().unwrap()]);
+    assert!(err.contains("one.npz: the reference covers 0.000 s (1 frames"), "{err}");
+    let err = calibrate(&["--recording", rec.to_str().unwrap(), "--blind", "--rounds", "0"]);
+    assert!(err.contains("--blind") && err.contains("at least one round"), "{err}");
 }
 
 #[test]
@@ -538,4 +569,37 @@ fn blind_calibration_from_a_t_pose_and_range_of_motion() {
         let (t, r) = (s["translation_error_mm"].as_f64().unwrap(), s["rotation_error_deg"].as_f64().unwrap());
         assert!(t <= 20.0 && r <= 3.0, "{s}");
     }
+}
+
+#[cfg(unix)]
+#[test]
+fn outputs_never_replace_links_or_leave_partial_sets() {
+    let dir = tempfile::tempdir().unwrap();
+    let precious = dir.path().join("precious.txt");
+    std::fs::write(&precious, "precious").unwrap();
+    // A symlink at the output: refused with --force too, and its target untouched.
+    let link = dir.path().join("rec.npz");
+    std::os::unix::fs::symlink(&precious, &link).unwrap();
+    for force in [false, true] {
+        let mut args = vec!["simulate", "--motion", DEMO_CLIP, "--sensors", "6", "--out", link.to_str().unwrap()];
+        if force {
+            args.push("--force");
+        }
+        let (ok, _, err) = empose(&args);
+        assert!(!ok && err.contains("rec.npz") && err.contains("symbolic link"), "{err}");
+    }
+    // A symlink where a fixed `<out>.tmp` used to go is not followed.
+    std::os::unix::fs::symlink(&precious, dir.path().join("walk.bvh.tmp")).unwrap();
+    let bvh = dir.path().join("walk.bvh");
+    let (ok, _, err) = empose(&["motion", "export", DEMO_CLIP, "--out", bvh.to_str().unwrap()]);
+    assert!(ok && bvh.exists(), "{err}");
+    assert_eq!(std::fs::read_to_string(&precious).unwrap(), "precious");
+    // One OBJ frame already there: without --force nothing is written at all.
+    let objs = dir.path().join("objs");
+    std::fs::create_dir(&objs).unwrap();
+    std::fs::write(objs.join("frame_00100.obj"), "mine").unwrap();
+    let (ok, _, err) = empose(&["motion", "export", DEMO_CLIP, "--obj-every", "50", "--out", objs.to_str().unwrap()]);
+    assert!(!ok && err.contains("frame_00100.obj") && err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read_dir(&objs).unwrap().count(), 1, "no partial output");
+    assert_eq!(std::fs::read_to_string(objs.join("frame_00100.obj")).unwrap(), "mine");
 }

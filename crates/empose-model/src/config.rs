@@ -230,9 +230,7 @@ impl ModelConfig {
 
     /// Writes the sidecar as pretty JSON, atomically (temp file, then rename).
     pub fn write(&self, path: &Path) -> std::io::Result<()> {
-        let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, serde_json::to_string_pretty(self).map_err(std::io::Error::other)?)?;
-        std::fs::rename(&tmp, path)
+        empose_io::write_bytes(path, serde_json::to_string_pretty(self).map_err(std::io::Error::other)?.as_bytes())
     }
 }
 

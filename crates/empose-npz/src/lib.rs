@@ -22,6 +22,9 @@ pub enum NpzError {
     /// The file could not be opened, read or written.
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: io::Error },
+    /// Writing failed (the message names the file).
+    #[error("{source}")]
+    Write { source: io::Error },
     /// A required array is absent.
     #[error("{path}: missing key '{key}'")]
     Missing { path: PathBuf, key: String },
@@ -353,30 +356,19 @@ impl NpzOut {
         self.push(key, &[], 1, Data::Str(vec![value.to_string()]))
     }
 
-    /// Writes the archive (deflate-compressed) to a temporary file beside `path`,
-    /// then renames it over `path`.
+    /// Writes the archive (deflate-compressed) atomically (`empose_io::write_atomic_file`).
     pub fn write_atomic(&self, path: impl AsRef<Path>) -> Result<(), NpzError> {
         let path = path.as_ref();
-        let io_err = |source| NpzError::Io { path: path.to_path_buf(), source };
-        let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-        let tmp = tempfile::NamedTempFile::new_in(dir).map_err(io_err)?;
-        {
-            let mut npz = NpzWriter::new(BufWriter::new(tmp.as_file()));
+        empose_io::write_atomic_file(path, |file| {
+            let mut npz = NpzWriter::new(BufWriter::new(file));
             let options = zip::write::FileOptions::default().compression_method(zip::CompressionMethod::Deflated);
             for (key, shape, data) in &self.arrays {
-                write_array(&mut npz, key, shape, data, options).map_err(io_err)?;
+                write_array(&mut npz, key, shape, data, options)?;
             }
-            let mut inner = npz.zip_writer().finish().map_err(|e| io_err(io::Error::other(e)))?;
-            inner.flush().map_err(io_err)?;
-        }
-        // Temporary files are created private (0600); a written archive is a normal file.
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::PermissionsExt;
-            std::fs::set_permissions(tmp.path(), std::fs::Permissions::from_mode(0o644)).map_err(io_err)?;
-        }
-        tmp.persist(path).map_err(|e| io_err(e.error))?;
-        Ok(())
+            let mut inner = npz.zip_writer().finish().map_err(io::Error::other)?;
+            inner.flush()
+        })
+        .map_err(|source| NpzError::Write { source })
     }
 }
 

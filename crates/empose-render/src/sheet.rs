@@ -98,33 +98,31 @@ impl Layout {
     }
 }
 
-fn temp_of(path: &Path) -> std::path::PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    path.with_file_name(format!(".{name}.tmp"))
-}
-
 fn error(path: &Path, e: impl std::fmt::Display) -> RenderError {
     RenderError { path: path.display().to_string(), message: e.to_string() }
 }
 
-/// Writes a PNG (temporary file, then rename).
+/// Writes a PNG atomically.
 pub fn write_png(image: &RgbImage, path: &Path) -> Result<(), RenderError> {
-    let tmp = temp_of(path);
-    image.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| error(path, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| error(path, e))
+    empose_io::write_atomic_file(path, |file| {
+        let mut w = std::io::BufWriter::new(file);
+        image.write_to(&mut w, image::ImageFormat::Png).map_err(std::io::Error::other)?;
+        std::io::Write::flush(&mut w)
+    })
+    .map_err(|e| error(path, e))
 }
 
-/// Writes an endlessly looping GIF with `delay_ms` per frame (temporary file, then rename).
+/// Writes an endlessly looping GIF with `delay_ms` per frame, atomically.
 pub fn write_gif(frames: &[RgbImage], delay_ms: u32, path: &Path) -> Result<(), RenderError> {
-    let tmp = temp_of(path);
-    let file = std::fs::File::create(&tmp).map_err(|e| error(path, e))?;
-    let mut enc = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
-    enc.set_repeat(Repeat::Infinite).map_err(|e| error(path, e))?;
-    for f in frames {
-        let rgba: RgbaImage = image::DynamicImage::ImageRgb8(f.clone()).into_rgba8();
-        enc.encode_frame(Frame::from_parts(rgba, 0, 0, Delay::from_numer_denom_ms(delay_ms, 1)))
-            .map_err(|e| error(path, e))?;
-    }
-    drop(enc);
-    std::fs::rename(&tmp, path).map_err(|e| error(path, e))
+    empose_io::write_atomic(path, |w| {
+        let mut enc = GifEncoder::new_with_speed(w, 10);
+        enc.set_repeat(Repeat::Infinite).map_err(std::io::Error::other)?;
+        for f in frames {
+            let rgba: RgbaImage = image::DynamicImage::ImageRgb8(f.clone()).into_rgba8();
+            enc.encode_frame(Frame::from_parts(rgba, 0, 0, Delay::from_numer_denom_ms(delay_ms, 1)))
+                .map_err(std::io::Error::other)?;
+        }
+        Ok(())
+    })
+    .map_err(|e| error(path, e))
 }

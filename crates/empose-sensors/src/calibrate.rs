@@ -11,8 +11,31 @@ use crate::rig::{RigState, SensorRig};
 use crate::subject::{Subject, SubjectSensor};
 use crate::SensorReading;
 
+/// Why a calibration cannot be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CalibrationError {
+    /// The reference poses do not match the readings frame for frame.
+    #[error("the reference has {poses} body poses for {frames} frames of readings; one per frame is needed")]
+    PoseCount { poses: usize, frames: usize },
+    /// A sensor has too few usable readings for an offset and its covariance.
+    #[error("sensor '{name}' has {found} usable frames (present and finite); at least {needed} are needed")]
+    TooFewFrames { name: String, found: usize, needed: usize },
+    /// Blind calibration starts from the model's T-pose.
+    #[error("blind calibration needs the body model's T-pose, and this model has none")]
+    NoTpose,
+    /// Blind calibration takes the offsets of the first frame.
+    #[error("blind calibration needs every sensor in the first frame (the T-pose); missing: {0}")]
+    FirstFrame(String),
+    /// Blind calibration needs at least one round of fitting.
+    #[error("blind calibration needs at least one round")]
+    NoRounds,
+}
+
+/// Usable frames a sensor needs for [`calibrate_with_reference`]: a mean and a covariance.
+pub const MIN_FRAMES: usize = 2;
+
 /// Per-sensor offsets from `readings` / `mask` (frame-major, `frames x sensors`)
-/// and the body pose of each frame. Sensors never present get zero offsets.
+/// and the body pose of each frame; every sensor needs [`MIN_FRAMES`] usable readings.
 pub fn calibrate_with_reference(
     model: &BodyModel,
     rig: &SensorRig,
@@ -20,8 +43,24 @@ pub fn calibrate_with_reference(
     mask: &[bool],
     poses: &[Pose],
     name: &str,
-) -> Subject {
+) -> Result<Subject, CalibrationError> {
+    offsets_from(model, rig, readings, mask, poses, name, MIN_FRAMES)
+}
+
+fn offsets_from(
+    model: &BodyModel,
+    rig: &SensorRig,
+    readings: &[SensorReading],
+    mask: &[bool],
+    poses: &[Pose],
+    name: &str,
+    min_frames: usize,
+) -> Result<Subject, CalibrationError> {
     let s = rig.len();
+    let frames = readings.len() / s.max(1);
+    if poses.len() != frames {
+        return Err(CalibrationError::PoseCount { poses: poses.len(), frames });
+    }
     let mut ts: Vec<Vec<Vec3>> = vec![Vec::new(); s];
     let mut rs = vec![Mat3::zeros(); s];
     let mut st = RigState::default();
@@ -37,13 +76,20 @@ pub fn calibrate_with_reference(
             rs[k] += skin.rotation.transpose() * readings[i].rotation;
         }
     }
+    if let Some(k) = (0..s).find(|&k| ts[k].len() < min_frames) {
+        return Err(CalibrationError::TooFewFrames {
+            name: rig.names[k].clone(),
+            found: ts[k].len(),
+            needed: min_frames,
+        });
+    }
     let sensors = (0..s)
         .map(|k| {
             let n = ts[k].len().max(1) as f64;
             let mean = ts[k].iter().sum::<Vec3>() / n;
             let cov =
                 ts[k].iter().fold(Mat3::zeros(), |c, t| c + (t - mean) * (t - mean).transpose()) / (n - 1.0).max(1.0);
-            let rot = if ts[k].is_empty() { Mat3::identity() } else { nearest_rotation(&rs[k]) };
+            let rot = nearest_rotation(&rs[k]);
             let r = empose_body::rotation::log(&rot);
             SubjectSensor {
                 name: rig.names[k].clone(),
@@ -57,7 +103,7 @@ pub fn calibrate_with_reference(
             }
         })
         .collect();
-    Subject { name: name.into(), sensors }
+    Ok(Subject { name: name.into(), sensors })
 }
 
 /// Result of calibrating without reference poses.
@@ -127,14 +173,19 @@ pub fn calibrate_blind(
     frames: usize,
     rounds: usize,
     name: &str,
-) -> Option<BlindCalibration> {
+) -> Result<BlindCalibration, CalibrationError> {
     let s = rig.len();
+    if rounds == 0 {
+        return Err(CalibrationError::NoRounds);
+    }
     let mut tpose = Pose::rest(model);
-    tpose.rotations = model.tpose.clone()?;
+    tpose.rotations = model.tpose.clone().ok_or(CalibrationError::NoTpose)?;
     // Place the T-pose: translate it so its sensors' centroid meets the measured one.
-    let first_present: Vec<usize> = (0..s).filter(|&k| mask[k]).collect();
-    if first_present.is_empty() {
-        return None;
+    let first_present: Vec<usize> =
+        (0..s).filter(|&k| mask.get(k).copied().unwrap_or(false) && crate::loss::usable(&readings[k], true)).collect();
+    if first_present.len() < s {
+        let missing: Vec<&str> = (0..s).filter(|k| !first_present.contains(k)).map(|k| rig.names[k].as_str()).collect();
+        return Err(CalibrationError::FirstFrame(missing.join(", ")));
     }
     let mut st = RigState::default();
     rig.read(model, &tpose, &[], &mut st);
@@ -147,12 +198,11 @@ pub fn calibrate_blind(
     tpose.trans += measured - model_c;
     // Yaw of the subject: align the horizontal sensor layout (Procrustes about the up axis would be
     // better; the T-pose start makes the root orientation the identity up to heading).
-    let mut subject =
-        calibrate_with_reference(model, rig, &readings[..s], &mask[..s], std::slice::from_ref(&tpose), name);
+    let mut subject = offsets_from(model, rig, &readings[..s], &mask[..s], std::slice::from_ref(&tpose), name, 1)?;
     let mut poses = vec![tpose.clone(); frames];
     let mut loss_per_round = Vec::new();
     for _ in 0..rounds {
-        let offsets = subject.mean_offsets(&rig.names).ok()?;
+        let offsets = subject.mean_offsets(&rig.names).expect("the subject has every sensor of the rig");
         let objective = crate::Objective { model, rig, offsets: &offsets, config: crate::LossConfig::default() };
         let mut start = tpose.clone();
         let mut total = 0.0;
@@ -170,7 +220,7 @@ pub fn calibrate_blind(
         }
         let present = mask.iter().filter(|m| **m).count().max(1);
         loss_per_round.push(total / present as f64);
-        subject = calibrate_with_reference(model, rig, readings, mask, &poses, name);
+        subject = calibrate_with_reference(model, rig, readings, mask, &poses, name)?;
     }
-    Some(BlindCalibration { subject, poses, loss_per_round })
+    Ok(BlindCalibration { subject, poses, loss_per_round })
 }

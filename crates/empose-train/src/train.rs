@@ -391,9 +391,9 @@ impl Trainer {
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         let kind = if self.data.options.f16 { Kind::Half } else { Kind::Float };
         let vars: Vec<(String, Tensor)> = vars.into_iter().map(|(k, t)| (k, t.detach().to_kind(kind))).collect();
-        let tmp = dir.join("weights.safetensors.tmp");
-        Tensor::write_safetensors(&vars, &tmp)?;
-        std::fs::rename(&tmp, dir.join("weights.safetensors"))?;
+        empose_io::write_atomic_path(&dir.join("weights.safetensors"), |tmp| {
+            Tensor::write_safetensors(&vars, tmp).map_err(std::io::Error::other)
+        })?;
         let mut config = self.data.config.clone();
         config.training["steps_done"] = self.step.into();
         config.write(&dir.join("config.json"))?;
@@ -408,13 +408,11 @@ impl Trainer {
             tensors.push((format!("adam.v.{name}"), v.shallow_clone()));
         }
         tensors.sort_by(|a, b| a.0.cmp(&b.0));
-        let tmp = dir.join("state.safetensors.tmp");
-        Tensor::write_safetensors(&tensors, &tmp)?;
-        std::fs::rename(&tmp, dir.join("state.safetensors"))?;
+        empose_io::write_atomic_path(&dir.join("state.safetensors"), |tmp| {
+            Tensor::write_safetensors(&tensors, tmp).map_err(std::io::Error::other)
+        })?;
         let meta = serde_json::json!({"step": self.step, "adam_t": self.adam.t, "options": self.data.options});
-        let tmp = dir.join("state.json.tmp");
-        std::fs::write(&tmp, serde_json::to_string_pretty(&meta)?)?;
-        std::fs::rename(&tmp, dir.join("state.json"))?;
+        empose_io::write_bytes(&dir.join("state.json"), serde_json::to_string_pretty(&meta)?.as_bytes())?;
         Ok(())
     }
 
@@ -547,12 +545,11 @@ impl Trainer {
                     // Keep the checkpoint that validates best so far in best/.
                     if best_mpjpe(out).is_none_or(|b| v.mpjpe_mm < b) {
                         self.export(&out.join("best"))?;
-                        let tmp = out.join("best").join("validation.json.tmp");
-                        std::fs::write(
-                            &tmp,
-                            serde_json::to_string(&serde_json::json!({"step": self.step, "validation": v}))?,
+                        let record = serde_json::json!({"step": self.step, "validation": v});
+                        empose_io::write_bytes(
+                            &out.join("best").join("validation.json"),
+                            serde_json::to_string(&record)?.as_bytes(),
                         )?;
-                        std::fs::rename(&tmp, out.join("best").join("validation.json"))?;
                     }
                 }
                 (acc, count) = (StepLosses::default(), 0);
@@ -775,9 +772,7 @@ fn truncate_log(path: &Path, step: usize) -> Result<()> {
         .lines()
         .filter(|l| l.split(',').next().and_then(|s| s.parse::<usize>().ok()).is_none_or(|s| s <= step))
         .collect();
-    let tmp = path.with_extension("csv.tmp");
-    std::fs::write(&tmp, kept.join("\n") + "\n")?;
-    std::fs::rename(&tmp, path)?;
+    empose_io::write_bytes(path, (kept.join("\n") + "\n").as_bytes())?;
     Ok(())
 }
 
