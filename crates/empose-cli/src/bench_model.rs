@@ -4,7 +4,7 @@
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{bail, Result};
 use serde_json::json;
 
 use empose_body::BodyModel;
@@ -54,6 +54,9 @@ pub fn all(json_out: bool) -> Result<()> {
     Ok(())
 }
 
+/// Frames `bench infer` needs: ten to warm up, then enough for a median and a 99th percentile.
+const MIN_BENCH_FRAMES: usize = 20;
+
 fn measure_infer(checkpoint: Option<&Path>, frames: usize) -> Result<serde_json::Value> {
     let model = BodyModel::open_default();
     let est = match checkpoint {
@@ -64,6 +67,9 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize) -> Result<serde_json:
     let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), ..Synthesis::default() };
     let clip = crate::demo::demo_clip();
     let n = frames.min(clip.frames_at(synthesis.fps));
+    if n < MIN_BENCH_FRAMES {
+        bail!("--frames {frames}: the benchmark needs at least {MIN_BENCH_FRAMES} frames (10 to warm up)");
+    }
     let seq = synthesis.sequence(&model, &sensors, &clip, 0.0, n, 1);
     let s = est.rig.len();
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;

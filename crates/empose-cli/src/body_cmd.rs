@@ -77,7 +77,12 @@ pub struct ExportArgs {
 }
 
 fn parse_floats(s: &str, what: &str) -> Result<Vec<f64>> {
-    s.split(',').map(|t| t.trim().parse::<f64>().with_context(|| format!("{what}: '{t}' is not a number"))).collect()
+    s.split(',')
+        .map(|t| match t.trim().parse::<f64>() {
+            Ok(v) if v.is_finite() => Ok(v),
+            _ => Err(anyhow::anyhow!("{what}: '{t}' is not a finite number")),
+        })
+        .collect()
 }
 
 /// The pose an export asks for.

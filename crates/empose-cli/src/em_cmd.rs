@@ -58,8 +58,8 @@ fn pose_at(m: &BodyModel, clip: &MotionClip, t: f64) -> Pose {
 
 pub fn simulate(a: &SimulateArgs) -> Result<()> {
     empose_io::check_output(&a.out, a.force)?;
-    if !(a.fps > 0.0 && a.fps.is_finite()) {
-        bail!("--fps must be positive");
+    if !(a.fps > 0.0 && a.fps <= empose_em::simulate::MAX_RATE_HZ) {
+        bail!("--fps {}: expected a rate in (0, {}] frames/s", a.fps, empose_em::simulate::MAX_RATE_HZ);
     }
     let m = BodyModel::load_or_default(a.model.as_deref())?;
     let clip = MotionClip::read(&a.motion)?;
@@ -318,24 +318,7 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
                 let truth = rec.truth.as_ref().with_context(|| {
                     format!("{} has no reference poses; pass --reference, or --blind", a.recording.display())
                 })?;
-                if truth.joints != m.num_joints() {
-                    bail!(
-                        "{}: the reference poses have {} joints, the body model {}",
-                        a.recording.display(),
-                        truth.joints,
-                        m.num_joints()
-                    );
-                }
-                (0..rec.frames())
-                    .map(|f| {
-                        Pose::from_parts(
-                            &m,
-                            &truth.poses[f * truth.joints..(f + 1) * truth.joints],
-                            truth.trans[f],
-                            &truth.betas,
-                        )
-                    })
-                    .collect()
+                truth.poses_on(&m).map_err(|e| anyhow::anyhow!("{}: {e}", a.recording.display()))?
             }
         })
     };

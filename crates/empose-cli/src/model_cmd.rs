@@ -173,13 +173,8 @@ pub fn sequences(
                 .truth
                 .as_ref()
                 .with_context(|| format!("{}: no ground truth to evaluate against", path.display()))?;
+            let poses = truth.poses_on(model).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
             let (readings, mask) = reorder(&rec, names, path)?;
-            let poses = truth
-                .poses
-                .chunks(truth.joints)
-                .zip(&truth.trans)
-                .map(|(r, t)| Pose::from_parts(model, r, *t, &truth.betas))
-                .collect();
             out.push(EvalSequence {
                 readings,
                 mask,
@@ -248,6 +243,12 @@ pub fn score(est: &Estimator, seqs: &[EvalSequence], pred: &[Vec<Pose>], seconds
         truth_parts.push(evaluate(&est.model, &sets, &seq.truth, &seq.truth, &everything, seq.fps));
         truth.extend(seq.truth.iter().cloned());
         valid.extend(v);
+    }
+    if truth.is_empty() {
+        bail!("nothing to evaluate: the inputs hold no frames");
+    }
+    if !valid.iter().any(|&v| v) {
+        bail!("no frame has every sensor present, and the paper's protocol scores only those");
     }
     let flat: Vec<Pose> = pred.iter().flatten().cloned().collect();
     let mut paper = evaluate(&est.model, &sets, &flat, &truth, &valid, fps);

@@ -277,8 +277,8 @@ fn load_limits(path: Option<&Path>, model: &BodyModel, target: &TargetSkeleton) 
 }
 
 pub fn import(a: &ImportArgs) -> Result<()> {
-    if !(a.fps > 0.0 && a.fps.is_finite()) {
-        bail!("--fps must be positive, found {}", a.fps);
+    if !(a.fps > 0.0 && a.fps <= empose_em::simulate::MAX_RATE_HZ) {
+        bail!("--fps {}: expected a rate in (0, {}] frames/s", a.fps, empose_em::simulate::MAX_RATE_HZ);
     }
     let model = BodyModel::load_or_default(a.model.as_deref())?;
     let target = target_skeleton(&model);

@@ -124,9 +124,7 @@ fn load(a: &RenderArgs) -> Result<Source> {
         let gt =
             recording.truth.with_context(|| format!("{}: no ground truth (poses) to draw next to", rec.display()))?;
         let m = est.model;
-        let truth = (0..recording.timestamps.len())
-            .map(|f| Pose::from_parts(&m, &gt.poses[f * gt.joints..(f + 1) * gt.joints], gt.trans[f], &gt.betas))
-            .collect();
+        let truth = gt.poses_on(&m).map_err(|e| anyhow::anyhow!("{}: {e}", rec.display()))?;
         return Ok(Source { model: m, poses, truth: Some(truth), fps });
     }
     let m = BodyModel::open_default();

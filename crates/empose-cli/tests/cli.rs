@@ -92,7 +92,35 @@ fn bad_arguments_are_named() {
     assert!(!ok && err.contains("'x'"), "{err}");
     let (ok, _, err) = empose(&["body", "info", "--model", "/nonexistent/model.npz"]);
     assert!(!ok && err.contains("/nonexistent/model.npz"), "{err}");
+    for bad in ["1,nan", "inf"] {
+        let (ok, _, err) = empose(&["body", "export", "--out", out.to_str().unwrap(), "--shape", bad]);
+        assert!(!ok && err.contains("--shape") && err.contains("not a finite number"), "{err}");
+    }
+    let (ok, _, err) = empose(&["body", "export", "--out", out.to_str().unwrap(), "--pose", "LeftArm=0,nan,0"]);
+    assert!(!ok && err.contains("--pose") && err.contains("'nan'"), "{err}");
     assert!(!out.exists());
+    // Rates that would exhaust memory, non-finite subject offsets: refused, naming them.
+    let rec = dir.path().join("rec.npz");
+    let (ok, _, err) = empose(&["simulate", "--motion", DEMO_CLIP, "--fps", "1e12", "--out", rec.to_str().unwrap()]);
+    assert!(!ok && err.contains("--fps 1000000000000") && err.contains("frames/s"), "{err}");
+    let subject = dir.path().join("subject.toml");
+    std::fs::write(
+        &subject,
+        "name = \"s\"\n[[sensor]]\nname = \"back\"\ntranslation_mean = [0.0, nan, 0.0]\n\
+         translation_cov = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]\nrotation = [0.0, 0.0, 0.0]\n",
+    )
+    .unwrap();
+    let (ok, _, err) = empose(&[
+        "simulate",
+        "--motion",
+        DEMO_CLIP,
+        "--subject",
+        subject.to_str().unwrap(),
+        "--out",
+        rec.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("subject.toml") && err.contains("NaN is not an offset"), "{err}");
+    assert!(!rec.exists());
 }
 
 #[cfg(not(feature = "train"))]
@@ -184,6 +212,24 @@ fn eval_and_infer_contract() {
         let (ok, _, err) = empose(&args);
         assert!(!ok && err.contains("empose-open-cmu_mb") && !never.exists(), "{args:?}: {err}");
     }
+    // A sensor never present: the paper's protocol has nothing to score, and says so.
+    let mut r = empose_sensors::Recording::read(Path::new(rec_s)).unwrap();
+    let s = r.sensors();
+    let back = r.sensor_names.iter().position(|n| n == "back").unwrap();
+    (0..r.frames()).for_each(|f| r.mask[f * s + back] = false);
+    let masked = dir.path().join("masked.npz");
+    r.write(&masked).unwrap();
+    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", masked.to_str().unwrap()]);
+    assert!(!ok && err.contains("no frame has every sensor present"), "{err}");
+    // Ground truth on another skeleton (30 joints): an error naming both, not a panic.
+    let mut r = empose_sensors::Recording::read(Path::new(rec_s)).unwrap();
+    let gt = r.truth.as_mut().unwrap();
+    gt.poses = gt.poses.chunks(gt.joints).flat_map(|f| f[..30].to_vec()).collect();
+    gt.joints = 30;
+    let other = dir.path().join("other.npz");
+    r.write(&other).unwrap();
+    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", other.to_str().unwrap()]);
+    assert!(!ok && err.contains("other.npz: the ground truth has 30 joints") && !err.contains("panicked"), "{err}");
     // Every frame of the clip once, none repeated.
     let clip = empose_motion::MotionClip::read(Path::new(DEMO_CLIP)).unwrap();
     assert_eq!(m["all_frames"]["frames"].as_u64(), Some(clip.frames() as u64), "{m}");
@@ -210,6 +256,10 @@ fn bench_infer_json() {
     assert!(v["offline_frames_per_s"].as_f64().unwrap() > 0.0);
     let l = &v["causal_latency_ms"];
     assert!(l["median"].as_f64().unwrap() > 0.0 && l["p99"].as_f64().unwrap() >= l["median"].as_f64().unwrap());
+    for few in ["0", "9"] {
+        let (ok, _, err) = empose(&["bench", "infer", "--checkpoint", TINY, "--frames", few]);
+        assert!(!ok && err.contains(&format!("--frames {few}")) && !err.contains("panicked"), "{err}");
+    }
 }
 
 #[test]

@@ -9,7 +9,7 @@ pub const MU0_OVER_4PI: f64 = 1e-7;
 
 /// Physical parameters of an emitter and its sensors.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct Profile {
     /// Magnetic moment |M_k| of each emitter coil, A m^2.
     pub moments: [f64; 3],

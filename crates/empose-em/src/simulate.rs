@@ -30,6 +30,9 @@ pub mod flags {
     pub const DISTORTED: u8 = 16;
 }
 
+/// Highest tracker rate a profile may declare, Hz (commercial EM trackers: 30-960 Hz).
+pub const MAX_RATE_HZ: f64 = 2000.0;
+
 /// Noise, faults and timing of the simulated tracker (TOML `[noise]` etc.).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -80,15 +83,43 @@ impl Default for EmConfig {
 }
 
 impl EmConfig {
-    /// Parses a TOML profile; missing keys take the defaults.
+    /// Parses a TOML profile; missing keys (in `[profile]` too) take the defaults.
     pub fn parse(text: &str, origin: &str) -> Result<Self, String> {
         let c: Self = toml::from_str(text).map_err(|e| format!("{origin}: {e}"))?;
-        if !(c.rate_hz > 0.0 && c.max_range_m > 0.0 && c.reference_distance_m > 0.0 && c.mean_burst_len >= 1.0) {
-            return Err(format!(
-                "{origin}: rate_hz, max_range_m, reference_distance_m must be positive and mean_burst_len >= 1"
-            ));
-        }
+        c.check().map_err(|e| format!("{origin}: {e}"))?;
         Ok(c)
+    }
+
+    /// Every parameter finite and within what a tracker can be (the rate bounds the
+    /// memory a simulation takes: samples = duration x rate).
+    pub fn check(&self) -> Result<(), String> {
+        let p = &self.profile;
+        let mut values: Vec<(&str, f64, f64, f64)> = vec![
+            ("snr_db", self.snr_db, -50.0, 200.0),
+            ("relative_noise", self.relative_noise, 0.0, 1.0),
+            ("reference_distance_m", self.reference_distance_m, 1e-3, 100.0),
+            ("max_range_m", self.max_range_m, 1e-3, 100.0),
+            ("burst_start_prob", self.burst_start_prob, 0.0, 1.0),
+            ("mean_burst_len", self.mean_burst_len, 1.0, 1e6),
+            ("rate_hz", self.rate_hz, 1.0, MAX_RATE_HZ),
+            ("jitter_ms", self.jitter_ms, 0.0, 1000.0),
+            ("metal_strength", self.metal_strength, -1e6, 1e6),
+            ("profile.sensor_turns_area", p.sensor_turns_area, 1e-9, 1e3),
+        ];
+        for k in 0..3 {
+            values.push(("profile.moments", p.moments[k], 1e-9, 1e6));
+            values.push(("profile.frequencies_hz", p.frequencies_hz[k], 1.0, 1e9));
+            values.push(("profile.gains", p.gains[k], 1e-9, 1e9));
+            if let Some(m) = self.metal_position {
+                values.push(("metal_position", m[k], -100.0, 100.0));
+            }
+        }
+        for (name, v, lo, hi) in values {
+            if !(v.is_finite() && (lo..=hi).contains(&v)) {
+                return Err(format!("{name} = {v}: expected a number in [{lo}, {hi}]"));
+            }
+        }
+        Ok(())
     }
 
     /// Voltage noise standard deviation: the signal of a sensor at the reference

@@ -300,3 +300,26 @@ fn faults_show_in_mask_and_flags_never_as_nan() {
     assert!(empose_em::EmConfig::parse("snr_db = 40.0\nrate_hz = 0.0\n", "p.toml").is_err());
     assert_eq!(empose_em::EmConfig::parse("snr_db = 40.0\n", "p.toml").unwrap().snr_db, 40.0);
 }
+
+#[test]
+fn profiles_take_defaults_for_what_they_omit_and_refuse_what_no_tracker_is() {
+    // A partial [profile] table: the rest are the defaults.
+    let c = empose_em::EmConfig::parse("[profile]\ngains = [2.0, 2.0, 2.0]\n", "p.toml").unwrap();
+    assert_eq!((c.profile.gains, c.profile.moments), ([2.0; 3], empose_em::Profile::default().moments));
+    for (text, field) in [
+        ("snr_db = nan", "snr_db"),
+        ("burst_start_prob = 2.0", "burst_start_prob"),
+        ("jitter_ms = -1.0", "jitter_ms"),
+        ("jitter_ms = inf", "jitter_ms"),
+        ("rate_hz = 1e9", "rate_hz"),
+        ("rate_hz = 1e7", "rate_hz"),
+        ("[profile]\nmoments = [0.05, nan, 0.05]", "profile.moments"),
+        ("metal_position = [0.0, 1e300, 0.0]", "metal_position"),
+    ] {
+        let err = empose_em::EmConfig::parse(text, "p.toml").unwrap_err();
+        assert!(
+            err.starts_with(&format!("p.toml: {field} = ")) && err.contains("expected a number in"),
+            "{text}: {err}"
+        );
+    }
+}

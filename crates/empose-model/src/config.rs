@@ -219,6 +219,22 @@ impl ModelConfig {
         if c.sizes.gate && c.arch != Arch::LgdRnn {
             return Err(err(format!("sizes.gate needs the lgd-rnn architecture, not '{}'", c.arch.name())));
         }
+        let z = &c.sizes;
+        for (name, v, max) in [
+            ("sizes.rnn_hidden", z.rnn_hidden, 1 << 14),
+            ("sizes.rnn_layers", z.rnn_layers, 16),
+            ("sizes.mlp_hidden", z.mlp_hidden, 1 << 14),
+            ("sizes.mlp_blocks", z.mlp_blocks, 64),
+            ("sizes.iterations", z.iterations, 64),
+            ("sizes.birnn_hidden", z.birnn_hidden, 1 << 14),
+            ("sizes.resnet_hidden", z.resnet_hidden, 1 << 14),
+            ("sizes.resnet_blocks", z.resnet_blocks, 64),
+            ("shape_dims", c.shape_dims, 1 << 10),
+        ] {
+            if v > max {
+                return Err(err(format!("{name} = {v}: at most {max}")));
+            }
+        }
         if !FPS_RANGE.contains(&c.fps) {
             return Err(err(format!("fps must be within 1..=1000 frames/s, found {}", c.fps)));
         }
@@ -251,5 +267,8 @@ mod tests {
             let err = ModelConfig::parse(&with(bad), "c.json").unwrap_err().to_string();
             assert!(err.contains("c.json") && err.contains("fps must be within"), "{bad}: {err}");
         }
+        let huge = SIDECAR.replace("\"rnn_hidden\": 8", "\"rnn_hidden\": 8, \"iterations\": 1000000");
+        let err = ModelConfig::parse(&huge, "c.json").unwrap_err().to_string();
+        assert!(err.contains("c.json") && err.contains("sizes.iterations = 1000000: at most 64"), "{err}");
     }
 }

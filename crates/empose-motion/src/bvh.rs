@@ -84,6 +84,14 @@ pub struct BvhJoint {
     pub end_site: Option<Vec3>,
 }
 
+/// Largest offset or channel value accepted: a million units (10 km in centimetres,
+/// or 2,800 turns) is past any capture; beyond, squares overflow.
+pub const MAX_VALUE: f64 = 1e6;
+/// Shortest frame time accepted, seconds (10 kHz).
+pub const MIN_FRAME_TIME_S: f64 = 1e-4;
+/// Longest frame time accepted, seconds (one frame a minute).
+pub const MAX_FRAME_TIME_S: f64 = 60.0;
+
 /// A parsed BVH file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Bvh {
@@ -156,7 +164,8 @@ impl Bvh {
 
     /// Parses BVH text.
     pub fn parse(text: &str) -> Result<Self, BvhError> {
-        Parser::new(text).file()
+        // Editors on Windows may begin the file with a UTF-8 byte-order mark.
+        Parser::new(text.strip_prefix('\u{feff}').unwrap_or(text)).file()
     }
 
     /// Local rotation of joint `j` in frame `f`: the product of its rotation
@@ -306,7 +315,14 @@ impl<'a> Parser<'a> {
     }
 
     fn vec3(&mut self, what: &str) -> Result<Vec3, BvhError> {
-        Ok(Vec3::new(self.number(what)?, self.number(what)?, self.number(what)?))
+        let mut v = Vec3::zeros();
+        for k in 0..3 {
+            v[k] = self.number(what)?;
+            if v[k].abs() > MAX_VALUE {
+                return self.err(format!("{what} {:?} is larger than {MAX_VALUE:e}", v[k]));
+            }
+        }
+        Ok(v)
     }
 
     fn file(mut self) -> Result<Bvh, BvhError> {
@@ -340,8 +356,10 @@ impl<'a> Parser<'a> {
         self.keyword("Frame")?;
         self.keyword("Time:")?;
         let frame_time = self.number("the frame time")?;
-        if frame_time <= 0.0 {
-            return self.err(format!("frame time must be positive, found {frame_time}"));
+        if !(MIN_FRAME_TIME_S..=MAX_FRAME_TIME_S).contains(&frame_time) {
+            return self.err(format!(
+                "frame time {frame_time:?} s: expected {MIN_FRAME_TIME_S} to {MAX_FRAME_TIME_S} s (10 kHz to one frame a minute)"
+            ));
         }
         if self.pos < self.tokens.len() {
             return self.err("unexpected values after the frame time on the same line");
@@ -375,11 +393,15 @@ impl<'a> Parser<'a> {
             }
             for (c, t) in toks.iter().enumerate() {
                 match t.parse::<f64>() {
-                    Ok(v) if v.is_finite() => values.push(v),
+                    Ok(v) if v.is_finite() && v.abs() <= MAX_VALUE => values.push(v),
                     _ => {
                         return Err(BvhError {
                             line: line_no,
-                            message: format!("frame {}, channel {}: '{t}' is not a finite number", read + 1, c + 1),
+                            message: format!(
+                                "frame {}, channel {}: '{t}' is not a finite number of at most {MAX_VALUE:e}",
+                                read + 1,
+                                c + 1
+                            ),
                         })
                     }
                 }

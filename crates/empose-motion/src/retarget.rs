@@ -167,6 +167,13 @@ impl JointMap {
         if let Some(j) = map.joints.keys().find(|j| map.optional_joints.contains_key(*j)) {
             return Err(err(format!("joint '{j}' is both required and optional")));
         }
+        // One source joint per target joint: two would both set its rotation.
+        let mut seen: BTreeMap<&str, &str> = BTreeMap::new();
+        for (source, target) in map.joints.iter().chain(&map.optional_joints) {
+            if let Some(first) = seen.insert(target, source) {
+                return Err(err(format!("source joints '{first}' and '{source}' are both mapped to '{target}'")));
+            }
+        }
         Ok(map)
     }
 

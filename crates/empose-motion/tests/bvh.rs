@@ -124,8 +124,15 @@ fn malformed_inputs_name_the_line() {
     let (_, m) = err_of(&ODD.replace("OFFSET 0 10 0", "OFFSET 0 ten 0"));
     assert!(m.contains("'ten'"), "{m}");
     // Missing MOTION header pieces.
-    let (_, m) = err_of(&ODD.replace("Frame Time: 0.0333333", "Frame Time: -1"));
-    assert!(m.contains("positive"), "{m}");
+    for bad in ["-1", "0", "1e300"] {
+        let (l, m) = err_of(&ODD.replace("Frame Time: 0.0333333", &format!("Frame Time: {bad}")));
+        assert!(l == 29 && m.contains("frame time") && m.len() < 120 && m.contains("expected"), "{l}: {m}");
+    }
+    // Values no capture has, which would overflow: an offset of 1e308, a channel of 1e300.
+    let (l, m) = err_of(&ODD.replace("OFFSET 0 0 0", "OFFSET 1e308 0 0"));
+    assert!(l == 4 && m.contains("larger than"), "{l}: {m}");
+    let (l, m) = err_of(&ODD.replace("0 1 0 2 0 3 0 0 0 0", "0 1e300 0 2 0 3 0 0 0 0"));
+    assert!(l == 30 && m.contains("channel 2") && m.contains("at most"), "{l}: {m}");
     let (_, m) = err_of(&ODD.replace("Frames: 2", "Frames: two"));
     assert!(m.contains("frame count"), "{m}");
     let (_, m) = err_of("");
@@ -134,6 +141,12 @@ fn malformed_inputs_name_the_line() {
     assert!(m.contains("no ROOT"), "{m}");
     let (_, m) = err_of(&ODD.replace("JOINT leg", "JOINT chest"));
     assert!(m.contains("twice"), "{m}");
+}
+
+#[test]
+fn a_byte_order_mark_is_accepted() {
+    let with_bom = format!("\u{feff}{ODD}");
+    assert_eq!(Bvh::parse(&with_bom).unwrap(), Bvh::parse(ODD).unwrap());
 }
 
 #[test]

@@ -254,6 +254,9 @@ fn optional_joints_map_where_present_and_maps_choose_by_coverage() {
     opt.optional_joints.insert("Head".into(), "Head".into());
     opt.optional_joints.insert("Tail".into(), "Head".into());
     assert!(Retargeter::new(&bvh, &opt, &t).is_ok(), "an absent optional joint is skipped");
+    // Two source joints for one target joint would both set it: a map error.
+    let err = JointMap::parse(&text("Tail = \"Head\"\n"), "two.toml").unwrap_err().to_string();
+    assert!(err.contains("two.toml") && err.contains("'Head' and 'Tail' are both mapped to 'Head'"), "{err}");
 }
 
 #[test]

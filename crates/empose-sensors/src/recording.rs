@@ -26,6 +26,26 @@ pub struct GroundTruth {
     pub trans: Vec<Vec3>,
 }
 
+impl GroundTruth {
+    /// The body pose of every frame on `model`, which must have the truth's joints.
+    pub fn poses_on(&self, model: &empose_body::BodyModel) -> Result<Vec<empose_body::Pose>, String> {
+        if self.joints != model.num_joints() {
+            return Err(format!(
+                "the ground truth has {} joints, the body model '{}' has {}",
+                self.joints,
+                model.id,
+                model.num_joints()
+            ));
+        }
+        Ok(self
+            .poses
+            .chunks_exact(self.joints.max(1))
+            .zip(&self.trans)
+            .map(|(r, t)| empose_body::Pose::from_parts(model, r, *t, &self.betas))
+            .collect())
+    }
+}
+
 /// A subject's sensor offsets (Eq. 4) as the EM-POSE files give them: a Gaussian
 /// over the translation (mean, covariance) and a rotation, per sensor.
 #[derive(Debug, Clone, PartialEq)]

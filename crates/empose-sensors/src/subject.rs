@@ -43,6 +43,13 @@ impl Subject {
         let s: Self = toml::from_str(text)
             .map_err(|e| SensorError::Placement { origin: origin.into(), message: e.to_string() })?;
         for sensor in &s.sensors {
+            let values = sensor.translation_mean.iter().chain(sensor.translation_cov.iter().flatten());
+            if let Some(v) = values.chain(&sensor.rotation).find(|v| !v.is_finite() || v.abs() > 10.0) {
+                return Err(SensorError::Sensor {
+                    name: sensor.name.clone(),
+                    message: format!("{origin}: {v} is not an offset (metres or radians, finite, at most 10)"),
+                });
+            }
             let cov = Mat3::from_fn(|r, c| sensor.translation_cov[r][c]);
             if cov.cholesky().is_none() && cov != Mat3::zeros() {
                 return Err(SensorError::Sensor {
