@@ -233,7 +233,9 @@ fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result
                 out.file_stem().map(|s| s.to_string_lossy()).unwrap_or_default()
             ));
             for p in std::iter::once(&out).chain(a.mirror.then_some(&mirror_out)) {
-                if p.exists() && !a.force {
+                // With --resume an output that does not load (cut off mid-write by an
+                // older version, or damaged) is imported again.
+                if p.exists() && !a.force && !a.resume {
                     bail!("{} exists; pass --force to overwrite it or --resume to keep it", p.display());
                 }
                 empose_io::check_output(p, true)?;
@@ -279,6 +281,13 @@ fn load_limits(path: Option<&Path>, model: &BodyModel, target: &TargetSkeleton) 
 pub fn import(a: &ImportArgs) -> Result<()> {
     if !(a.fps > 0.0 && a.fps <= empose_em::simulate::MAX_RATE_HZ) {
         bail!("--fps {}: expected a rate in (0, {}] frames/s", a.fps, empose_em::simulate::MAX_RATE_HZ);
+    }
+    if a.out.extension().is_some_and(|e| e == "npz") && !single_file(a) {
+        bail!(
+            "--out {}: a .npz file takes one input file, but the inputs are {} (or a folder); pass an output folder",
+            a.out.display(),
+            a.inputs.len()
+        );
     }
     let model = BodyModel::load_or_default(a.model.as_deref())?;
     let target = target_skeleton(&model);

@@ -348,6 +348,20 @@ fn motion_errors_are_clear() {
     assert!(!ok && err.contains("bad.bvh") && err.contains("declares 2 frames"), "{err}");
     let (ok, _, err) = empose(&["motion", "info", "/nonexistent/clip.npz"]);
     assert!(!ok && err.contains("/nonexistent/clip.npz"), "{err}");
+    // Each cause once; a folder where a file is expected says so.
+    let (ok, _, err) = empose(&["motion", "info", "/nonexistent/clip.npz"]);
+    assert!(!ok && err.matches("No such file").count() == 1, "{err}");
+    let (ok, _, err) = empose(&["motion", "info", dir.path().to_str().unwrap()]);
+    assert!(!ok && err.contains("is a folder, not an .npz file") && !err.contains("os error 22"), "{err}");
+    let (ok, _, err) =
+        empose(&["motion", "import", bad.to_str().unwrap(), "--out", dir.path().join("o2").to_str().unwrap()]);
+    assert!(!ok && err.matches("declares 2 frames").count() == 1, "{err}");
+    // Two inputs into one .npz: refused, and no folder named o.npz appears.
+    let out = dir.path().join("o.npz");
+    let (ok, _, err) = empose(&["motion", "import", bad.to_str().unwrap(), bad.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(!ok && err.contains("pass an output folder") && !out.exists(), "{err}");
+    let (ok, _, err) = empose(&["simulate", "--motion", DEMO_CLIP, "--sensors", "7", "--out", "x.npz"]);
+    assert!(!ok && err.contains("sensors '7'") && !err.contains("--preset"), "{err}");
 }
 
 #[test]

@@ -117,11 +117,11 @@ pub struct BvhError {
 #[derive(Debug, thiserror::Error)]
 pub enum BvhFileError {
     /// The file could not be read or decompressed.
-    #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    #[error("{path}: {cause}")]
+    Io { path: String, cause: std::io::Error },
     /// The content is malformed.
-    #[error("{path}: {source}")]
-    Parse { path: String, source: BvhError },
+    #[error("{path}: {cause}")]
+    Parse { path: String, cause: BvhError },
 }
 
 impl Bvh {
@@ -150,7 +150,10 @@ impl Bvh {
     pub fn read(path: impl AsRef<Path>) -> Result<Self, BvhFileError> {
         let path = path.as_ref();
         let name = path.display().to_string();
-        let io = |source| BvhFileError::Io { path: name.clone(), source };
+        let io = |cause| BvhFileError::Io { path: name.clone(), cause };
+        if path.is_dir() {
+            return Err(io(std::io::Error::new(std::io::ErrorKind::InvalidInput, "is a folder, not a .bvh file")));
+        }
         let bytes = std::fs::read(path).map_err(io)?;
         let text = if bytes.starts_with(&[0x1f, 0x8b]) {
             let mut s = String::new();
@@ -159,7 +162,7 @@ impl Bvh {
         } else {
             String::from_utf8(bytes).map_err(|e| io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?
         };
-        Self::parse(&text).map_err(|source| BvhFileError::Parse { path: name, source })
+        Self::parse(&text).map_err(|cause| BvhFileError::Parse { path: name, cause })
     }
 
     /// Parses BVH text.

@@ -17,12 +17,20 @@ pub enum WeightsError {
     /// A tensor has the wrong shape or dtype.
     #[error("{path}: tensor '{name}' has shape {found:?}, expected {expected:?}")]
     Shape { path: String, name: String, found: Vec<usize>, expected: Vec<usize> },
+    /// A tensor is stored in a type that is not a float.
+    #[error("{path}: tensor '{name}' has dtype {found}, expected F32, F16 or F64")]
+    DType { path: String, name: String, found: String },
+    /// A tensor holds NaN or infinity.
+    #[error("{path}: tensor '{name}' holds a non-finite value at flat index {index}")]
+    NonFinite { path: String, name: String, index: usize },
 }
 
 /// The f32 tensors of one weights file.
 pub struct Weights {
     path: String,
     tensors: HashMap<String, (Vec<usize>, Vec<f32>)>,
+    /// Tensors of other dtypes, by name: named in errors if asked for.
+    other: HashMap<String, String>,
     /// Whether every float tensor was stored as f16.
     half: bool,
 }
@@ -41,6 +49,7 @@ impl Weights {
         let st = SafeTensors::deserialize(bytes)
             .map_err(|e| WeightsError::File { path: name.into(), message: e.to_string() })?;
         let mut tensors = HashMap::new();
+        let mut other = HashMap::new();
         let mut half = true;
         for (key, view) in st.tensors() {
             half &= view.dtype() == Dtype::F16;
@@ -51,20 +60,26 @@ impl Weights {
                 Dtype::F64 => {
                     data.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32).collect()
                 }
-                _ => continue,
+                dtype => {
+                    other.insert(key, format!("{dtype:?}"));
+                    continue;
+                }
             };
+            if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+                return Err(WeightsError::NonFinite { path: name.into(), name: key, index });
+            }
             tensors.insert(key, (view.shape().to_vec(), values));
         }
         let half = half && !tensors.is_empty();
-        Ok(Self { path: name.into(), tensors, half })
+        Ok(Self { path: name.into(), tensors, other, half })
     }
 
     /// Tensor `name`, checked against `shape`.
     pub fn get(&self, name: &str, shape: &[usize]) -> Result<&[f32], WeightsError> {
-        let (found, data) = self
-            .tensors
-            .get(name)
-            .ok_or_else(|| WeightsError::Missing { path: self.path.clone(), name: name.into() })?;
+        let (found, data) = self.tensors.get(name).ok_or_else(|| match self.other.get(name) {
+            Some(dtype) => WeightsError::DType { path: self.path.clone(), name: name.into(), found: dtype.clone() },
+            None => WeightsError::Missing { path: self.path.clone(), name: name.into() },
+        })?;
         if found != shape {
             return Err(WeightsError::Shape {
                 path: self.path.clone(),
@@ -90,5 +105,36 @@ impl Weights {
     /// Shape of tensor `name`, if present.
     pub fn shape(&self, name: &str) -> Option<&[usize]> {
         self.tensors.get(name).map(|(s, _)| s.as_slice())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use safetensors::tensor::TensorView;
+
+    fn file(tensors: &[(&str, Dtype, Vec<u8>, Vec<usize>)]) -> Vec<u8> {
+        let views: Vec<(&str, TensorView)> = tensors
+            .iter()
+            .map(|(n, d, bytes, shape)| (*n, TensorView::new(*d, shape.clone(), bytes).unwrap()))
+            .collect();
+        safetensors::serialize(views, None).unwrap()
+    }
+
+    #[test]
+    fn non_float_and_non_finite_tensors_are_named() {
+        let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let bytes = file(&[
+            ("w", Dtype::F32, f32s(&[1.0, 2.0]), vec![2]),
+            ("steps", Dtype::I64, vec![0; 8], vec![1]),
+        ]);
+        let w = Weights::from_bytes("m.safetensors", &bytes).unwrap();
+        assert_eq!(w.get("w", &[2]).unwrap(), &[1.0, 2.0]);
+        let err = w.get("steps", &[1]).unwrap_err().to_string();
+        assert_eq!(err, "m.safetensors: tensor 'steps' has dtype I64, expected F32, F16 or F64");
+        assert!(w.get("absent", &[1]).unwrap_err().to_string().contains("missing tensor 'absent'"));
+        let nan = file(&[("w", Dtype::F32, f32s(&[1.0, f32::NAN]), vec![2])]);
+        let err = Weights::from_bytes("m.safetensors", &nan).err().unwrap().to_string();
+        assert_eq!(err, "m.safetensors: tensor 'w' holds a non-finite value at flat index 1");
     }
 }

@@ -20,11 +20,11 @@ use npyz::{DType, TypeChar, TypeStr, WriterBuilder};
 #[derive(Debug, thiserror::Error)]
 pub enum NpzError {
     /// The file could not be opened, read or written.
-    #[error("{path}: {source}")]
-    Io { path: PathBuf, source: io::Error },
+    #[error("{path}: {cause}")]
+    Io { path: PathBuf, cause: io::Error },
     /// Writing failed (the message names the file).
-    #[error("{source}")]
-    Write { source: io::Error },
+    #[error("{cause}")]
+    Write { cause: io::Error },
     /// A required array is absent.
     #[error("{path}: missing key '{key}'")]
     Missing { path: PathBuf, key: String },
@@ -91,7 +91,11 @@ impl NpzReader {
     /// Opens an archive.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, NpzError> {
         let path = path.as_ref().to_path_buf();
-        let file = File::open(&path).map_err(|source| NpzError::Io { path: path.clone(), source })?;
+        if path.is_dir() {
+            let cause = io::Error::new(io::ErrorKind::InvalidInput, "is a folder, not an .npz file");
+            return Err(NpzError::Io { path, cause });
+        }
+        let file = File::open(&path).map_err(|cause| NpzError::Io { path: path.clone(), cause })?;
         Self::from_source(path, Box::new(BufReader::new(file)))
     }
 
@@ -101,7 +105,7 @@ impl NpzReader {
     }
 
     fn from_source(path: PathBuf, source: Box<dyn Source>) -> Result<Self, NpzError> {
-        let archive = NpzArchive::new(source).map_err(|source| NpzError::Io { path: path.clone(), source })?;
+        let archive = NpzArchive::new(source).map_err(|cause| NpzError::Io { path: path.clone(), cause })?;
         Ok(Self { path, archive })
     }
 
@@ -122,7 +126,7 @@ impl NpzReader {
 
     fn open_key(&mut self, key: &str) -> Result<Option<OpenArray<'_>>, NpzError> {
         let path = self.path.clone();
-        let file = self.archive.by_name(key).map_err(|source| NpzError::Io { path: path.clone(), source })?;
+        let file = self.archive.by_name(key).map_err(|cause| NpzError::Io { path: path.clone(), cause })?;
         let Some(file) = file else { return Ok(None) };
         if file.order() == npyz::Order::Fortran && file.shape().len() > 1 {
             return Err(NpzError::Invalid {
@@ -179,7 +183,7 @@ impl NpzReader {
                 })
             }
         }
-        .map_err(|source| NpzError::Io { path: path.clone(), source })?;
+        .map_err(|cause| NpzError::Io { path: path.clone(), cause })?;
         Ok(Some(Array { shape, data }))
     }
 
@@ -188,7 +192,7 @@ impl NpzReader {
     pub fn ints(&mut self, key: &str) -> Result<Option<Array<i64>>, NpzError> {
         let path = self.path.clone();
         let Some((shape, ts, file)) = self.open_key(key)? else { return Ok(None) };
-        let conv = |r: io::Result<Vec<i64>>| r.map_err(|source| NpzError::Io { path: path.clone(), source });
+        let conv = |r: io::Result<Vec<i64>>| r.map_err(|cause| NpzError::Io { path: path.clone(), cause });
         let data = match (ts.type_char(), ts.size_field()) {
             (TypeChar::Int, 1) => conv(file.into_vec::<i8>().map(|v| v.into_iter().map(i64::from).collect()))?,
             (TypeChar::Int, 2) => conv(file.into_vec::<i16>().map(|v| v.into_iter().map(i64::from).collect()))?,
@@ -217,7 +221,7 @@ impl NpzReader {
         let path = self.path.clone();
         let Some((shape, ts, file)) = self.open_key(key)? else { return Ok(None) };
         if ts.type_char() == TypeChar::Bool {
-            let data = file.into_vec::<bool>().map_err(|source| NpzError::Io { path, source })?;
+            let data = file.into_vec::<bool>().map_err(|cause| NpzError::Io { path, cause })?;
             return Ok(Some(Array { shape, data }));
         }
         drop(file);
@@ -237,7 +241,7 @@ impl NpzReader {
                 expected: "a unicode string dtype (<U)".into(),
             });
         }
-        let data = file.into_vec::<String>().map_err(|source| NpzError::Io { path, source })?;
+        let data = file.into_vec::<String>().map_err(|cause| NpzError::Io { path, cause })?;
         Ok(Some(Array { shape, data }))
     }
 
@@ -368,7 +372,7 @@ impl NpzOut {
             let mut inner = npz.zip_writer().finish().map_err(io::Error::other)?;
             inner.flush()
         })
-        .map_err(|source| NpzError::Write { source })
+        .map_err(|cause| NpzError::Write { cause })
     }
 }
 

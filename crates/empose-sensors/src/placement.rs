@@ -94,7 +94,7 @@ impl Placement {
         }
     }
 
-    /// `--preset 6|12|FILE`: a named preset for the model, or a table file.
+    /// A sensor set `6`, `12` (the paper's presets for the model) or a placement TOML file.
     pub fn preset(spec: &str, model: &BodyModel) -> Result<Self, SensorError> {
         let names: &[&str] = match spec {
             "12" => &PRESET_12,
@@ -102,7 +102,7 @@ impl Placement {
             path if Path::new(path).is_file() => return Self::from_file(Path::new(path)),
             other => {
                 return Err(SensorError::Placement {
-                    origin: format!("--preset {other}"),
+                    origin: format!("sensors '{other}'"),
                     message: "expected 6, 12 or an existing placement TOML file".into(),
                 })
             }
