@@ -221,10 +221,10 @@ pub struct AccuracyArgs {
 
 /// Sec. 6.1: per sensor, align the two tracks (Procrustes) and report errors.
 pub fn accuracy(a: &AccuracyArgs) -> Result<()> {
-    let ra = Recording::read(&a.a)?;
+    let ra = Recording::open(&a.a)?;
     let (reference, ref_mask): (Vec<SensorReading>, Vec<bool>) = match &a.b {
         Some(b) => {
-            let rb = Recording::read(b)?;
+            let rb = Recording::open(b)?;
             if rb.sensor_names != ra.sensor_names || rb.frames() != ra.frames() {
                 bail!("{} and {} differ in sensors or frame count", a.a.display(), b.display());
             }
@@ -295,7 +295,7 @@ pub struct CalibrateArgs {
 pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
     empose_io::check_output(&a.out, a.force)?;
     let m = BodyModel::load_or_default(a.model.as_deref())?;
-    let rec = Recording::read(&a.recording)?;
+    let rec = Recording::open(&a.recording)?;
     let reference_poses = || -> Result<Vec<Pose>> {
         Ok(match &a.reference {
             Some(path) => {

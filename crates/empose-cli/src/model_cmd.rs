@@ -168,7 +168,7 @@ pub fn sequences(
         }
         let reader = empose_npz::NpzReader::open(path)?;
         if reader.has("sensor_pos") {
-            let rec = Recording::read(path)?;
+            let rec = Recording::open(path)?;
             let truth = rec
                 .truth
                 .as_ref()
@@ -354,7 +354,7 @@ pub fn estimate_recording(
 ) -> Result<(Estimator, Vec<Pose>, f64)> {
     let est = Estimator::load(checkpoint, model)?;
     let names = est.config.sensors.clone();
-    let rec = Recording::read(input)?;
+    let rec = Recording::open(input)?;
     let (readings, mask) = reorder(&rec, &names, input)?;
     let offsets = match subject {
         Some(p) => Subject::from_file(p)?.mean_offsets(&names)?,

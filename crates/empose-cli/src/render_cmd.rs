@@ -120,7 +120,7 @@ fn load(a: &RenderArgs) -> Result<Source> {
             a.causal,
             false,
         )?;
-        let recording = empose_sensors::Recording::read(rec)?;
+        let recording = empose_sensors::Recording::open(rec)?;
         let gt =
             recording.truth.with_context(|| format!("{}: no ground truth (poses) to draw next to", rec.display()))?;
         let m = est.model;

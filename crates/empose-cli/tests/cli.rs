@@ -358,7 +358,8 @@ fn motion_errors_are_clear() {
     assert!(!ok && err.matches("declares 2 frames").count() == 1, "{err}");
     // Two inputs into one .npz: refused, and no folder named o.npz appears.
     let out = dir.path().join("o.npz");
-    let (ok, _, err) = empose(&["motion", "import", bad.to_str().unwrap(), bad.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let (ok, _, err) =
+        empose(&["motion", "import", bad.to_str().unwrap(), bad.to_str().unwrap(), "--out", out.to_str().unwrap()]);
     assert!(!ok && err.contains("pass an output folder") && !out.exists(), "{err}");
     let (ok, _, err) = empose(&["simulate", "--motion", DEMO_CLIP, "--sensors", "7", "--out", "x.npz"]);
     assert!(!ok && err.contains("sensors '7'") && !err.contains("--preset"), "{err}");
@@ -666,4 +667,84 @@ fn outputs_never_replace_links_or_leave_partial_sets() {
     assert!(!ok && err.contains("frame_00100.obj") && err.contains("--force"), "{err}");
     assert_eq!(std::fs::read_dir(&objs).unwrap().count(), 1, "no partial output");
     assert_eq!(std::fs::read_to_string(objs.join("frame_00100.obj")).unwrap(), "mine");
+}
+
+/// A simulated recording written as the EM-POSE real data is laid out:
+/// `NAME_clean.npz` (flat sensor arrays, no names, no timestamps) and
+/// `NAME_offsets.npz` beside it.
+fn as_empose_files(rec: &empose_sensors::Recording, dir: &Path) -> std::path::PathBuf {
+    let order: Vec<usize> =
+        empose_sensors::PRESET_12.iter().map(|n| rec.sensor_names.iter().position(|m| m == n).unwrap()).collect();
+    let (f, s) = (rec.frames(), order.len());
+    let pick = |frame: usize| order.iter().map(move |&k| rec.readings[frame * rec.sensors() + k]);
+    let pos: Vec<f64> = (0..f).flat_map(|i| pick(i).flat_map(|r| [r.position.x, r.position.y, r.position.z])).collect();
+    let mat = |m: &empose_body::Mat3| (0..9).map(|i| m[(i / 3, i % 3)]).collect::<Vec<f64>>();
+    let ori: Vec<f64> = (0..f).flat_map(|i| pick(i).flat_map(|r| mat(&r.rotation))).collect();
+    let mask: Vec<bool> = (0..f).flat_map(|i| order.iter().map(move |&k| rec.mask[i * rec.sensors() + k])).collect();
+    let clean = dir.join("s1_walk_clean.npz");
+    let mut out = empose_npz::NpzOut::new();
+    out.f64("sensor_pos", &[f, s * 3], pos).f64("sensor_oris", &[f, s * 9], ori).bool("sensor_masks", &[f, s], mask);
+    out.write_atomic(&clean).unwrap();
+    let o = rec.offsets.as_ref().unwrap();
+    let mut out = empose_npz::NpzOut::new();
+    out.f64("means", &[s, 3], order.iter().flat_map(|&k| [o.means[k].x, o.means[k].y, o.means[k].z]).collect())
+        .f64("covs", &[s, 3, 3], order.iter().flat_map(|&k| mat(&o.covs[k])).collect())
+        .f64("r", &[s, 3, 3], order.iter().flat_map(|&k| mat(&o.rotations[k])).collect());
+    out.write_atomic(dir.join("s1_walk_offsets.npz")).unwrap();
+    clean
+}
+
+#[test]
+fn the_empose_real_data_layout_is_read_by_infer_calibrate_and_accuracy() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("rec.npz");
+    json(&[
+        "simulate",
+        "--motion",
+        DEMO_CLIP,
+        "--sensors",
+        "12",
+        "--subject",
+        "random",
+        "--em",
+        "--out",
+        rec.to_str().unwrap(),
+        "--json",
+    ]);
+    let r = empose_sensors::Recording::read(&rec).unwrap();
+    let clean = as_empose_files(&r, dir.path());
+    let back = empose_sensors::Recording::open(&clean).unwrap();
+    assert_eq!((back.frames(), back.sensor_names.len()), (r.frames(), 12));
+    assert!(back.offsets.is_some(), "the offsets file beside it is read");
+    // The same readings and offsets: the same estimate as from the original file.
+    let (a, b) = (dir.path().join("a.npz"), dir.path().join("b.npz"));
+    for (input, out) in [(&rec, &a), (&clean, &b)] {
+        let (ok, _, err) = empose(&[
+            "infer",
+            "--checkpoint",
+            TINY,
+            "--input",
+            input.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(ok, "{err}");
+    }
+    let (pa, pb) = (empose_motion::MotionClip::read(&a).unwrap(), empose_motion::MotionClip::read(&b).unwrap());
+    let worst = pa.poses.iter().zip(&pb.poses).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
+    assert!(worst < 1e-6, "{worst}");
+    // Calibration against the motion, and accuracy against a reference recording.
+    let subject = dir.path().join("subject.toml");
+    let (ok, _, err) = empose(&[
+        "calibrate",
+        "--recording",
+        clean.to_str().unwrap(),
+        "--reference",
+        DEMO_CLIP,
+        "--out",
+        subject.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let v = json(&["accuracy", "--a", clean.to_str().unwrap(), "--b", clean.to_str().unwrap(), "--json"]);
+    assert_eq!(v["sensors"].as_array().unwrap().len(), 12);
 }

@@ -124,10 +124,7 @@ mod tests {
     #[test]
     fn non_float_and_non_finite_tensors_are_named() {
         let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
-        let bytes = file(&[
-            ("w", Dtype::F32, f32s(&[1.0, 2.0]), vec![2]),
-            ("steps", Dtype::I64, vec![0; 8], vec![1]),
-        ]);
+        let bytes = file(&[("w", Dtype::F32, f32s(&[1.0, 2.0]), vec![2]), ("steps", Dtype::I64, vec![0; 8], vec![1])]);
         let w = Weights::from_bytes("m.safetensors", &bytes).unwrap();
         assert_eq!(w.get("w", &[2]).unwrap(), &[1.0, 2.0]);
         let err = w.get("steps", &[1]).unwrap_err().to_string();

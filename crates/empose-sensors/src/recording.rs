@@ -13,6 +13,10 @@ use empose_npz::{Array, NpzError, NpzOut, NpzReader};
 use crate::placement::PRESET_12;
 use crate::SensorReading;
 
+/// Frame rate of the EM-POSE real-data files, which carry no timestamps: the
+/// rate the authors' models take them at.
+pub const EMPOSE_FPS: f64 = 60.0;
+
 /// Ground-truth body parameters of a recording.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GroundTruth {
@@ -237,6 +241,27 @@ impl Recording {
     /// `*_offsets.npz`, which wins over the offsets inside the clean file. The
     /// files carry no timestamps: frames are taken `1 / fps` apart.
     pub fn from_empose(clean: &Path, offsets: Option<&Path>, fps: f64) -> Result<Self, NpzError> {
+        Self::read_empose(clean, offsets, fps)
+    }
+
+    /// Reads a recording in either layout: this project's (it has
+    /// `sensor_names`), or the EM-POSE real-data layout (`sensor_pos` without
+    /// names; frames spaced 1 / [`EMPOSE_FPS`]; for `NAME_clean.npz` the subject
+    /// offsets of `NAME_offsets.npz` beside it, when there is one).
+    pub fn open(path: &Path) -> Result<Self, NpzError> {
+        let r = NpzReader::open(path)?;
+        if r.has("sensor_names") || !r.has("sensor_pos") {
+            return Self::read(path);
+        }
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let offsets = name
+            .strip_suffix("_clean.npz")
+            .map(|stem| path.with_file_name(format!("{stem}_offsets.npz")))
+            .filter(|p| p.is_file());
+        Self::read_empose(path, offsets.as_deref(), EMPOSE_FPS)
+    }
+
+    fn read_empose(clean: &Path, offsets: Option<&Path>, fps: f64) -> Result<Self, NpzError> {
         let mut r = NpzReader::open(clean)?;
         let s = PRESET_12.len();
         let (f, readings, mask) = read_sensors(&mut r, s)?;
