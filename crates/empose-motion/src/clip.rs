@@ -6,7 +6,7 @@ use std::path::Path;
 use empose_math::{flatten3, vec3s, Vec3};
 use empose_npz::{NpzError, NpzOut, NpzReader};
 
-/// A motion on a body model's skeleton (design.md's motion-clip contract).
+/// A motion on a body model's skeleton (the layout in docs/motion.md).
 #[derive(Debug, Clone, PartialEq)]
 pub struct MotionClip {
     /// Joint names of the target skeleton, in its order.

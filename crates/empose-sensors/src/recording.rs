@@ -1,4 +1,4 @@
-//! Sensor recordings (`.npz`, design.md's contract): per frame and sensor a 6-DoF
+//! Sensor recordings (`.npz`, the layout in docs/motion.md): per frame and sensor a 6-DoF
 //! reading and a presence mask, timestamps, sensor names, and — for synthetic or
 //! reference-annotated data — the ground-truth body parameters and the subject
 //! offsets. Also reads the EM-POSE real-data layout (`*_clean.npz`,
