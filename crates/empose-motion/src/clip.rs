@@ -101,8 +101,8 @@ impl MotionClip {
         let betas = r.floats("betas")?.map(|b| b.data).unwrap_or_default();
         let fps = r.require_floats("fps")?;
         let fps = match fps.data.as_slice() {
-            [v] if *v > 0.0 => *v,
-            _ => return Err(r.invalid("fps", format!("expected one positive value, found {:?}", fps.data))),
+            [v] if *v > 0.0 && *v <= 10_000.0 => *v,
+            _ => return Err(r.invalid("fps", format!("expected one rate in (0, 10000], found {:?}", fps.data))),
         };
         let source = r.string("source")?.unwrap_or_default();
         let retarget_deg = match r.floats("retarget_deg")? {

@@ -16,6 +16,10 @@ use std::path::{Path, PathBuf};
 use npyz::npz::{NpzArchive, NpzWriter};
 use npyz::{DType, TypeChar, TypeStr, WriterBuilder};
 
+/// Most values one array may hold (2^27: 1 GiB as float64, a 60 fps clip of
+/// the open model for 13 hours); larger declared shapes are refused unread.
+pub const MAX_ELEMENTS: usize = 1 << 27;
+
 /// An error reading or writing an `.npz` archive, naming the file and the key.
 #[derive(Debug, thiserror::Error)]
 pub enum NpzError {
@@ -135,7 +139,16 @@ impl NpzReader {
                 message: "Fortran-ordered arrays are not supported; save with np.ascontiguousarray".into(),
             });
         }
-        let shape = file.shape().iter().map(|&d| d as usize).collect();
+        let shape: Vec<usize> = file.shape().iter().map(|&d| d as usize).collect();
+        // Checked before reading: a small compressed file can declare gigabytes.
+        let elements = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d)).filter(|&n| n <= MAX_ELEMENTS);
+        if elements.is_none() {
+            return Err(NpzError::Invalid {
+                path,
+                key: key.into(),
+                message: format!("shape {shape:?} holds more than {MAX_ELEMENTS} values"),
+            });
+        }
         let ts = match file.dtype() {
             DType::Plain(ts) => ts,
             other => {
@@ -419,6 +432,30 @@ fn write_array<W: io::Write + io::Seek>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_declared_shape_past_the_limit_is_refused_unread() {
+        // A few hundred bytes that declare 3 x 10^8 float64 values (2.4 GB).
+        let mut bytes = Vec::new();
+        {
+            let mut zip = zip::ZipWriter::new(io::Cursor::new(&mut bytes));
+            zip.start_file("poses.npy", zip::write::FileOptions::default()).unwrap();
+            let header = "{'descr': '<f8', 'fortran_order': False, 'shape': (300000000,), }";
+            let pad = 64 - (10 + header.len() + 1) % 64;
+            let mut npy = b"\x93NUMPY\x01\x00".to_vec();
+            npy.extend(((header.len() + pad + 1) as u16).to_le_bytes());
+            npy.extend(header.as_bytes());
+            npy.extend(std::iter::repeat_n(b' ', pad));
+            npy.push(b'\n');
+            npy.extend([0u8; 64]);
+            io::Write::write_all(&mut zip, &npy).unwrap();
+            zip.finish().unwrap();
+        }
+        let leaked: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+        let mut r = NpzReader::from_bytes("bomb.npz", leaked).unwrap();
+        let err = r.floats("poses").unwrap_err().to_string();
+        assert!(err.starts_with("bomb.npz: key 'poses'") && err.contains("more than 134217728 values"), "{err}");
+    }
 
     #[test]
     fn round_trip_all_dtypes() {
