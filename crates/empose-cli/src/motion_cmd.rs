@@ -74,6 +74,11 @@ pub struct ImportArgs {
     /// Body-model .npz; default: the embedded open model.
     #[arg(long)]
     model: Option<PathBuf>,
+    /// The SMPL or SMPL-H model .npz that AMASS inputs were captured on: its rest
+    /// joints (with each file's betas) are the source skeleton when retargeting
+    /// onto another --model. Not needed when --model is that model.
+    #[arg(long)]
+    source_model: Option<PathBuf>,
     /// Overwrite existing outputs.
     #[arg(long)]
     force: bool,
@@ -101,7 +106,7 @@ fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<(PathBuf, String)>> {
             let path = entry?.path();
             if path.is_dir() {
                 walk(&path, out)?;
-            } else if is_bvh(&path) {
+            } else if is_bvh(&path) || is_amass(&path) {
                 out.push(path);
             }
         }
@@ -127,6 +132,78 @@ fn expand_inputs(inputs: &[PathBuf]) -> Result<Vec<(PathBuf, String)>> {
 fn is_bvh(p: &Path) -> bool {
     let name = p.file_name().map(|n| n.to_string_lossy().to_lowercase()).unwrap_or_default();
     name.ends_with(".bvh") || name.ends_with(".bvh.gz")
+}
+
+/// An `.npz` holding an AMASS motion (`poses` and a mocap frame rate): what a
+/// folder search takes, so that clips already imported there are not read as input.
+fn is_amass(p: &Path) -> bool {
+    p.extension().is_some_and(|e| e.eq_ignore_ascii_case("npz"))
+        && empose_npz::NpzReader::open(p)
+            .is_ok_and(|r| r.has("poses") && (r.has("mocap_framerate") || r.has("mocap_frame_rate")))
+}
+
+/// An input as a skeleton animation: a BVH file, or an AMASS file on its SMPL /
+/// SMPL-H skeleton (rest joints of `source` with the file's betas); `None` for
+/// an AMASS file already on the target's skeleton (imported as it is).
+fn read_source(input: &Path, target: &TargetSkeleton, source: Option<&BodyModel>) -> Result<Option<Bvh>> {
+    if is_bvh(input) {
+        return Ok(Some(Bvh::read(input)?));
+    }
+    if !is_amass(input) {
+        bail!("{}: neither a BVH file nor an AMASS .npz (with `poses` and `mocap_framerate`)", input.display());
+    }
+    let clip = MotionClip::from_amass(input)?;
+    if clip.joint_names == target.names {
+        return Ok(None);
+    }
+    let source = source.with_context(|| {
+        format!(
+            "{}: an AMASS file on the {}-joint SMPL skeleton; to retarget it onto this model pass the SMPL / SMPL-H model it was captured on (--source-model)",
+            input.display(),
+            clip.joints()
+        )
+    })?;
+    if source.joint_names != clip.joint_names {
+        bail!(
+            "{}: its {} joints are not those of --source-model '{}' ({} joints)",
+            input.display(),
+            clip.joints(),
+            source.id,
+            source.num_joints()
+        );
+    }
+    let mut betas = vec![0.0; source.shape_dims];
+    betas.iter_mut().zip(&clip.betas).for_each(|(b, c)| *b = *c);
+    let rest = source.shaped_joints(&betas);
+    Ok(Some(empose_motion::bvh_from_clip(&clip, &source.parents, &rest)))
+}
+
+/// An AMASS file already on the target skeleton: resampled and checked, no retarget.
+fn import_as_is(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result<Imported> {
+    let out = output_path(a, input);
+    let clip = MotionClip::from_amass(input)?;
+    let limits = cx.limits.map(|l| l.report_poses(&clip.poses, clip.joints()));
+    let written = clip.resample(a.fps);
+    if !(a.resume && MotionClip::read(&out).is_ok()) {
+        if !a.resume {
+            empose_io::check_output(&out, a.force)?;
+        }
+        written.write(&out)?;
+    }
+    Ok(Imported {
+        input: input.display().to_string(),
+        dataset: dataset.to_string(),
+        output: out.display().to_string(),
+        map: "as-is".into(),
+        frames_in: clip.frames(),
+        frames_out: written.frames(),
+        fps: written.fps,
+        mean_deg: 0.0,
+        max_deg: 0.0,
+        reference: ReferenceCheck::default(),
+        limits,
+        repaired: None,
+    })
 }
 
 fn single_file(a: &ImportArgs) -> bool {
@@ -195,11 +272,15 @@ struct Setup<'a> {
     maps: &'a [JointMap],
     limits: Option<&'a JointLimits>,
     repair: Option<TwistRepair<'a>>,
+    /// The SMPL / SMPL-H model of AMASS inputs.
+    source: Option<&'a BodyModel>,
 }
 
 fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result<Imported> {
     let out = output_path(a, input);
-    let bvh = Bvh::read(input)?;
+    let Some(bvh) = read_source(input, cx.target, cx.source)? else {
+        return import_as_is(a, input, dataset, cx);
+    };
     let map = JointMap::choose(cx.maps, &bvh).with_context(|| {
         let names: Vec<&str> = cx.maps.iter().map(|m| m.name.as_str()).collect();
         format!("{}: none of the joint maps {names:?} covers its joints; pass --map", input.display())
@@ -309,7 +390,7 @@ pub fn import(a: &ImportArgs) -> Result<()> {
     }
     let inputs = expand_inputs(&a.inputs)?;
     if inputs.is_empty() {
-        bail!("no .bvh or .bvh.gz files in {:?}", a.inputs);
+        bail!("no .bvh, .bvh.gz or AMASS .npz files in {:?}", a.inputs);
     }
     let bar = ProgressBar::new(inputs.len() as u64);
     bar.set_style(
@@ -317,7 +398,8 @@ pub fn import(a: &ImportArgs) -> Result<()> {
     );
     let start = std::time::Instant::now();
     let repair = limits.as_ref().filter(|_| !a.no_twist_repair).map(|l| TwistRepair::new(l, &target));
-    let cx = Setup { target: &target, maps: &maps, limits: limits.as_ref(), repair };
+    let source = a.source_model.as_deref().map(BodyModel::load).transpose()?;
+    let cx = Setup { target: &target, maps: &maps, limits: limits.as_ref(), repair, source: source.as_ref() };
     let results: Vec<(String, Result<Imported>)> = inputs
         .par_iter()
         .map(|(input, dataset)| {

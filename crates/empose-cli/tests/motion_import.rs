@@ -337,3 +337,97 @@ fn a_twist_chain_that_skips_a_joint_is_an_error_naming_it() {
     let err = JointLimits::parse(&table, "limits.toml", &t).unwrap_err().to_string();
     assert!(err.contains("Nose") && err.contains("every joint must be limited"), "{err}");
 }
+
+/// A stand-in SMPL body (not SMPL's data): SMPL's 24 joint names and tree, one
+/// vertex at each joint of a plausible adult T-pose (Y up, +Z forward, +X the
+/// body's left, as SMPL), rigidly bound.
+fn synthetic_smpl(path: &Path) {
+    let parents: [i64; 24] = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21];
+    #[rustfmt::skip]
+    let joints: [[f64; 3]; 24] = [
+        [0.0, 0.93, 0.0], [0.09, 0.84, 0.0], [-0.09, 0.84, 0.0], [0.0, 1.03, -0.01],
+        [0.1, 0.47, 0.0], [-0.1, 0.47, 0.0], [0.0, 1.16, 0.0], [0.1, 0.07, -0.03],
+        [-0.1, 0.07, -0.03], [0.0, 1.22, 0.01], [0.11, 0.0, 0.1], [-0.11, 0.0, 0.1],
+        [0.0, 1.44, 0.0], [0.07, 1.36, 0.0], [-0.07, 1.36, 0.0], [0.0, 1.55, 0.03],
+        [0.18, 1.39, 0.0], [-0.18, 1.39, 0.0], [0.44, 1.39, 0.0], [-0.44, 1.39, 0.0],
+        [0.69, 1.39, 0.0], [-0.69, 1.39, 0.0], [0.77, 1.39, 0.0], [-0.77, 1.39, 0.0],
+    ];
+    let n = 24;
+    let eye: Vec<f64> = (0..n * n).map(|i| f64::from(u8::from(i / n == i % n))).collect();
+    let kintree: Vec<i64> = parents.iter().copied().chain(0..n as i64).collect();
+    let faces: Vec<i64> = (0..n as i64 - 2).flat_map(|i| [i, i + 1, i + 2]).collect();
+    let mut out = empose_npz::NpzOut::new();
+    out.f64("v_template", &[n, 3], joints.iter().flatten().copied().collect())
+        .f64("shapedirs", &[n, 3, 1], vec![0.0; n * 3])
+        .f64("J_regressor", &[n, n], eye.clone())
+        .f64("weights", &[n, n], eye)
+        .i64("kintree_table", &[2, n], kintree)
+        .i64("f", &[n - 2, 3], faces);
+    out.write_atomic(path).unwrap();
+}
+
+#[test]
+fn amass_files_import_onto_smpl_as_they_are_and_onto_the_open_model_through_a_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let smpl = dir.path().join("smpl.npz");
+    synthetic_smpl(&smpl);
+    // Standing (AMASS is Z-up: the root turned +90° about X), then the left knee bent 60°.
+    let frames = 4;
+    let mut poses = vec![0.0; frames * 72];
+    for f in 0..frames {
+        poses[f * 72] = std::f64::consts::FRAC_PI_2;
+        if f > 0 {
+            poses[f * 72 + 4 * 3] = 60f64.to_radians();
+        }
+    }
+    let amass = dir.path().join("walk_poses.npz");
+    let mut out = empose_npz::NpzOut::new();
+    out.f64("poses", &[frames, 72], poses.clone())
+        .f64("trans", &[frames, 3], (0..frames).flat_map(|_| [0.0, 0.0, 0.93]).collect())
+        .f64("betas", &[10], vec![0.0; 10])
+        .f64("mocap_framerate", &[], vec![60.0]);
+    out.write_atomic(&amass).unwrap();
+    let import = |extra: &[&str], name: &str| {
+        let out = dir.path().join(name);
+        let mut args = vec!["motion", "import", amass.to_str().unwrap(), "--out", out.to_str().unwrap(), "--json"];
+        args.extend(extra);
+        let (ok, stdout, err) = empose(&args);
+        (ok, if ok { serde_json::from_str::<Value>(&stdout).unwrap() } else { Value::Null }, err, out)
+    };
+    // Onto the open model, the source skeleton is needed and its absence said.
+    let (ok, _, err, _) = import(&[], "open.npz");
+    assert!(!ok && err.contains("walk_poses.npz") && err.contains("--source-model"), "{err}");
+    let (ok, v, err, out) = import(&["--source-model", smpl.to_str().unwrap()], "open.npz");
+    assert!(ok, "{err}");
+    let item = &v["imported"][0];
+    assert_eq!(item["map"], "amass-smpl", "{item}");
+    assert!(item["reference_max_deg"].as_f64().unwrap() <= 10.0, "{item}");
+    assert_eq!(item["outside_limits_frac"].as_f64(), Some(0.0), "{item}");
+    let clip = empose_motion::MotionClip::read(&out).unwrap();
+    let (_, t) = open_target();
+    let local = |f: usize| clip.frame(f).iter().map(rotation::exp).collect::<Vec<_>>();
+    let (_, p) = t.pose(&local(0), Vec3::zeros());
+    let (head, hips, toe) = (t.index("Head").unwrap(), t.index("Hips").unwrap(), t.index("LeftToeBase").unwrap());
+    assert!(p[head].y > p[hips].y + 0.4, "upright in the model's Y-up world: {:?} {:?}", p[head], p[hips]);
+    assert!(p[toe].z > p[hips].z, "the feet point forward");
+    // The knee bends 60° forward (the open model's knee flexion, swing about +X).
+    let limits = JointLimits::open_model(&t).unwrap();
+    let knee = t.index("LeftLeg").unwrap();
+    let r = limits.readings(&local(2)).find(|r| r.joint == knee).unwrap();
+    assert!((r.st.swing.x.to_degrees() - 60.0).abs() < 3.0 && r.st.twist.abs() < 0.05, "{r:?}");
+    let right = limits.readings(&local(2)).find(|r| r.joint == t.index("RightLeg").unwrap()).unwrap();
+    assert!(right.st.swing.norm() < 0.05, "{right:?}");
+    // Onto the SMPL model itself: no retarget, every rotation as it was.
+    let (ok, v, err, out) = import(&["--model", smpl.to_str().unwrap()], "smpl_clip.npz");
+    assert!(ok, "{err}");
+    assert_eq!(v["imported"][0]["map"], "as-is");
+    let clip = empose_motion::MotionClip::read(&out).unwrap();
+    let flat: Vec<f64> = clip.poses.iter().flat_map(|r| [r.x, r.y, r.z]).collect();
+    let worst = flat.iter().zip(&poses).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(flat.len() == poses.len() && worst < 1e-6, "{} values, {worst}", flat.len());
+    // A clip of this project is no AMASS file, and says so.
+    let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+    let (ok, _, err) =
+        empose(&["motion", "import", demo.to_str().unwrap(), "--out", dir.path().join("x.npz").to_str().unwrap()]);
+    assert!(!ok && err.contains("neither a BVH file nor an AMASS .npz"), "{err}");
+}

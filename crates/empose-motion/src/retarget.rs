@@ -99,7 +99,8 @@ pub struct JointMap {
 }
 
 /// Built-in joint maps.
-pub const BUILTIN_MAPS: [(&str, &str); 5] = [
+pub const BUILTIN_MAPS: [(&str, &str); 6] = [
+    ("amass-smpl", include_str!("../../../assets/maps/amass-smpl.toml")),
     ("bandai-namco", include_str!("../../../assets/maps/bandai-namco.toml")),
     ("cc-base", include_str!("../../../assets/maps/cc-base.toml")),
     ("cmu-bvh", include_str!("../../../assets/maps/cmu-bvh.toml")),
