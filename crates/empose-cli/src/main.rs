@@ -1,5 +1,6 @@
 //! `empose`: reconstruct full-body pose and shape from body-worn EM trackers.
 //! This binary is thin: argument parsing, progress and printing over the crates.
+#![forbid(unsafe_code)]
 
 mod bench;
 mod bench_model;

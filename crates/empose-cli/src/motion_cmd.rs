@@ -549,6 +549,7 @@ fn write_manifest(
     weights: &[(String, f64)],
     quarantine: f64,
 ) -> Result<()> {
+    use empose_motion::manifest::{DatasetShare, FailedInput, Manifest, ManifestClip, SplitTotals, Totals};
     use empose_motion::split::{assign, content_of, Split};
     let names: Vec<(String, String)> = clips
         .iter()
@@ -571,71 +572,73 @@ fn write_manifest(
         }
     }
     let weight_of = |d: &str| weights.iter().rev().find(|(n, _)| n == d).map_or(1.0, |(_, w)| *w);
-    let entries: Vec<_> = clips
+    let entries: Vec<ManifestClip> = clips
         .iter()
         .zip(&names)
         .zip(&splits)
-        .map(|((c, (name, content)), s)| {
-            let file = Path::new(&c.output).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            json!({"file": file, "source": name, "dataset": c.dataset, "content": content, "split": s,
-                   "frames": c.frames_out, "fps": c.fps, "map": c.map, "weight": weight_of(&c.dataset),
-                   "retarget_mean_deg": c.mean_deg, "retarget_max_deg": c.max_deg,
-                   "reference_max_deg": c.reference.max_deg, "outside_limits_frac": c.outside_frac(),
-                   "twist_repair_frac": c.repaired.as_ref().map(|r| r.0.changed_frac()),
-                   "outside_limits_frac_repaired": c.repaired.as_ref().map(|r| r.1.outside_frac),
-                   "quarantined": c.quarantined(quarantine)})
+        .map(|((c, (name, content)), s)| ManifestClip {
+            file: Path::new(&c.output).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
+            split: *s,
+            source: name.clone(),
+            dataset: c.dataset.clone(),
+            content: content.clone(),
+            frames: c.frames_out,
+            fps: c.fps,
+            map: c.map.clone(),
+            weight: weight_of(&c.dataset),
+            retarget_mean_deg: c.mean_deg,
+            retarget_max_deg: c.max_deg,
+            reference_max_deg: c.reference.max_deg,
+            outside_limits_frac: c.outside_frac(),
+            twist_repair_frac: c.repaired.as_ref().map(|r| r.0.changed_frac()),
+            outside_limits_frac_repaired: c.repaired.as_ref().map(|r| r.1.outside_frac),
+            quarantined: c.quarantined(quarantine),
         })
         .collect();
-    let summary = |want: Split| {
-        let mut per = serde_json::Map::new();
-        for d in &datasets {
-            let (n, f) = clips
-                .iter()
-                .zip(&splits)
-                .filter(|(c, s)| **s == want && c.dataset == *d)
-                .fold((0, 0), |(n, f), (c, _)| (n + 1, f + c.frames_out));
-            per.insert(d.to_string(), json!({"clips": n, "frames": f}));
+    let totals = |want: Split| {
+        let mut t = SplitTotals::default();
+        for e in entries.iter().filter(|e| e.split == want) {
+            t.clips += 1;
+            t.frames += e.frames;
+            let d = t.datasets.entry(e.dataset.clone()).or_insert(Totals::default());
+            d.clips += 1;
+            d.frames += e.frames;
         }
-        let (n, f) = clips
-            .iter()
-            .zip(&splits)
-            .filter(|(_, s)| **s == want)
-            .fold((0, 0), |(n, f), (c, _)| (n + 1, f + c.frames_out));
-        json!({"clips": n, "frames": f, "datasets": per})
+        for d in &datasets {
+            t.datasets.entry(d.to_string()).or_default();
+        }
+        t
     };
     // Each dataset's share of the training windows: frames times weight, quarantined clips left out.
     let train_mass = |d: &str| -> f64 {
-        clips
+        entries
             .iter()
-            .zip(&splits)
-            .filter(|(c, s)| **s == Split::Train && c.dataset == d && !c.quarantined(quarantine))
-            .map(|(c, _)| c.frames_out as f64)
+            .filter(|e| e.split == Split::Train && e.dataset == d && !e.quarantined)
+            .map(|e| e.frames as f64)
             .sum::<f64>()
             * weight_of(d)
     };
     let total: f64 = datasets.iter().map(|d| train_mass(d)).sum();
-    let shares: serde_json::Map<String, serde_json::Value> = datasets
-        .iter()
-        .map(|d| (d.to_string(), json!({"weight": weight_of(d), "train_share": train_mass(d) / total.max(1e-12)})))
-        .collect();
     let import = ImportSummary::of(clips);
-    let manifest = json!({
-        "clips": entries,
-        "failed": failed.iter().map(|(i, e)| json!({"input": i, "error": e})).collect::<Vec<_>>(),
-        "splits": {"train": summary(Split::Train), "validation": summary(Split::Validation), "test": summary(Split::Test)},
-        "datasets": shares,
-        "reference_max_deg": import.reference_max_deg,
-        "outside_limits_frac": import.outside_frac,
-        "outside_limits_frac_repaired": import.repaired_outside_frac,
-        "twist_repair_frac": import.repaired_frac,
-        "quarantine_above_outside_frac": quarantine,
-        "quarantine_on": "outside_limits_frac_repaired where the twist repair ran, else outside_limits_frac",
-        "quarantined": clips.iter().filter(|c| c.quarantined(quarantine)).count(),
-        "split_rule": "per dataset: FNV-1a hash of the source file name: 80/10/10, then every content type with 3+ clips gets a validation and a test clip",
-    });
-    let path = dir.join("manifest.json");
-    empose_io::write_bytes(&path, serde_json::to_string_pretty(&manifest)?.as_bytes())?;
-    eprintln!("wrote {}", path.display());
+    let manifest = Manifest {
+        failed: failed.iter().map(|(i, e)| FailedInput { input: i.clone(), error: e.clone() }).collect(),
+        splits: [Split::Train, Split::Validation, Split::Test].into_iter().map(|s| (s, totals(s))).collect(),
+        datasets: datasets
+            .iter()
+            .map(|d| (d.to_string(), DatasetShare { weight: weight_of(d), train_share: train_mass(d) / total.max(1e-12) }))
+            .collect(),
+        reference_max_deg: import.reference_max_deg,
+        outside_limits_frac: import.outside_frac,
+        outside_limits_frac_repaired: import.repaired_outside_frac,
+        twist_repair_frac: import.repaired_frac,
+        quarantine_above_outside_frac: Some(quarantine),
+        quarantine_on: "outside_limits_frac_repaired where the twist repair ran, else outside_limits_frac".into(),
+        quarantined: entries.iter().filter(|e| e.quarantined).count(),
+        split_rule: "per dataset: FNV-1a hash of the source file name: 80/10/10, then every content type with 3+ clips gets a validation and a test clip".into(),
+        clips: entries,
+    };
+    manifest.write(dir)?;
+    eprintln!("wrote {}", dir.join(empose_motion::manifest::FILE_NAME).display());
     Ok(())
 }
 

@@ -3,6 +3,7 @@
 //! sensor (Eq. 2), and the inverse: the 6-DoF sensor pose from those voltages by
 //! Levenberg-Marquardt with the analytic Jacobian, with the dipole's p / -p
 //! ambiguity resolved by continuity or a body-worn prior, and reported otherwise.
+#![forbid(unsafe_code)]
 
 pub mod accuracy;
 pub mod field;

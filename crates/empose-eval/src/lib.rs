@@ -4,6 +4,7 @@
 //! root set to identity, averages pooled over frames; frames with a missing
 //! sensor excluded for the paper protocol, kept for the all-frames variant. Plus
 //! jitter and per-joint errors. Joint sets are named per body model.
+#![forbid(unsafe_code)]
 
 pub mod joints;
 pub mod metrics;

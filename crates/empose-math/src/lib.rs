@@ -2,6 +2,7 @@
 //! (axis-angle exponential map and its right Jacobian, the continuous 6D
 //! representation, quaternion interpolation, Euler angles), each with the
 //! derivatives the rest of the system needs. Every stage uses this one copy.
+#![forbid(unsafe_code)]
 
 pub mod chain;
 pub mod procrustes;

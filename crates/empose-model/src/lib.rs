@@ -7,6 +7,7 @@
 //! (empose-sensors), not from a framework. Input normalisation and the parameter
 //! layout live here too, so that training (empose-train) builds its inputs with
 //! exactly the code inference uses.
+#![forbid(unsafe_code)]
 
 pub mod config;
 pub mod estimator;

@@ -34,35 +34,22 @@ impl Clips {
     /// quarantined (motion outside the anatomical limits); validation and test
     /// keep every clip.
     pub fn load(dir: &Path, split: &str, limit: Option<usize>, datasets: &[String]) -> Result<Self> {
-        let path = dir.join("manifest.json");
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("{}: no manifest; make one with `empose motion import`", path.display()))?;
-        let manifest: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-        let entries = manifest["clips"].as_array().with_context(|| format!("{}: no 'clips' list", path.display()))?;
-        let listed: Vec<(String, f64)> = entries
-            .iter()
-            .filter(|c| c["split"] == split)
-            .filter(|c| split != "train" || c["quarantined"] != true)
-            .filter(|c| datasets.is_empty() || datasets.iter().any(|d| c["dataset"] == d.as_str()))
-            .filter_map(|c| Some((c["file"].as_str()?.to_string(), c["weight"].as_f64().unwrap_or(1.0))))
-            .take(limit.unwrap_or(usize::MAX))
-            .collect();
-        if let Some((f, w)) = listed.iter().find(|(_, w)| !(w.is_finite() && *w > 0.0)) {
-            bail!("{}: clip '{f}' has weight {w}; weights must be positive", path.display());
-        }
-        let (files, weights): (Vec<String>, Vec<f64>) = listed.into_iter().unzip();
-        if files.is_empty() && !datasets.is_empty() {
-            let known: std::collections::BTreeSet<&str> =
-                entries.iter().filter_map(|c| c["dataset"].as_str()).collect();
+        let path = dir.join(empose_motion::manifest::FILE_NAME);
+        let want: empose_motion::split::Split = serde_json::from_value(serde_json::Value::from(split))
+            .with_context(|| format!("split '{split}': expected train, validation or test"))?;
+        let manifest = empose_motion::Manifest::read(dir)?;
+        let listed = manifest.select(want, datasets, limit);
+        if listed.is_empty() && !datasets.is_empty() {
             bail!(
-                "{}: no clips of datasets {datasets:?} in split '{split}' (the manifest has {known:?})",
-                path.display()
+                "{}: no clips of datasets {datasets:?} in split '{split}' (the manifest has {:?})",
+                path.display(),
+                manifest.dataset_names()
             );
         }
-        if files.is_empty() {
+        if listed.is_empty() {
             bail!("{}: no clips in split '{split}'", path.display());
         }
+        let (files, weights): (Vec<String>, Vec<f64>) = listed.iter().map(|c| (c.file.clone(), c.weight)).unzip();
         let clips = files
             .par_iter()
             .map(|f| MotionClip::read(&dir.join(f)).map_err(anyhow::Error::from))

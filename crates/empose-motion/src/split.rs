@@ -6,10 +6,10 @@
 //! with at least three clips, a split left empty takes the training clip with the
 //! highest hash, so every content type appears in every split.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Which part of the data a clip belongs to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Split {
     /// Training.

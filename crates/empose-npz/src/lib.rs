@@ -7,6 +7,7 @@
 //! Writing collects arrays in memory and writes them to a temporary file beside the
 //! target before renaming it into place, so a reader never sees a half-written file
 //! and an existing file survives a failed write.
+#![forbid(unsafe_code)]
 
 use std::fmt;
 use std::fs::File;

@@ -3,6 +3,7 @@
 //! edge), subject offsets (Eq. 4), and the reconstruction loss L_r (Eq. 6) with its
 //! analytic gradient w.r.t. pose and shape through only the vertices the sensors
 //! need. It knows the body model but nothing about networks or EM physics.
+#![forbid(unsafe_code)]
 
 pub mod calibrate;
 pub mod loss;

@@ -11,6 +11,7 @@
 //! finite differences in empose-body and empose-sensors) enter the graph through
 //! the surrogate `sum(omega * dL/domega)`, whose parameter gradient is exactly
 //! the chain rule's. One implementation of the body math, and no autograd cost.
+#![forbid(unsafe_code)]
 
 pub mod adam;
 pub mod nets;

@@ -1,0 +1,219 @@
+//! `manifest.json` of an imported motion folder, as a type: every clip with its
+//! dataset, content type, split, checks, quarantine and sampling weight; the
+//! inputs that failed; totals per split and dataset. `motion import` writes it;
+//! training and evaluation read it. A hand-written manifest needs only each
+//! clip's `file` and `split`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::split::Split;
+
+/// The manifest's file name in a motion folder.
+pub const FILE_NAME: &str = "manifest.json";
+
+/// An imported motion folder's manifest.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Every clip written.
+    pub clips: Vec<ManifestClip>,
+    /// The inputs that failed, with why.
+    #[serde(default)]
+    pub failed: Vec<FailedInput>,
+    /// Clips and frames per split, in all and per dataset.
+    #[serde(default)]
+    pub splits: BTreeMap<Split, SplitTotals>,
+    /// Each dataset's sampling weight and share of the training windows.
+    #[serde(default)]
+    pub datasets: BTreeMap<String, DatasetShare>,
+    /// Largest reference-pose deviation of any clip, degrees.
+    #[serde(default)]
+    pub reference_max_deg: f64,
+    /// Frames outside the anatomical limits as retargeted (frame-weighted).
+    #[serde(default)]
+    pub outside_limits_frac: Option<f64>,
+    /// The same after the twist repair.
+    #[serde(default)]
+    pub outside_limits_frac_repaired: Option<f64>,
+    /// Frames the twist repair changed.
+    #[serde(default)]
+    pub twist_repair_frac: Option<f64>,
+    /// Clips outside the limits on more than this fraction of frames are quarantined.
+    #[serde(default)]
+    pub quarantine_above_outside_frac: Option<f64>,
+    /// Which fraction the quarantine reads.
+    #[serde(default)]
+    pub quarantine_on: String,
+    /// Clips quarantined.
+    #[serde(default)]
+    pub quarantined: usize,
+    /// How splits were assigned.
+    #[serde(default)]
+    pub split_rule: String,
+}
+
+/// One clip of the manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ManifestClip {
+    /// The clip's file, relative to the folder.
+    pub file: String,
+    /// Its split.
+    pub split: Split,
+    /// The input file it was made from.
+    #[serde(default)]
+    pub source: String,
+    /// Its dataset (the input folder's name).
+    #[serde(default)]
+    pub dataset: String,
+    /// Its content type (`split::content_of`).
+    #[serde(default)]
+    pub content: String,
+    /// Frames and rate as written.
+    #[serde(default)]
+    pub frames: usize,
+    #[serde(default)]
+    pub fps: f64,
+    /// The joint map it came through.
+    #[serde(default)]
+    pub map: String,
+    /// Training sampling weight per frame.
+    #[serde(default = "one")]
+    pub weight: f64,
+    /// Bone-direction agreement with the source, degrees (mean, max).
+    #[serde(default)]
+    pub retarget_mean_deg: f64,
+    #[serde(default)]
+    pub retarget_max_deg: f64,
+    /// The reference pose against the T-pose, degrees.
+    #[serde(default)]
+    pub reference_max_deg: f64,
+    /// Frames outside the anatomical limits as retargeted.
+    #[serde(default)]
+    pub outside_limits_frac: Option<f64>,
+    /// Frames the twist repair changed.
+    #[serde(default)]
+    pub twist_repair_frac: Option<f64>,
+    /// Frames outside the limits after the twist repair.
+    #[serde(default)]
+    pub outside_limits_frac_repaired: Option<f64>,
+    /// Left out of training.
+    #[serde(default)]
+    pub quarantined: bool,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// An input that could not be imported.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FailedInput {
+    /// The input path.
+    pub input: String,
+    /// What went wrong.
+    pub error: String,
+}
+
+/// Clips and frames of one split.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct SplitTotals {
+    /// In all.
+    pub clips: usize,
+    pub frames: usize,
+    /// Per dataset.
+    #[serde(default)]
+    pub datasets: BTreeMap<String, Totals>,
+}
+
+/// A count of clips and frames.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Totals {
+    /// Clips.
+    pub clips: usize,
+    /// Frames.
+    pub frames: usize,
+}
+
+/// A dataset's sampling weight and its share of the training windows.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DatasetShare {
+    /// Weight per frame.
+    pub weight: f64,
+    /// Share of the training windows (frames times weight, quarantined clips left out).
+    pub train_share: f64,
+}
+
+/// A manifest that cannot be read.
+#[derive(Debug, thiserror::Error)]
+#[error("{path}: {message}")]
+pub struct ManifestError {
+    path: PathBuf,
+    message: String,
+}
+
+impl Manifest {
+    /// Reads `DIR/manifest.json`.
+    pub fn read(dir: &Path) -> Result<Self, ManifestError> {
+        let path = dir.join(FILE_NAME);
+        let err = |message: String| ManifestError { path: path.clone(), message };
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| err(format!("{e}; make a manifest with `empose motion import`")))?;
+        let m: Self = serde_json::from_str(&text).map_err(|e| err(format!("not a manifest: {e}")))?;
+        if let Some(c) = m.clips.iter().find(|c| !(c.weight.is_finite() && c.weight > 0.0)) {
+            return Err(err(format!("clip '{}' has weight {}; weights must be positive", c.file, c.weight)));
+        }
+        Ok(m)
+    }
+
+    /// Writes `DIR/manifest.json` atomically.
+    pub fn write(&self, dir: &Path) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
+        empose_io::write_bytes(&dir.join(FILE_NAME), text.as_bytes())
+    }
+
+    /// The clips of `split` of `datasets` (empty: all), in manifest order, at
+    /// most `limit`; training leaves out quarantined clips.
+    pub fn select(&self, split: Split, datasets: &[String], limit: Option<usize>) -> Vec<&ManifestClip> {
+        self.clips
+            .iter()
+            .filter(|c| c.split == split && !(split == Split::Train && c.quarantined))
+            .filter(|c| datasets.is_empty() || datasets.contains(&c.dataset))
+            .take(limit.unwrap_or(usize::MAX))
+            .collect()
+    }
+
+    /// The datasets the manifest names.
+    pub fn dataset_names(&self) -> std::collections::BTreeSet<&str> {
+        self.clips.iter().map(|c| c.dataset.as_str()).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_minimal_manifest_reads_and_a_written_one_round_trips() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join(FILE_NAME), r#"{"clips": [{"file": "a.npz", "split": "train"}]}"#).unwrap();
+        let m = Manifest::read(dir.path()).unwrap();
+        assert_eq!((m.clips[0].weight, m.clips[0].quarantined), (1.0, false));
+        let mut full = m.clone();
+        full.clips.push(ManifestClip {
+            file: "b.npz".into(),
+            split: Split::Test,
+            quarantined: true,
+            ..m.clips[0].clone()
+        });
+        full.splits.insert(Split::Test, SplitTotals { clips: 1, frames: 10, datasets: BTreeMap::new() });
+        full.write(dir.path()).unwrap();
+        assert_eq!(Manifest::read(dir.path()).unwrap(), full);
+        assert_eq!(full.select(Split::Train, &[], None).len(), 1);
+        assert_eq!(full.select(Split::Test, &[], None)[0].file, "b.npz");
+        std::fs::write(dir.path().join(FILE_NAME), r#"{"clips": [{"file": "a.npz", "split": "tran"}]}"#).unwrap();
+        let err = Manifest::read(dir.path()).unwrap_err().to_string();
+        assert!(err.contains("manifest.json") && err.contains("tran"), "{err}");
+    }
+}
