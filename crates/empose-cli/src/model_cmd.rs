@@ -29,7 +29,9 @@ pub struct EvalArgs {
     /// Simulate the EM tracker for data that is simulated here.
     #[arg(long)]
     em: bool,
-    /// Seed of the simulated subjects.
+    /// Seed of the simulated subjects: the i-th sequence simulated here (in the
+    /// order of --data, a folder's clips in manifest order) draws from
+    /// `seed * 7919 + 2 i`, its own stream.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Run frame by frame with the state carried (causal checkpoints only).
@@ -128,6 +130,12 @@ fn recording_fps(rec: &Recording, est: &Estimator, path: &Path) -> Result<f64> {
     Ok(fps)
 }
 
+/// The seed offset of the i-th evaluation sequence: distinct for every sequence
+/// of one evaluation (2 i: what a lone folder always gave, so its figures stand).
+fn sequence_seed(i: usize) -> u64 {
+    2 * i as u64
+}
+
 /// Loads or simulates the evaluation sequences of `paths`.
 pub fn sequences(
     est: &Estimator,
@@ -159,9 +167,9 @@ pub fn sequences(
     for path in paths {
         if path.is_dir() {
             let clips = Clips::load(path, split, (max_clips > 0).then_some(max_clips), datasets)?;
-            for (k, clip) in clips.clips.iter().enumerate() {
+            for clip in &clips.clips {
                 if clip.frames() >= 2 {
-                    out.push(simulate(clip, out.len() as u64 + k as u64));
+                    out.push(simulate(clip, sequence_seed(out.len())));
                 }
             }
             continue;
@@ -187,7 +195,7 @@ pub fn sequences(
             if clip.joint_names != model.joint_names {
                 bail!("{}: the clip is not on the checkpoint's body model", path.display());
             }
-            out.push(simulate(&clip, out.len() as u64));
+            out.push(simulate(&clip, sequence_seed(out.len())));
         }
     }
     Ok(out)
