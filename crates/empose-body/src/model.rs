@@ -62,10 +62,11 @@ pub struct BodyModel {
     pub shapedirs: Vec<f64>,
     /// Pose blend shapes, flat (V, 3, 9 (J - 1)), when the file has them.
     pub posedirs: Option<Vec<f64>>,
-    /// Rest joint positions at the mean shape, (J).
-    pub j_template: Vec<Vec3>,
+    /// Rest joint positions at the mean shape, (J). Private with `joint_shapedirs`
+    /// so that `joint_space`, built from both, cannot go stale.
+    pub(crate) j_template: Vec<Vec3>,
     /// Joint shape basis, flat (J, 3, B): joints are exactly linear in shape.
-    pub joint_shapedirs: Vec<f64>,
+    pub(crate) joint_shapedirs: Vec<f64>,
     /// `j_template` and `joint_shapedirs` laid out for posing all joints at once.
     pub(crate) joint_space: crate::shape::ShapeSpace,
     /// Skin weights per vertex, sparse: (joint, weight), weights summing to 1.
@@ -96,6 +97,16 @@ pub enum ModelError {
 pub use empose_math::skeletons::SMPL_JOINT_NAMES;
 
 impl BodyModel {
+    /// Rest joint positions at the mean shape, (J).
+    pub fn j_template(&self) -> &[Vec3] {
+        &self.j_template
+    }
+
+    /// Joint shape basis, flat (J, 3, B).
+    pub fn joint_shapedirs(&self) -> &[f64] {
+        &self.joint_shapedirs
+    }
+
     /// Loads the open default body model embedded in the binary.
     pub fn open_default() -> Self {
         let reader = NpzReader::from_bytes("<embedded empose-open.npz>", OPEN_MODEL_BYTES)

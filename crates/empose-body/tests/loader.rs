@@ -80,7 +80,7 @@ fn valid_file_loads() {
     assert_eq!(m.id, "model");
     // J = J_regressor v_template: joint 1 is the mean of vertices 2 and 3.
     let j1 = (m.v_template[2] + m.v_template[3]) / 2.0;
-    assert!((m.j_template[1] - j1).norm() < 1e-12);
+    assert!((m.j_template()[1] - j1).norm() < 1e-12);
 }
 
 #[test]
@@ -145,8 +145,8 @@ fn sparse_regressor_equals_dense() {
     e.push(("J_regressor_indptr", Arr::I((0..=NJ as i64).map(|j| 2 * j).collect(), vec![NJ + 1])));
     let (_d2, p2) = write(&e);
     let sparse = BodyModel::load(&p2).unwrap();
-    assert_eq!(dense.j_template, sparse.j_template);
-    assert_eq!(dense.joint_shapedirs, sparse.joint_shapedirs);
+    assert_eq!(dense.j_template(), sparse.j_template());
+    assert_eq!(dense.joint_shapedirs(), sparse.joint_shapedirs());
 }
 
 #[test]

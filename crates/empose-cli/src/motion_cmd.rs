@@ -387,6 +387,12 @@ pub fn import(a: &ImportArgs) -> Result<()> {
     let dir = if single_file(a) { a.out.parent().map(Path::to_path_buf).unwrap_or_default() } else { a.out.clone() };
     if !dir.as_os_str().is_empty() {
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        if a.resume {
+            let n = empose_io::remove_stale_temporaries(&dir)?;
+            if n > 0 {
+                eprintln!("removed {n} temporary files of interrupted writes in {}", dir.display());
+            }
+        }
     }
     let inputs = expand_inputs(&a.inputs)?;
     if inputs.is_empty() {

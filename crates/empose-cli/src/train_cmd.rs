@@ -199,6 +199,12 @@ pub fn train(a: &TrainArgs) -> Result<()> {
         trainer.data.config.training = serde_json::to_value(&trainer.data.options)?;
     }
     if a.resume && state.exists() {
+        for d in [a.out.clone(), a.out.join("best")].iter().filter(|d| d.is_dir()) {
+            let n = empose_io::remove_stale_temporaries(d)?;
+            if n > 0 {
+                eprintln!("removed {n} temporary files of interrupted writes in {}", d.display());
+            }
+        }
         trainer.load_state(&a.out)?;
         eprintln!("resuming at step {}", trainer.step);
     }

@@ -171,6 +171,15 @@ fn a_broken_file_does_not_withhold_the_manifest_of_the_others() {
     assert_eq!(manifest["clips"][0]["dataset"], "in");
     let failed = manifest["failed"].as_array().unwrap();
     assert!(failed.len() == 1 && failed[0]["input"].as_str().unwrap().ends_with("broken.bvh"), "{manifest}");
+    // A resumed import clears what a killed one left mid-write, and keeps the clip.
+    let stale = out.join(".walk.npz.Ab12Cd.tmp");
+    std::fs::write(&stale, "half a clip").unwrap();
+    let (ok, _, err) =
+        empose(&["motion", "import", input.to_str().unwrap(), "--out", out.to_str().unwrap(), "--resume"]);
+    assert!(
+        !ok && err.contains("removed 1 temporary files") && !stale.exists() && out.join("walk.npz").exists(),
+        "{err}"
+    );
 }
 
 #[test]

@@ -78,8 +78,12 @@ fn write_atomic_with(path: &Path, fill: impl FnOnce(&std::fs::File, &Path) -> io
         _ => Path::new("."),
     };
     let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp =
-        tempfile::Builder::new().prefix(&format!(".{name}.")).suffix(".tmp").tempfile_in(dir).map_err(with_path)?;
+    let tmp = tempfile::Builder::new()
+        .prefix(&format!(".{name}."))
+        .suffix(".tmp")
+        .rand_bytes(RANDOM_LEN)
+        .tempfile_in(dir)
+        .map_err(with_path)?;
     fill(tmp.as_file(), tmp.path()).map_err(with_path)?;
     tmp.as_file().sync_all().map_err(with_path)?;
     // tempfile creates 0600; outputs are ordinary files.
@@ -90,6 +94,32 @@ fn write_atomic_with(path: &Path, fill: impl FnOnce(&std::fs::File, &Path) -> io
     }
     tmp.persist(path).map_err(|e| with_path(e.error))?;
     Ok(())
+}
+
+/// Whether `name` is a temporary of [`write_atomic`]: `.NAME.XXXXXX.tmp`.
+fn is_temporary(name: &str) -> bool {
+    let Some(inner) = name.strip_prefix('.').and_then(|n| n.strip_suffix(".tmp")) else { return false };
+    inner.rsplit_once('.').is_some_and(|(stem, random)| {
+        !stem.is_empty() && random.len() == RANDOM_LEN && random.chars().all(|c| c.is_ascii_alphanumeric())
+    })
+}
+
+/// Random characters in a temporary's name.
+const RANDOM_LEN: usize = 6;
+
+/// Removes the temporaries that interrupted writes left in `dir` (a run that
+/// was killed mid-write), for a resumed run; returns how many.
+pub fn remove_stale_temporaries(dir: &Path) -> io::Result<usize> {
+    let mut removed = 0;
+    for entry in std::fs::read_dir(dir)? {
+        let entry = entry?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if is_temporary(&name) && entry.file_type()?.is_file() {
+            std::fs::remove_file(entry.path())?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
 }
 
 /// Writes `bytes` to `path` atomically.
@@ -112,6 +142,23 @@ mod tests {
         assert_eq!(std::fs::read(&out).unwrap(), b"two");
         let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
         assert_eq!(names, ["a.txt"]);
+    }
+
+    #[test]
+    fn a_resumed_run_removes_only_the_temporaries_of_interrupted_writes() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("a.npz");
+        // What a killed write leaves: the writer's own temporary.
+        let mut tmp = tempfile::Builder::new();
+        tmp.prefix(".a.npz.").suffix(".tmp").rand_bytes(RANDOM_LEN);
+        let (_, left) = tmp.tempfile_in(dir.path()).unwrap().keep().unwrap();
+        for keep in ["a.npz", ".hidden", "b.tmp", ".a.npz.tmp", ".x.toolong.tmp"] {
+            std::fs::write(dir.path().join(keep), "mine").unwrap();
+        }
+        assert!(left.exists());
+        assert_eq!(remove_stale_temporaries(dir.path()).unwrap(), 1);
+        assert!(!left.exists() && out.exists());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 5);
     }
 
     #[test]
