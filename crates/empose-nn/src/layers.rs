@@ -181,6 +181,16 @@ impl Rows {
         }
     }
 
+    /// Multiplies row `r` (of `cols` values) by `s`; f16 storage rounds the product once.
+    fn scale_row(&mut self, r: usize, cols: usize, s: f32) {
+        match self {
+            Self::F32(v) => v[r * cols..(r + 1) * cols].iter_mut().for_each(|x| *x *= s),
+            Self::F16(v) => {
+                v[r * cols..(r + 1) * cols].iter_mut().for_each(|x| *x = half::f16::from_f32(x.to_f32() * s))
+            }
+        }
+    }
+
     /// `out[r] += row_r . x` for every row (rows of `x.len()` values).
     fn matvec_add(&self, x: &[f32], out: &mut [f32]) {
         let w = x.len();
@@ -220,14 +230,13 @@ mod tests {
 /// y = W x + b, W row-major (out x in), as torch.nn.Linear.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Linear {
-    /// Weights, out x in.
-    pub weight: Vec<f32>,
+    /// Weights, out x in: f16 when the file stored f16 (half the memory traffic,
+    /// and no precision the file had is lost), else f32. One copy only.
+    weight: Rows,
     /// Bias, out.
     pub bias: Vec<f32>,
     /// Input size.
     pub inputs: usize,
-    /// The weights as f16, used instead when the file stored f16.
-    half: Option<Vec<half::f16>>,
 }
 
 impl Linear {
@@ -248,19 +257,11 @@ impl Linear {
                 })
             }
         };
-        let mut lin = Self {
-            weight: w.get(&format!("{prefix}.weight"), &[out, inputs])?.to_vec(),
+        Ok(Self {
+            weight: Rows::new(w.get(&format!("{prefix}.weight"), &[out, inputs])?.to_vec(), w.is_half()),
             bias: w.get(&format!("{prefix}.bias"), &[out])?.to_vec(),
             inputs,
-            half: None,
-        };
-        lin.keep_half(w.is_half());
-        Ok(lin)
-    }
-
-    /// Keeps (or drops) an f16 copy of the weights that `forward` then uses.
-    fn keep_half(&mut self, half: bool) {
-        self.half = half.then(|| self.weight.iter().map(|&v| half::f16::from_f32(v)).collect());
+        })
     }
 
     /// Output size.
@@ -278,30 +279,17 @@ impl Linear {
         let var = w.get(&format!("{prefix}.running_var"), &[n])?;
         for o in 0..n {
             let s = gamma[o] / (var[o] + eps).sqrt();
-            for x in &mut self.weight[o * self.inputs..(o + 1) * self.inputs] {
-                *x *= s;
-            }
+            self.weight.scale_row(o, self.inputs, s);
             self.bias[o] = (self.bias[o] - mean[o]) * s + beta[o];
         }
-        // The folded weights are new values: round them again for f16 storage.
-        self.keep_half(self.half.is_some());
         Ok(())
     }
 
     /// y = W x + b into `out`.
     pub fn forward(&self, x: &[f32], out: &mut [f32]) {
         let out = &mut out[..self.outputs()];
-        match &self.half {
-            Some(h) => {
-                out.copy_from_slice(&self.bias);
-                matvec_half_add(h, &x[..self.inputs], out);
-            }
-            None => {
-                for (o, y) in out.iter_mut().enumerate() {
-                    *y = self.bias[o] + dot(&self.weight[o * self.inputs..(o + 1) * self.inputs], x);
-                }
-            }
-        }
+        out.copy_from_slice(&self.bias);
+        self.weight.matvec_add(&x[..self.inputs], out);
     }
 }
 
