@@ -84,14 +84,15 @@ pub fn run(json_out: bool, obj_dir: Option<(PathBuf, bool)>, seed: u64) -> Resul
             .map(|n| names.iter().position(|m| m == n).context("a shipped model uses a sensor outside the 12"))
             .collect::<Result<_>>()?;
         let mut stream = est.stream()?;
-        let (mut poses, mut valid) = (Vec::with_capacity(frames), Vec::with_capacity(frames));
+        let (mut poses, mut mask) = (Vec::with_capacity(frames), Vec::with_capacity(frames * idx.len()));
         let start = Instant::now();
         for f in 0..frames {
             let r: Vec<_> = idx.iter().map(|&i| seq.readings[f * 12 + i]).collect();
             let m: Vec<bool> = idx.iter().map(|&i| seq.mask[f * 12 + i]).collect();
-            valid.push(m.iter().all(|&p| p));
             poses.push(stream.push(&r, &m)?);
+            mask.extend(m);
         }
+        let valid = empose_eval::every_sensor_present(&mask, idx.len());
         let seconds = start.elapsed().as_secs_f64();
         let paper = evaluate(&model, &sets, &poses, &seq.truth, &valid, synthesis.fps);
         let all = evaluate(&model, &sets, &poses, &seq.truth, &vec![true; frames], synthesis.fps);

@@ -245,7 +245,7 @@ pub fn score(est: &Estimator, seqs: &[EvalSequence], pred: &[Vec<Pose>], seconds
     // Jitter is per sequence (no differences across sequence boundaries): pool by frames.
     let (mut all_parts, mut truth_parts) = (Vec::new(), Vec::new());
     for (seq, p) in seqs.iter().zip(pred) {
-        let v: Vec<bool> = seq.mask.chunks(s).map(|m| m.iter().all(|&x| x)).collect();
+        let v = empose_eval::every_sensor_present(&seq.mask, s);
         let everything = vec![true; v.len()];
         all_parts.push(evaluate(&est.model, &sets, p, &seq.truth, &everything, seq.fps));
         truth_parts.push(evaluate(&est.model, &sets, &seq.truth, &seq.truth, &everything, seq.fps));

@@ -10,4 +10,4 @@ pub mod joints;
 pub mod metrics;
 
 pub use joints::JointSets;
-pub use metrics::{evaluate, jitter, Evaluation, JointError};
+pub use metrics::{evaluate, every_sensor_present, jitter, Evaluation, JointError};

@@ -59,6 +59,12 @@ pub fn jitter(tracks: &[Vec<Vec3>], fps: f64) -> f64 {
     }
 }
 
+/// The frames the paper protocol scores: those with every sensor present
+/// (`mask` frame-major, `sensors` per frame).
+pub fn every_sensor_present(mask: &[bool], sensors: usize) -> Vec<bool> {
+    mask.chunks(sensors.max(1)).map(|m| m.iter().all(|&p| p)).collect()
+}
+
 /// Evaluates predicted against true poses over the frames where `valid` holds
 /// (the paper protocol passes "all sensors present"; the all-frames variant all
 /// true). Averages pool all evaluated frames.

@@ -90,3 +90,10 @@ fn jitter_of_known_motions() {
     let cubic: Vec<Vec<Vec3>> = (0..10).map(|f| vec![Vec3::new((f as f64 / fps).powi(3), 0.0, 0.0)]).collect();
     assert!((jitter(&cubic, fps) - 6.0).abs() < 1e-6);
 }
+
+#[test]
+fn the_paper_protocol_scores_frames_with_every_sensor_present() {
+    let mask = [true, true, true, false, false, false, true, true];
+    assert_eq!(empose_eval::every_sensor_present(&mask, 2), [true, false, false, true]);
+    assert_eq!(empose_eval::every_sensor_present(&mask, 4), [false, false]);
+}

@@ -480,7 +480,7 @@ impl Trainer {
         for seq in &self.data.validation {
             pred.extend(est.estimate(&seq.readings, &seq.mask)?);
             truth.extend(seq.truth.iter().cloned());
-            valid.extend(seq.mask.chunks(s).map(|m| m.iter().all(|&p| p)));
+            valid.extend(empose_eval::every_sensor_present(&seq.mask, s));
         }
         let e = evaluate(&self.data.model, &sets, &pred, &truth, &valid, self.data.synthesis.fps);
         Ok(Some(Validation { mpjpe_mm: e.mpjpe_mm, pa_mpjpe_mm: e.pa_mpjpe_mm, mpjae_deg: e.mpjae_deg }))
