@@ -351,7 +351,7 @@ pub struct InferArgs {
 }
 
 /// Poses estimated from a sensor recording by a checkpoint (offline or causal,
-/// optionally smoothed), with the estimator and the recording's frame rate.
+/// optionally smoothed), with the estimator, the recording and its frame rate.
 pub fn estimate_recording(
     checkpoint: &Path,
     model: BodyModel,
@@ -359,7 +359,7 @@ pub fn estimate_recording(
     subject: Option<&Path>,
     causal: bool,
     smooth: bool,
-) -> Result<(Estimator, Vec<Pose>, f64)> {
+) -> Result<(Estimator, Vec<Pose>, Recording, f64)> {
     let est = Estimator::load(checkpoint, model)?;
     let names = est.config.sensors.clone();
     let rec = Recording::open(input)?;
@@ -379,13 +379,13 @@ pub fn estimate_recording(
     if smooth {
         poses = PoseSmoother::smooth(OneEuro::default(), seq.fps, &poses);
     }
-    Ok((est, poses, seq.fps))
+    Ok((est, poses, rec, seq.fps))
 }
 
 pub fn infer(a: &InferArgs) -> Result<()> {
     empose_io::check_output(&a.out, a.force)?;
     let start = Instant::now();
-    let (est, poses, fps) = estimate_recording(
+    let (est, poses, _, fps) = estimate_recording(
         &a.checkpoint,
         BodyModel::load_or_default(a.model.as_deref())?,
         &a.input,

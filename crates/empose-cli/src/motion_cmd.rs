@@ -142,19 +142,27 @@ fn is_amass(p: &Path) -> bool {
             .is_ok_and(|r| r.has("poses") && (r.has("mocap_framerate") || r.has("mocap_frame_rate")))
 }
 
-/// An input as a skeleton animation: a BVH file, or an AMASS file on its SMPL /
-/// SMPL-H skeleton (rest joints of `source` with the file's betas); `None` for
-/// an AMASS file already on the target's skeleton (imported as it is).
-fn read_source(input: &Path, target: &TargetSkeleton, source: Option<&BodyModel>) -> Result<Option<Bvh>> {
+/// An input: a skeleton animation to retarget, or a clip already on the target skeleton.
+enum Source {
+    /// A BVH file, or an AMASS file on its SMPL / SMPL-H skeleton.
+    Animation(Bvh),
+    /// An AMASS file on the target's own skeleton: imported as it is.
+    OnTarget(MotionClip),
+}
+
+/// Reads an input: a BVH file, or an AMASS file, which becomes a skeleton
+/// animation on the rest joints of `source` with the file's betas unless it is
+/// on the target's skeleton already.
+fn read_source(input: &Path, target: &TargetSkeleton, source: Option<&BodyModel>) -> Result<Source> {
     if is_bvh(input) {
-        return Ok(Some(Bvh::read(input)?));
+        return Ok(Source::Animation(Bvh::read(input)?));
     }
     if !is_amass(input) {
         bail!("{}: neither a BVH file nor an AMASS .npz (with `poses` and `mocap_framerate`)", input.display());
     }
     let clip = MotionClip::from_amass(input)?;
     if clip.joint_names == target.names {
-        return Ok(None);
+        return Ok(Source::OnTarget(clip));
     }
     let source = source.with_context(|| {
         format!(
@@ -175,20 +183,35 @@ fn read_source(input: &Path, target: &TargetSkeleton, source: Option<&BodyModel>
     let mut betas = vec![0.0; source.shape_dims];
     betas.iter_mut().zip(&clip.betas).for_each(|(b, c)| *b = *c);
     let rest = source.shaped_joints(&betas);
-    Ok(Some(empose_motion::bvh_from_clip(&clip, &source.parents, &rest)))
+    Ok(Source::Animation(empose_motion::bvh_from_clip(&clip, &source.parents, &rest)))
 }
 
-/// An AMASS file already on the target skeleton: resampled and checked, no retarget.
-fn import_as_is(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result<Imported> {
+/// Writes a clip (and with `--mirror` its mirror image) to `out`. An existing
+/// output needs `--force`, or `--resume` (which reaches here only when the
+/// output does not load).
+fn write_outputs(a: &ImportArgs, clip: &MotionClip, out: &Path) -> Result<()> {
+    let mirror_out =
+        out.with_file_name(format!("{}_mirror.npz", out.file_stem().map(|s| s.to_string_lossy()).unwrap_or_default()));
+    for p in std::iter::once(out).chain(a.mirror.then_some(mirror_out.as_path())) {
+        if p.exists() && !a.force && !a.resume {
+            bail!("{} exists; pass --force to overwrite it or --resume to keep it", p.display());
+        }
+        empose_io::check_output(p, true)?;
+    }
+    clip.write(out)?;
+    if a.mirror {
+        clip.mirrored().write(&mirror_out)?;
+    }
+    Ok(())
+}
+
+/// A clip already on the target skeleton: resampled and checked, no retarget.
+fn import_as_is(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup, clip: MotionClip) -> Result<Imported> {
     let out = output_path(a, input);
-    let clip = MotionClip::from_amass(input)?;
     let limits = cx.limits.map(|l| l.report_poses(&clip.poses, clip.joints()));
     let written = clip.resample(a.fps);
     if !(a.resume && MotionClip::read(&out).is_ok()) {
-        if !a.resume {
-            empose_io::check_output(&out, a.force)?;
-        }
-        written.write(&out)?;
+        write_outputs(a, &written, &out)?;
     }
     Ok(Imported {
         input: input.display().to_string(),
@@ -215,7 +238,9 @@ fn output_path(a: &ImportArgs, input: &Path) -> PathBuf {
         return a.out.clone();
     }
     let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let stem = name.trim_end_matches(".gz").trim_end_matches(".bvh");
+    let lower = name.to_lowercase();
+    let cut = [".bvh.gz", ".bvh", ".npz"].iter().find(|e| lower.ends_with(*e)).map_or(0, |e| e.len());
+    let stem = &name[..name.len() - cut];
     a.out.join(format!("{stem}.npz"))
 }
 
@@ -278,8 +303,9 @@ struct Setup<'a> {
 
 fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result<Imported> {
     let out = output_path(a, input);
-    let Some(bvh) = read_source(input, cx.target, cx.source)? else {
-        return import_as_is(a, input, dataset, cx);
+    let bvh = match read_source(input, cx.target, cx.source)? {
+        Source::Animation(bvh) => bvh,
+        Source::OnTarget(clip) => return import_as_is(a, input, dataset, cx, clip),
     };
     let map = JointMap::choose(cx.maps, &bvh).with_context(|| {
         let names: Vec<&str> = cx.maps.iter().map(|m| m.name.as_str()).collect();
@@ -309,22 +335,7 @@ fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result
             } else {
                 clip.resample(a.fps)
             };
-            let mirror_out = out.with_file_name(format!(
-                "{}_mirror.npz",
-                out.file_stem().map(|s| s.to_string_lossy()).unwrap_or_default()
-            ));
-            for p in std::iter::once(&out).chain(a.mirror.then_some(&mirror_out)) {
-                // With --resume an output that does not load (cut off mid-write by an
-                // older version, or damaged) is imported again.
-                if p.exists() && !a.force && !a.resume {
-                    bail!("{} exists; pass --force to overwrite it or --resume to keep it", p.display());
-                }
-                empose_io::check_output(p, true)?;
-            }
-            clip.write(&out)?;
-            if a.mirror {
-                clip.mirrored().write(&mirror_out)?;
-            }
+            write_outputs(a, &clip, &out)?;
             (clip, quality, repaired)
         }
     };

@@ -112,7 +112,7 @@ fn clip_poses(m: &BodyModel, path: &Path) -> Result<(Vec<Pose>, f64)> {
 fn load(a: &RenderArgs) -> Result<Source> {
     if let Some(rec) = &a.recording {
         let checkpoint = a.checkpoint.as_deref().expect("clap: --recording requires --checkpoint");
-        let (est, poses, fps) = crate::model_cmd::estimate_recording(
+        let (est, poses, recording, fps) = crate::model_cmd::estimate_recording(
             checkpoint,
             empose_body::BodyModel::open_default(),
             rec,
@@ -120,7 +120,6 @@ fn load(a: &RenderArgs) -> Result<Source> {
             a.causal,
             false,
         )?;
-        let recording = empose_sensors::Recording::open(rec)?;
         let gt =
             recording.truth.with_context(|| format!("{}: no ground truth (poses) to draw next to", rec.display()))?;
         let m = est.model;

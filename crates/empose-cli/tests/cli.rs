@@ -153,24 +153,19 @@ fn demo_json() {
 const TINY: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../empose-model/tests/data/tiny-lgd-rnn");
 const DEMO_CLIP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/motion/demo-walk.npz");
 
+/// The demo walk worn by a random subject with 12 EM sensors, as `dir/rec.npz`.
+fn simulated_recording(dir: &Path) -> std::path::PathBuf {
+    let rec = dir.join("rec.npz");
+    let args = ["simulate", "--motion", DEMO_CLIP, "--sensors", "12", "--subject", "random", "--em", "--out"];
+    json(&[&args[..], &[rec.to_str().unwrap(), "--json"]].concat());
+    rec
+}
+
 #[test]
 fn eval_and_infer_contract() {
     let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("rec.npz");
+    let rec = simulated_recording(dir.path());
     let rec_s = rec.to_str().unwrap();
-    json(&[
-        "simulate",
-        "--motion",
-        DEMO_CLIP,
-        "--sensors",
-        "12",
-        "--subject",
-        "random",
-        "--em",
-        "--out",
-        rec_s,
-        "--json",
-    ]);
     // The 6-sensor checkpoint picks its sensors out of a 12-sensor recording.
     let v = json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--json"]);
     for key in ["mpjpe_mm", "pa_mpjpe_mm", "mpjae_deg", "jitter"] {
@@ -697,20 +692,7 @@ fn as_empose_files(rec: &empose_sensors::Recording, dir: &Path) -> std::path::Pa
 #[test]
 fn the_empose_real_data_layout_is_read_by_infer_calibrate_and_accuracy() {
     let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("rec.npz");
-    json(&[
-        "simulate",
-        "--motion",
-        DEMO_CLIP,
-        "--sensors",
-        "12",
-        "--subject",
-        "random",
-        "--em",
-        "--out",
-        rec.to_str().unwrap(),
-        "--json",
-    ]);
+    let rec = simulated_recording(dir.path());
     let r = empose_sensors::Recording::read(&rec).unwrap();
     let clean = as_empose_files(&r, dir.path());
     let back = empose_sensors::Recording::open(&clean).unwrap();

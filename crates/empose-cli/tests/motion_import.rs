@@ -434,6 +434,28 @@ fn amass_files_import_onto_smpl_as_they_are_and_onto_the_open_model_through_a_ma
     let flat: Vec<f64> = clip.poses.iter().flat_map(|r| [r.x, r.y, r.z]).collect();
     let worst = flat.iter().zip(&poses).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
     assert!(flat.len() == poses.len() && worst < 1e-6, "{} values, {worst}", flat.len());
+    // A folder search takes the AMASS files only (not the body model or the clips
+    // imported above); --mirror writes the mirror image on this path too.
+    let folder_out = dir.path().join("folder");
+    let (ok, stdout, err) = empose(&[
+        "motion",
+        "import",
+        dir.path().to_str().unwrap(),
+        "--model",
+        smpl.to_str().unwrap(),
+        "--mirror",
+        "--out",
+        folder_out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v: Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(v["imported"].as_array().unwrap().len(), 1, "{v}");
+    let written: Vec<_> = std::fs::read_dir(&folder_out).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert!(
+        folder_out.join("walk_poses.npz").exists() && folder_out.join("walk_poses_mirror.npz").exists(),
+        "{written:?}"
+    );
     // A clip of this project is no AMASS file, and says so.
     let demo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
     let (ok, _, err) =

@@ -141,8 +141,17 @@ impl Augment {
     }
 }
 
-/// `offsets` slipped by the fraction `a` of their drift (none: unchanged).
-fn slipped(offsets: &[SensorOffset], drift: &[(Vec3, Vec3)], a: f64, out: &mut Vec<SensorOffset>) {
+/// `offsets` slipped by the fraction `a` of their drift, written into `out`; without
+/// drift (no slip augmentation) `offsets` themselves, copied nowhere.
+fn slipped<'a>(
+    offsets: &'a [SensorOffset],
+    drift: &[(Vec3, Vec3)],
+    a: f64,
+    out: &'a mut Vec<SensorOffset>,
+) -> &'a [SensorOffset] {
+    if drift.is_empty() {
+        return offsets;
+    }
     out.clear();
     out.extend(offsets.iter().enumerate().map(|(i, o)| match drift.get(i) {
         Some((dt, dr)) => {
@@ -150,6 +159,7 @@ fn slipped(offsets: &[SensorOffset], drift: &[(Vec3, Vec3)], a: f64, out: &mut V
         }
         None => *o,
     }));
+    out
 }
 
 /// One synthetic sequence: calibrated readings (subject's estimated mean offsets
@@ -246,14 +256,14 @@ impl Synthesis {
         let clip_time = |t: f64| start + t * speed;
         let times: Vec<f64> = (0..frames).map(|f| f as f64 / self.fps).collect();
         let truth: Vec<Pose> = times.iter().map(|&t| pose_at(model, clip, clip_time(t), &betas)).collect();
-        let mut worn = Vec::with_capacity(s + 1);
+        let mut slip_buf = Vec::with_capacity(s + 1);
         let (raw, mask) = match &self.em {
             None => {
                 let mut state = RigState::default();
                 let mut out = Vec::with_capacity(frames * s);
                 for (p, &t) in truth.iter().zip(&times) {
-                    slipped(&drawn, &drift, t / duration.max(1e-9), &mut worn);
-                    sensors.rig.read(model, p, &worn, &mut state);
+                    let worn = slipped(&drawn, &drift, t / duration.max(1e-9), &mut slip_buf);
+                    sensors.rig.read(model, p, worn, &mut state);
                     out.extend_from_slice(&state.readings);
                 }
                 (out, vec![true; frames * s])
@@ -268,8 +278,8 @@ impl Synthesis {
                 let prior: Vec<Vec3> =
                     st.readings[..s].iter().map(|r| e0.rotation.transpose() * (r.position - e0.position)).collect();
                 let mut clean = |t: f64| {
-                    slipped(&full, &drift, t / duration.max(1e-9), &mut worn);
-                    rig.read(model, &pose_at(model, clip, clip_time(t), &betas), &worn, &mut st);
+                    let worn = slipped(&full, &drift, t / duration.max(1e-9), &mut slip_buf);
+                    rig.read(model, &pose_at(model, clip, clip_time(t), &betas), worn, &mut st);
                     (st.readings[s], st.readings[..s].to_vec())
                 };
                 let sim = empose_em::simulate(config, duration, self.fps, &prior, seed, &mut clean);

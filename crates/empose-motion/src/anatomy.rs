@@ -160,10 +160,10 @@ pub struct JointLimits {
     names: Vec<String>,
 }
 
-/// The right-side name of a left-side joint of the open model (`LeftArm` -> `RightArm`).
+/// The right-side name of a left-side joint (`LeftArm` -> `RightArm`, `LThumb` ->
+/// `RThumb`, `left_hip` -> `right_hip`); `None` for right-side and central joints.
 fn mirror_name(name: &str) -> Option<String> {
-    let short = name.strip_prefix('L').filter(|r| r.starts_with(|c: char| c.is_ascii_uppercase()));
-    name.strip_prefix("Left").map(|r| format!("Right{r}")).or_else(|| short.map(|r| format!("R{r}")))
+    crate::resample::mirror_name(name).filter(|m| m.starts_with('R') || m.starts_with("right"))
 }
 
 /// A left limit seen in the mirror (x -> -x): rotation vectors map (x, y, z) -> (x, -y, -z),
