@@ -20,6 +20,7 @@ pub(crate) fn from_reader(mut r: NpzReader) -> Result<BodyModel, ModelError> {
 
     let vt = r.require_floats("v_template")?;
     r.check_shape("v_template", &vt.shape, &[None, Some(3)])?;
+    bounded(&r, "v_template", &vt.data)?;
     let nv = vt.shape[0];
     if nv == 0 {
         return Err(r.invalid("v_template", "no vertices").into());
@@ -33,11 +34,13 @@ pub(crate) fn from_reader(mut r: NpzReader) -> Result<BodyModel, ModelError> {
 
     let sd = r.require_floats("shapedirs")?;
     r.check_shape("shapedirs", &sd.shape, &[Some(nv), Some(3), None])?;
+    bounded(&r, "shapedirs", &sd.data)?;
     let shape_dims = sd.shape[2];
 
     let posedirs = match r.floats("posedirs")? {
         Some(p) => {
             r.check_shape("posedirs", &p.shape, &[Some(nv), Some(3), Some(9 * (nj - 1))])?;
+            bounded(&r, "posedirs", &p.data)?;
             Some(p.data)
         }
         None => None,
@@ -89,6 +92,7 @@ pub(crate) fn from_reader(mut r: NpzReader) -> Result<BodyModel, ModelError> {
     let tpose = match r.floats("tpose")? {
         Some(t) => {
             r.check_shape("tpose", &t.shape, &[Some(nj), Some(3)])?;
+            bounded(&r, "tpose", &t.data)?;
             Some(vec3s(&t.data))
         }
         None => None,
@@ -146,6 +150,23 @@ fn parse_tree(table: &[i64], nj: usize) -> Result<Vec<Option<usize>>, String> {
     Ok(parents)
 }
 
+/// Largest magnitude of any coordinate, blend-shape or regressor entry: a body
+/// model in metres (or even millimetres) stays far inside it, and what is
+/// inside it poses and skins to finite vertices.
+const MAX_MAGNITUDE: f64 = 1e4;
+
+fn bounded(r: &NpzReader, key: &str, data: &[f64]) -> Result<(), ModelError> {
+    match data.iter().position(|x| x.abs() > MAX_MAGNITUDE) {
+        Some(i) => Err(r
+            .invalid(
+                key,
+                format!("value {:e} at flat index {i}; a body model's values stay within ±{MAX_MAGNITUDE:e}", data[i]),
+            )
+            .into()),
+        None => Ok(()),
+    }
+}
+
 fn sparse_weights(r: &NpzReader, w: &[f64], nv: usize, nj: usize) -> Result<Vec<Vec<(u32, f64)>>, ModelError> {
     let mut out = Vec::with_capacity(nv);
     for v in 0..nv {
@@ -181,13 +202,16 @@ fn joints(
 ) -> Result<(Vec<Vec3>, Vec<f64>), ModelError> {
     if let Some(jt) = r.floats("J_template")? {
         r.check_shape("J_template", &jt.shape, &[Some(nj), Some(3)])?;
+        bounded(r, "J_template", &jt.data)?;
         let jd = r.require_floats("J_shapedirs")?;
         r.check_shape("J_shapedirs", &jd.shape, &[Some(nj), Some(3), Some(b)])?;
+        bounded(r, "J_shapedirs", &jd.data)?;
         return Ok((vec3s(&jt.data), jd.data));
     }
     // Regressor rows as sparse (vertex, weight) lists.
     let rows: Vec<Vec<(usize, f64)>> = if let Some(dense) = r.floats("J_regressor")? {
         r.check_shape("J_regressor", &dense.shape, &[Some(nj), Some(nv)])?;
+        bounded(r, "J_regressor", &dense.data)?;
         (0..nj)
             .map(|j| {
                 dense.data[j * nv..(j + 1) * nv]
@@ -200,6 +224,7 @@ fn joints(
             .collect()
     } else if r.has("J_regressor_data") {
         let data = r.require_floats("J_regressor_data")?;
+        bounded(r, "J_regressor_data", &data.data)?;
         let indices = r.require_ints("J_regressor_indices")?;
         let indptr = r.require_ints("J_regressor_indptr")?;
         r.check_shape("J_regressor_indptr", &indptr.shape, &[Some(nj + 1)])?;

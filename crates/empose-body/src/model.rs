@@ -124,7 +124,12 @@ impl BodyModel {
 
     /// Loads and validates an SMPL-layout `.npz` body model.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, ModelError> {
-        crate::load::from_reader(NpzReader::open(path)?)
+        Self::from_reader(NpzReader::open(path)?)
+    }
+
+    /// Loads and validates an SMPL-layout body model from an open archive.
+    pub fn from_reader(reader: NpzReader) -> Result<Self, ModelError> {
+        crate::load::from_reader(reader)
     }
 
     /// Number of vertices V.

@@ -95,6 +95,16 @@ fn every_required_key_is_named_when_missing() {
 }
 
 #[test]
+fn absurd_magnitudes_are_refused_before_they_skin_to_infinity() {
+    // Found by the npz_body_model fuzz target: finite but astronomically large
+    // values passed the loader and skinned to non-finite vertices.
+    let mut v = vec![0.1; 6 * 3];
+    v[4] = 9e251;
+    let msg = load_err(with("v_template", Some(Arr::F(v, vec![6, 3]))));
+    assert!(msg.contains("'v_template'") && msg.contains("9e251") && msg.contains("flat index 4"), "{msg}");
+}
+
+#[test]
 fn wrong_shapes_name_found_and_expected() {
     let msg = load_err(with("shapedirs", Some(Arr::F(vec![0.0; 5 * 3 * NB], vec![5, 3, NB]))));
     assert!(msg.contains("'shapedirs'") && msg.contains("(5, 3, 2)") && msg.contains("(6, 3, *)"), "{msg}");

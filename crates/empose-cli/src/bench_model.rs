@@ -8,8 +8,8 @@ use anyhow::{bail, Result};
 use serde_json::json;
 
 use empose_body::BodyModel;
-use empose_model::synth::{Sensors, Synthesis};
 use empose_model::Estimator;
+use empose_synth::{EvalSequence, Sensors, Synthesis};
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
@@ -64,22 +64,26 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize) -> Result<serde_json:
         None => crate::demo::shipped("lgd-rnn-12", model.clone())?,
     };
     let sensors = Sensors::new(&model, &est.config.sensors)?;
-    let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), ..Synthesis::default() };
+    let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), fps: est.config.fps, ..Synthesis::default() };
     let clip = crate::demo::demo_clip();
     let n = frames.min(clip.frames_at(synthesis.fps));
     if n < MIN_BENCH_FRAMES {
         bail!("--frames {frames}: the benchmark needs at least {MIN_BENCH_FRAMES} frames (10 to warm up)");
     }
-    let seq = synthesis.sequence(&model, &sensors, &clip, 0.0, n, 1);
+    // The input `eval` scores for this clip, its calibration taken out by the estimator.
+    let rec = synthesis.recording(&model, &sensors, &clip, 1)?;
+    let seq = EvalSequence::from_recording(&rec, &est.config.sensors, &model, synthesis.fps)?;
+    let est = est.with_offsets(seq.offsets.clone())?;
     let s = est.rig.len();
+    let (readings, mask) = (&seq.readings[..n * s], &seq.mask[..n * s]);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     // Warm up, then time the batched mode on one thread.
-    pool.install(|| est.estimate(&seq.readings[..10 * s], &seq.mask[..10 * s]))?;
+    pool.install(|| est.estimate(&readings[..10 * s], &mask[..10 * s]))?;
     // Best of three passes (the VM is shared; the minimum is the least disturbed).
     let mut best = f64::INFINITY;
     for _ in 0..3 {
         let start = Instant::now();
-        pool.install(|| est.estimate(&seq.readings, &seq.mask))?;
+        pool.install(|| est.estimate(readings, mask))?;
         best = best.min(start.elapsed().as_secs_f64());
     }
     let offline_fps = n as f64 / best;
@@ -87,7 +91,7 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize) -> Result<serde_json:
     let causal = est.config.arch.causal();
     if causal {
         let mut stream = est.stream()?;
-        for (r, m) in seq.readings.chunks(s).zip(seq.mask.chunks(s)) {
+        for (r, m) in readings.chunks(s).zip(mask.chunks(s)) {
             let t = Instant::now();
             stream.push(r, m)?;
             latencies.push(t.elapsed().as_secs_f64() * 1e3);
@@ -135,9 +139,9 @@ fn print_train(v: &serde_json::Value) {
 
 #[cfg(feature = "train")]
 fn measure_train(steps: usize, threads: usize) -> Result<serde_json::Value> {
-    use empose_model::synth::Clips;
     use empose_model::Arch;
     use empose_sensors::PRESET_12;
+    use empose_synth::Clips;
     use empose_train::{TrainOptions, Trainer};
     tch::set_num_threads(threads as i32);
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;

@@ -12,11 +12,11 @@ use serde_json::json;
 
 use empose_body::{BodyModel, Pose};
 use empose_eval::{evaluate, Evaluation, JointSets};
-use empose_model::synth::{Sensors, Synthesis};
 use empose_model::{Estimator, ModelConfig, OneEuro, PoseSmoother};
 use empose_motion::MotionClip;
 use empose_nn::Weights;
 use empose_sensors::PRESET_12;
+use empose_synth::{EvalSequence, Sensors, Synthesis};
 
 /// The demo motion: a Bandai Namco walk (CC BY-NC 4.0, see assets/motion/ATTRIBUTION.md).
 const DEMO_CLIP: &[u8] = include_bytes!("../../../assets/motion/demo-walk.npz");
@@ -71,34 +71,26 @@ pub fn run(json_out: bool, obj_dir: Option<(PathBuf, bool)>, seed: u64) -> Resul
     let names: Vec<String> = PRESET_12.iter().map(|s| s.to_string()).collect();
     let sensors = Sensors::new(&model, &names)?;
     let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), ..Synthesis::default() };
-    let frames = clip.frames_at(synthesis.fps);
-    let seq = synthesis.sequence(&model, &sensors, &clip, 0.0, frames, seed);
+    // The recording `empose simulate` would write; each model reads its sensors of it.
+    let rec = synthesis.recording(&model, &sensors, &clip, seed)?;
+    let frames = rec.frames();
+    let truth = EvalSequence::from_recording(&rec, &names, &model, synthesis.fps)?.truth;
     let sets = JointSets::for_model(&model)?;
     let mut rows = Vec::new();
     for (name, _, _) in MODELS {
         let est = shipped(name, model.clone())?;
-        let idx: Vec<usize> = est
-            .config
-            .sensors
-            .iter()
-            .map(|n| names.iter().position(|m| m == n).context("a shipped model uses a sensor outside the 12"))
-            .collect::<Result<_>>()?;
-        let mut stream = est.stream()?;
-        let (mut poses, mut mask) = (Vec::with_capacity(frames), Vec::with_capacity(frames * idx.len()));
+        let seq = EvalSequence::from_recording(&rec, &est.config.sensors, &model, synthesis.fps)?;
         let start = Instant::now();
-        for f in 0..frames {
-            let r: Vec<_> = idx.iter().map(|&i| seq.readings[f * 12 + i]).collect();
-            let m: Vec<bool> = idx.iter().map(|&i| seq.mask[f * 12 + i]).collect();
-            poses.push(stream.push(&r, &m)?);
-            mask.extend(m);
-        }
-        let valid = empose_eval::every_sensor_present(&mask, idx.len());
+        let poses = seq.estimate(&est, true)?;
+        let mask = &seq.mask;
+        let idx = &est.config.sensors;
+        let valid = empose_eval::every_sensor_present(mask, idx.len());
         let seconds = start.elapsed().as_secs_f64();
-        let paper = evaluate(&model, &sets, &poses, &seq.truth, &valid, synthesis.fps);
-        let all = evaluate(&model, &sets, &poses, &seq.truth, &vec![true; frames], synthesis.fps);
+        let paper = evaluate(&model, &sets, &poses, &truth, &valid, synthesis.fps);
+        let all = evaluate(&model, &sets, &poses, &truth, &vec![true; frames], synthesis.fps);
         let filtered = PoseSmoother::smooth(OneEuro::default(), synthesis.fps, &poses);
-        let mut smoothed = evaluate(&model, &sets, &filtered, &seq.truth, &valid, synthesis.fps);
-        smoothed.jitter = evaluate(&model, &sets, &filtered, &seq.truth, &vec![true; frames], synthesis.fps).jitter;
+        let mut smoothed = evaluate(&model, &sets, &filtered, &truth, &valid, synthesis.fps);
+        smoothed.jitter = evaluate(&model, &sets, &filtered, &truth, &vec![true; frames], synthesis.fps).jitter;
         rows.push(Row {
             sensors: idx.len(),
             paper,
@@ -109,8 +101,8 @@ pub fn run(json_out: bool, obj_dir: Option<(PathBuf, bool)>, seed: u64) -> Resul
             poses,
         });
     }
-    let truth_jitter = evaluate(&model, &sets, &seq.truth, &seq.truth, &vec![true; frames], synthesis.fps).jitter;
-    let present = seq.mask.iter().filter(|&&m| m).count() as f64 / seq.mask.len() as f64;
+    let truth_jitter = evaluate(&model, &sets, &truth, &truth, &vec![true; frames], synthesis.fps).jitter;
+    let present = rec.mask.iter().filter(|&&m| m).count() as f64 / rec.mask.len() as f64;
     if let Some((dir, force)) = &obj_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         // Every output is checked before the first is written: a refusal leaves no partial set.
@@ -120,7 +112,7 @@ pub fn run(json_out: bool, obj_dir: Option<(PathBuf, bool)>, seed: u64) -> Resul
             }
         }
         for f in (0..frames).step_by(10) {
-            let readings = &seq.readings[f * 12..(f + 1) * 12];
+            let readings = &rec.readings[f * 12..(f + 1) * 12];
             crate::body_cmd::write_posed_obj(
                 &model,
                 &rows[0].poses[f],
@@ -130,7 +122,7 @@ pub fn run(json_out: bool, obj_dir: Option<(PathBuf, bool)>, seed: u64) -> Resul
             )?;
             crate::body_cmd::write_posed_obj(
                 &model,
-                &seq.truth[f],
+                &truth[f],
                 &sensors.rig,
                 readings,
                 &dir.join(format!("truth_{f:04}.obj")),

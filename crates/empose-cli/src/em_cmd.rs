@@ -4,16 +4,14 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use rand::SeedableRng;
 use serde_json::json;
 
 use empose_body::{BodyModel, Mat3, Pose, Vec3};
 use empose_em::accuracy::{align, median};
 use empose_em::EmConfig;
 use empose_motion::MotionClip;
-use empose_sensors::{
-    GroundTruth, Placement, Recording, RigState, SensorReading, SensorRig, SensorSpec, Subject, SubjectOffsets,
-};
+use empose_sensors::{Placement, Recording, SensorReading, SensorRig, Subject};
+use empose_synth::{Sensors, Synthesis, Wearer};
 
 #[derive(Args)]
 pub struct SimulateArgs {
@@ -23,9 +21,10 @@ pub struct SimulateArgs {
     /// 6, 12 or a placement TOML file.
     #[arg(long, default_value = "12")]
     sensors: String,
-    /// `random` (seeded) or a subject TOML file; default: sensors on the skin.
-    #[arg(long)]
-    subject: Option<String>,
+    /// Who wears the sensors: `random` (a subject drawn from the seed, as `eval`
+    /// draws for motion), a subject TOML file, or `none` (sensors on the skin).
+    #[arg(long, default_value = "random")]
+    subject: String,
     /// Simulate the EM tracker (physics, noise, drops); otherwise ideal virtual sensors.
     #[arg(long)]
     em: bool,
@@ -50,12 +49,8 @@ pub struct SimulateArgs {
     json: bool,
 }
 
-/// A clip frame at time t as a body pose.
-fn pose_at(m: &BodyModel, clip: &MotionClip, t: f64) -> Pose {
-    let (rot, trans) = clip.sample(t);
-    Pose::from_parts(m, &rot, trans, &clip.betas)
-}
-
+/// `empose simulate`: the clip through `empose_synth::Synthesis::recording`,
+/// the one path `eval`, the demo and the benchmarks take for motion.
 pub fn simulate(a: &SimulateArgs) -> Result<()> {
     empose_io::check_output(&a.out, a.force)?;
     if !(a.fps > 0.0 && a.fps <= empose_em::simulate::MAX_RATE_HZ) {
@@ -63,109 +58,40 @@ pub fn simulate(a: &SimulateArgs) -> Result<()> {
     }
     let m = BodyModel::load_or_default(a.model.as_deref())?;
     let clip = MotionClip::read(&a.motion)?;
-    if clip.joint_names != m.joint_names {
-        bail!("{}: the clip is not on this body model's skeleton", a.motion.display());
-    }
-    if clip.frames() < 2 {
-        bail!("{}: a simulation needs at least 2 frames, the clip has {}", a.motion.display(), clip.frames());
-    }
     let placement = Placement::preset(&a.sensors, &m)?;
-    let names = placement.names();
-    let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed);
-    let subject = match a.subject.as_deref() {
-        None => None,
-        Some("random") => Some(Subject::random(&names, &mut rng)),
-        Some(path) => Some(Subject::from_file(Path::new(path))?),
+    let sensors = Sensors::from_placement(&m, &placement)?;
+    let wearer = match a.subject.as_str() {
+        "random" => Wearer::Random,
+        "none" => Wearer::Skin,
+        path => Wearer::Subject(Subject::from_file(Path::new(path))?),
     };
-    let offsets = match &subject {
-        Some(s) => s.sample_offsets(&names, &mut rng)?,
-        None => Vec::new(),
-    };
-    // The emitter is read like one more sensor, without offsets.
-    let emitter = placement
-        .emitter
-        .clone()
-        .with_context(|| format!("the placement for '{}' names no [emitter] location", m.id))?;
-    let mut with_emitter = placement.clone();
-    with_emitter.sensors.push(SensorSpec {
-        name: "emitter".into(),
-        vertex: emitter.vertex,
-        neighbor: emitter.neighbor,
-    });
-    let rig = SensorRig::new(&m, &with_emitter)?;
-    let s = names.len();
-    let mut full_offsets = offsets.clone();
-    full_offsets.resize(s + 1, Default::default());
-    let mut st = RigState::default();
-    let mut clean = |t: f64| -> (SensorReading, Vec<SensorReading>) {
-        rig.read(&m, &pose_at(&m, &clip, t), &full_offsets, &mut st);
-        (st.readings[s], st.readings[..s].to_vec())
-    };
-    let duration = (clip.frames().saturating_sub(1)) as f64 / clip.fps;
-    let (timestamps, readings, clean_readings, mask, flags) = if a.em {
-        let config = match &a.profile {
-            Some(p) => EmConfig::parse(
+    let em = match (&a.profile, a.em) {
+        (Some(p), _) => Some(
+            EmConfig::parse(
                 &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
                 &p.display().to_string(),
             )
             .map_err(anyhow::Error::msg)?,
-            None => EmConfig::default(),
-        };
-        // Body-worn prior: where each sensor sits relative to the emitter at rest.
-        let (e0, s0) = {
-            let mut st0 = RigState::default();
-            rig.read(&m, &Pose::rest(&m), &full_offsets, &mut st0);
-            (st0.readings[s], st0.readings[..s].to_vec())
-        };
-        let prior: Vec<Vec3> = s0.iter().map(|r| e0.rotation.transpose() * (r.position - e0.position)).collect();
-        let sim = empose_em::simulate(&config, duration, a.fps, &prior, a.seed, &mut clean);
-        (sim.timestamps, sim.readings, sim.clean, sim.mask, Some(sim.flags))
-    } else {
-        let count = (duration * a.fps).floor() as usize + 1;
-        let times: Vec<f64> = (0..count).map(|i| i as f64 / a.fps).collect();
-        let readings: Vec<SensorReading> = times.iter().flat_map(|&t| clean(t).1).collect();
-        let n = readings.len();
-        (times, readings.clone(), readings, vec![true; n], None)
-    };
-    let truth_poses: Vec<Pose> = timestamps.iter().map(|&t| pose_at(&m, &clip, t)).collect();
-    let recording = Recording {
-        sensor_names: names.clone(),
-        timestamps: timestamps.clone(),
-        readings,
-        mask,
-        truth: Some(GroundTruth {
-            poses: truth_poses.iter().flat_map(|p| p.rotations.clone()).collect(),
-            joints: m.num_joints(),
-            betas: truth_poses.first().map(|p| p.betas.clone()).unwrap_or_default(),
-            trans: truth_poses.iter().map(|p| p.trans).collect(),
-        }),
-        // The offsets that made this recording: this sequence's draw of the translations.
-        offsets: (!offsets.is_empty()).then(|| SubjectOffsets {
-            means: offsets.iter().map(|o| o.translation).collect(),
-            covs: subject
-                .as_ref()
-                .map(|sub| sub.sensors.iter().map(|x| Mat3::from_fn(|r, c| x.translation_cov[r][c])).collect())
-                .unwrap_or_default(),
-            rotations: offsets.iter().map(|o| o.rotation).collect(),
-        }),
-        clean: Some(clean_readings),
-        flags,
-        source: format!(
-            "simulated from {} ({}, seed {})",
-            clip.source,
-            if a.em { "EM physics" } else { "ideal" },
-            a.seed
         ),
+        (None, true) => Some(EmConfig::default()),
+        (None, false) => None,
     };
+    let synthesis = Synthesis { fps: a.fps, em, wearer, ..Synthesis::default() };
+    let recording = synthesis.recording(&m, &sensors, &clip, a.seed).with_context(|| a.motion.display().to_string())?;
     recording.write(&a.out)?;
     report(
         &recording,
         a.json,
-        &format!("wrote {} ({} frames at {} Hz, {} sensors)", a.out.display(), recording.frames(), a.fps, s),
+        &format!(
+            "wrote {} ({} frames at {} Hz, {} sensors)",
+            a.out.display(),
+            recording.frames(),
+            a.fps,
+            recording.sensors()
+        ),
     )
 }
 
-/// Per-sensor median errors of delivered against clean readings, and drop rates.
 fn report(rec: &Recording, json_out: bool, headline: &str) -> Result<()> {
     let clean = rec.clean.as_ref().context("the recording has no clean readings")?;
     let s = rec.sensors();
@@ -312,7 +238,7 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
                         a.recording.display()
                     );
                 }
-                rec.timestamps.iter().map(|&t| pose_at(&m, &clip, t)).collect()
+                rec.timestamps.iter().map(|&t| empose_synth::pose_at(&m, &clip, t, &clip.betas)).collect()
             }
             None => {
                 let truth = rec.truth.as_ref().with_context(|| {
@@ -322,19 +248,8 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
             }
         })
     };
-    let full = Placement::builtin(&m.id)?;
-    let sensors = rec
-        .sensor_names
-        .iter()
-        .map(|n| {
-            full.sensors
-                .iter()
-                .find(|s| &s.name == n)
-                .cloned()
-                .with_context(|| format!("sensor '{n}' is not in the placement table of '{}'", m.id))
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let rig = SensorRig::new(&m, &Placement { model: full.model.clone(), emitter: None, sensors })?;
+    let placement = Placement { emitter: None, ..Placement::builtin(&m.id)?.select(&rec.sensor_names)? };
+    let rig = SensorRig::new(&m, &placement)?;
     let name = a.recording.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let subject = if a.blind {
         let result = empose_sensors::calibrate::calibrate_blind(
@@ -364,8 +279,9 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
         })?
     };
     empose_io::write_bytes(&a.out, subject.to_toml().as_bytes())?;
-    // Against the offsets that made a simulated recording, when it has them.
-    let errors: Option<Vec<(f64, f64)>> = rec.offsets.as_ref().map(|truth| {
+    // Against the offsets that made a simulated recording, when it has them
+    // (else against the calibration it carries).
+    let errors: Option<Vec<(f64, f64)>> = rec.worn_offsets.as_ref().or(rec.offsets.as_ref()).map(|truth| {
         let est = subject.mean_offsets(&rec.sensor_names).unwrap_or_default();
         est.iter()
             .zip(truth.means.iter().zip(&truth.rotations))

@@ -9,10 +9,11 @@ use serde_json::json;
 
 use empose_body::{BodyModel, Pose, Vec3};
 use empose_eval::{evaluate, Evaluation, JointSets};
-use empose_model::synth::{Clips, Sensors, Synthesis};
 use empose_model::{Estimator, OneEuro, PoseSmoother};
+use empose_motion::split::Split;
 use empose_motion::MotionClip;
-use empose_sensors::{Recording, SensorOffset, SensorReading, Subject};
+use empose_sensors::{Recording, Subject};
+use empose_synth::{Clips, EvalSequence, Sensors, Synthesis};
 
 #[derive(Args)]
 pub struct EvalArgs {
@@ -42,7 +43,7 @@ pub struct EvalArgs {
     clips: usize,
     /// Split of a motion directory: test, validation or train.
     #[arg(long, default_value = "test")]
-    split: String,
+    split: Split,
     /// Clips of these datasets of a motion directory's manifest only (repeatable; default: all).
     #[arg(long = "dataset")]
     datasets: Vec<String>,
@@ -57,53 +58,6 @@ pub struct EvalArgs {
     smooth_beta: f64,
     #[arg(long)]
     json: bool,
-}
-
-/// One evaluation sequence: readings in the checkpoint's sensor order, mask,
-/// offsets to remove, truth, rate.
-pub struct EvalSequence {
-    pub readings: Vec<SensorReading>,
-    pub mask: Vec<bool>,
-    pub offsets: Vec<SensorOffset>,
-    pub truth: Vec<Pose>,
-    pub fps: f64,
-}
-
-/// Readings of a recording reordered to `names`; missing sensors are masked.
-fn reorder(rec: &Recording, names: &[String], origin: &Path) -> Result<(Vec<SensorReading>, Vec<bool>)> {
-    let idx: Vec<usize> = names
-        .iter()
-        .map(|n| {
-            rec.sensor_names
-                .iter()
-                .position(|s| s == n)
-                .with_context(|| format!("{}: no sensor '{n}' (has {:?})", origin.display(), rec.sensor_names))
-        })
-        .collect::<Result<_>>()?;
-    let s = rec.sensors();
-    let (mut r, mut m) = (Vec::new(), Vec::new());
-    for f in 0..rec.frames() {
-        for &i in &idx {
-            r.push(rec.readings[f * s + i]);
-            m.push(rec.mask[f * s + i]);
-        }
-    }
-    Ok((r, m))
-}
-
-/// Mean offsets stored with a recording (the draw that made it), reordered.
-fn recording_offsets(rec: &Recording, names: &[String]) -> Vec<SensorOffset> {
-    let Some(o) = &rec.offsets else { return Vec::new() };
-    names
-        .iter()
-        .map(|n| {
-            rec.sensor_names
-                .iter()
-                .position(|s| s == n)
-                .and_then(|i| Some(SensorOffset { translation: *o.means.get(i)?, rotation: *o.rotations.get(i)? }))
-                .unwrap_or_default()
-        })
-        .collect()
 }
 
 /// The frame rate of a recording, which must be the checkpoint's: the estimator's
@@ -143,7 +97,7 @@ pub fn sequences(
     em: bool,
     seed: u64,
     max_clips: usize,
-    split: &str,
+    split: Split,
     datasets: &[String],
 ) -> Result<Vec<EvalSequence>> {
     let model = &est.model;
@@ -151,25 +105,21 @@ pub fn sequences(
     let sensors = Sensors::new(model, names)?;
     let synthesis =
         Synthesis { em: em.then(empose_em::EmConfig::default), fps: est.config.fps, ..Synthesis::default() };
-    let simulate = |clip: &MotionClip, k: u64| -> EvalSequence {
-        let frames = clip.frames_at(synthesis.fps);
-        let seq = synthesis.sequence(model, &sensors, clip, 0.0, frames, seed.wrapping_mul(7919).wrapping_add(k));
-        // The synthetic readings already have the (slightly wrong) calibration removed.
-        EvalSequence {
-            readings: seq.readings,
-            mask: seq.mask,
-            offsets: Vec::new(),
-            truth: seq.truth,
-            fps: synthesis.fps,
-        }
+    // Motion is scored as the recording `simulate` would write of it.
+    let simulate = |clip: &MotionClip, k: u64| -> Result<EvalSequence> {
+        let rec = synthesis.recording(model, &sensors, clip, seed.wrapping_mul(7919).wrapping_add(k))?;
+        EvalSequence::from_recording(&rec, names, model, synthesis.fps)
     };
     let mut out = Vec::new();
     for path in paths {
+        let context = || path.display().to_string();
         if path.is_dir() {
             let clips = Clips::load(path, split, (max_clips > 0).then_some(max_clips), datasets)?;
-            for clip in &clips.clips {
+            for (clip, name) in clips.clips.iter().zip(&clips.names) {
                 if clip.frames() >= 2 {
-                    out.push(simulate(clip, sequence_seed(out.len())));
+                    let seq = simulate(clip, sequence_seed(out.len()))
+                        .with_context(|| path.join(name).display().to_string())?;
+                    out.push(seq);
                 }
             }
             continue;
@@ -177,43 +127,14 @@ pub fn sequences(
         let reader = empose_npz::NpzReader::open(path)?;
         if reader.has("sensor_pos") {
             let rec = Recording::open(path)?;
-            let truth = rec
-                .truth
-                .as_ref()
-                .with_context(|| format!("{}: no ground truth to evaluate against", path.display()))?;
-            let poses = truth.poses_on(model).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-            let (readings, mask) = reorder(&rec, names, path)?;
-            out.push(EvalSequence {
-                readings,
-                mask,
-                offsets: recording_offsets(&rec, names),
-                truth: poses,
-                fps: recording_fps(&rec, est, path)?,
-            });
+            let fps = recording_fps(&rec, est, path)?;
+            out.push(EvalSequence::from_recording(&rec, names, model, fps).with_context(context)?);
         } else {
             let clip = MotionClip::from_reader(reader)?;
-            if clip.joint_names != model.joint_names {
-                bail!("{}: the clip is not on the checkpoint's body model", path.display());
-            }
-            out.push(simulate(&clip, sequence_seed(out.len())));
+            out.push(simulate(&clip, sequence_seed(out.len())).with_context(context)?);
         }
     }
     Ok(out)
-}
-
-/// Estimates of one sequence, offline or causally.
-pub fn run_estimator(est: &Estimator, seq: &EvalSequence, causal: bool) -> Result<Vec<Pose>> {
-    let est = est.clone().with_offsets(seq.offsets.clone())?;
-    if !causal {
-        return Ok(est.estimate(&seq.readings, &seq.mask)?);
-    }
-    let s = est.rig.len();
-    let mut stream = est.stream()?;
-    let mut poses = Vec::with_capacity(seq.truth.len());
-    for (r, m) in seq.readings.chunks(s).zip(seq.mask.chunks(s)) {
-        poses.push(stream.push(r, m)?);
-    }
-    Ok(poses)
 }
 
 /// Paper protocol (frames with every sensor present) and all frames, pooled.
@@ -228,7 +149,7 @@ pub struct Scores {
 /// Estimates of every sequence, and the seconds the estimator took.
 pub fn predict(est: &Estimator, seqs: &[EvalSequence], causal: bool) -> Result<(Vec<Vec<Pose>>, f64)> {
     let start = Instant::now();
-    let pred = seqs.iter().map(|seq| run_estimator(est, seq, causal)).collect::<Result<Vec<_>>>()?;
+    let pred = seqs.iter().map(|seq| seq.estimate(est, causal)).collect::<Result<Vec<_>>>()?;
     Ok((pred, start.elapsed().as_secs_f64()))
 }
 
@@ -276,7 +197,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     if a.causal && !est.config.arch.causal() {
         bail!("--causal: '{}' is not a causal architecture", est.config.arch.name());
     }
-    let seqs = sequences(&est, &a.data, a.em, a.seed, a.clips, &a.split, &a.datasets)?;
+    let seqs = sequences(&est, &a.data, a.em, a.seed, a.clips, a.split, &a.datasets)?;
     if seqs.is_empty() {
         bail!("no sequences to evaluate");
     }
@@ -363,23 +284,17 @@ pub fn estimate_recording(
     let est = Estimator::load(checkpoint, model)?;
     let names = est.config.sensors.clone();
     let rec = Recording::open(input)?;
-    let (readings, mask) = reorder(&rec, &names, input)?;
+    let (readings, mask) = empose_synth::sensor_inputs(&rec, &names).with_context(|| input.display().to_string())?;
     let offsets = match subject {
         Some(p) => Subject::from_file(p)?.mean_offsets(&names)?,
-        None => recording_offsets(&rec, &names),
+        None => empose_synth::calibrated_offsets(&rec, &names),
     };
-    let seq = EvalSequence {
-        readings,
-        mask,
-        offsets,
-        truth: vec![Pose::rest(&est.model); rec.frames()],
-        fps: recording_fps(&rec, &est, input)?,
-    };
-    let mut poses = run_estimator(&est, &seq, causal)?;
+    let fps = recording_fps(&rec, &est, input)?;
+    let mut poses = empose_synth::estimate(&est, &readings, &mask, &offsets, causal)?;
     if smooth {
-        poses = PoseSmoother::smooth(OneEuro::default(), seq.fps, &poses);
+        poses = PoseSmoother::smooth(OneEuro::default(), fps, &poses);
     }
-    Ok((est, poses, rec, seq.fps))
+    Ok((est, poses, rec, fps))
 }
 
 pub fn infer(a: &InferArgs) -> Result<()> {

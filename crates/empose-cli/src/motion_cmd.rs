@@ -8,27 +8,12 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde_json::json;
 
-use empose_body::{rotation, BodyModel};
+use empose_body::BodyModel;
 use empose_motion::{
     Bvh, JointLimits, JointMap, LimitsReport, MotionClip, ReferenceCheck, RepairReport, Retargeter, TargetSkeleton,
     TwistRepair,
 };
-
-/// The body model's skeleton as a retarget target (mean shape, T-pose reference).
-pub fn target_skeleton(m: &BodyModel) -> TargetSkeleton {
-    let reference = match &m.tpose {
-        Some(t) => t.iter().map(rotation::exp).collect(),
-        // SMPL-family rest poses are T-poses already.
-        None => vec![empose_body::Mat3::identity(); m.num_joints()],
-    };
-    TargetSkeleton {
-        names: m.joint_names.clone(),
-        parents: m.parents.clone(),
-        rest_joints: m.shaped_joints(&vec![0.0; m.shape_dims]),
-        reference,
-        up_axis: m.up_axis.index(),
-    }
-}
+use empose_synth::target_skeleton;
 
 #[derive(Args)]
 pub struct ImportArgs {

@@ -179,7 +179,7 @@ pub fn train(a: &TrainArgs) -> Result<()> {
     }
     o.shape_sigma = a.shape_sigma;
     o.datasets = a.datasets.clone();
-    o.augment = empose_model::synth::Augment {
+    o.augment = empose_synth::Augment {
         mirror: a.mirror,
         time_warp: a.time_warp,
         slip: (a.slip_mm / 1000.0, a.slip_deg.to_radians()),

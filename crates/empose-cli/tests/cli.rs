@@ -181,6 +181,15 @@ fn eval_and_infer_contract() {
     // A motion clip is simulated on the fly.
     let m = json(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--em", "--json"]);
     assert!(m["frames"].as_u64().unwrap() > 100);
+    // ... and scores exactly as the recording `simulate` writes of it (the first
+    // sequence of an evaluation with --seed 0 is drawn from seed 0).
+    let six = dir.path().join("six.npz");
+    let six_s = six.to_str().unwrap();
+    json(&["simulate", "--motion", DEMO_CLIP, "--sensors", "6", "--em", "--seed", "0", "--out", six_s, "--json"]);
+    let r = json(&["eval", "--checkpoint", TINY, "--data", six_s, "--json"]);
+    for key in ["frames", "mpjpe_mm", "pa_mpjpe_mm", "mpjae_deg", "jitter"] {
+        assert_eq!(r[key], m[key], "{key}: recording {r}, clip {m}");
+    }
     // A recording at another rate than the checkpoint's is refused, naming both.
     let fast = dir.path().join("fast.npz");
     let (ok, _, err) = empose(&[

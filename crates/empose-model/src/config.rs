@@ -220,19 +220,21 @@ impl ModelConfig {
             return Err(err(format!("sizes.gate needs the lgd-rnn architecture, not '{}'", c.arch.name())));
         }
         let z = &c.sizes;
-        for (name, v, max) in [
-            ("sizes.rnn_hidden", z.rnn_hidden, 1 << 14),
-            ("sizes.rnn_layers", z.rnn_layers, 16),
-            ("sizes.mlp_hidden", z.mlp_hidden, 1 << 14),
-            ("sizes.mlp_blocks", z.mlp_blocks, 64),
-            ("sizes.iterations", z.iterations, 64),
-            ("sizes.birnn_hidden", z.birnn_hidden, 1 << 14),
-            ("sizes.resnet_hidden", z.resnet_hidden, 1 << 14),
-            ("sizes.resnet_blocks", z.resnet_blocks, 64),
-            ("shape_dims", c.shape_dims, 1 << 10),
+        // A network has at least one layer of at least one unit; blocks and LGD
+        // iterations may be none.
+        for (name, v, min, max) in [
+            ("sizes.rnn_hidden", z.rnn_hidden, 1, 1 << 14),
+            ("sizes.rnn_layers", z.rnn_layers, 1, 16),
+            ("sizes.mlp_hidden", z.mlp_hidden, 1, 1 << 14),
+            ("sizes.mlp_blocks", z.mlp_blocks, 0, 64),
+            ("sizes.iterations", z.iterations, 0, 64),
+            ("sizes.birnn_hidden", z.birnn_hidden, 1, 1 << 14),
+            ("sizes.resnet_hidden", z.resnet_hidden, 1, 1 << 14),
+            ("sizes.resnet_blocks", z.resnet_blocks, 0, 64),
+            ("shape_dims", c.shape_dims, 0, 1 << 10),
         ] {
-            if v > max {
-                return Err(err(format!("{name} = {v}: at most {max}")));
+            if !(min..=max).contains(&v) {
+                return Err(err(format!("{name} = {v}: expected {min} to {max}")));
             }
         }
         if !FPS_RANGE.contains(&c.fps) {
@@ -269,6 +271,10 @@ mod tests {
         }
         let huge = SIDECAR.replace("\"rnn_hidden\": 8", "\"rnn_hidden\": 8, \"iterations\": 1000000");
         let err = ModelConfig::parse(&huge, "c.json").unwrap_err().to_string();
-        assert!(err.contains("c.json") && err.contains("sizes.iterations = 1000000: at most 64"), "{err}");
+        assert!(err.contains("c.json") && err.contains("sizes.iterations = 1000000: expected 0 to 64"), "{err}");
+        // Found by the checkpoint_config fuzz target: an LSTM of no layers.
+        let none = SIDECAR.replace("\"rnn_hidden\": 8", "\"rnn_hidden\": 8, \"rnn_layers\": 0");
+        let err = ModelConfig::parse(&none, "c.json").unwrap_err().to_string();
+        assert!(err.contains("sizes.rnn_layers = 0: expected 1 to 16"), "{err}");
     }
 }

@@ -34,17 +34,7 @@ pub struct Estimator {
 
 /// The built-in placement's sensors `names`, in that order, on `model`.
 pub fn rig_for(model: &BodyModel, names: &[String]) -> Result<SensorRig, ModelError> {
-    let placement = Placement::builtin(&model.id)?;
-    let specs =
-        names
-            .iter()
-            .map(|n| {
-                placement.sensors.iter().find(|s| &s.name == n).cloned().ok_or_else(|| {
-                    ModelError::Input(format!("sensor '{n}' has no placement on body model '{}'", model.id))
-                })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-    Ok(SensorRig::new(model, &Placement { sensors: specs, ..placement })?)
+    Ok(SensorRig::new(model, &Placement::builtin(&model.id)?.select(names)?)?)
 }
 
 /// The residual form of the gradient input, restricted to the quantities the model sees.

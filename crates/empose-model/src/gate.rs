@@ -41,15 +41,7 @@ pub struct GateState {
 impl TemporalGate {
     /// Loads `gate.lin` for recurrent features of size `hidden` and `params` entries of Omega.
     pub fn load(w: &Weights, hidden: usize, params: usize) -> Result<Self, WeightsError> {
-        let lin = Linear::load(w, "gate.lin")?;
-        if lin.inputs != hidden + params || lin.outputs() != 2 * params {
-            return Err(WeightsError::Shape {
-                path: w.path().into(),
-                name: "gate.lin.weight".into(),
-                found: vec![lin.outputs(), lin.inputs],
-                expected: vec![2 * params, hidden + params],
-            });
-        }
+        let lin = Linear::load(w, "gate.lin", hidden + params, 2 * params)?;
         Ok(Self { lin })
     }
 

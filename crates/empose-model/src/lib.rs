@@ -17,7 +17,6 @@ pub mod input;
 pub mod layout;
 pub mod nets;
 pub mod smooth;
-pub mod synth;
 
 pub use config::{Arch, Inputs, ModelConfig, Reference, Sizes};
 pub use estimator::{loss_config, rig_for, Estimator, Stream};

@@ -16,8 +16,8 @@ struct Unit {
 }
 
 impl Unit {
-    fn load(w: &Weights, prefix: &str) -> Result<Self, WeightsError> {
-        let mut lin = Linear::load(w, &format!("{prefix}.lin"))?;
+    fn load(w: &Weights, prefix: &str, inputs: usize, outputs: usize) -> Result<Self, WeightsError> {
+        let mut lin = Linear::load(w, &format!("{prefix}.lin"), inputs, outputs)?;
         lin.fold_batch_norm(w, &format!("{prefix}.bn"), BN_EPS)?;
         let act = PRelu::load(w, &format!("{prefix}.act"), lin.outputs())?;
         Ok(Self { lin, act })
@@ -39,20 +39,26 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    /// Loads `<prefix>.input`, `<prefix>.blocks.{k}.{0,1}`, `<prefix>.output`.
-    pub fn load(w: &Weights, prefix: &str, blocks: usize) -> Result<Self, WeightsError> {
+    /// Loads `<prefix>.input`, `<prefix>.blocks.{k}.{0,1}`, `<prefix>.output` of an
+    /// MLP `inputs -> hidden -> outputs`.
+    pub fn load(
+        w: &Weights,
+        prefix: &str,
+        blocks: usize,
+        [inputs, hidden, outputs]: [usize; 3],
+    ) -> Result<Self, WeightsError> {
         let blocks = (0..blocks)
             .map(|k| {
                 Ok([
-                    Unit::load(w, &format!("{prefix}.blocks.{k}.0"))?,
-                    Unit::load(w, &format!("{prefix}.blocks.{k}.1"))?,
+                    Unit::load(w, &format!("{prefix}.blocks.{k}.0"), hidden, hidden)?,
+                    Unit::load(w, &format!("{prefix}.blocks.{k}.1"), hidden, hidden)?,
                 ])
             })
             .collect::<Result<_, WeightsError>>()?;
         Ok(Self {
-            input: Unit::load(w, &format!("{prefix}.input"))?,
+            input: Unit::load(w, &format!("{prefix}.input"), inputs, hidden)?,
             blocks,
-            output: Linear::load(w, &format!("{prefix}.output"))?,
+            output: Linear::load(w, &format!("{prefix}.output"), hidden, outputs)?,
         })
     }
 
@@ -95,20 +101,26 @@ fn relu(x: &mut [f32]) {
 }
 
 impl ResNet {
-    fn load(w: &Weights, prefix: &str, blocks: usize) -> Result<Self, WeightsError> {
+    /// Loads a ResNet `inputs -> hidden -> (pose, shape)`.
+    fn load(
+        w: &Weights,
+        prefix: &str,
+        blocks: usize,
+        [inputs, hidden, pose, shape]: [usize; 4],
+    ) -> Result<Self, WeightsError> {
         let blocks = (0..blocks)
             .map(|k| {
                 Ok([
-                    Linear::load(w, &format!("{prefix}.blocks.{k}.0"))?,
-                    Linear::load(w, &format!("{prefix}.blocks.{k}.1"))?,
+                    Linear::load(w, &format!("{prefix}.blocks.{k}.0"), hidden, hidden)?,
+                    Linear::load(w, &format!("{prefix}.blocks.{k}.1"), hidden, hidden)?,
                 ])
             })
             .collect::<Result<_, WeightsError>>()?;
         Ok(Self {
-            input: Linear::load(w, &format!("{prefix}.input"))?,
+            input: Linear::load(w, &format!("{prefix}.input"), inputs, hidden)?,
             blocks,
-            pose: Linear::load(w, &format!("{prefix}.pose"))?,
-            shape: Linear::load(w, &format!("{prefix}.shape"))?,
+            pose: Linear::load(w, &format!("{prefix}.pose"), hidden, pose)?,
+            shape: Linear::load(w, &format!("{prefix}.shape"), hidden, shape)?,
         })
     }
 
@@ -169,24 +181,30 @@ impl Network {
     pub fn load(config: &ModelConfig, w: &Weights) -> Result<Self, WeightsError> {
         let s = &config.sizes;
         let d = config.input_len();
+        // Every layer is checked against the sizes the sidecar implies, so that a
+        // sidecar and weights that do not belong together are refused here.
+        let (pose, shape, n) = (config.pose_len(), config.shape_dims, config.param_len());
         let init = match config.arch {
             Arch::LgdRnn => Initialiser::Rnn {
                 rnn: Lstm::load(w, "init.rnn", s.rnn_layers, d, s.rnn_hidden)?,
-                pose: Linear::load(w, "init.pose")?,
-                shape: Linear::load(w, "init.shape")?,
+                pose: Linear::load(w, "init.pose", s.rnn_hidden, pose)?,
+                shape: Linear::load(w, "init.shape", s.rnn_hidden, shape)?,
             },
-            Arch::Lgd => Initialiser::Mlp(Mlp::load(w, "init.mlp", s.mlp_blocks)?),
+            Arch::Lgd => Initialiser::Mlp(Mlp::load(w, "init.mlp", s.mlp_blocks, [d, s.mlp_hidden, n])?),
             Arch::Birnn => Initialiser::BiRnn {
                 rnn: BiLstm::load(w, "init.rnn", s.rnn_layers, d, s.birnn_hidden)?,
-                pose: Linear::load(w, "init.pose")?,
-                shape: Linear::load(w, "init.shape")?,
+                pose: Linear::load(w, "init.pose", 2 * s.birnn_hidden, pose)?,
+                shape: Linear::load(w, "init.shape", 2 * s.birnn_hidden, shape)?,
             },
-            Arch::Resnet => Initialiser::ResNet(ResNet::load(w, "init.resnet", s.resnet_blocks)?),
+            Arch::Resnet => {
+                Initialiser::ResNet(ResNet::load(w, "init.resnet", s.resnet_blocks, [d, s.resnet_hidden, pose, shape])?)
+            }
         };
+        // The step sees the input, Omega and dL_r/dOmega (`Estimator::lgd_step`).
         let step = if config.arch.uses_lgd() {
             Some(LgdStep {
-                pose: Mlp::load(w, "step.pose", s.mlp_blocks)?,
-                shape: Mlp::load(w, "step.shape", s.mlp_blocks)?,
+                pose: Mlp::load(w, "step.pose", s.mlp_blocks, [d + 2 * n, s.mlp_hidden, pose])?,
+                shape: Mlp::load(w, "step.shape", s.mlp_blocks, [d + 2 * n, s.mlp_hidden, shape])?,
             })
         } else {
             None

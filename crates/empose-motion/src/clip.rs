@@ -66,6 +66,11 @@ impl MotionClip {
 
     /// Writes the clip atomically (temporary file, then rename).
     pub fn write(&self, path: &Path) -> Result<(), NpzError> {
+        self.to_npz().write_atomic(path)
+    }
+
+    /// The clip as the arrays [`Self::write`] stores.
+    pub fn to_npz(&self) -> NpzOut {
         let (f, j) = (self.frames(), self.joints());
         let mut out = NpzOut::new();
         out.f32("poses", &[f, j, 3], flat(&self.poses))
@@ -80,7 +85,7 @@ impl MotionClip {
         if let Some(q) = self.retarget_check {
             out.f64("retarget_check", &[2], q.to_vec());
         }
-        out.write_atomic(path)
+        out
     }
 
     /// Reads a clip written by [`Self::write`].

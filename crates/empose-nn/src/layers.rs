@@ -240,26 +240,12 @@ pub struct Linear {
 }
 
 impl Linear {
-    /// Reads `<prefix>.weight` and `<prefix>.bias`.
-    pub fn load(w: &Weights, prefix: &str) -> Result<Self, WeightsError> {
-        let shape = w.shape(&format!("{prefix}.weight")).map(<[usize]>::to_vec).unwrap_or_default();
-        let (out, inputs) = match shape.as_slice() {
-            [o, i] => (*o, *i),
-            [] if w.shape(&format!("{prefix}.weight")).is_none() => {
-                return Err(WeightsError::Missing { path: w.path().into(), name: format!("{prefix}.weight") })
-            }
-            _ => {
-                return Err(WeightsError::Shape {
-                    path: w.path().into(),
-                    name: format!("{prefix}.weight"),
-                    found: shape,
-                    expected: vec![0, 0],
-                })
-            }
-        };
+    /// Reads `<prefix>.weight` (outputs x inputs) and `<prefix>.bias` (outputs),
+    /// each checked against the sizes the network needs.
+    pub fn load(w: &Weights, prefix: &str, inputs: usize, outputs: usize) -> Result<Self, WeightsError> {
         Ok(Self {
-            weight: Rows::new(w.get(&format!("{prefix}.weight"), &[out, inputs])?.to_vec(), w.is_half()),
-            bias: w.get(&format!("{prefix}.bias"), &[out])?.to_vec(),
+            weight: Rows::new(w.get(&format!("{prefix}.weight"), &[outputs, inputs])?.to_vec(), w.is_half()),
+            bias: w.get(&format!("{prefix}.bias"), &[outputs])?.to_vec(),
             inputs,
         })
     }

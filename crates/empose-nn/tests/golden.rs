@@ -17,7 +17,7 @@ fn matches_torch() {
     let y = r.require_floats("y").unwrap();
     let (batch, frames, inputs) = (x.shape[0], x.shape[1], x.shape[2]);
     let lstm = Lstm::load(&w, "lstm", 2, 7, 5).unwrap();
-    let mut lin = Linear::load(&w, "lin").unwrap();
+    let mut lin = Linear::load(&w, "lin", 5, 6).unwrap();
     lin.fold_batch_norm(&w, "bn", 1e-5).unwrap();
     let prelu = PRelu::load(&w, "prelu", 6).unwrap();
     for b in 0..batch {

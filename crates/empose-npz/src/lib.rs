@@ -104,8 +104,9 @@ impl NpzReader {
         Self::from_source(path, Box::new(BufReader::new(file)))
     }
 
-    /// Reads an archive held in memory; `name` stands for the path in messages.
-    pub fn from_bytes(name: impl Into<PathBuf>, bytes: &'static [u8]) -> Result<Self, NpzError> {
+    /// Reads an archive held in memory (embedded or owned bytes); `name` stands
+    /// for the path in messages.
+    pub fn from_bytes(name: impl Into<PathBuf>, bytes: impl AsRef<[u8]> + 'static) -> Result<Self, NpzError> {
         Self::from_source(name.into(), Box::new(io::Cursor::new(bytes)))
     }
 
@@ -376,17 +377,30 @@ impl NpzOut {
 
     /// Writes the archive (deflate-compressed) atomically (`empose_io::write_atomic_file`).
     pub fn write_atomic(&self, path: impl AsRef<Path>) -> Result<(), NpzError> {
-        let path = path.as_ref();
-        empose_io::write_atomic_file(path, |file| {
-            let mut npz = NpzWriter::new(BufWriter::new(file));
-            let options = zip::write::FileOptions::default().compression_method(zip::CompressionMethod::Deflated);
-            for (key, shape, data) in &self.arrays {
-                write_array(&mut npz, key, shape, data, options)?;
-            }
-            let mut inner = npz.zip_writer().finish().map_err(io::Error::other)?;
+        empose_io::write_atomic_file(path.as_ref(), |file| {
+            let mut inner = self.write_to(BufWriter::new(file))?;
             inner.flush()
         })
         .map_err(|cause| NpzError::Write { cause })
+    }
+
+    /// The archive's bytes, exactly as [`Self::write_atomic`] would write them
+    /// (the same arrays always give the same bytes).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        self.write_to(io::Cursor::new(Vec::new())).expect("writing an archive to memory cannot fail").into_inner()
+    }
+
+    fn write_to<W: io::Write + io::Seek>(&self, sink: W) -> io::Result<W> {
+        let mut npz = NpzWriter::new(sink);
+        // A fixed entry time (1980-01-01, zip's epoch) instead of the clock, so that
+        // the same arrays always give the same bytes.
+        let options = zip::write::FileOptions::default()
+            .compression_method(zip::CompressionMethod::Deflated)
+            .last_modified_time(zip::DateTime::default());
+        for (key, shape, data) in &self.arrays {
+            write_array(&mut npz, key, shape, data, options)?;
+        }
+        npz.zip_writer().finish().map_err(io::Error::other)
     }
 }
 
@@ -482,6 +496,22 @@ mod tests {
         assert!(r.floats("zzz").unwrap().is_none());
         assert!(matches!(r.require_floats("zzz"), Err(NpzError::Missing { .. })));
         assert!(matches!(r.strings("a"), Err(NpzError::DType { .. })));
+    }
+
+    #[test]
+    fn the_same_arrays_give_the_same_bytes_on_disk_and_in_memory() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut out = NpzOut::new();
+        out.f64("b", &[2], vec![0.25, -1.0]).string("s", "y");
+        out.write_atomic(dir.path().join("a.npz")).unwrap();
+        // Entries carry zip's epoch, not the clock: a later write is identical.
+        std::thread::sleep(std::time::Duration::from_millis(2100));
+        out.write_atomic(dir.path().join("b.npz")).unwrap();
+        let a = std::fs::read(dir.path().join("a.npz")).unwrap();
+        assert_eq!(a, std::fs::read(dir.path().join("b.npz")).unwrap());
+        assert_eq!(a, out.to_bytes());
+        let mut r = NpzReader::from_bytes("<memory>", out.to_bytes()).unwrap();
+        assert_eq!(r.require_floats("b").unwrap().data, vec![0.25, -1.0]);
     }
 
     #[test]

@@ -107,17 +107,22 @@ impl Placement {
                 })
             }
         };
-        let full = Self::builtin(&model.id)?;
+        let names: Vec<String> = names.iter().map(|n| n.to_string()).collect();
+        Self::builtin(&model.id)?.select(&names)
+    }
+
+    /// The sensors `names` of this table, in that order, with its emitter.
+    pub fn select(&self, names: &[String]) -> Result<Self, SensorError> {
         let sensors = names
             .iter()
             .map(|n| {
-                full.sensors.iter().find(|s| s.name == *n).cloned().ok_or_else(|| SensorError::Placement {
-                    origin: format!("built-in table for '{}'", model.id),
-                    message: format!("sensor '{n}' missing"),
+                self.sensors.iter().find(|s| &s.name == n).cloned().ok_or_else(|| SensorError::Placement {
+                    origin: format!("the sensor placement for body model '{}'", self.model.as_deref().unwrap_or("?")),
+                    message: format!("sensor '{n}' has no placement (it has {:?})", self.names()),
                 })
             })
             .collect::<Result<_, _>>()?;
-        Ok(Self { model: full.model, emitter: full.emitter, sensors })
+        Ok(Self { model: self.model.clone(), emitter: self.emitter.clone(), sensors })
     }
 
     /// Sensor names in order.

@@ -75,8 +75,13 @@ pub struct Recording {
     pub mask: Vec<bool>,
     /// Ground truth, when known.
     pub truth: Option<GroundTruth>,
-    /// Subject offsets, when known.
+    /// The subject's calibrated offsets, the ones the estimator is given: from
+    /// `empose calibrate`, the EM-POSE files, or for a simulation the subject's
+    /// mean with the calibration error a real calibration leaves.
     pub offsets: Option<SubjectOffsets>,
+    /// For simulated data: the offsets as worn, which made the readings (what a
+    /// calibration is measured against).
+    pub worn_offsets: Option<SubjectOffsets>,
     /// For simulated data: the clean virtual sensors the delivered ones came from.
     pub clean: Option<Vec<SensorReading>>,
     /// Per-reading fault flags (simulator bits: dropped, out of range, ...).
@@ -149,6 +154,11 @@ impl Recording {
 
     /// Writes the recording atomically.
     pub fn write(&self, path: &Path) -> Result<(), NpzError> {
+        self.to_npz().write_atomic(path)
+    }
+
+    /// The recording as the arrays [`Self::write`] stores.
+    pub fn to_npz(&self) -> NpzOut {
         let (f, s) = (self.frames(), self.sensors());
         let positions: Vec<Vec3> = self.readings.iter().map(|r| r.position).collect();
         let rotations: Vec<Mat3> = self.readings.iter().map(|r| r.rotation).collect();
@@ -172,17 +182,25 @@ impl Recording {
         if let Some(fl) = &self.flags {
             out.i64("sensor_flags", &[f, s], fl.iter().map(|&x| i64::from(x)).collect());
         }
-        if let Some(o) = &self.offsets {
-            out.f64("offset_means", &[s, 3], flatten3(&o.means))
-                .f64("offset_covs", &[s, 3, 3], flat_mats(&o.covs))
-                .f64("offset_r", &[s, 3, 3], flat_mats(&o.rotations));
+        for (o, [means, covs, r]) in [(&self.offsets, OFFSET_KEYS), (&self.worn_offsets, WORN_OFFSET_KEYS)] {
+            if let Some(o) = o {
+                out.f64(means, &[s, 3], flatten3(&o.means)).f64(covs, &[s, 3, 3], flat_mats(&o.covs)).f64(
+                    r,
+                    &[s, 3, 3],
+                    flat_mats(&o.rotations),
+                );
+            }
         }
-        out.write_atomic(path)
+        out
     }
 
     /// Reads a recording written by [`Self::write`].
     pub fn read(path: &Path) -> Result<Self, NpzError> {
-        let mut r = NpzReader::open(path)?;
+        Self::from_reader(NpzReader::open(path)?)
+    }
+
+    /// Reads a recording in this project's layout from an open archive.
+    pub fn from_reader(mut r: NpzReader) -> Result<Self, NpzError> {
         let names = r.strings("sensor_names")?.ok_or_else(|| r.missing("sensor_names"))?;
         let s = names.data.len();
         let (f, readings, mask) = read_sensors(&mut r, s)?;
@@ -198,7 +216,8 @@ impl Recording {
             }
             None => None,
         };
-        let offsets = read_offsets(&mut r, ["offset_means", "offset_covs", "offset_r"], s)?;
+        let offsets = read_offsets(&mut r, OFFSET_KEYS, s)?;
+        let worn_offsets = read_offsets(&mut r, WORN_OFFSET_KEYS, s)?;
         let clean = match r.floats("clean_pos")? {
             Some(cp) => {
                 let cp = per_sensor(&r, "clean_pos", &cp, Some(f), s, 3)?;
@@ -229,6 +248,7 @@ impl Recording {
             mask,
             truth,
             offsets,
+            worn_offsets,
             clean,
             flags,
             source,
@@ -241,7 +261,8 @@ impl Recording {
     /// `*_offsets.npz`, which wins over the offsets inside the clean file. The
     /// files carry no timestamps: frames are taken `1 / fps` apart.
     pub fn from_empose(clean: &Path, offsets: Option<&Path>, fps: f64) -> Result<Self, NpzError> {
-        Self::read_empose(clean, offsets, fps)
+        let offsets = offsets.map(NpzReader::open).transpose()?;
+        Self::from_empose_reader(NpzReader::open(clean)?, offsets, fps)
     }
 
     /// Reads a recording in either layout: this project's (it has
@@ -251,18 +272,30 @@ impl Recording {
     pub fn open(path: &Path) -> Result<Self, NpzError> {
         let r = NpzReader::open(path)?;
         if r.has("sensor_names") || !r.has("sensor_pos") {
-            return Self::read(path);
+            return Self::from_reader(r);
         }
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let offsets = name
             .strip_suffix("_clean.npz")
             .map(|stem| path.with_file_name(format!("{stem}_offsets.npz")))
-            .filter(|p| p.is_file());
-        Self::read_empose(path, offsets.as_deref(), EMPOSE_FPS)
+            .filter(|p| p.is_file())
+            .map(NpzReader::open)
+            .transpose()?;
+        Self::from_empose_reader(r, offsets, EMPOSE_FPS)
     }
 
-    fn read_empose(clean: &Path, offsets: Option<&Path>, fps: f64) -> Result<Self, NpzError> {
-        let mut r = NpzReader::open(clean)?;
+    /// Reads an open archive in either layout, as [`Self::open`] does (without
+    /// an offsets file beside it).
+    pub fn from_reader_any(r: NpzReader) -> Result<Self, NpzError> {
+        if r.has("sensor_names") || !r.has("sensor_pos") {
+            Self::from_reader(r)
+        } else {
+            Self::from_empose_reader(r, None, EMPOSE_FPS)
+        }
+    }
+
+    /// [`Self::from_empose`] on open archives.
+    pub fn from_empose_reader(mut r: NpzReader, offsets: Option<NpzReader>, fps: f64) -> Result<Self, NpzError> {
         let s = PRESET_12.len();
         let (f, readings, mask) = read_sensors(&mut r, s)?;
         let truth = match r.floats("smpl_poses")? {
@@ -280,12 +313,11 @@ impl Recording {
             }
             None => None,
         };
-        let mut subject = read_offsets(&mut r, ["offset_means", "offset_covs", "offset_r"], s)?;
-        if let Some(path) = offsets {
-            let mut o = NpzReader::open(path)?;
+        let mut subject = read_offsets(&mut r, OFFSET_KEYS, s)?;
+        if let Some(mut o) = offsets {
             subject = read_offsets(&mut o, ["means", "covs", "r"], s)?.or(subject);
         }
-        let name = clean.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = r.path().file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         Ok(Self {
             sensor_names: PRESET_12.iter().map(|s| s.to_string()).collect(),
             timestamps: (0..f).map(|i| i as f64 / fps).collect(),
@@ -293,6 +325,7 @@ impl Recording {
             mask,
             truth,
             offsets: subject,
+            worn_offsets: None,
             clean: None,
             flags: None,
             source: format!("EM-POSE {name}"),
@@ -317,6 +350,10 @@ fn read_sensors(r: &mut NpzReader, s: usize) -> Result<(usize, Vec<SensorReading
         .collect();
     Ok((f, readings, mask.data))
 }
+
+/// The keys of [`Recording::offsets`] and of [`Recording::worn_offsets`].
+const OFFSET_KEYS: [&str; 3] = ["offset_means", "offset_covs", "offset_r"];
+const WORN_OFFSET_KEYS: [&str; 3] = ["worn_offset_means", "worn_offset_covs", "worn_offset_r"];
 
 fn read_offsets(r: &mut NpzReader, keys: [&str; 3], s: usize) -> Result<Option<SubjectOffsets>, NpzError> {
     let Some(means) = r.floats(keys[0])? else { return Ok(None) };

@@ -68,6 +68,14 @@ fn empose_real_layout_loads_in_both_shapes() {
     assert!(e.contains("'sensor_pos'") && e.contains("(4, 30)") && e.contains("(4, 36)"), "{e}");
 }
 
+fn offsets(t: f64) -> empose_sensors::SubjectOffsets {
+    empose_sensors::SubjectOffsets {
+        means: vec![Vec3::new(t, 0.0, -t), Vec3::new(0.0, t, 0.0)],
+        covs: vec![Mat3::identity() * 1e-6; 2],
+        rotations: vec![rot(t), rot(2.0 * t)],
+    }
+}
+
 #[test]
 fn recording_round_trips_and_nan_readings_become_missing() {
     let (f, s) = (3usize, 2usize);
@@ -86,7 +94,8 @@ fn recording_round_trips_and_nan_readings_become_missing() {
             betas: vec![1.0],
             trans: vec![Vec3::zeros(); f],
         }),
-        offsets: None,
+        offsets: Some(offsets(0.01)),
+        worn_offsets: Some(offsets(0.02)),
         clean: Some(
             (0..f * s)
                 .map(|i| SensorReading { position: Vec3::new(0.0, i as f64, 0.0), rotation: Mat3::identity() })
@@ -102,6 +111,7 @@ fn recording_round_trips_and_nan_readings_become_missing() {
     assert_eq!(back.timestamps, rec.timestamps);
     assert_eq!(back.truth, rec.truth);
     assert_eq!((&back.clean, &back.flags), (&rec.clean, &rec.flags));
+    assert_eq!((&back.offsets, &back.worn_offsets), (&rec.offsets, &rec.worn_offsets), "both offset sets kept apart");
     assert_eq!(back.mask, vec![true, true, true, false, false, true], "the NaN reading is masked");
     for (a, b) in back.readings.iter().zip(&rec.readings).filter(|(a, _)| a.position.y.is_finite()) {
         assert_eq!(a, b);

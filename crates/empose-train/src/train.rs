@@ -21,7 +21,8 @@ use empose_model::{config::FORMAT, Arch, Estimator, Inputs, ModelConfig, Normali
 
 use crate::adam::Adam;
 use crate::nets::{l1, Network};
-use empose_model::synth::{prepare, Augment, Clips, Prepared, Sensors, Sequence, Synthesis};
+use empose_motion::split::Split;
+use empose_synth::{prepare, Augment, Clips, Prepared, Sensors, Sequence, Synthesis, Wearer};
 
 /// Weights of the training loss terms (the authors' published 6-sensor values).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -204,8 +205,9 @@ fn mix(seed: u64, step: u64, k: u64) -> u64 {
 impl Trainer {
     /// A fresh run (weights from `options.seed`) on the clips of `data`.
     pub fn new(options: TrainOptions, data: &Path, model: BodyModel) -> Result<Self> {
-        let train = Clips::load(data, "train", None, &options.datasets)?;
-        let validation_clips = Clips::load(data, "validation", Some(options.validation_clips), &options.datasets).ok();
+        let train = Clips::load(data, Split::Train, None, &options.datasets)?;
+        let validation_clips =
+            Clips::load(data, Split::Validation, Some(options.validation_clips), &options.datasets).ok();
         Self::with_clips(options, train, validation_clips, model)
     }
 
@@ -248,7 +250,7 @@ impl Trainer {
             config.fps,
         );
         let synthesis = Synthesis {
-            offsets: options.offsets,
+            wearer: if options.offsets { Wearer::Random } else { Wearer::Skin },
             em: options.em.then(empose_em::EmConfig::default),
             shape_sigma: options.shape_sigma,
             augment: options.augment,
@@ -294,8 +296,9 @@ impl Trainer {
                         let frames = clip.frames().min(600);
                         plain.sequence(&model, &sensors, clip, 0.0, frames, 1_000_003 + i as u64)
                     })
-                    .collect()
+                    .collect::<Result<Vec<_>>>()
             })
+            .transpose()?
             .unwrap_or_default();
         let data = Data {
             options,
@@ -604,7 +607,7 @@ impl Trainer {
     }
 
     /// A fresh synthetic sequence from a training clip (for tests and tools).
-    pub fn synthesize(&self, clip: usize, frames: usize, seed: u64) -> Sequence {
+    pub fn synthesize(&self, clip: usize, frames: usize, seed: u64) -> Result<Sequence> {
         let clip = &self.data.train.clips[clip];
         self.data.synthesis.sequence(&self.data.model, &self.data.sensors, clip, 0.0, frames.min(clip.frames()), seed)
     }
@@ -642,7 +645,11 @@ impl Data {
                 let flip = !self.mirrored.is_empty() && mix(seed, 0x4D49_5252, 1) & 1 == 1;
                 let clip = if flip { &self.mirrored[c as usize] } else { &self.train.clips[c as usize] };
                 let start = f as f64 / clip.fps;
-                let seq = self.synthesis.sequence(&self.model, &self.sensors, clip, start, self.options.window, seed);
+                // Training wears random subjects or none, whose draws cannot fail.
+                let seq = self
+                    .synthesis
+                    .sequence(&self.model, &self.sensors, clip, start, self.options.window, seed)
+                    .expect("a random or skin wearer covers every sensor");
                 prepare(&self.model, &self.layout, &self.normaliser, &seq, s)
             })
             .collect()

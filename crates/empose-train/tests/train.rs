@@ -4,10 +4,10 @@
 use std::path::Path;
 
 use empose_body::BodyModel;
-use empose_model::synth::Clips;
 use empose_model::{Arch, Estimator};
 use empose_motion::MotionClip;
 use empose_sensors::PRESET_12;
+use empose_synth::Clips;
 use empose_train::{TrainOptions, Trainer};
 
 fn demo_clips() -> Clips {
@@ -36,7 +36,7 @@ fn trainer(o: TrainOptions) -> Trainer {
 }
 
 /// Every estimate of tch's forward on one sequence, flattened.
-fn tch_estimates(t: &mut Trainer, prepared: &empose_model::synth::Prepared) -> Vec<Vec<f32>> {
+fn tch_estimates(t: &mut Trainer, prepared: &empose_synth::Prepared) -> Vec<Vec<f32>> {
     t.forward_eval(std::slice::from_ref(prepared))
         .iter()
         .map(|e| Vec::<f32>::try_from(e.reshape([-1])).unwrap())
@@ -59,7 +59,7 @@ fn rust_inference_equals_tch_forward_for_every_architecture() {
         let dir = tempfile::tempdir().unwrap();
         t.export(dir.path()).unwrap();
         let est = Estimator::load(dir.path(), t.data.model.clone()).unwrap();
-        let seq = t.synthesize(0, 40, 11);
+        let seq = t.synthesize(0, 40, 11).unwrap();
         let prepared = t.prepare(&seq);
         let estimates = tch_estimates(&mut t, &prepared);
         let mut est_offline = est.clone();
@@ -168,7 +168,7 @@ fn temporal_gate_matches_tch_streams_like_offline_and_joins_a_trained_run() {
     t.export(dir.path()).unwrap();
     let est = Estimator::load(dir.path(), t.data.model.clone()).unwrap();
     assert!(est.config.sizes.gate);
-    let seq = t.synthesize(0, 40, 5);
+    let seq = t.synthesize(0, 40, 5).unwrap();
     let prepared = t.prepare(&seq);
     let estimates = tch_estimates(&mut t, &prepared);
     assert_eq!(estimates.len(), 2 + 2, "N + 1 refined estimates and the gated one");

@@ -1,0 +1,545 @@
+//! Clips of one split from an imported motion directory, and synthetic sensor
+//! sequences read off them (paper Sec. 5.3), normalised exactly as inference does.
+
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+use rayon::prelude::*;
+
+use empose_body::{rotation, BodyModel, Mat3, Pose, Vec3};
+use empose_em::EmConfig;
+use empose_model::gradient::{joint_positions, Scratch};
+use empose_model::{Normalised, Normaliser, ParamLayout};
+use empose_motion::split::Split;
+use empose_motion::MotionClip;
+use empose_sensors::{Placement, RigState, SensorOffset, SensorReading, SensorRig, SensorSpec, Subject};
+
+/// The clips of one split, as listed in `manifest.json` of `empose motion import`.
+pub struct Clips {
+    /// The clips.
+    pub clips: Vec<MotionClip>,
+    /// Their file names.
+    pub names: Vec<String>,
+    /// Training sampling weight per frame of each clip (the manifest's `weight`, default 1).
+    pub weights: Vec<f64>,
+}
+
+impl Clips {
+    /// Loads every clip of `split` ("train", "validation", "test") listed in
+    /// `DIR/manifest.json`, of the manifest's `datasets` (empty: all), at most
+    /// `limit` of them (in manifest order). Training leaves out clips the import
+    /// quarantined (motion outside the anatomical limits); validation and test
+    /// keep every clip.
+    pub fn load(dir: &Path, split: Split, limit: Option<usize>, datasets: &[String]) -> Result<Self> {
+        let path = dir.join(empose_motion::manifest::FILE_NAME);
+        let manifest = empose_motion::Manifest::read(dir)?;
+        let listed = manifest.select(split, datasets, limit);
+        if listed.is_empty() && !datasets.is_empty() {
+            bail!(
+                "{}: no clips of datasets {datasets:?} in split '{split}' (the manifest has {:?})",
+                path.display(),
+                manifest.dataset_names()
+            );
+        }
+        if listed.is_empty() {
+            bail!("{}: no clips in split '{split}'", path.display());
+        }
+        let (files, weights): (Vec<String>, Vec<f64>) = listed.iter().map(|c| (c.file.clone(), c.weight)).unzip();
+        let clips = files
+            .par_iter()
+            .map(|f| MotionClip::read(&dir.join(f)).map_err(anyhow::Error::from))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self { clips, names: files, weights })
+    }
+
+    /// Clips of equal weight.
+    pub fn new(clips: Vec<MotionClip>, names: Vec<String>) -> Self {
+        let weights = vec![1.0; clips.len()];
+        Self { clips, names, weights }
+    }
+
+    /// Total frames.
+    pub fn frames(&self) -> usize {
+        self.clips.iter().map(|c| c.frames()).sum()
+    }
+}
+
+/// Who wears the sensors of a synthetic sequence or recording.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub enum Wearer {
+    /// A new random subject ([`Subject::random`]) for every sequence.
+    #[default]
+    Random,
+    /// This subject, its offsets drawn for every sequence from its distribution.
+    Subject(Subject),
+    /// Sensors on the skin: no offsets and nothing to calibrate.
+    Skin,
+}
+
+/// One draw of a body and of how the sensors sit on it, for one sequence.
+pub(crate) struct Draw {
+    /// Shape coefficients.
+    pub betas: Vec<f64>,
+    /// Offsets as worn (drawn from the subject's distribution).
+    pub worn: Vec<SensorOffset>,
+    /// What a calibration gives: the subject's mean offsets, slightly wrong.
+    pub calibrated: Vec<SensorOffset>,
+    /// The subject's translation covariances (empty on the skin).
+    pub covs: Vec<Mat3>,
+}
+
+/// How synthetic sequences and recordings are made. The one rule for training,
+/// `eval`, `simulate`, the demo and the benchmarks: the clip's own betas when it
+/// has them, else a random shape (`shape_sigma`); offsets drawn per sequence from
+/// the wearer; the estimator given the subject's mean offsets with a calibration
+/// error (`calibration_sigma`), as from `empose calibrate`.
+#[derive(Debug, Clone)]
+pub struct Synthesis {
+    /// Frame rate, Hz.
+    pub fps: f64,
+    /// Who wears the sensors: whose offsets are drawn per sequence.
+    pub wearer: Wearer,
+    /// The EM tracker model; `None` for ideal virtual sensors.
+    pub em: Option<EmConfig>,
+    /// Calibration error of the offsets removed before estimation: translation (m)
+    /// and rotation (rad) standard deviations per axis.
+    pub calibration_sigma: (f64, f64),
+    /// Standard deviation of the random shape coefficients (for clips without
+    /// their own betas).
+    pub shape_sigma: f64,
+    /// Augmentation of the motion and the sensors (training only).
+    pub augment: Augment,
+}
+
+impl Default for Synthesis {
+    fn default() -> Self {
+        Self {
+            fps: 60.0,
+            wearer: Wearer::Random,
+            em: None,
+            calibration_sigma: (0.003, 0.02),
+            shape_sigma: 1.0,
+            augment: Augment::default(),
+        }
+    }
+}
+
+/// Augmentation for training on motion from other studios and real sensors
+/// (issue 11, item 6). Off by default, and drawn from its own random stream, so
+/// that sequences without it are exactly those of earlier versions.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Augment {
+    /// Draw half the training windows from the left/right mirrored clip (the
+    /// trainer picks the clip; see `MotionClip::mirrored`).
+    #[serde(default)]
+    pub mirror: bool,
+    /// Play the motion at a random speed, log-uniform in `[1 / w, w]` (1 or 0: off).
+    #[serde(default)]
+    pub time_warp: f64,
+    /// Sensors slipping on the skin: each offset drifts linearly over the
+    /// sequence by a random translation (m) and rotation (rad) of these standard
+    /// deviations per axis, away from where calibration found it (paper Sec. 5.2).
+    #[serde(default)]
+    pub slip: (f64, f64),
+}
+
+impl Augment {
+    /// Speed factor of one sequence.
+    fn speed(&self, rng: &mut impl Rng) -> f64 {
+        if self.time_warp > 1.0 {
+            let l = self.time_warp.ln();
+            rng.random_range(-l..l).exp()
+        } else {
+            1.0
+        }
+    }
+
+    /// Per-sensor drift (translation, rotation vector) reached at the end of a sequence.
+    fn drift(&self, sensors: usize, rng: &mut impl Rng) -> Vec<(Vec3, Vec3)> {
+        let (st, sr) = self.slip;
+        if st <= 0.0 && sr <= 0.0 {
+            return Vec::new();
+        }
+        let mut v = |s: f64| Vec3::new(gaussian(rng), gaussian(rng), gaussian(rng)) * s;
+        (0..sensors).map(|_| (v(st), v(sr))).collect()
+    }
+}
+
+/// `offsets` slipped by the fraction `a` of their drift, written into `out`; without
+/// drift (no slip augmentation) `offsets` themselves, copied nowhere.
+fn slipped<'a>(
+    offsets: &'a [SensorOffset],
+    drift: &[(Vec3, Vec3)],
+    a: f64,
+    out: &'a mut Vec<SensorOffset>,
+) -> &'a [SensorOffset] {
+    if drift.is_empty() {
+        return offsets;
+    }
+    out.clear();
+    out.extend(offsets.iter().enumerate().map(|(i, o)| match drift.get(i) {
+        Some((dt, dr)) => {
+            SensorOffset { translation: o.translation + dt * a, rotation: o.rotation * rotation::exp(&(dr * a)) }
+        }
+        None => *o,
+    }));
+    out
+}
+
+/// One synthetic sequence: calibrated readings (subject's estimated mean offsets
+/// removed), presence, and the true world poses.
+#[derive(Debug, Clone)]
+pub struct Sequence {
+    /// frames x sensors.
+    pub readings: Vec<SensorReading>,
+    /// Presence, frames x sensors.
+    pub mask: Vec<bool>,
+    /// True poses (world).
+    pub truth: Vec<Pose>,
+}
+
+/// The sensors of a checkpoint, plus the emitter for EM simulation.
+pub struct Sensors {
+    /// Sensors in input order.
+    pub rig: SensorRig,
+    /// The same sensors with the emitter as one more, last.
+    with_emitter: SensorRig,
+}
+
+impl Sensors {
+    /// The built-in placement's `names` on `model`, with its emitter.
+    pub fn new(model: &BodyModel, names: &[String]) -> Result<Self> {
+        Self::from_placement(model, &Placement::builtin(&model.id)?.select(names)?)
+    }
+
+    /// The sensors of a placement table on `model`, with the emitter it names.
+    pub fn from_placement(model: &BodyModel, placement: &Placement) -> Result<Self> {
+        let rig = SensorRig::new(model, placement)?;
+        let emitter = placement
+            .emitter
+            .clone()
+            .with_context(|| format!("the sensor placement for '{}' names no [emitter] location", model.id))?;
+        let mut specs = placement.sensors.clone();
+        specs.push(SensorSpec { name: "emitter".into(), vertex: emitter.vertex, neighbor: emitter.neighbor });
+        let with_emitter = SensorRig::new(model, &Placement { sensors: specs, ..placement.clone() })?;
+        Ok(Self { rig, with_emitter })
+    }
+
+    /// The solver's hemisphere prior: where each sensor, worn with `worn`, sits
+    /// relative to the emitter at rest (emitter frame).
+    pub(crate) fn emitter_prior(&self, model: &BodyModel, worn: &[SensorOffset]) -> Vec<Vec3> {
+        let s = self.rig.len();
+        let mut full = worn.to_vec();
+        full.resize(s + 1, SensorOffset::default());
+        let mut st = RigState::default();
+        self.with_emitter.read(model, &Pose::rest(model), &full, &mut st);
+        let e0 = st.readings[s];
+        st.readings[..s].iter().map(|r| e0.rotation.transpose() * (r.position - e0.position)).collect()
+    }
+
+    /// The EM tracker's view of these sensors over `duration` seconds at `fps`:
+    /// `read(t, rig, state)` poses the sensors and the emitter (`rig` holds both,
+    /// the emitter last) at time t.
+    pub(crate) fn through_em(
+        &self,
+        config: &EmConfig,
+        prior: &[Vec3],
+        duration: f64,
+        fps: f64,
+        seed: u64,
+        mut read: impl FnMut(f64, &SensorRig, &mut RigState),
+    ) -> empose_em::Simulated {
+        let s = self.rig.len();
+        let mut st = RigState::default();
+        empose_em::simulate(config, duration, fps, prior, seed, |t| {
+            read(t, &self.with_emitter, &mut st);
+            (st.readings[s], st.readings[..s].to_vec())
+        })
+    }
+}
+
+fn gaussian(rng: &mut impl Rng) -> f64 {
+    StandardNormal.sample(rng)
+}
+
+/// The clip's pose at time t (interpolated) as a body pose with shape `betas`.
+pub fn pose_at(model: &BodyModel, clip: &MotionClip, t: f64, betas: &[f64]) -> Pose {
+    let (rot, trans) = clip.sample(t);
+    Pose::from_parts(model, &rot, trans, betas)
+}
+
+impl Synthesis {
+    /// A sequence of `frames` frames from `clip` starting at `start` seconds.
+    pub fn sequence(
+        &self,
+        model: &BodyModel,
+        sensors: &Sensors,
+        clip: &MotionClip,
+        start: f64,
+        frames: usize,
+        seed: u64,
+    ) -> Result<Sequence> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let s = sensors.rig.len();
+        let Draw { betas, worn: drawn, calibrated, .. } = self.draw(model, &sensors.rig.names, clip, &mut rng)?;
+        let mut aug = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5A17_A060_0000_0001);
+        let speed = self.augment.speed(&mut aug);
+        let drift = self.augment.drift(s, &mut aug);
+        let duration = (frames.max(1) - 1) as f64 / self.fps;
+        // A faster playback covers more of the clip: start earlier so it still fits.
+        let start = if speed > 1.0 {
+            start.min(((clip.frames().max(1) - 1) as f64 / clip.fps - duration * speed).max(0.0))
+        } else {
+            start
+        };
+        let clip_time = |t: f64| start + t * speed;
+        let times: Vec<f64> = (0..frames).map(|f| f as f64 / self.fps).collect();
+        let truth: Vec<Pose> = times.iter().map(|&t| pose_at(model, clip, clip_time(t), &betas)).collect();
+        let mut slip_buf = Vec::with_capacity(s + 1);
+        let (raw, mask) = match &self.em {
+            None => {
+                let mut state = RigState::default();
+                let mut out = Vec::with_capacity(frames * s);
+                for (p, &t) in truth.iter().zip(&times) {
+                    let worn = slipped(&drawn, &drift, t / duration.max(1e-9), &mut slip_buf);
+                    sensors.rig.read(model, p, worn, &mut state);
+                    out.extend_from_slice(&state.readings);
+                }
+                (out, vec![true; frames * s])
+            }
+            Some(config) => {
+                let mut full = drawn.clone();
+                full.push(SensorOffset::default());
+                let prior = sensors.emitter_prior(model, &drawn);
+                let sim = sensors.through_em(config, &prior, duration, self.fps, seed, |t, rig, st| {
+                    let worn = slipped(&full, &drift, t / duration.max(1e-9), &mut slip_buf);
+                    rig.read(model, &pose_at(model, clip, clip_time(t), &betas), worn, st);
+                });
+                let mut readings = sim.readings;
+                let mut mask = sim.mask;
+                readings.resize(frames * s, SensorReading { position: Vec3::zeros(), rotation: Mat3::identity() });
+                mask.resize(frames * s, false);
+                (readings, mask)
+            }
+        };
+        let readings = raw.iter().enumerate().map(|(i, r)| calibrated[i % s].remove(r)).collect();
+        Ok(Sequence { readings, mask, truth })
+    }
+
+    /// The body and sensor offsets of one sequence. The draws come in a fixed
+    /// order from `rng` (shape, subject, offsets, calibration error), whatever is
+    /// used, so that one seed gives one subject.
+    pub(crate) fn draw(
+        &self,
+        model: &BodyModel,
+        names: &[String],
+        clip: &MotionClip,
+        rng: &mut impl Rng,
+    ) -> Result<Draw> {
+        let mut betas: Vec<f64> =
+            (0..model.shape_dims).map(|_| (self.shape_sigma * gaussian(rng)).clamp(-3.0, 3.0)).collect();
+        if !clip.betas.is_empty() {
+            betas.iter_mut().zip(clip.betas.iter().chain(std::iter::repeat(&0.0))).for_each(|(b, c)| *b = *c);
+        }
+        let subject = match &self.wearer {
+            Wearer::Skin => {
+                let zero = vec![SensorOffset::default(); names.len()];
+                return Ok(Draw { betas, worn: zero.clone(), calibrated: zero, covs: Vec::new() });
+            }
+            Wearer::Random => std::borrow::Cow::Owned(Subject::random(names, rng)),
+            Wearer::Subject(subject) => std::borrow::Cow::Borrowed(subject),
+        };
+        let worn = subject.sample_offsets(names, rng)?;
+        let mean = subject.mean_offsets(names)?;
+        let (st, sr) = self.calibration_sigma;
+        let calibrated = mean
+            .iter()
+            .map(|o| {
+                let dt = Vec3::new(gaussian(rng), gaussian(rng), gaussian(rng)) * st;
+                let dr = Vec3::new(gaussian(rng), gaussian(rng), gaussian(rng)) * sr;
+                SensorOffset { translation: o.translation + dt, rotation: o.rotation * rotation::exp(&dr) }
+            })
+            .collect();
+        let covs = names
+            .iter()
+            .map(|n| {
+                let x = subject.sensors.iter().find(|x| &x.name == n).expect("offsets were drawn for every name");
+                Mat3::from_fn(|r, c| x.translation_cov[r][c])
+            })
+            .collect();
+        Ok(Draw { betas, worn, calibrated, covs })
+    }
+}
+
+/// One sequence made ready for the network: inputs, normalised frames (for the
+/// gradient input and L_r), and the targets in the normalised frame.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// frames x D network input.
+    pub x: Vec<f32>,
+    /// Normalised frames.
+    pub frames: Vec<Normalised>,
+    /// frames x |Omega| targets.
+    pub targets: Vec<f32>,
+    /// Target joint positions per frame (layout joints, zero translation).
+    pub joints: Vec<Vec<Vec3>>,
+}
+
+/// Normalises a sequence and expresses its truth in the normalised frames.
+pub fn prepare(model: &BodyModel, layout: &ParamLayout, normaliser: &Normaliser, seq: &Sequence, s: usize) -> Prepared {
+    let mut norm = normaliser.clone();
+    norm.reset();
+    let root = model.order[0];
+    let mut scratch = Scratch::default();
+    let (mut x, mut frames, mut targets, mut joints) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (f, truth) in seq.truth.iter().enumerate() {
+        let n = norm.push(&seq.readings[f * s..(f + 1) * s], &seq.mask[f * s..(f + 1) * s]);
+        let mut local = truth.clone();
+        local.rotations[root] = rotation::log(&(n.rotation.transpose() * rotation::exp(&truth.rotations[root])));
+        let t = layout.from_pose(&local);
+        joints.push(joint_positions(model, layout, &t, &mut scratch));
+        x.extend_from_slice(&n.x);
+        targets.extend_from_slice(&t);
+        frames.push(n);
+    }
+    Prepared { x, frames, targets, joints }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn setup() -> (BodyModel, Sensors, MotionClip) {
+        let model = BodyModel::open_default();
+        let names: Vec<String> =
+            ["back", "head", "left_lower_arm", "right_lower_arm", "left_lower_leg", "right_lower_leg"]
+                .map(String::from)
+                .into();
+        let sensors = Sensors::new(&model, &names).unwrap();
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+        (model, sensors, MotionClip::read(&path).unwrap())
+    }
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn clips_load_by_split_and_dataset() {
+        let (_, _, clip) = setup();
+        let dir = tempfile::tempdir().unwrap();
+        let mut entries = Vec::new();
+        for (file, dataset, split, quarantined) in [
+            ("a.npz", "studio-a", "train", false),
+            ("b.npz", "studio-b", "train", false),
+            ("c.npz", "studio-b", "train", true),
+            ("d.npz", "studio-b", "test", false),
+        ] {
+            clip.write(&dir.path().join(file)).unwrap();
+            entries.push(
+                serde_json::json!({"file": file, "dataset": dataset, "split": split, "quarantined": quarantined}),
+            );
+        }
+        let manifest = serde_json::json!({ "clips": entries });
+        std::fs::write(dir.path().join("manifest.json"), manifest.to_string()).unwrap();
+        let names = |split: &str, datasets: &[&str]| {
+            let d: Vec<String> = datasets.iter().map(|s| s.to_string()).collect();
+            Clips::load(dir.path(), split.parse().unwrap(), None, &d).map(|c| c.names)
+        };
+        assert_eq!(names("train", &[]).unwrap(), ["a.npz", "b.npz"], "quarantined clips are not trained on");
+        assert_eq!(names("train", &["studio-b"]).unwrap(), ["b.npz"]);
+        assert_eq!(names("test", &["studio-b", "studio-a"]).unwrap(), ["d.npz"]);
+        let e = names("test", &["studio-a"]).unwrap_err().to_string();
+        assert!(e.contains("no clips of datasets") && e.contains("studio-b"), "{e}");
+    }
+
+    #[test]
+    fn time_warp_plays_the_clip_at_the_drawn_speed() {
+        let (model, sensors, clip) = setup();
+        let synth = Synthesis { augment: Augment { time_warp: 1.25, ..Augment::default() }, ..Synthesis::default() };
+        let mut speeds = Vec::new();
+        for seed in 0..40u64 {
+            let s = synth.augment.speed(&mut rand::rngs::StdRng::seed_from_u64(seed ^ 0x5A17_A060_0000_0001));
+            assert!((0.8 - 1e-9..=1.25 + 1e-9).contains(&s), "speed {s}");
+            speeds.push(s);
+        }
+        assert!(speeds.iter().any(|&s| s < 0.9) && speeds.iter().any(|&s| s > 1.1), "{speeds:?}");
+        let seed = (0..40).max_by(|&a, &b| speeds[a].total_cmp(&speeds[b])).unwrap() as u64;
+        let seq = synth.sequence(&model, &sensors, &clip, 0.5, 30, seed).unwrap();
+        let plain = Synthesis::default().sequence(&model, &sensors, &clip, 0.5, 30, seed).unwrap();
+        let betas = &seq.truth[0].betas;
+        for f in [0, 10, 29] {
+            let want = pose_at(&model, &clip, 0.5 + f as f64 / 60.0 * speeds[seed as usize], betas);
+            for (a, b) in seq.truth[f].rotations.iter().zip(&want.rotations) {
+                assert!((a - b).norm() < 1e-9, "frame {f}");
+            }
+        }
+        // The same subject and frame 0, but later frames of the clip.
+        let apart = |f: usize| -> f64 {
+            seq.truth[f]
+                .rotations
+                .iter()
+                .zip(&plain.truth[f].rotations)
+                .map(|(a, b)| (a - b).norm())
+                .fold(0.0, f64::max)
+        };
+        assert!(apart(0) < 1e-12 && apart(29) > 1e-2, "{} {}", apart(0), apart(29));
+    }
+
+    #[test]
+    fn slipping_sensors_start_where_calibrated_and_drift_away() {
+        let (model, sensors, clip) = setup();
+        let slip = Synthesis { augment: Augment { slip: (0.005, 0.05), ..Augment::default() }, ..Synthesis::default() };
+        let a = slip.sequence(&model, &sensors, &clip, 0.2, 32, 3).unwrap();
+        let b = Synthesis::default().sequence(&model, &sensors, &clip, 0.2, 32, 3).unwrap();
+        let s = sensors.rig.len();
+        let moved = |f: usize| -> f64 {
+            (0..s).map(|i| (a.readings[f * s + i].position - b.readings[f * s + i].position).norm()).fold(0.0, f64::max)
+        };
+        assert!(moved(0) < 1e-12, "no slip at the start: {}", moved(0));
+        assert!(moved(16) > 1e-4 && moved(31) > moved(16), "{} {}", moved(16), moved(31));
+        assert!(moved(31) < 0.05, "a few mm, not a different body: {}", moved(31));
+    }
+
+    #[test]
+    fn the_network_input_does_not_see_the_heading() {
+        // Random heading is no augmentation here: the input is expressed in the
+        // anchor sensor's frame and the EM emitter is worn, so turning the whole
+        // motion about the vertical changes nothing the network sees.
+        let (model, sensors, clip) = setup();
+        let turn = rotation::exp(&Vec3::new(0.0, 1.3, 0.0));
+        let root = clip.joint_names.iter().position(|n| n == &model.joint_names[model.order[0]]).unwrap();
+        let mut turned = clip.clone();
+        for f in 0..clip.frames() {
+            let k = f * clip.joints() + root;
+            turned.poses[k] = rotation::log(&(turn * rotation::exp(&clip.poses[k])));
+            turned.trans[f] = turn * clip.trans[f];
+        }
+        let layout = ParamLayout::articulated(&model);
+        let normaliser = Normaliser::for_rig(
+            &model,
+            &sensors.rig,
+            0,
+            empose_model::Reference::Smoothed,
+            empose_model::Inputs::default(),
+            60.0,
+        );
+        for em in [None, Some(EmConfig::default())] {
+            let synth = Synthesis { em, ..Synthesis::default() };
+            let s = sensors.rig.len();
+            let a =
+                prepare(&model, &layout, &normaliser, &synth.sequence(&model, &sensors, &clip, 0.3, 40, 9).unwrap(), s);
+            let b = prepare(
+                &model,
+                &layout,
+                &normaliser,
+                &synth.sequence(&model, &sensors, &turned, 0.3, 40, 9).unwrap(),
+                s,
+            );
+            assert!(max_diff(&a.x, &b.x) < 2e-4, "input differs by {}", max_diff(&a.x, &b.x));
+            assert!(max_diff(&a.targets, &b.targets) < 2e-4, "targets differ by {}", max_diff(&a.targets, &b.targets));
+        }
+    }
+}

@@ -1,0 +1,147 @@
+//! The estimator on small checkpoints made by `empose train`
+//! (empose-model/tests/data), fed synthetic sequences: causal
+//! streaming equals offline estimation, missing sensors are data, bad input and
+//! bad checkpoints are refused with errors that say what is wrong.
+
+use std::path::{Path, PathBuf};
+
+use empose_body::{BodyModel, Vec3};
+use empose_model::{Estimator, ModelConfig};
+use empose_motion::MotionClip;
+use empose_synth::{Sensors, Sequence, Synthesis};
+
+fn data(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../empose-model/tests/data").join(name)
+}
+
+fn demo_clip() -> MotionClip {
+    MotionClip::read(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz")).unwrap()
+}
+
+fn sequence(est: &Estimator, frames: usize, em: bool) -> Sequence {
+    let sensors = Sensors::new(&est.model, &est.config.sensors).unwrap();
+    let synth = Synthesis { em: em.then(empose_em::EmConfig::default), ..Synthesis::default() };
+    synth.sequence(&est.model, &sensors, &demo_clip(), 0.2, frames, 5).unwrap()
+}
+
+#[test]
+fn causal_stream_equals_offline_estimate() {
+    let est = Estimator::load(&data("tiny-lgd-rnn"), BodyModel::open_default()).unwrap();
+    assert!(est.config.arch.causal());
+    let seq = sequence(&est, 90, true);
+    let offline = est.estimate(&seq.readings, &seq.mask).unwrap();
+    let s = est.rig.len();
+    let mut stream = est.stream().unwrap();
+    for (f, (r, m)) in seq.readings.chunks(s).zip(seq.mask.chunks(s)).enumerate() {
+        let p = stream.push(r, m).unwrap();
+        for (a, b) in p.rotations.iter().zip(&offline[f].rotations) {
+            assert!((a - b).norm() < 1e-6, "frame {f}: {a} vs {b}");
+        }
+        assert!((p.trans - offline[f].trans).norm() < 1e-6);
+    }
+    // A reset stream starts over exactly.
+    stream.reset();
+    let again = stream.push(&seq.readings[..s], &seq.mask[..s]).unwrap();
+    assert!((again.rotations[0] - offline[0].rotations[0]).norm() < 1e-6);
+}
+
+#[test]
+fn missing_and_nan_sensors_are_data_not_crashes() {
+    let est = Estimator::load(&data("tiny-lgd-rnn"), BodyModel::open_default()).unwrap();
+    let mut seq = sequence(&est, 40, false);
+    let s = est.rig.len();
+    for f in 0..40 {
+        // The anchor (back) drops for a while, a wrist is NaN, a leg is masked.
+        if (10..20).contains(&f) {
+            seq.mask[f * s] = false;
+        }
+        seq.readings[f * s + 2].position = Vec3::new(f64::NAN, 0.0, 0.0);
+        seq.mask[f * s + 3] = f % 3 != 0;
+    }
+    // Everything missing from the start, for a few frames.
+    for v in &mut seq.mask[..3 * s] {
+        *v = false;
+    }
+    let poses = est.estimate(&seq.readings, &seq.mask).unwrap();
+    assert_eq!(poses.len(), 40);
+    for p in &poses {
+        assert!(p.rotations.iter().all(|r| r.iter().all(|v| v.is_finite())));
+        assert!(p.trans.iter().all(|v| v.is_finite()) && p.betas.iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn bidirectional_checkpoint_runs_offline_and_refuses_to_stream() {
+    let est = Estimator::load(&data("tiny-birnn"), BodyModel::open_default()).unwrap();
+    let seq = sequence(&est, 30, false);
+    assert_eq!(est.estimate(&seq.readings, &seq.mask).unwrap().len(), 30);
+    let e = est.stream().unwrap_err().to_string();
+    assert!(e.contains("not causal"), "{e}");
+}
+
+#[test]
+fn wrong_inputs_and_checkpoints_are_refused_by_name() {
+    let est = Estimator::load(&data("tiny-lgd-rnn"), BodyModel::open_default()).unwrap();
+    let seq = sequence(&est, 5, false);
+    let e = est.estimate(&seq.readings[..7], &seq.mask[..7]).unwrap_err().to_string();
+    assert!(e.contains("6 sensor readings"), "{e}");
+    let e = est.clone().with_offsets(vec![Default::default(); 2]).unwrap_err().to_string();
+    assert!(e.contains("2 offsets given for 6 sensors"), "{e}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = std::fs::read_to_string(data("tiny-lgd-rnn/config.json")).unwrap();
+    std::fs::write(dir.path().join("config.json"), cfg.replace("\"format\": 1", "\"format\": 9")).unwrap();
+    std::fs::copy(data("tiny-lgd-rnn/weights.safetensors"), dir.path().join("weights.safetensors")).unwrap();
+    let e = Estimator::load(dir.path(), BodyModel::open_default()).unwrap_err().to_string();
+    assert!(e.contains("config.json") && e.contains("format 9"), "{e}");
+
+    std::fs::write(dir.path().join("config.json"), cfg.replace("\"rnn_hidden\": 16", "\"rnn_hidden\": 32")).unwrap();
+    let e = Estimator::load(dir.path(), BodyModel::open_default()).unwrap_err().to_string();
+    assert!(e.contains("weights.safetensors") && e.contains("init.rnn.") && e.contains("[64]"), "{e}");
+
+    std::fs::write(dir.path().join("config.json"), cfg.replace("\"left_lower_leg\"\n", "\"left_pinky\"\n")).unwrap();
+    let e = Estimator::load(dir.path(), BodyModel::open_default()).unwrap_err().to_string();
+    assert!(e.contains("left_pinky"), "{e}");
+
+    std::fs::write(dir.path().join("config.json"), "{ not json").unwrap();
+    let e = ModelConfig::read(&dir.path().join("config.json")).unwrap_err().to_string();
+    assert!(e.contains("not a checkpoint sidecar"), "{e}");
+}
+
+#[test]
+fn f16_storage_is_computed_in_f16_and_agrees_with_f32() {
+    use safetensors::tensor::{Dtype, TensorView};
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(data("tiny-lgd-rnn/config.json"), dir.path().join("config.json")).unwrap();
+    let bytes = std::fs::read(data("tiny-lgd-rnn/weights.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let halves: Vec<(String, Vec<usize>, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(name, view)| {
+            assert_eq!(view.dtype(), Dtype::F32);
+            let h: Vec<u8> = view
+                .data()
+                .chunks_exact(4)
+                .flat_map(|c| half::f16::from_f32(f32::from_le_bytes([c[0], c[1], c[2], c[3]])).to_le_bytes())
+                .collect();
+            (name, view.shape().to_vec(), h)
+        })
+        .collect();
+    let views: Vec<(String, TensorView)> =
+        halves.iter().map(|(n, s, d)| (n.clone(), TensorView::new(Dtype::F16, s.clone(), d).unwrap())).collect();
+    safetensors::serialize_to_file(views, None, &dir.path().join("weights.safetensors")).unwrap();
+    assert!(empose_nn::Weights::read(&dir.path().join("weights.safetensors")).unwrap().is_half());
+
+    let full = Estimator::load(&data("tiny-lgd-rnn"), BodyModel::open_default()).unwrap();
+    let half = Estimator::load(dir.path(), BodyModel::open_default()).unwrap();
+    let seq = sequence(&full, 60, false);
+    let a = full.estimate(&seq.readings, &seq.mask).unwrap();
+    let b = half.estimate(&seq.readings, &seq.mask).unwrap();
+    let worst = a
+        .iter()
+        .zip(&b)
+        .flat_map(|(p, q)| p.rotations.iter().zip(&q.rotations).map(|(x, y)| (x - y).norm()))
+        .fold(0.0, f64::max);
+    assert!(worst > 0.0 && worst < 0.02, "f16 vs f32 rotations differ by {worst} rad");
+}
