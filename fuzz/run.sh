@@ -11,15 +11,16 @@
 # Without AddressSanitizer (-s none): the code under test forbids `unsafe` or
 # keeps it to bounds-checked slices, and what is sought is panics, aborts, hangs
 # and runaway allocation, which libFuzzer sees without it at three times the speed.
+# With debug assertions and overflow checks (-a), as the replay test runs.
 set -euo pipefail
 cd "$(dirname "$0")"
-all=(npz_recording checkpoint_weights npz_body_model npz_clip checkpoint_config toml_placement toml_map toml_limits toml_subject toml_profile bvh)
+all=(npz_recording checkpoint_weights npz_body_model npz_clip npz_amass json_manifest checkpoint_config toml_placement toml_map toml_limits toml_subject toml_profile bvh)
 log="${FUZZ_LOG:-/tmp/empose-fuzz}"
 mkdir -p "$log"
-cargo +nightly fuzz build -O -s none
+cargo +nightly fuzz build -O -a -s none
 if [ "${1:-}" = cmin ]; then
     for t in "${all[@]}"; do
-        cargo +nightly fuzz cmin -O -s none "$t" > "$log/$t.cmin.log" 2>&1
+        cargo +nightly fuzz cmin -O -a -s none "$t" > "$log/$t.cmin.log" 2>&1
         echo "$t: $(ls "corpus/$t" | wc -l) entries after cmin"
     done
     exit 0

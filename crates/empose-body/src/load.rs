@@ -156,15 +156,7 @@ fn parse_tree(table: &[i64], nj: usize) -> Result<Vec<Option<usize>>, String> {
 const MAX_MAGNITUDE: f64 = 1e4;
 
 fn bounded(r: &NpzReader, key: &str, data: &[f64]) -> Result<(), ModelError> {
-    match data.iter().position(|x| x.abs() > MAX_MAGNITUDE) {
-        Some(i) => Err(r
-            .invalid(
-                key,
-                format!("value {:e} at flat index {i}; a body model's values stay within ±{MAX_MAGNITUDE:e}", data[i]),
-            )
-            .into()),
-        None => Ok(()),
-    }
+    Ok(r.check_within(key, data, MAX_MAGNITUDE, "a body model's values")?)
 }
 
 fn sparse_weights(r: &NpzReader, w: &[f64], nv: usize, nj: usize) -> Result<Vec<Vec<(u32, f64)>>, ModelError> {

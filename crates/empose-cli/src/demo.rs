@@ -74,25 +74,31 @@ pub fn run(json_out: bool, obj_dir: Option<(PathBuf, bool)>, seed: u64) -> Resul
     // The recording `empose simulate` would write; each model reads its sensors of it.
     let rec = synthesis.recording(&model, &sensors, &clip, seed)?;
     let frames = rec.frames();
-    let truth = EvalSequence::from_recording(&rec, &names, &model, synthesis.fps)?.truth;
+    let truth = rec
+        .truth
+        .as_ref()
+        .context("a simulated recording has its truth")?
+        .poses_on(&model)
+        .map_err(anyhow::Error::msg)?;
     let sets = JointSets::for_model(&model)?;
     let mut rows = Vec::new();
     for (name, _, _) in MODELS {
         let est = shipped(name, model.clone())?;
         let seq = EvalSequence::from_recording(&rec, &est.config.sensors, &model, synthesis.fps)?;
+        // Calibrated before the clock starts: the figure is the estimator's.
+        let est = est.with_offsets(seq.offsets.clone())?;
         let start = Instant::now();
-        let poses = seq.estimate(&est, true)?;
-        let mask = &seq.mask;
-        let idx = &est.config.sensors;
-        let valid = empose_eval::every_sensor_present(mask, idx.len());
+        let poses = empose_synth::estimate(&est, &seq.readings, &seq.mask, &[], true)?;
         let seconds = start.elapsed().as_secs_f64();
+        let sensors_used = est.rig.len();
+        let valid = empose_eval::every_sensor_present(&seq.mask, sensors_used);
         let paper = evaluate(&model, &sets, &poses, &truth, &valid, synthesis.fps);
         let all = evaluate(&model, &sets, &poses, &truth, &vec![true; frames], synthesis.fps);
         let filtered = PoseSmoother::smooth(OneEuro::default(), synthesis.fps, &poses);
         let mut smoothed = evaluate(&model, &sets, &filtered, &truth, &valid, synthesis.fps);
         smoothed.jitter = evaluate(&model, &sets, &filtered, &truth, &vec![true; frames], synthesis.fps).jitter;
         rows.push(Row {
-            sensors: idx.len(),
+            sensors: sensors_used,
             paper,
             all,
             smoothed,

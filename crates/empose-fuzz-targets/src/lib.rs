@@ -11,6 +11,7 @@
 use std::sync::OnceLock;
 
 use empose_body::{BodyModel, Pose, Vec3};
+use empose_motion::split::Split;
 use empose_motion::{bvh_from_clip, Bvh, JointLimits, JointMap, MotionClip, Retargeter, TargetSkeleton};
 use empose_npz::{NpzOut, NpzReader};
 use empose_sensors::{Placement, RigState, SensorReading, SensorRig, Subject};
@@ -24,6 +25,8 @@ pub const TARGETS: &[(&str, Target)] = &[
     ("npz_clip", npz_clip),
     ("npz_recording", npz_recording),
     ("npz_body_model", npz_body_model),
+    ("npz_amass", npz_amass),
+    ("json_manifest", json_manifest),
     ("toml_placement", toml_placement),
     ("toml_subject", toml_subject),
     ("toml_profile", toml_profile),
@@ -68,10 +71,9 @@ fn round_trip<T>(
     assert!(write(&again).to_bytes() == bytes, "writing what was read back changed the file");
 }
 
-/// A BVH file: parse, pose a few frames, write and parse again.
+/// A BVH file, plain or gzip: parse, pose a few frames, write and parse again.
 pub fn bvh(data: &[u8]) -> bool {
-    let Some(text) = text(data) else { return false };
-    let Ok(bvh) = Bvh::parse(text) else { return false };
+    let Ok(bvh) = Bvh::from_bytes(ORIGIN, data) else { return false };
     for f in 0..bvh.frames().min(4) {
         let _ = bvh.world(f);
     }
@@ -88,11 +90,49 @@ pub fn npz_clip(data: &[u8]) -> bool {
     true
 }
 
-/// A sensor recording `.npz` in either layout: read, write and read back.
+/// A sensor recording `.npz` in either layout: read, write and read back. The
+/// same bytes are also tried as an EM-POSE `*_offsets.npz` beside a valid
+/// EM-POSE recording.
 pub fn npz_recording(data: &[u8]) -> bool {
+    use empose_sensors::Recording;
+    if let (Some(offsets), Some(clean)) = (archive(data), archive(empose_layout_clean())) {
+        if let Ok(rec) = Recording::from_empose_reader(clean, Some(offsets), empose_sensors::recording::EMPOSE_FPS) {
+            round_trip(rec.to_npz(), Recording::from_reader, Recording::to_npz);
+        }
+    }
     let Some(r) = archive(data) else { return false };
-    let Ok(rec) = empose_sensors::Recording::from_reader_any(r) else { return false };
-    round_trip(rec.to_npz(), empose_sensors::Recording::from_reader, empose_sensors::Recording::to_npz);
+    let Ok(rec) = Recording::from_reader_any(r) else { return false };
+    round_trip(rec.to_npz(), Recording::from_reader, Recording::to_npz);
+    true
+}
+
+/// A three-frame recording in the EM-POSE real-data layout (the corpus seed).
+fn empose_layout_clean() -> &'static [u8] {
+    static CLEAN: OnceLock<Vec<u8>> = OnceLock::new();
+    CLEAN.get_or_init(|| {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fuzz/corpus/npz_recording/empose-layout_clean.npz");
+        std::fs::read(path).expect("the EM-POSE layout seed")
+    })
+}
+
+/// An AMASS `.npz`: read as a clip on SMPL or SMPL-H, write and read back.
+pub fn npz_amass(data: &[u8]) -> bool {
+    let Some(r) = archive(data) else { return false };
+    let Ok(clip) = MotionClip::from_amass_reader(r) else { return false };
+    let _ = (clip.duration_s(), clip.frames_at(60.0));
+    round_trip(clip.to_npz(), MotionClip::from_reader, MotionClip::to_npz);
+    true
+}
+
+/// A motion directory's `manifest.json`: parse and select every split.
+pub fn json_manifest(data: &[u8]) -> bool {
+    let Some(text) = text(data) else { return false };
+    let Ok(manifest) = empose_motion::Manifest::parse(text, std::path::Path::new(ORIGIN)) else { return false };
+    for split in [Split::Train, Split::Validation, Split::Test] {
+        let _ = manifest.select(split, &[], None);
+        let _ = manifest.select(split, &["cmu-iclone".into()], Some(3));
+    }
+    let _ = manifest.dataset_names();
     true
 }
 

@@ -12,7 +12,11 @@ use crate::clip::MotionClip;
 impl MotionClip {
     /// Reads an AMASS `.npz`; the joints are SMPL's 24 or SMPL-H's 52.
     pub fn from_amass(path: &Path) -> Result<Self, NpzError> {
-        let mut r = NpzReader::open(path)?;
+        Self::from_amass_reader(NpzReader::open(path)?)
+    }
+
+    /// Reads an AMASS archive already open (a file or bytes).
+    pub fn from_amass_reader(mut r: NpzReader) -> Result<Self, NpzError> {
         let poses = r.require_floats("poses")?;
         r.check_shape("poses", &poses.shape, &[None, None])?;
         let (frames, width) = (poses.shape[0], poses.shape[1]);
@@ -26,17 +30,17 @@ impl MotionClip {
         let trans = r.require_floats("trans")?;
         r.check_shape("trans", &trans.shape, &[Some(frames), Some(3)])?;
         let betas = r.floats("betas")?.map(|b| b.data).unwrap_or_default();
+        // Clips store float32: values past these bounds are not motion and would
+        // not survive the clip's own writer.
+        r.check_within("poses", &poses.data, 1e3, "axis-angle rotations (radians)")?;
+        r.check_within("trans", &trans.data, 1e4, "translations (metres)")?;
+        r.check_within("betas", &betas, 1e3, "shape coefficients")?;
         let rate = match r.floats("mocap_framerate")? {
             Some(v) => v,
             None => r.floats("mocap_frame_rate")?.ok_or_else(|| r.missing("mocap_framerate"))?,
         };
-        let fps = match rate.data.as_slice() {
-            [v] if *v > 0.0 => *v,
-            _ => {
-                return Err(r.invalid("mocap_framerate", format!("expected one positive value, found {:?}", rate.data)))
-            }
-        };
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let fps = crate::clip::check_fps(&r, "mocap_framerate", &rate.data)?;
+        let name = r.path().file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         Ok(Self {
             joint_names: names,
             poses: vec3s(&poses.data),

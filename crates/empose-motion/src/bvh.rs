@@ -67,6 +67,10 @@ impl Channel {
     }
 }
 
+/// Most text a `.bvh.gz` may decompress to (512 MiB: hours of motion at 120 fps);
+/// a compression bomb is refused instead of filling memory.
+pub const MAX_TEXT_BYTES: usize = 512 << 20;
+
 /// A joint of the hierarchy.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BvhJoint {
@@ -155,14 +159,33 @@ impl Bvh {
             return Err(io(std::io::Error::new(std::io::ErrorKind::InvalidInput, "is a folder, not a .bvh file")));
         }
         let bytes = std::fs::read(path).map_err(io)?;
+        Self::from_bytes(&name, &bytes)
+    }
+
+    /// Parses the bytes of a `.bvh` or `.bvh.gz` file; `name` stands for the
+    /// file in messages. Decompressed text is bounded by [`MAX_TEXT_BYTES`].
+    pub fn from_bytes(name: &str, bytes: &[u8]) -> Result<Self, BvhFileError> {
+        Self::from_bytes_within(name, bytes, MAX_TEXT_BYTES)
+    }
+
+    fn from_bytes_within(name: &str, bytes: &[u8], max_text: usize) -> Result<Self, BvhFileError> {
+        let io = |cause| BvhFileError::Io { path: name.to_string(), cause };
         let text = if bytes.starts_with(&[0x1f, 0x8b]) {
             let mut s = String::new();
-            flate2::read::MultiGzDecoder::new(&bytes[..]).read_to_string(&mut s).map_err(io)?;
+            let limit = max_text as u64;
+            flate2::read::MultiGzDecoder::new(bytes).take(limit + 1).read_to_string(&mut s).map_err(io)?;
+            if s.len() as u64 > limit {
+                return Err(io(std::io::Error::new(
+                    std::io::ErrorKind::InvalidData,
+                    format!("decompresses to more than {limit} bytes of text"),
+                )));
+            }
             s
         } else {
-            String::from_utf8(bytes).map_err(|e| io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?
+            String::from_utf8(bytes.to_vec())
+                .map_err(|e| io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?
         };
-        Self::parse(&text).map_err(|cause| BvhFileError::Parse { path: name, cause })
+        Self::parse(&text).map_err(|cause| BvhFileError::Parse { path: name.to_string(), cause })
     }
 
     /// Parses BVH text.
@@ -481,5 +504,25 @@ impl<'a> Parser<'a> {
                 return self.err(format!("expected 'CHANNELS', 'JOINT', 'End Site' or '}}', found '{t}'"));
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    fn gz(text: &[u8]) -> Vec<u8> {
+        let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+        enc.write_all(text).unwrap();
+        enc.finish().unwrap()
+    }
+
+    #[test]
+    fn a_gzip_that_inflates_past_the_limit_is_refused() {
+        let text = b"HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 3 Xposition Yposition Zposition\n}\nMOTION\nFrames: 1\nFrame Time: 0.01\n0 0 0\n";
+        assert_eq!(Bvh::from_bytes("a.bvh.gz", &gz(text)).unwrap().frames(), 1);
+        let e = Bvh::from_bytes_within("bomb.bvh.gz", &gz(&vec![b' '; 4096]), 1000).unwrap_err().to_string();
+        assert!(e.contains("bomb.bvh.gz") && e.contains("more than 1000 bytes"), "{e}");
     }
 }

@@ -33,6 +33,23 @@ fn flat(v: &[Vec3]) -> Vec<f32> {
     flatten3(v).into_iter().map(|x| x as f32).collect()
 }
 
+/// The frame rates a clip may have: those of BVH frame times from
+/// [`MAX_FRAME_TIME_S`](crate::bvh::MAX_FRAME_TIME_S) down to
+/// [`MIN_FRAME_TIME_S`](crate::bvh::MIN_FRAME_TIME_S).
+pub const FPS_RANGE: std::ops::RangeInclusive<f64> =
+    1.0 / crate::bvh::MAX_FRAME_TIME_S..=1.0 / crate::bvh::MIN_FRAME_TIME_S;
+
+/// The one rate stored under `key`, within [`FPS_RANGE`].
+pub(crate) fn check_fps(r: &NpzReader, key: &str, data: &[f64]) -> Result<f64, NpzError> {
+    match data {
+        [v] if FPS_RANGE.contains(v) => Ok(*v),
+        _ => Err(r.invalid(
+            key,
+            format!("expected one rate in {:.4}..={} frames/s, found {data:?}", FPS_RANGE.start(), FPS_RANGE.end()),
+        )),
+    }
+}
+
 impl MotionClip {
     /// Number of frames.
     pub fn frames(&self) -> usize {
@@ -60,7 +77,7 @@ impl MotionClip {
     pub fn frames_at(&self, fps: f64) -> usize {
         match self.frames() {
             0 => 0,
-            n => ((n - 1) as f64 / self.fps * fps + 1e-9).floor() as usize + 1,
+            n => (((n - 1) as f64 / self.fps * fps + 1e-9).floor() as usize).saturating_add(1),
         }
     }
 
@@ -105,10 +122,7 @@ impl MotionClip {
         r.check_shape("trans", &trans.shape, &[Some(f), Some(3)])?;
         let betas = r.floats("betas")?.map(|b| b.data).unwrap_or_default();
         let fps = r.require_floats("fps")?;
-        let fps = match fps.data.as_slice() {
-            [v] if *v > 0.0 && *v <= 10_000.0 => *v,
-            _ => return Err(r.invalid("fps", format!("expected one rate in (0, 10000], found {:?}", fps.data))),
-        };
+        let fps = check_fps(&r, "fps", &fps.data)?;
         let source = r.string("source")?.unwrap_or_default();
         let retarget_deg = match r.floats("retarget_deg")? {
             Some(q) if q.data.len() == 2 => Some([q.data[0], q.data[1]]),

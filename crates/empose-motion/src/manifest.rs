@@ -157,10 +157,17 @@ impl Manifest {
     /// Reads `DIR/manifest.json`.
     pub fn read(dir: &Path) -> Result<Self, ManifestError> {
         let path = dir.join(FILE_NAME);
-        let err = |message: String| ManifestError { path: path.clone(), message };
-        let text = std::fs::read_to_string(&path)
-            .map_err(|e| err(format!("{e}; make a manifest with `empose motion import`")))?;
-        let m: Self = serde_json::from_str(&text).map_err(|e| err(format!("not a manifest: {e}")))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| ManifestError {
+            path: path.clone(),
+            message: format!("{e}; make a manifest with `empose motion import`"),
+        })?;
+        Self::parse(&text, &path)
+    }
+
+    /// Parses manifest JSON; `path` names it in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ManifestError> {
+        let err = |message: String| ManifestError { path: path.to_path_buf(), message };
+        let m: Self = serde_json::from_str(text).map_err(|e| err(format!("not a manifest: {e}")))?;
         if let Some(c) = m.clips.iter().find(|c| !(c.weight.is_finite() && c.weight > 0.0)) {
             return Err(err(format!("clip '{}' has weight {}; weights must be positive", c.file, c.weight)));
         }

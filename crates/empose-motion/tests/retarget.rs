@@ -490,6 +490,29 @@ fn amass_layout_loads() {
         .unwrap();
     let e = MotionClip::from_amass(&nofps).unwrap_err().to_string();
     assert!(e.contains("mocap_framerate"), "{e}");
+    // Found by the npz_amass fuzz target: a finite pose past float32 was read,
+    // then written as -inf and refused by the clip reader.
+    let huge = dir.join("huge.npz");
+    let mut poses = vec![0.0; 144];
+    poses[100] = -1e300;
+    NpzOut::new()
+        .f64("poses", &[2, 72], poses)
+        .f64("trans", &[2, 3], vec![0.0; 6])
+        .f64("mocap_framerate", &[], vec![60.0])
+        .write_atomic(&huge)
+        .unwrap();
+    let e = MotionClip::from_amass(&huge).unwrap_err().to_string();
+    assert!(e.contains("'poses'") && e.contains("-1e300") && e.contains("flat index 100"), "{e}");
+    // ... and a rate so small that frame counts at other rates overflowed.
+    let slow = dir.join("slow.npz");
+    NpzOut::new()
+        .f64("poses", &[2, 72], vec![0.0; 144])
+        .f64("trans", &[2, 3], vec![0.0; 6])
+        .f64("mocap_framerate", &[], vec![1e-300])
+        .write_atomic(&slow)
+        .unwrap();
+    let e = MotionClip::from_amass(&slow).unwrap_err().to_string();
+    assert!(e.contains("'mocap_framerate'") && e.contains("0.0167..=10000"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

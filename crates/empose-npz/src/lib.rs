@@ -308,6 +308,17 @@ impl NpzReader {
     pub fn invalid(&self, key: &str, message: impl Into<String>) -> NpzError {
         NpzError::Invalid { path: self.path.clone(), key: key.into(), message: message.into() }
     }
+
+    /// Every value of `key` within ±`limit`; `what` says why in the error (finite
+    /// values far outside what the data can mean overflow later computations).
+    pub fn check_within(&self, key: &str, data: &[f64], limit: f64, what: &str) -> Result<(), NpzError> {
+        match data.iter().position(|x| x.abs() > limit) {
+            Some(i) => {
+                Err(self.invalid(key, format!("value {:e} at flat index {i}; {what} stay within ±{limit:e}", data[i])))
+            }
+            None => Ok(()),
+        }
+    }
 }
 
 enum Data {

@@ -271,7 +271,7 @@ impl Recording {
     /// offsets of `NAME_offsets.npz` beside it, when there is one).
     pub fn open(path: &Path) -> Result<Self, NpzError> {
         let r = NpzReader::open(path)?;
-        if r.has("sensor_names") || !r.has("sensor_pos") {
+        if !is_empose_layout(&r) {
             return Self::from_reader(r);
         }
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -287,10 +287,10 @@ impl Recording {
     /// Reads an open archive in either layout, as [`Self::open`] does (without
     /// an offsets file beside it).
     pub fn from_reader_any(r: NpzReader) -> Result<Self, NpzError> {
-        if r.has("sensor_names") || !r.has("sensor_pos") {
-            Self::from_reader(r)
-        } else {
+        if is_empose_layout(&r) {
             Self::from_empose_reader(r, None, EMPOSE_FPS)
+        } else {
+            Self::from_reader(r)
         }
     }
 
@@ -349,6 +349,12 @@ fn read_sensors(r: &mut NpzReader, s: usize) -> Result<(usize, Vec<SensorReading
         .map(|(position, rotation)| SensorReading { position, rotation })
         .collect();
     Ok((f, readings, mask.data))
+}
+
+/// Whether an archive is in the EM-POSE real-data layout: sensor readings
+/// without this project's `sensor_names`.
+fn is_empose_layout(r: &NpzReader) -> bool {
+    r.has("sensor_pos") && !r.has("sensor_names")
 }
 
 /// The keys of [`Recording::offsets`] and of [`Recording::worn_offsets`].

@@ -60,7 +60,9 @@ pub fn sensor_inputs(rec: &Recording, names: &[String]) -> Result<(Vec<SensorRea
 }
 
 /// Poses from readings in `est`'s sensor order with `offsets` (calibrated)
-/// taken out: offline, or causally with the state carried frame to frame.
+/// taken out: offline, or causally with the state carried frame to frame. With
+/// no offsets `est` runs as it is (its own offsets, none for a loaded
+/// checkpoint); with some, on a copy that holds them.
 pub fn estimate(
     est: &Estimator,
     readings: &[SensorReading],
@@ -68,7 +70,13 @@ pub fn estimate(
     offsets: &[SensorOffset],
     causal: bool,
 ) -> Result<Vec<Pose>> {
-    let est = est.clone().with_offsets(offsets.to_vec())?;
+    let calibrated;
+    let est = if offsets.is_empty() {
+        est
+    } else {
+        calibrated = est.clone().with_offsets(offsets.to_vec())?;
+        &calibrated
+    };
     if !causal {
         return Ok(est.estimate(readings, mask)?);
     }

@@ -5,10 +5,10 @@
 use anyhow::{bail, Result};
 use rand::SeedableRng;
 
-use crate::synthesis::{pose_at, Draw, Sensors, Synthesis, Wearer};
-use empose_body::{BodyModel, Mat3, Pose, Vec3};
+use crate::synthesis::{pose_at, Draw, SensorTrack, Sensors, Synthesis, Wearer};
+use empose_body::BodyModel;
 use empose_motion::MotionClip;
-use empose_sensors::{GroundTruth, Recording, RigState, SensorOffset, SensorReading, SubjectOffsets};
+use empose_sensors::{GroundTruth, Recording, SensorOffset, SubjectOffsets};
 
 impl Synthesis {
     /// `clip` read by `sensors` as a recording at this rate ([`MotionClip::frames_at`]
@@ -27,35 +27,13 @@ impl Synthesis {
         }
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let names = &sensors.rig.names;
-        let s = names.len();
         let draw = self.draw(model, names, clip, &mut rng)?;
         let timestamps: Vec<f64> = (0..frames).map(|f| f as f64 / self.fps).collect();
-        let truth: Vec<Pose> = timestamps.iter().map(|&t| pose_at(model, clip, t, &draw.betas)).collect();
-        let (readings, clean, mask, flags) = match &self.em {
-            None => {
-                let mut state = RigState::default();
-                let mut readings = Vec::with_capacity(frames * s);
-                for p in &truth {
-                    sensors.rig.read(model, p, &draw.worn, &mut state);
-                    readings.extend_from_slice(&state.readings);
-                }
-                (readings.clone(), readings, vec![true; frames * s], None)
-            }
-            Some(config) => {
-                let mut full = draw.worn.clone();
-                full.push(SensorOffset::default());
-                let duration = (frames - 1) as f64 / self.fps;
-                let prior = sensors.emitter_prior(model, &draw.worn);
-                let mut sim = sensors.through_em(config, &prior, duration, self.fps, seed, |t, rig, st| {
-                    rig.read(model, &pose_at(model, clip, t, &draw.betas), &full, st)
-                });
-                let absent = SensorReading { position: Vec3::zeros(), rotation: Mat3::identity() };
-                sim.readings.resize(frames * s, absent);
-                sim.clean.resize(frames * s, absent);
-                sim.mask.resize(frames * s, false);
-                sim.flags.resize(frames * s, empose_em::simulate::flags::DROPPED);
-                (sim.readings, sim.clean, sim.mask, Some(sim.flags))
-            }
+        let pose = |t: f64| pose_at(model, clip, t, &draw.betas);
+        let SensorTrack { truth, readings, mask, em } = self.read_sensors(model, sensors, &draw, pose, frames, seed);
+        let (clean, flags) = match em {
+            Some((clean, flags)) => (clean, Some(flags)),
+            None => (readings.clone(), None),
         };
         let offsets = |o: &[SensorOffset]| SubjectOffsets {
             means: o.iter().map(|o| o.translation).collect(),

@@ -88,6 +88,9 @@ pub(crate) struct Draw {
     pub calibrated: Vec<SensorOffset>,
     /// The subject's translation covariances (empty on the skin).
     pub covs: Vec<Mat3>,
+    /// How far each worn offset slips by the end of the sequence (translation,
+    /// rotation vector; empty: no slip), from the augmentation.
+    pub drift: Vec<(Vec3, Vec3)>,
 }
 
 /// How synthetic sequences and recordings are made. The one rule for training,
@@ -200,6 +203,18 @@ pub struct Sequence {
     pub truth: Vec<Pose>,
 }
 
+/// What the sensors delivered over one sequence, from [`Synthesis::read_sensors`].
+pub(crate) struct SensorTrack {
+    /// True poses, one per frame.
+    pub truth: Vec<Pose>,
+    /// frames x sensors, with the offsets as worn.
+    pub readings: Vec<SensorReading>,
+    /// Presence, frames x sensors.
+    pub mask: Vec<bool>,
+    /// Through the EM tracker: its clean sensors and flags (ideal readings are clean).
+    pub em: Option<(Vec<SensorReading>, Vec<u8>)>,
+}
+
 /// The sensors of a checkpoint, plus the emitter for EM simulation.
 pub struct Sensors {
     /// Sensors in input order.
@@ -283,10 +298,10 @@ impl Synthesis {
     ) -> Result<Sequence> {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let s = sensors.rig.len();
-        let Draw { betas, worn: drawn, calibrated, .. } = self.draw(model, &sensors.rig.names, clip, &mut rng)?;
+        let mut draw = self.draw(model, &sensors.rig.names, clip, &mut rng)?;
         let mut aug = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5A17_A060_0000_0001);
         let speed = self.augment.speed(&mut aug);
-        let drift = self.augment.drift(s, &mut aug);
+        draw.drift = self.augment.drift(s, &mut aug);
         let duration = (frames.max(1) - 1) as f64 / self.fps;
         // A faster playback covers more of the clip: start earlier so it still fits.
         let start = if speed > 1.0 {
@@ -294,38 +309,57 @@ impl Synthesis {
         } else {
             start
         };
-        let clip_time = |t: f64| start + t * speed;
-        let times: Vec<f64> = (0..frames).map(|f| f as f64 / self.fps).collect();
-        let truth: Vec<Pose> = times.iter().map(|&t| pose_at(model, clip, clip_time(t), &betas)).collect();
+        let pose = |t: f64| pose_at(model, clip, start + t * speed, &draw.betas);
+        let read = self.read_sensors(model, sensors, &draw, pose, frames, seed);
+        let readings = read.readings.iter().enumerate().map(|(i, r)| draw.calibrated[i % s].remove(r)).collect();
+        Ok(Sequence { readings, mask: read.mask, truth: read.truth })
+    }
+
+    /// What `sensors`, worn as `draw` says (offsets slipping by its drift over
+    /// the sequence), deliver over `frames` frames at this rate of the body
+    /// posed by `pose(t)`: ideal virtual sensors, or through the EM tracker when
+    /// `em` is set. One path for training windows and whole recordings.
+    pub(crate) fn read_sensors(
+        &self,
+        model: &BodyModel,
+        sensors: &Sensors,
+        draw: &Draw,
+        pose: impl Fn(f64) -> Pose,
+        frames: usize,
+        seed: u64,
+    ) -> SensorTrack {
+        let (s, worn, drift) = (sensors.rig.len(), &draw.worn, &draw.drift);
+        let duration = (frames.max(1) - 1) as f64 / self.fps;
+        let truth: Vec<Pose> = (0..frames).map(|f| pose(f as f64 / self.fps)).collect();
         let mut slip_buf = Vec::with_capacity(s + 1);
-        let (raw, mask) = match &self.em {
+        match &self.em {
             None => {
                 let mut state = RigState::default();
-                let mut out = Vec::with_capacity(frames * s);
-                for (p, &t) in truth.iter().zip(&times) {
-                    let worn = slipped(&drawn, &drift, t / duration.max(1e-9), &mut slip_buf);
+                let mut readings = Vec::with_capacity(frames * s);
+                for (f, p) in truth.iter().enumerate() {
+                    let worn = slipped(worn, drift, f as f64 / self.fps / duration.max(1e-9), &mut slip_buf);
                     sensors.rig.read(model, p, worn, &mut state);
-                    out.extend_from_slice(&state.readings);
+                    readings.extend_from_slice(&state.readings);
                 }
-                (out, vec![true; frames * s])
+                SensorTrack { truth, readings, mask: vec![true; frames * s], em: None }
             }
             Some(config) => {
-                let mut full = drawn.clone();
+                let mut full = worn.to_vec();
                 full.push(SensorOffset::default());
-                let prior = sensors.emitter_prior(model, &drawn);
-                let sim = sensors.through_em(config, &prior, duration, self.fps, seed, |t, rig, st| {
-                    let worn = slipped(&full, &drift, t / duration.max(1e-9), &mut slip_buf);
-                    rig.read(model, &pose_at(model, clip, clip_time(t), &betas), worn, st);
+                let prior = sensors.emitter_prior(model, worn);
+                let mut sim = sensors.through_em(config, &prior, duration, self.fps, seed, |t, rig, st| {
+                    let worn = slipped(&full, drift, t / duration.max(1e-9), &mut slip_buf);
+                    rig.read(model, &pose(t), worn, st);
                 });
-                let mut readings = sim.readings;
-                let mut mask = sim.mask;
-                readings.resize(frames * s, SensorReading { position: Vec3::zeros(), rotation: Mat3::identity() });
-                mask.resize(frames * s, false);
-                (readings, mask)
+                // The tracker's last sample can fall short of the last frame: missing there.
+                let absent = SensorReading { position: Vec3::zeros(), rotation: Mat3::identity() };
+                sim.readings.resize(frames * s, absent);
+                sim.clean.resize(frames * s, absent);
+                sim.mask.resize(frames * s, false);
+                sim.flags.resize(frames * s, empose_em::simulate::flags::DROPPED);
+                SensorTrack { truth, readings: sim.readings, mask: sim.mask, em: Some((sim.clean, sim.flags)) }
             }
-        };
-        let readings = raw.iter().enumerate().map(|(i, r)| calibrated[i % s].remove(r)).collect();
-        Ok(Sequence { readings, mask, truth })
+        }
     }
 
     /// The body and sensor offsets of one sequence. The draws come in a fixed
@@ -346,7 +380,7 @@ impl Synthesis {
         let subject = match &self.wearer {
             Wearer::Skin => {
                 let zero = vec![SensorOffset::default(); names.len()];
-                return Ok(Draw { betas, worn: zero.clone(), calibrated: zero, covs: Vec::new() });
+                return Ok(Draw { betas, worn: zero.clone(), calibrated: zero, covs: Vec::new(), drift: Vec::new() });
             }
             Wearer::Random => std::borrow::Cow::Owned(Subject::random(names, rng)),
             Wearer::Subject(subject) => std::borrow::Cow::Borrowed(subject),
@@ -369,7 +403,7 @@ impl Synthesis {
                 Mat3::from_fn(|r, c| x.translation_cov[r][c])
             })
             .collect();
-        Ok(Draw { betas, worn, calibrated, covs })
+        Ok(Draw { betas, worn, calibrated, covs, drift: Vec::new() })
     }
 }
 
