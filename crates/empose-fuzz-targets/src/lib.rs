@@ -1,10 +1,11 @@
 //! The bodies of the fuzz targets in `fuzz/` (cargo-fuzz), as plain functions,
 //! so that `cargo test` replays every committed corpus entry through exactly the
 //! code the fuzzer ran. Each target feeds its bytes to one of empose's readers
-//! (BVH, the `.npz` formats, the TOML files, a checkpoint's sidecar and weights)
-//! and must return for every input: a reader answers `Ok` or `Err`, and a panic
-//! is a finding. Each returns whether its reader accepted the input. Whatever a reader accepts is then used the way the program uses
-//! it (posed, simulated, retargeted, written and read back), because accepting
+//! (BVH, the `.npz` formats, AMASS, the TOML files, manifests, a checkpoint's
+//! sidecar and weights) and must return for every input: a reader answers `Ok`
+//! or `Err`, and a panic is a finding. Each says whether its reader accepted the
+//! input. Whatever a reader accepts is then used the way the program uses it
+//! (posed, simulated, retargeted, written and read back), because accepting
 //! input that later breaks the program is the same defect one step later.
 #![forbid(unsafe_code)]
 
@@ -106,12 +107,22 @@ pub fn npz_recording(data: &[u8]) -> bool {
     true
 }
 
-/// A three-frame recording in the EM-POSE real-data layout (the corpus seed).
+/// A three-frame recording in the EM-POSE real-data layout: 12 sensors, a
+/// metre apart, upright and present.
 fn empose_layout_clean() -> &'static [u8] {
     static CLEAN: OnceLock<Vec<u8>> = OnceLock::new();
     CLEAN.get_or_init(|| {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fuzz/corpus/npz_recording/empose-layout_clean.npz");
-        std::fs::read(path).expect("the EM-POSE layout seed")
+        let frames = 3;
+        let pos: Vec<f64> = (0..frames * 36).map(|i| (i % 36) as f64 * 0.1).collect();
+        let eye = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        let oris: Vec<f64> = (0..frames * 12).flat_map(|_| eye).collect();
+        let mut out = NpzOut::new();
+        out.f64("sensor_pos", &[frames, 36], pos).f64("sensor_oris", &[frames, 108], oris).bool(
+            "sensor_masks",
+            &[frames, 12],
+            vec![true; frames * 12],
+        );
+        out.to_bytes()
     })
 }
 
@@ -274,4 +285,16 @@ fn demo_bvh() -> &'static Bvh {
         let target = open_target();
         bvh_from_clip(&clip, &target.parents, &target.rest_joints)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_em_pose_recording_offsets_files_are_tried_beside_reads() {
+        let clean = archive(empose_layout_clean()).unwrap();
+        let rec = empose_sensors::Recording::from_empose_reader(clean, None, 60.0).unwrap();
+        assert_eq!((rec.frames(), rec.sensors()), (3, 12));
+    }
 }
