@@ -1,4 +1,5 @@
-//! `empose bench body`: frames/s of L_r + gradient (Eq. 6) for 12 sensors.
+//! `empose bench body`: frames/s of L_r + gradient (Eq. 6) for 12 sensors, in
+//! full and as the estimator runs it; `empose bench em`: EM simulation speed.
 
 use std::time::Instant;
 
@@ -7,7 +8,9 @@ use rayon::prelude::*;
 use serde_json::json;
 
 use empose_body::{rotation, BodyModel, Pose, PoseGradient, Vec3};
-use empose_sensors::{LossConfig, Objective, Placement, RigState, SensorReading, SensorRig};
+use empose_model::gradient::{LgdGradient, Scratch};
+use empose_model::ParamLayout;
+use empose_sensors::{LossConfig, Objective, Placement, RigState, SensorRig};
 
 fn jitter(pose: &Pose, k: usize) -> Pose {
     let mut p = pose.clone();
@@ -19,25 +22,57 @@ fn jitter(pose: &Pose, k: usize) -> Pose {
     p
 }
 
-fn pass(model: &BodyModel, rig: &SensorRig, poses: &[Pose], measured: &[Vec<SensorReading>], threads: usize) -> f64 {
+/// Frames/s of `frame` (one L_r + gradient, returning the loss) over every
+/// frame index on `threads` threads, each with its own `scratch`.
+fn pass<S: Send>(
+    frames: usize,
+    threads: usize,
+    scratch: impl Fn() -> S + Sync + Send,
+    frame: impl Fn(&mut S, usize) -> f64 + Sync + Send,
+) -> f64 {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
-    let mask = vec![true; rig.len()];
-    let objective = Objective { model, rig, offsets: &[], config: LossConfig::default() };
     let start = Instant::now();
-    let total: f64 = pool.install(|| {
-        poses
-            .par_iter()
-            .zip(measured)
-            .with_min_len(256)
-            .map_init(
-                || (RigState::default(), PoseGradient::zeros(model)),
-                |(st, g), (p, m)| objective.loss_and_gradient(p, m, &mask, st, g),
-            )
-            .sum()
-    });
+    let total: f64 = pool.install(|| (0..frames).into_par_iter().with_min_len(256).map_init(&scratch, &frame).sum());
     let secs = start.elapsed().as_secs_f64();
     assert!(total.is_finite());
-    poses.len() as f64 / secs
+    frames as f64 / secs
+}
+
+/// One- and all-thread figures of one benchmarked path.
+struct Path {
+    one: Passes,
+    many: Passes,
+}
+
+impl Path {
+    fn run<S: Send>(
+        frames: usize,
+        scratch: impl Fn() -> S + Sync + Send,
+        frame: impl Fn(&mut S, usize) -> f64 + Sync + Send,
+    ) -> Self {
+        pass(frames, 1, &scratch, &frame); // warm-up
+        let one = Passes::run(PASSES, || pass(frames, 1, &scratch, &frame));
+        let many = Passes::run(PASSES, || pass(frames, rayon::current_num_threads(), &scratch, &frame));
+        Self { one, many }
+    }
+
+    fn json(&self) -> serde_json::Value {
+        json!({
+            "single_thread_frames_per_s": self.one.best,
+            "single_thread_frames_per_s_median": self.one.median,
+            "all_threads_frames_per_s": self.many.best,
+            "all_threads_frames_per_s_median": self.many.median,
+            "single_thread_us_per_frame": 1e6 / self.one.best,
+        })
+    }
+
+    fn print(&self, label: &str) {
+        let all = rayon::current_num_threads();
+        println!("{label}:");
+        let (one, many) = (&self.one, &self.many);
+        println!("  1 thread   {:>10.0} ({:.0}) frames/s  ({:.2} us/frame)", one.best, one.median, 1e6 / one.best);
+        println!("  {all} threads  {:>10.0} ({:.0}) frames/s", many.best, many.median);
+    }
 }
 
 pub fn body(frames: usize, json_out: bool) -> Result<()> {
@@ -57,33 +92,45 @@ pub fn body(frames: usize, json_out: bool) -> Result<()> {
         })
         .collect();
     let measured = rig.read_batch(&model, &others, &[]);
-    let all = rayon::current_num_threads();
-    pass(&model, &rig, &poses, &measured, 1); // warm-up
-
-    // The machine is a shared VM: the best of several passes is the least
-    // disturbed one; the median says how much the others were.
-    let one = Passes::run(PASSES, || pass(&model, &rig, &poses, &measured, 1));
-    let many = Passes::run(PASSES, || pass(&model, &rig, &poses, &measured, all));
+    let mask = vec![true; rig.len()];
+    // L_r (squared) and its gradient in every parameter of Omega, translation included.
+    let objective = Objective { model: &model, rig: &rig, offsets: &[], config: LossConfig::default() };
+    let full = Path::run(
+        frames,
+        || (RigState::default(), PoseGradient::zeros(&model)),
+        |(st, g), k| objective.loss_and_gradient(&poses[k], &measured[k], &mask, st, g),
+    );
+    // What the estimator runs per LGD step: the authors' Euclidean L_r at the
+    // aligning translation, its gradient in the network's layout.
+    let layout = ParamLayout::articulated(&model);
+    let gradient = LgdGradient::new(&model, &rig, LossConfig::authors(), &layout);
+    let params: Vec<Vec<f32>> = poses.iter().map(|p| layout.from_pose(p)).collect();
+    let lgd = Path::run(
+        frames,
+        || (Scratch::default(), vec![0f32; layout.len()]),
+        |(scratch, out), k| gradient.evaluate(&params[k], &measured[k], &mask, scratch, out).0,
+    );
+    let (full_label, lgd_label) = (
+        "L_r (squared) + gradient in all of Omega",
+        "the estimator's LGD gradient input (Euclidean L_r at the aligning translation)",
+    );
     if json_out {
         return crate::print_json(&json!({
             "benchmark": "L_r + gradient, 12 sensors, open body model",
             "frames": frames,
             "passes": PASSES,
+            "threads": rayon::current_num_threads(),
             "posed_vertices_per_frame": rig.posed_vertex_count(),
-            "single_thread_frames_per_s": one.best,
-            "single_thread_frames_per_s_median": one.median,
-            "all_threads_frames_per_s": many.best,
-            "all_threads_frames_per_s_median": many.median,
-            "threads": all,
-            "single_thread_us_per_frame": 1e6 / one.best,
+            "full": {"path": full_label, "figures": full.json()},
+            "estimator": {"path": lgd_label, "figures": lgd.json()},
         }));
     }
     println!(
-        "L_r + gradient, 12 sensors ({} posed vertices per frame), {frames} distinct frames, best (median) of {PASSES} passes:",
+        "12 sensors ({} posed vertices per frame), {frames} distinct frames, best (median) of {PASSES} passes:",
         rig.posed_vertex_count()
     );
-    println!("  1 thread   {:>10.0} ({:.0}) frames/s  ({:.2} us/frame)", one.best, one.median, 1e6 / one.best);
-    println!("  {all} threads  {:>10.0} ({:.0}) frames/s", many.best, many.median);
+    full.print(full_label);
+    lgd.print(lgd_label);
     Ok(())
 }
 

@@ -4,19 +4,18 @@
 //! for 12 and for 6 sensors estimate pose and shape causally, frame by frame;
 //! the EM-POSE metrics against the motion's ground truth are printed.
 
-use std::path::PathBuf;
-use std::time::Instant;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use serde_json::json;
 
 use empose_body::{BodyModel, Pose};
-use empose_eval::{evaluate, Evaluation, JointSets};
-use empose_model::{Estimator, ModelConfig, OneEuro, PoseSmoother};
+use empose_eval::Evaluation;
+use empose_model::{Estimator, ModelConfig, OneEuro};
 use empose_motion::MotionClip;
 use empose_nn::Weights;
-use empose_sensors::PRESET_12;
-use empose_synth::{EvalSequence, Sensors, Synthesis};
+use empose_sensors::{Recording, PRESET_12};
+use empose_synth::{EvalSequence, Report, Sensors, Synthesis};
 
 /// The demo motion: a Bandai Namco walk (CC BY-NC 4.0, see assets/motion/ATTRIBUTION.md).
 const DEMO_CLIP: &[u8] = include_bytes!("../../../assets/motion/demo-walk.npz");
@@ -52,114 +51,117 @@ pub fn shipped(name: &str, model: BodyModel) -> Result<Estimator> {
     Ok(Estimator::new(config, &weights, model)?)
 }
 
+/// One shipped model's results on the demo recording.
 struct Row {
     sensors: usize,
-    paper: Evaluation,
-    all: Evaluation,
-    /// The same poses through the causal One-Euro filter.
-    smoothed: Evaluation,
-    fps: f64,
-    latency_ms: f64,
-    poses: Vec<Pose>,
+    report: Report,
 }
 
-/// `obj_dir`: the folder for OBJ frames and whether files there may be overwritten.
-pub fn run(json_out: bool, obj_dir: Option<(PathBuf, bool)>, seed: u64) -> Result<()> {
+impl Row {
+    fn paper(&self) -> Result<&Evaluation> {
+        self.report.scores.paper.as_ref().context("no demo frame has every sensor present")
+    }
+
+    fn smoothed(&self) -> Result<&Evaluation> {
+        let s = self.report.smoothed.as_ref().and_then(|s| s.paper.as_ref());
+        s.context("no demo frame has every sensor present")
+    }
+
+    fn latency_ms(&self) -> f64 {
+        1e3 / self.report.frames_per_s()
+    }
+}
+
+/// What the demo measured, for printing.
+struct Demo {
+    clip: MotionClip,
+    model: BodyModel,
+    sensors: Sensors,
+    recording: Recording,
+    truth: Vec<Pose>,
+    fps: f64,
+    rows: Vec<Row>,
+}
+
+/// The demo protocol: one simulated recording of all 12 sensors, read by each
+/// shipped model (its sensors of it), estimated causally and scored, also
+/// through the One-Euro filter.
+fn measure(seed: u64) -> Result<Demo> {
     let model = BodyModel::open_default();
     let clip = demo_clip();
-    // One recording of all 12 sensors; the 6-sensor model reads its subset of it.
     let names: Vec<String> = PRESET_12.iter().map(|s| s.to_string()).collect();
     let sensors = Sensors::new(&model, &names)?;
     let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), ..Synthesis::default() };
-    // The recording `empose simulate` would write; each model reads its sensors of it.
-    let rec = synthesis.recording(&model, &sensors, &clip, seed)?;
-    let frames = rec.frames();
-    let truth = rec
-        .truth
-        .as_ref()
-        .context("a simulated recording has its truth")?
-        .poses_on(&model)
-        .map_err(anyhow::Error::msg)?;
-    let sets = JointSets::for_model(&model)?;
+    let recording = synthesis.recording(&model, &sensors, &clip, seed)?;
     let mut rows = Vec::new();
+    let mut truth = Vec::new();
     for (name, _, _) in MODELS {
         let est = shipped(name, model.clone())?;
-        let seq = EvalSequence::from_recording(&rec, &est.config.sensors, &model, synthesis.fps)?;
-        // Calibrated before the clock starts: the figure is the estimator's.
-        let est = est.with_offsets(seq.offsets.clone())?;
-        let start = Instant::now();
-        let poses = empose_synth::estimate(&est, &seq.readings, &seq.mask, &[], true)?;
-        let seconds = start.elapsed().as_secs_f64();
-        let sensors_used = est.rig.len();
-        let valid = empose_eval::every_sensor_present(&seq.mask, sensors_used);
-        let paper = evaluate(&model, &sets, &poses, &truth, &valid, synthesis.fps);
-        let all = evaluate(&model, &sets, &poses, &truth, &vec![true; frames], synthesis.fps);
-        let filtered = PoseSmoother::smooth(OneEuro::default(), synthesis.fps, &poses);
-        let mut smoothed = evaluate(&model, &sets, &filtered, &truth, &valid, synthesis.fps);
-        smoothed.jitter = evaluate(&model, &sets, &filtered, &truth, &vec![true; frames], synthesis.fps).jitter;
-        rows.push(Row {
-            sensors: sensors_used,
-            paper,
-            all,
-            smoothed,
-            fps: frames as f64 / seconds,
-            latency_ms: seconds * 1e3 / frames as f64,
-            poses,
-        });
+        let seq = EvalSequence::from_recording(&recording, &est.config.sensors, &model, synthesis.fps)?;
+        let report = empose_synth::evaluate(&est, std::slice::from_ref(&seq), true, Some(OneEuro::default()))?;
+        truth = seq.truth;
+        rows.push(Row { sensors: est.rig.len(), report });
     }
-    let truth_jitter = evaluate(&model, &sets, &truth, &truth, &vec![true; frames], synthesis.fps).jitter;
-    let present = rec.mask.iter().filter(|&&m| m).count() as f64 / rec.mask.len() as f64;
-    if let Some((dir, force)) = &obj_dir {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        // Every output is checked before the first is written: a refusal leaves no partial set.
-        for f in (0..frames).step_by(10) {
-            for kind in ["estimate", "truth"] {
-                empose_io::check_output(&dir.join(format!("{kind}_{f:04}.obj")), *force)?;
-            }
+    Ok(Demo { clip, model, sensors, recording, truth, fps: synthesis.fps, rows })
+}
+
+/// Every tenth frame of the 12-sensor estimate and of the truth as OBJ meshes
+/// with the sensors; every output is checked before the first is written, so a
+/// refusal leaves no partial set.
+fn write_objs(d: &Demo, dir: &Path, force: bool) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let frames = d.recording.frames();
+    let path = |kind: &str, f: usize| dir.join(format!("{kind}_{f:04}.obj"));
+    for f in (0..frames).step_by(10) {
+        for kind in ["estimate", "truth"] {
+            empose_io::check_output(&path(kind, f), force)?;
         }
-        for f in (0..frames).step_by(10) {
-            let readings = &rec.readings[f * 12..(f + 1) * 12];
-            crate::body_cmd::write_posed_obj(
-                &model,
-                &rows[0].poses[f],
-                &sensors.rig,
-                readings,
-                &dir.join(format!("estimate_{f:04}.obj")),
-            )?;
-            crate::body_cmd::write_posed_obj(
-                &model,
-                &truth[f],
-                &sensors.rig,
-                readings,
-                &dir.join(format!("truth_{f:04}.obj")),
-            )?;
+    }
+    let s = d.recording.sensors();
+    for f in (0..frames).step_by(10) {
+        let readings = &d.recording.readings[f * s..(f + 1) * s];
+        let estimate = &d.rows[0].report.poses[0][f];
+        for (kind, pose) in [("estimate", estimate), ("truth", &d.truth[f])] {
+            crate::body_cmd::write_posed_obj(&d.model, pose, &d.sensors.rig, readings, &path(kind, f))?;
         }
-        eprintln!("wrote {} estimated and true OBJ frames to {}", frames.div_ceil(10), dir.display());
     }
-    if json_out {
-        let results: Vec<_> = rows
-            .iter()
-            .map(|r| {
-                json!({"sensors": r.sensors, "mpjpe_mm": r.paper.mpjpe_mm, "pa_mpjpe_mm": r.paper.pa_mpjpe_mm,
-                       "mpjae_deg": r.paper.mpjae_deg, "jitter": r.all.jitter, "frames": r.paper.frames, "fps": r.fps,
-                       "latency_ms": r.latency_ms, "causal": true,
-                       "smoothed": {"mpjpe_mm": r.smoothed.mpjpe_mm, "pa_mpjpe_mm": r.smoothed.pa_mpjpe_mm, "mpjae_deg": r.smoothed.mpjae_deg, "jitter": r.smoothed.jitter},
-                       "all_frames": {"mpjpe_mm": r.all.mpjpe_mm, "pa_mpjpe_mm": r.all.pa_mpjpe_mm, "mpjae_deg": r.all.mpjae_deg, "frames": r.all.frames}})
-            })
-            .collect();
-        return crate::print_json(&json!({
-            "motion": clip.source, "body_model": model.id, "frames": frames, "fps": synthesis.fps,
-            "seed": seed, "sensor_samples_present": present, "truth_jitter": truth_jitter, "results": results,
-        }));
+    eprintln!("wrote {} estimated and true OBJ frames to {}", frames.div_ceil(10), dir.display());
+    Ok(())
+}
+
+/// Fraction of sensor samples the simulated tracker delivered.
+fn present(d: &Demo) -> f64 {
+    d.recording.mask.iter().filter(|&&m| m).count() as f64 / d.recording.mask.len() as f64
+}
+
+fn print_json(d: &Demo, seed: u64) -> Result<()> {
+    let mut results = Vec::new();
+    for r in &d.rows {
+        let (p, s, all) = (r.paper()?, r.smoothed()?, &r.report.scores.all);
+        results.push(json!({"sensors": r.sensors, "mpjpe_mm": p.mpjpe_mm, "pa_mpjpe_mm": p.pa_mpjpe_mm,
+               "mpjae_deg": p.mpjae_deg, "jitter": p.jitter, "frames": p.frames, "fps": r.report.frames_per_s(),
+               "latency_ms": r.latency_ms(), "causal": true,
+               "std": {"mpjpe_mm": p.mpjpe_std_mm, "pa_mpjpe_mm": p.pa_mpjpe_std_mm, "mpjae_deg": p.mpjae_std_deg},
+               "smoothed": {"mpjpe_mm": s.mpjpe_mm, "pa_mpjpe_mm": s.pa_mpjpe_mm, "mpjae_deg": s.mpjae_deg, "jitter": s.jitter},
+               "all_frames": {"mpjpe_mm": all.mpjpe_mm, "pa_mpjpe_mm": all.pa_mpjpe_mm, "mpjae_deg": all.mpjae_deg, "frames": all.frames}}));
     }
+    crate::print_json(&json!({
+        "motion": d.clip.source, "body_model": d.model.id, "frames": d.recording.frames(), "fps": d.fps,
+        "seed": seed, "sensor_samples_present": present(d), "truth_jitter": d.rows[0].report.scores.truth_jitter,
+        "results": results,
+    }))
+}
+
+fn print_text(d: &Demo, seed: u64) -> Result<()> {
+    let frames = d.recording.frames();
     println!(
         "empose demo: {} ({:.1} s), worn by a random subject (seed {seed}) with 12 EM sensors;",
-        clip.source,
-        frames as f64 / synthesis.fps
+        d.clip.source,
+        frames as f64 / d.fps
     );
     println!(
         "EM tracker simulated (physics, noise, drops: {:.1}% of samples present); sensor offsets removed by a",
-        present * 100.0
+        present(d) * 100.0
     );
     println!("simulated calibration (3 mm / 1.1 deg error). Shipped LGD-RNN models, causal, one frame at a time.");
     println!("motion: Bandai Namco Research Motion Dataset 2 (CC BY-NC 4.0), see assets/motion/ATTRIBUTION.md");
@@ -168,18 +170,18 @@ pub fn run(json_out: bool, obj_dir: Option<(PathBuf, bool)>, seed: u64) -> Resul
         "{:>20} {:>8} {:>11} {:>10} {:>13} {:>10} {:>12}",
         "model", "MPJPE", "PA-MPJPE", "MPJAE", "jitter", "frames/s", "latency"
     );
-    for r in &rows {
+    for r in &d.rows {
+        let (p, s) = (r.paper()?, r.smoothed()?);
         println!(
             "{:>20} {:>5.1} mm {:>8.1} mm {:>8.1}° {:>7.0} m/s³ {:>10.0} {:>9.3} ms",
             format!("LGD-RNN {}", r.sensors),
-            r.paper.mpjpe_mm,
-            r.paper.pa_mpjpe_mm,
-            r.paper.mpjae_deg,
-            r.all.jitter,
-            r.fps,
-            r.latency_ms
+            p.mpjpe_mm,
+            p.pa_mpjpe_mm,
+            p.mpjae_deg,
+            p.jitter,
+            r.report.frames_per_s(),
+            r.latency_ms()
         );
-        let s = &r.smoothed;
         println!(
             "{:>20} {:>5.1} mm {:>8.1} mm {:>8.1}° {:>7.0} m/s³",
             "  + One-Euro filter", s.mpjpe_mm, s.pa_mpjpe_mm, s.mpjae_deg, s.jitter
@@ -188,8 +190,26 @@ pub fn run(json_out: bool, obj_dir: Option<(PathBuf, bool)>, seed: u64) -> Resul
     println!();
     println!(
         "paper protocol: frames with every sensor present ({} of {frames} for 12 sensors); all frames: MPJPE {:.1} / {:.1} mm (12 / 6)",
-        rows[0].paper.frames, rows[0].all.mpjpe_mm, rows[1].all.mpjpe_mm
+        d.rows[0].paper()?.frames,
+        d.rows[0].report.scores.all.mpjpe_mm,
+        d.rows[1].report.scores.all.mpjpe_mm
     );
-    println!("jitter of the true motion: {truth_jitter:.0} m/s³. Latency: one frame in, one pose out, one thread.");
+    println!(
+        "jitter of the true motion: {:.0} m/s³. Latency: one frame in, one pose out, one thread.",
+        d.rows[0].report.scores.truth_jitter
+    );
     Ok(())
+}
+
+/// `empose demo`; `obj_dir`: the folder for OBJ frames and whether files there may be overwritten.
+pub fn run(json_out: bool, obj_dir: Option<(PathBuf, bool)>, seed: u64) -> Result<()> {
+    let demo = measure(seed)?;
+    if let Some((dir, force)) = &obj_dir {
+        write_objs(&demo, dir, *force)?;
+    }
+    if json_out {
+        print_json(&demo, seed)
+    } else {
+        print_text(&demo, seed)
+    }
 }

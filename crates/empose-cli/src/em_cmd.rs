@@ -45,6 +45,7 @@ pub struct SimulateArgs {
     /// Overwrite an existing output.
     #[arg(long)]
     force: bool,
+    /// Print one JSON object on stdout (progress and logs go to stderr).
     #[arg(long)]
     json: bool,
 }
@@ -141,6 +142,7 @@ pub struct AccuracyArgs {
     /// Reference recording (e.g. optical); default: the clean readings stored in --a.
     #[arg(long)]
     b: Option<PathBuf>,
+    /// Print one JSON object on stdout (progress and logs go to stderr).
     #[arg(long)]
     json: bool,
 }
@@ -213,8 +215,69 @@ pub struct CalibrateArgs {
     /// Overwrite an existing output.
     #[arg(long)]
     force: bool,
+    /// Print one JSON object on stdout (progress and logs go to stderr).
     #[arg(long)]
     json: bool,
+}
+
+/// The body poses at the recording's times: from `--reference`, which must
+/// cover the recording (poses are not extrapolated), else its own ground truth.
+fn reference_poses(a: &CalibrateArgs, m: &BodyModel, rec: &Recording) -> Result<Vec<Pose>> {
+    let Some(path) = &a.reference else {
+        let truth = rec.truth.as_ref().with_context(|| {
+            format!("{} has no reference poses; pass --reference, or --blind", a.recording.display())
+        })?;
+        return truth.poses_on(m).map_err(|e| anyhow::anyhow!("{}: {e}", a.recording.display()));
+    };
+    let clip = MotionClip::read(path)?;
+    let covers = clip.frames().saturating_sub(1) as f64 / clip.fps;
+    let needs = rec.timestamps.last().copied().unwrap_or(0.0);
+    if covers + 0.5 / clip.fps < needs {
+        bail!(
+            "{}: the reference covers {covers:.3} s ({} frames at {} fps), but {} runs to {needs:.3} s",
+            path.display(),
+            clip.frames(),
+            clip.fps,
+            a.recording.display()
+        );
+    }
+    Ok(rec.timestamps.iter().map(|&t| empose_synth::pose_at(m, &clip, t, &clip.betas)).collect())
+}
+
+/// The subject's offsets fitted to the recording, blind or against reference poses.
+fn fit_subject(a: &CalibrateArgs, m: &BodyModel, rec: &Recording) -> Result<Subject> {
+    let placement = Placement { emitter: None, ..Placement::builtin(&m.id)?.select(&rec.sensor_names)? };
+    let rig = SensorRig::new(m, &placement)?;
+    let name = a.recording.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+    let (readings, mask, frames) = (&rec.readings, &rec.mask, rec.frames());
+    if a.blind {
+        let result = empose_sensors::calibrate::calibrate_blind(m, &rig, readings, mask, frames, a.rounds, &name)
+            .with_context(|| format!("{}: --blind", a.recording.display()))?;
+        eprintln!("mean L_r per sensor after each round: {:?}", result.loss_per_round);
+        return Ok(result.subject);
+    }
+    let reference = reference_poses(a, m, rec)?;
+    empose_sensors::calibrate::calibrate_with_reference(m, &rig, readings, mask, &reference, &name).with_context(|| {
+        let reference = a.reference.as_ref().map_or("its own ground truth".into(), |p| p.display().to_string());
+        format!("{}: calibration against {reference}", a.recording.display())
+    })
+}
+
+/// Per sensor, the fitted offset's error (mm, degrees) against the offsets that
+/// made a simulated recording, when it has them (else against the calibration
+/// it carries; none without either).
+fn offset_errors(rec: &Recording, subject: &Subject) -> Option<Vec<(f64, f64)>> {
+    let truth = rec.worn_offsets.as_ref().or(rec.offsets.as_ref())?;
+    let est = subject.mean_offsets(&rec.sensor_names).unwrap_or_default();
+    let errors = est
+        .iter()
+        .zip(truth.means.iter().zip(&truth.rotations))
+        .map(|(e, (t, r))| {
+            let angle = empose_body::rotation::log(&(r.transpose() * e.rotation)).norm();
+            ((e.translation - t).norm() * 1000.0, angle.to_degrees())
+        })
+        .collect();
+    Some(errors)
 }
 
 /// `empose calibrate`: subject offsets from a recording with reference poses.
@@ -222,84 +285,17 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
     empose_io::check_output(&a.out, a.force)?;
     let m = BodyModel::load_or_default(a.model.as_deref())?;
     let rec = Recording::open(&a.recording)?;
-    let reference_poses = || -> Result<Vec<Pose>> {
-        Ok(match &a.reference {
-            Some(path) => {
-                let clip = MotionClip::read(path)?;
-                // The reference must cover the recording: poses are not extrapolated.
-                let covers = clip.frames().saturating_sub(1) as f64 / clip.fps;
-                let needs = rec.timestamps.last().copied().unwrap_or(0.0);
-                if covers + 0.5 / clip.fps < needs {
-                    bail!(
-                        "{}: the reference covers {covers:.3} s ({} frames at {} fps), but {} runs to {needs:.3} s",
-                        path.display(),
-                        clip.frames(),
-                        clip.fps,
-                        a.recording.display()
-                    );
-                }
-                rec.timestamps.iter().map(|&t| empose_synth::pose_at(&m, &clip, t, &clip.betas)).collect()
-            }
-            None => {
-                let truth = rec.truth.as_ref().with_context(|| {
-                    format!("{} has no reference poses; pass --reference, or --blind", a.recording.display())
-                })?;
-                truth.poses_on(&m).map_err(|e| anyhow::anyhow!("{}: {e}", a.recording.display()))?
-            }
-        })
-    };
-    let placement = Placement { emitter: None, ..Placement::builtin(&m.id)?.select(&rec.sensor_names)? };
-    let rig = SensorRig::new(&m, &placement)?;
-    let name = a.recording.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-    let subject = if a.blind {
-        let result = empose_sensors::calibrate::calibrate_blind(
-            &m,
-            &rig,
-            &rec.readings,
-            &rec.mask,
-            rec.frames(),
-            a.rounds,
-            &name,
-        )
-        .with_context(|| format!("{}: --blind", a.recording.display()))?;
-        eprintln!("mean L_r per sensor after each round: {:?}", result.loss_per_round);
-        result.subject
-    } else {
-        empose_sensors::calibrate::calibrate_with_reference(
-            &m,
-            &rig,
-            &rec.readings,
-            &rec.mask,
-            &reference_poses()?,
-            &name,
-        )
-        .with_context(|| {
-            let reference = a.reference.as_ref().map_or("its own ground truth".into(), |p| p.display().to_string());
-            format!("{}: calibration against {reference}", a.recording.display())
-        })?
-    };
+    let subject = fit_subject(a, &m, &rec)?;
     empose_io::write_bytes(&a.out, subject.to_toml().as_bytes())?;
-    // Against the offsets that made a simulated recording, when it has them
-    // (else against the calibration it carries).
-    let errors: Option<Vec<(f64, f64)>> = rec.worn_offsets.as_ref().or(rec.offsets.as_ref()).map(|truth| {
-        let est = subject.mean_offsets(&rec.sensor_names).unwrap_or_default();
-        est.iter()
-            .zip(truth.means.iter().zip(&truth.rotations))
-            .map(|(e, (t, r))| {
-                (
-                    (e.translation - t).norm() * 1000.0,
-                    empose_body::rotation::log(&(r.transpose() * e.rotation)).norm().to_degrees(),
-                )
-            })
-            .collect()
-    });
+    let errors = offset_errors(&rec, &subject);
+    let rotation_deg = |s: &empose_sensors::subject::SubjectSensor| Vec3::from(s.rotation).norm().to_degrees();
     if a.json {
         let sensors: Vec<_> = subject
             .sensors
             .iter()
             .enumerate()
             .map(|(k, s)| {
-                let mut o = json!({"name": s.name, "translation_mm": s.translation_mean.map(|x| x * 1000.0), "rotation_deg": Vec3::from(s.rotation).norm().to_degrees()});
+                let mut o = json!({"name": s.name, "translation_mm": s.translation_mean.map(|x| x * 1000.0), "rotation_deg": rotation_deg(s)});
                 if let Some(e) = &errors {
                     o["translation_error_mm"] = json!(e[k].0);
                     o["rotation_error_deg"] = json!(e[k].1);
@@ -313,14 +309,7 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<()> {
     for (k, s) in subject.sensors.iter().enumerate() {
         let t = Vec3::from(s.translation_mean) * 1000.0;
         let err = errors.as_ref().map(|e| format!("  (error {:.2} mm, {:.2} deg)", e[k].0, e[k].1)).unwrap_or_default();
-        println!(
-            "{:18} t = ({:6.1}, {:6.1}, {:6.1}) mm  R = {:6.1} deg{err}",
-            s.name,
-            t.x,
-            t.y,
-            t.z,
-            Vec3::from(s.rotation).norm().to_degrees()
-        );
+        println!("{:18} t = ({:6.1}, {:6.1}, {:6.1}) mm  R = {:6.1} deg{err}", s.name, t.x, t.y, t.z, rotation_deg(s));
     }
     Ok(())
 }

@@ -83,6 +83,7 @@ enum Command {
     Bench {
         #[command(subcommand)]
         command: Option<BenchCommand>,
+        /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
     },
@@ -95,6 +96,7 @@ enum BodyCommand {
         /// Body-model .npz (SMPL layout); default: the embedded open model.
         #[arg(long)]
         model: Option<PathBuf>,
+        /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
     },
@@ -114,6 +116,7 @@ enum MotionCommand {
     Info {
         /// Motion clip .npz.
         file: PathBuf,
+        /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
     },
@@ -128,6 +131,7 @@ enum SensorsCommand {
         preset: String,
         #[arg(long)]
         model: Option<PathBuf>,
+        /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
     },
@@ -143,6 +147,7 @@ enum BenchCommand {
         /// Frames (at most the demo clip's).
         #[arg(long, default_value_t = 600)]
         frames: usize,
+        /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
     },
@@ -153,11 +158,13 @@ enum BenchCommand {
         steps: usize,
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
     },
     /// Speed of the EM simulation incl. the solver, 12 sensors at 120 Hz, one thread, as a multiple of real time.
     Em {
+        /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
     },
@@ -166,6 +173,7 @@ enum BenchCommand {
         /// Frames per timed pass.
         #[arg(long, default_value_t = 20000)]
         frames: usize,
+        /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
     },

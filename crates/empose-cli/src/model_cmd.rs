@@ -8,7 +8,7 @@ use clap::Args;
 use serde_json::json;
 
 use empose_body::{BodyModel, Pose, Vec3};
-use empose_eval::{evaluate, Evaluation, JointSets};
+use empose_eval::Evaluation;
 use empose_model::{Estimator, OneEuro, PoseSmoother};
 use empose_motion::split::Split;
 use empose_motion::MotionClip;
@@ -56,6 +56,7 @@ pub struct EvalArgs {
     /// One-Euro cutoff increase per rad/s (or m/s).
     #[arg(long, default_value_t = empose_model::OneEuro::default().beta)]
     smooth_beta: f64,
+    /// Print one JSON object on stdout (progress and logs go to stderr).
     #[arg(long)]
     json: bool,
 }
@@ -137,61 +138,6 @@ pub fn sequences(
     Ok(out)
 }
 
-/// Paper protocol (frames with every sensor present) and all frames, pooled.
-pub struct Scores {
-    pub paper: Evaluation,
-    pub all: Evaluation,
-    pub frames_per_s: f64,
-    /// Jitter of the ground truth itself, for scale.
-    pub truth_jitter: f64,
-}
-
-/// Estimates of every sequence, and the seconds the estimator took.
-pub fn predict(est: &Estimator, seqs: &[EvalSequence], causal: bool) -> Result<(Vec<Vec<Pose>>, f64)> {
-    let start = Instant::now();
-    let pred = seqs.iter().map(|seq| seq.estimate(est, causal)).collect::<Result<Vec<_>>>()?;
-    Ok((pred, start.elapsed().as_secs_f64()))
-}
-
-/// Causally smoothed copies of estimates.
-pub fn smoothed(seqs: &[EvalSequence], pred: &[Vec<Pose>], filter: OneEuro) -> Vec<Vec<Pose>> {
-    seqs.iter().zip(pred).map(|(seq, p)| PoseSmoother::smooth(filter, seq.fps, p)).collect()
-}
-
-pub fn score(est: &Estimator, seqs: &[EvalSequence], pred: &[Vec<Pose>], seconds: f64) -> Result<Scores> {
-    let sets = JointSets::for_model(&est.model)?;
-    let s = est.rig.len();
-    let (mut truth, mut valid) = (Vec::new(), Vec::new());
-    let fps = seqs.first().map(|q| q.fps).unwrap_or(60.0);
-    // Jitter is per sequence (no differences across sequence boundaries): pool by frames.
-    let (mut all_parts, mut truth_parts) = (Vec::new(), Vec::new());
-    for (seq, p) in seqs.iter().zip(pred) {
-        let v = empose_eval::every_sensor_present(&seq.mask, s);
-        let everything = vec![true; v.len()];
-        all_parts.push(evaluate(&est.model, &sets, p, &seq.truth, &everything, seq.fps));
-        truth_parts.push(evaluate(&est.model, &sets, &seq.truth, &seq.truth, &everything, seq.fps));
-        truth.extend(seq.truth.iter().cloned());
-        valid.extend(v);
-    }
-    if truth.is_empty() {
-        bail!("nothing to evaluate: the inputs hold no frames");
-    }
-    if !valid.iter().any(|&v| v) {
-        bail!("no frame has every sensor present, and the paper's protocol scores only those");
-    }
-    let flat: Vec<Pose> = pred.iter().flatten().cloned().collect();
-    let mut paper = evaluate(&est.model, &sets, &flat, &truth, &valid, fps);
-    let mut all = evaluate(&est.model, &sets, &flat, &truth, &vec![true; valid.len()], fps);
-    let pooled_jitter = |parts: &[Evaluation]| {
-        let n: usize = parts.iter().map(|e| e.frames).sum();
-        parts.iter().map(|e| e.jitter * e.frames as f64).sum::<f64>() / n.max(1) as f64
-    };
-    paper.jitter = pooled_jitter(&all_parts);
-    all.jitter = paper.jitter;
-    let truth_jitter = pooled_jitter(&truth_parts);
-    Ok(Scores { paper, all, frames_per_s: truth.len() as f64 / seconds.max(1e-9), truth_jitter })
-}
-
 pub fn eval(a: &EvalArgs) -> Result<()> {
     let est = Estimator::load(&a.checkpoint, BodyModel::load_or_default(a.model.as_deref())?)?;
     if a.causal && !est.config.arch.causal() {
@@ -201,19 +147,22 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     if seqs.is_empty() {
         bail!("no sequences to evaluate");
     }
-    let (pred, seconds) = predict(&est, &seqs, a.causal)?;
-    let sc = score(&est, &seqs, &pred, seconds)?;
     let filter = OneEuro { min_cutoff: a.smooth_min_cutoff, beta: a.smooth_beta, ..OneEuro::default() };
-    let smoothed = if a.smooth { Some(score(&est, &seqs, &smoothed(&seqs, &pred, filter), seconds)?) } else { None };
+    let report = empose_synth::evaluate(&est, &seqs, a.causal, a.smooth.then_some(filter))?;
+    let sc = &report.scores;
+    let paper =
+        sc.paper.as_ref().context("no frame has every sensor present, and the paper's protocol scores only those")?;
+    let smoothed = report.smoothed.as_ref().and_then(|s| s.paper.as_ref());
     let causal = a.causal || est.config.arch.causal();
     if a.json {
         return crate::print_json(&json!({
-            "mpjpe_mm": sc.paper.mpjpe_mm, "pa_mpjpe_mm": sc.paper.pa_mpjpe_mm, "mpjae_deg": sc.paper.mpjae_deg,
-            "jitter": sc.paper.jitter, "truth_jitter": sc.truth_jitter, "frames": sc.paper.frames, "causal": causal, "sensors": est.config.sensors.len(),
-            "arch": est.config.arch.name(), "sequences": seqs.len(), "frames_per_s": sc.frames_per_s,
-            "all_frames": {"mpjpe_mm": sc.all.mpjpe_mm, "pa_mpjpe_mm": sc.all.pa_mpjpe_mm, "mpjae_deg": sc.all.mpjae_deg, "frames": sc.all.frames},
-            "per_joint_mm": sc.paper.per_joint.iter().map(|e| json!({"joint": e.joint, "smpl": e.smpl, "mpjpe_mm": e.mpjpe_mm})).collect::<Vec<_>>(),
-            "smoothed": smoothed.as_ref().map(|s| json!({"mpjpe_mm": s.paper.mpjpe_mm, "pa_mpjpe_mm": s.paper.pa_mpjpe_mm, "mpjae_deg": s.paper.mpjae_deg, "jitter": s.paper.jitter, "min_cutoff_hz": filter.min_cutoff, "beta": filter.beta})),
+            "mpjpe_mm": paper.mpjpe_mm, "pa_mpjpe_mm": paper.pa_mpjpe_mm, "mpjae_deg": paper.mpjae_deg,
+            "std": spread(paper), "jitter": paper.jitter, "truth_jitter": sc.truth_jitter, "frames": paper.frames,
+            "causal": causal, "sensors": est.config.sensors.len(), "arch": est.config.arch.name(),
+            "sequences": seqs.len(), "frames_per_s": report.frames_per_s(),
+            "all_frames": {"mpjpe_mm": sc.all.mpjpe_mm, "pa_mpjpe_mm": sc.all.pa_mpjpe_mm, "mpjae_deg": sc.all.mpjae_deg, "std": spread(&sc.all), "frames": sc.all.frames},
+            "per_joint_mm": paper.per_joint.iter().map(|e| json!({"joint": e.joint, "smpl": e.smpl, "mpjpe_mm": e.mpjpe_mm})).collect::<Vec<_>>(),
+            "smoothed": smoothed.map(|s| json!({"mpjpe_mm": s.mpjpe_mm, "pa_mpjpe_mm": s.pa_mpjpe_mm, "mpjae_deg": s.mpjae_deg, "std": spread(s), "jitter": s.jitter, "min_cutoff_hz": filter.min_cutoff, "beta": filter.beta})),
         }));
     }
     println!(
@@ -223,22 +172,35 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
         if causal { "causal" } else { "offline, bidirectional" },
         seqs.len()
     );
-    println!("{:>12} {:>8} {:>11} {:>10} {:>12}", "frames", "MPJPE", "PA-MPJPE", "MPJAE", "jitter");
-    let mut rows = vec![("paper", &sc.paper), ("all frames", &sc.all)];
-    if let Some(s) = &smoothed {
-        rows.push(("smoothed", &s.paper));
+    println!("{:>12} {:>16} {:>16} {:>14} {:>12}", "frames", "MPJPE", "PA-MPJPE", "MPJAE", "jitter");
+    let mut rows = vec![("paper", paper), ("all frames", &sc.all)];
+    if let Some(s) = smoothed {
+        rows.push(("smoothed", s));
     }
     for (label, e) in rows {
         println!(
-            "{label:>10} {:>7} {:>6.1} mm {:>7.1} mm {:>7.1}° {:>8.0} m/s³",
-            e.frames, e.mpjpe_mm, e.pa_mpjpe_mm, e.mpjae_deg, e.jitter
+            "{label:>10} {:>7} {:>6.1} ± {:>4.1} mm {:>6.1} ± {:>4.1} mm {:>5.1} ± {:>4.1}° {:>6.0} m/s³",
+            e.frames,
+            e.mpjpe_mm,
+            e.mpjpe_std_mm,
+            e.pa_mpjpe_mm,
+            e.pa_mpjpe_std_mm,
+            e.mpjae_deg,
+            e.mpjae_std_deg,
+            e.jitter
         );
     }
     println!(
-        "jitter of the ground truth itself: {:.0} m/s³; inference: {:.0} frames/s",
-        sc.truth_jitter, sc.frames_per_s
+        "± is the standard deviation over frames. Jitter of the ground truth itself: {:.0} m/s³; inference: {:.0} frames/s",
+        sc.truth_jitter,
+        report.frames_per_s()
     );
     Ok(())
+}
+
+/// Per-frame standard deviations of an evaluation, for `--json`.
+fn spread(e: &Evaluation) -> serde_json::Value {
+    json!({"mpjpe_mm": e.mpjpe_std_mm, "pa_mpjpe_mm": e.pa_mpjpe_std_mm, "mpjae_deg": e.mpjae_std_deg})
 }
 
 #[derive(Args)]
@@ -267,6 +229,7 @@ pub struct InferArgs {
     /// Overwrite an existing output.
     #[arg(long)]
     force: bool,
+    /// Print one JSON object on stdout (progress and logs go to stderr).
     #[arg(long)]
     json: bool,
 }

@@ -70,6 +70,7 @@ pub struct ImportArgs {
     /// Keep outputs that already exist and load (continue an interrupted import).
     #[arg(long, conflicts_with = "force")]
     resume: bool,
+    /// Print one JSON object on stdout (progress and logs go to stderr).
     #[arg(long)]
     json: bool,
 }
@@ -260,6 +261,28 @@ impl Imported {
         self.written_outside_frac().is_some_and(|f| f > above)
     }
 
+    /// One line of the text report.
+    fn line(&self) -> String {
+        format!(
+            "{} -> {}: {} frames at {:.1} fps, map {}, bones {:.2}° mean {:.2}° max, reference {:.1}° ({}), outside limits {}{}",
+            self.input,
+            self.output,
+            self.frames_out,
+            self.fps,
+            self.map,
+            self.mean_deg,
+            self.max_deg,
+            self.reference.max_deg,
+            self.reference.joint,
+            self.outside_frac().map_or("not measured".into(), |f| format!("{:.2}%", 100.0 * f)),
+            self.repaired.as_ref().map_or(String::new(), |r| format!(
+                " ({:.2}% after twist repair of {:.1}% of frames)",
+                100.0 * r.1.outside_frac,
+                100.0 * r.0.changed_frac()
+            )),
+        )
+    }
+
     fn to_json(&self) -> serde_json::Value {
         json!({"input": self.input, "dataset": self.dataset, "output": self.output, "map": self.map,
                "frames_in": self.frames_in, "frames_out": self.frames_out, "fps": self.fps,
@@ -355,7 +378,8 @@ fn load_limits(path: Option<&Path>, model: &BodyModel, target: &TargetSkeleton) 
     Ok(limits)
 }
 
-pub fn import(a: &ImportArgs) -> Result<()> {
+/// Refuses argument combinations that cannot work, before anything is read.
+fn check_args(a: &ImportArgs) -> Result<()> {
     if !(a.fps > 0.0 && a.fps <= empose_em::simulate::MAX_RATE_HZ) {
         bail!("--fps {}: expected a rate in (0, {}] frames/s", a.fps, empose_em::simulate::MAX_RATE_HZ);
     }
@@ -366,6 +390,55 @@ pub fn import(a: &ImportArgs) -> Result<()> {
             a.inputs.len()
         );
     }
+    Ok(())
+}
+
+/// Makes the output folder; with `--resume`, clears the temporaries of writes
+/// an interruption left.
+fn prepare_output(a: &ImportArgs) -> Result<()> {
+    let dir = if single_file(a) { a.out.parent().map(Path::to_path_buf).unwrap_or_default() } else { a.out.clone() };
+    if dir.as_os_str().is_empty() {
+        return Ok(());
+    }
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    if a.resume {
+        let n = empose_io::remove_stale_temporaries(&dir)?;
+        if n > 0 {
+            eprintln!("removed {n} temporary files of interrupted writes in {}", dir.display());
+        }
+    }
+    Ok(())
+}
+
+/// Every input imported on all cores with a progress bar: the imported ones,
+/// the failed ones with why, and the seconds taken.
+fn import_all(a: &ImportArgs, inputs: &[(PathBuf, String)], cx: &Setup) -> (Vec<Imported>, Vec<(String, String)>, f64) {
+    let bar = ProgressBar::new(inputs.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} clips, {elapsed} elapsed, eta {eta}").expect("template"),
+    );
+    let start = std::time::Instant::now();
+    let results: Vec<(String, Result<Imported>)> = inputs
+        .par_iter()
+        .map(|(input, dataset)| {
+            let r = import_one(a, input, dataset, cx);
+            bar.inc(1);
+            (input.display().to_string(), r)
+        })
+        .collect();
+    bar.finish_and_clear();
+    let (mut ok, mut failed) = (Vec::new(), Vec::new());
+    for (input, r) in results {
+        match r {
+            Ok(i) => ok.push(i),
+            Err(e) => failed.push((input, format!("{e:#}"))),
+        }
+    }
+    (ok, failed, start.elapsed().as_secs_f64())
+}
+
+pub fn import(a: &ImportArgs) -> Result<()> {
+    check_args(a)?;
     let model = BodyModel::load_or_default(a.model.as_deref())?;
     let target = target_skeleton(&model);
     let maps = if a.map.is_empty() {
@@ -380,48 +453,30 @@ pub fn import(a: &ImportArgs) -> Result<()> {
             model.id
         );
     }
-    let dir = if single_file(a) { a.out.parent().map(Path::to_path_buf).unwrap_or_default() } else { a.out.clone() };
-    if !dir.as_os_str().is_empty() {
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        if a.resume {
-            let n = empose_io::remove_stale_temporaries(&dir)?;
-            if n > 0 {
-                eprintln!("removed {n} temporary files of interrupted writes in {}", dir.display());
-            }
-        }
-    }
+    prepare_output(a)?;
     let inputs = expand_inputs(&a.inputs)?;
     if inputs.is_empty() {
         bail!("no .bvh, .bvh.gz or AMASS .npz files in {:?}", a.inputs);
     }
-    let bar = ProgressBar::new(inputs.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} clips, {elapsed} elapsed, eta {eta}").expect("template"),
-    );
-    let start = std::time::Instant::now();
     let repair = limits.as_ref().filter(|_| !a.no_twist_repair).map(|l| TwistRepair::new(l, &target));
     let source = a.source_model.as_deref().map(BodyModel::load).transpose()?;
     let cx = Setup { target: &target, maps: &maps, limits: limits.as_ref(), repair, source: source.as_ref() };
-    let results: Vec<(String, Result<Imported>)> = inputs
-        .par_iter()
-        .map(|(input, dataset)| {
-            let r = import_one(a, input, dataset, &cx);
-            bar.inc(1);
-            (input.display().to_string(), r)
-        })
-        .collect();
-    bar.finish_and_clear();
-    let secs = start.elapsed().as_secs_f64();
-    let mut ok = Vec::new();
-    let mut failed = Vec::new();
-    for (input, r) in results {
-        match r {
-            Ok(i) => ok.push(i),
-            Err(e) => failed.push((input, format!("{e:#}"))),
-        }
+    let (ok, failed, secs) = import_all(a, &inputs, &cx);
+    print_import(a, &ok, &failed, secs)?;
+    if !single_file(a) {
+        write_manifest(&a.out, &ok, &failed, &a.weight, a.quarantine)?;
     }
-    let warnings = warnings(a, &ok);
-    let summary = ImportSummary::of(&ok);
+    if !failed.is_empty() {
+        bail!("{} of {} inputs failed (listed in the manifest)", failed.len(), inputs.len());
+    }
+    Ok(())
+}
+
+/// Prints what the import did: each clip's checks and the whole import's, the
+/// warnings and the failures (as JSON with `--json`).
+fn print_import(a: &ImportArgs, ok: &[Imported], failed: &[(String, String)], secs: f64) -> Result<()> {
+    let warnings = warnings(a, ok);
+    let summary = ImportSummary::of(ok);
     let frames_in: usize = ok.iter().map(|i| i.frames_in).sum();
     if a.json {
         crate::print_json(&json!({
@@ -436,25 +491,8 @@ pub fn import(a: &ImportArgs) -> Result<()> {
             "frames_per_s": frames_in as f64 / secs,
         }))?;
     } else {
-        for i in &ok {
-            println!(
-                "{} -> {}: {} frames at {:.1} fps, map {}, bones {:.2}° mean {:.2}° max, reference {:.1}° ({}), outside limits {}{}",
-                i.input,
-                i.output,
-                i.frames_out,
-                i.fps,
-                i.map,
-                i.mean_deg,
-                i.max_deg,
-                i.reference.max_deg,
-                i.reference.joint,
-                i.outside_frac().map_or("not measured".into(), |f| format!("{:.2}%", 100.0 * f)),
-                i.repaired.as_ref().map_or(String::new(), |r| format!(
-                    " ({:.2}% after twist repair of {:.1}% of frames)",
-                    100.0 * r.1.outside_frac,
-                    100.0 * r.0.changed_frac()
-                )),
-            );
+        for i in ok {
+            println!("{}", i.line());
         }
         eprintln!(
             "{} clips, {frames_in} frames in {secs:.1} s ({:.0} frames/s); reference max {:.1}°, outside limits {}{}",
@@ -472,14 +510,8 @@ pub fn import(a: &ImportArgs) -> Result<()> {
     for w in &warnings {
         eprintln!("warning: {w}");
     }
-    for (_, e) in &failed {
+    for (_, e) in failed {
         eprintln!("error: {e}");
-    }
-    if !single_file(a) {
-        write_manifest(&a.out, &ok, &failed, &a.weight, a.quarantine)?;
-    }
-    if !failed.is_empty() {
-        bail!("{} of {} inputs failed (listed in the manifest)", failed.len(), inputs.len());
     }
     Ok(())
 }
@@ -551,43 +583,20 @@ fn write_manifest(
     weights: &[(String, f64)],
     quarantine: f64,
 ) -> Result<()> {
-    use empose_motion::manifest::{DatasetShare, FailedInput, Manifest, ManifestClip, SplitTotals, Totals};
-    use empose_motion::split::{assign, content_of, Split};
-    let names: Vec<(String, String)> = clips
-        .iter()
-        .map(|c| {
-            let name = Path::new(&c.input).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-            let content = content_of(&name);
-            (name, content)
-        })
-        .collect();
-    // Splits are assigned per dataset, so that each keeps its own validation and test clips.
-    let mut splits = vec![Split::Train; clips.len()];
-    let mut datasets: Vec<&str> = clips.iter().map(|c| c.dataset.as_str()).collect();
-    datasets.sort();
-    datasets.dedup();
-    for d in &datasets {
-        let members: Vec<usize> = (0..clips.len()).filter(|&i| clips[i].dataset == *d).collect();
-        let own: Vec<(String, String)> = members.iter().map(|&i| names[i].clone()).collect();
-        for (&i, s) in members.iter().zip(assign(&own)) {
-            splits[i] = s;
-        }
-    }
-    let weight_of = |d: &str| weights.iter().rev().find(|(n, _)| n == d).map_or(1.0, |(_, w)| *w);
+    use empose_motion::manifest::{FailedInput, Manifest, ManifestClip};
+    let file_name = |p: &str| Path::new(p).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let entries: Vec<ManifestClip> = clips
         .iter()
-        .zip(&names)
-        .zip(&splits)
-        .map(|((c, (name, content)), s)| ManifestClip {
-            file: Path::new(&c.output).file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),
-            split: *s,
-            source: name.clone(),
+        .map(|c| ManifestClip {
+            file: file_name(&c.output),
+            split: empose_motion::split::Split::Train,
+            source: file_name(&c.input),
             dataset: c.dataset.clone(),
-            content: content.clone(),
+            content: empose_motion::split::content_of(&file_name(&c.input)),
             frames: c.frames_out,
             fps: c.fps,
             map: c.map.clone(),
-            weight: weight_of(&c.dataset),
+            weight: 1.0,
             retarget_mean_deg: c.mean_deg,
             retarget_max_deg: c.max_deg,
             reference_max_deg: c.reference.max_deg,
@@ -597,47 +606,16 @@ fn write_manifest(
             quarantined: c.quarantined(quarantine),
         })
         .collect();
-    let totals = |want: Split| {
-        let mut t = SplitTotals::default();
-        for e in entries.iter().filter(|e| e.split == want) {
-            t.clips += 1;
-            t.frames += e.frames;
-            let d = t.datasets.entry(e.dataset.clone()).or_insert(Totals::default());
-            d.clips += 1;
-            d.frames += e.frames;
-        }
-        for d in &datasets {
-            t.datasets.entry(d.to_string()).or_default();
-        }
-        t
-    };
-    // Each dataset's share of the training windows: frames times weight, quarantined clips left out.
-    let train_mass = |d: &str| -> f64 {
-        entries
-            .iter()
-            .filter(|e| e.split == Split::Train && e.dataset == d && !e.quarantined)
-            .map(|e| e.frames as f64)
-            .sum::<f64>()
-            * weight_of(d)
-    };
-    let total: f64 = datasets.iter().map(|d| train_mass(d)).sum();
+    let failed = failed.iter().map(|(i, e)| FailedInput { input: i.clone(), error: e.clone() }).collect();
     let import = ImportSummary::of(clips);
     let manifest = Manifest {
-        failed: failed.iter().map(|(i, e)| FailedInput { input: i.clone(), error: e.clone() }).collect(),
-        splits: [Split::Train, Split::Validation, Split::Test].into_iter().map(|s| (s, totals(s))).collect(),
-        datasets: datasets
-            .iter()
-            .map(|d| (d.to_string(), DatasetShare { weight: weight_of(d), train_share: train_mass(d) / total.max(1e-12) }))
-            .collect(),
         reference_max_deg: import.reference_max_deg,
         outside_limits_frac: import.outside_frac,
         outside_limits_frac_repaired: import.repaired_outside_frac,
         twist_repair_frac: import.repaired_frac,
         quarantine_above_outside_frac: Some(quarantine),
         quarantine_on: "outside_limits_frac_repaired where the twist repair ran, else outside_limits_frac".into(),
-        quarantined: entries.iter().filter(|e| e.quarantined).count(),
-        split_rule: "per dataset: FNV-1a hash of the source file name: 80/10/10, then every content type with 3+ clips gets a validation and a test clip".into(),
-        clips: entries,
+        ..Manifest::assemble(entries, failed, weights)
     };
     manifest.write(dir)?;
     eprintln!("wrote {}", dir.join(empose_motion::manifest::FILE_NAME).display());

@@ -114,18 +114,14 @@ pub struct TrainArgs {
     model: Option<std::path::PathBuf>,
 }
 
-pub fn train(a: &TrainArgs) -> Result<()> {
+/// The training options the flags ask for: the authors' settings for the
+/// architecture and sensors, with every flag given applied and checked.
+fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train::TrainOptions> {
     use empose_model::{Arch, Reference};
-    use empose_train::{TrainOptions, Trainer};
     let arch = Arch::parse(&a.arch)
         .ok_or_else(|| anyhow::anyhow!("--arch: '{}' is not lgd-rnn, lgd, birnn or resnet", a.arch))?;
-    let model = empose_body::BodyModel::load_or_default(a.model.as_deref())?;
-    let placement = empose_sensors::Placement::preset(&a.sensors, &model)?;
-    if let Some(t) = a.threads {
-        tch::set_num_threads(t as i32);
-        let _ = rayon::ThreadPoolBuilder::new().num_threads(t).build_global();
-    }
-    let mut o = TrainOptions::authors(arch, placement.names());
+    let placement = empose_sensors::Placement::preset(&a.sensors, model)?;
+    let mut o = empose_train::TrainOptions::authors(arch, placement.names());
     o.seed = a.seed;
     o.em = a.em;
     o.offsets = !a.no_offsets;
@@ -184,14 +180,25 @@ pub fn train(a: &TrainArgs) -> Result<()> {
         time_warp: a.time_warp,
         slip: (a.slip_mm / 1000.0, a.slip_deg.to_radians()),
     };
+    // Steps from epochs need the frame count, known once the clips are loaded.
+    o.steps = a.steps.unwrap_or(1000);
+    Ok(o)
+}
+
+pub fn train(a: &TrainArgs) -> Result<()> {
+    let model = empose_body::BodyModel::load_or_default(a.model.as_deref())?;
+    let o = options(a, &model)?;
+    let arch = o.arch;
+    if let Some(t) = a.threads {
+        tch::set_num_threads(t as i32);
+        let _ = rayon::ThreadPoolBuilder::new().num_threads(t).build_global();
+    }
     let state = a.out.join("state.json");
     if state.exists() && !a.resume && !a.force {
         bail!("{} holds a run; pass --resume to continue it or --force to start over", a.out.display());
     }
     eprintln!("loading clips from {}", a.data.display());
-    // Steps from epochs need the frame count, known once the clips are loaded.
-    o.steps = a.steps.unwrap_or(1000);
-    let mut trainer = Trainer::new(o.clone(), &a.data, model)?;
+    let mut trainer = empose_train::Trainer::new(o.clone(), &a.data, model)?;
     if let Some(e) = a.epochs {
         let frames = trainer.data.train_frames();
         let steps = (e * frames as f64 / (o.batch * o.window) as f64).ceil() as usize;

@@ -267,10 +267,13 @@ fn bench_infer_json() {
 }
 
 #[test]
-fn bench_json_reports_both_thread_counts() {
+fn bench_json_reports_both_paths_and_thread_counts() {
     let v = json(&["bench", "body", "--frames", "500", "--json"]);
-    assert!(v["single_thread_frames_per_s"].as_f64().unwrap() > 0.0);
-    assert!(v["all_threads_frames_per_s"].as_f64().unwrap() > 0.0);
+    for path in ["full", "estimator"] {
+        let f = &v[path]["figures"];
+        assert!(f["single_thread_frames_per_s"].as_f64().unwrap() > 0.0, "{v}");
+        assert!(f["all_threads_frames_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    }
 }
 
 fn bandai(name: &str) -> Option<std::path::PathBuf> {
@@ -738,4 +741,35 @@ fn the_empose_real_data_layout_is_read_by_infer_calibrate_and_accuracy() {
     assert!(ok, "{err}");
     let v = json(&["accuracy", "--a", clean.to_str().unwrap(), "--b", clean.to_str().unwrap(), "--json"]);
     assert_eq!(v["sensors"].as_array().unwrap().len(), 12);
+}
+
+#[test]
+fn every_json_flag_says_what_it_prints() {
+    let commands: [&[&str]; 15] = [
+        &["demo"],
+        &["eval"],
+        &["infer"],
+        &["simulate"],
+        &["calibrate"],
+        &["accuracy"],
+        &["body", "info"],
+        &["sensors", "show"],
+        &["motion", "info"],
+        &["motion", "import"],
+        &["bench"],
+        &["bench", "body"],
+        &["bench", "em"],
+        &["bench", "infer"],
+        &["body", "export"],
+    ];
+    for cmd in commands {
+        let (ok, out, err) = empose(&[cmd, &["--help"]].concat());
+        assert!(ok, "{cmd:?}: {err}");
+        let Some(at) = out.find("--json") else {
+            assert_eq!(cmd, ["body", "export"], "{cmd:?} has no --json");
+            continue;
+        };
+        let help: String = out[at + 6..].split_whitespace().take(4).collect::<Vec<_>>().join(" ");
+        assert_eq!(help, "Print one JSON object", "{cmd:?}");
+    }
 }

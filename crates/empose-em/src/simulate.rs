@@ -145,97 +145,154 @@ pub struct Simulated {
     pub flags: Vec<u8>,
 }
 
-/// Simulates `duration_s` seconds. `clean(t)` gives the world poses of the
-/// emitter and of each sensor at time t; `prior[s]` is a direction (emitter frame)
-/// sensor s is known to lie towards; output at `output_hz`.
-pub fn simulate(
-    config: &EmConfig,
-    duration_s: f64,
-    output_hz: f64,
-    prior: &[Vec3],
-    seed: u64,
-    mut clean: impl FnMut(f64) -> (SensorReading, Vec<SensorReading>),
-) -> Simulated {
-    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-    let sensors = prior.len();
-    let sigma = config.noise_sigma();
-    let noise = Normal::new(0.0, sigma.max(0.0)).expect("finite sigma");
-    let unit = Normal::new(0.0, 1.0).expect("unit normal");
-    let jitter = Normal::new(0.0, config.jitter_ms.max(0.0) * 1e-3).expect("finite jitter");
-    let count = (duration_s * config.rate_hz).floor() as usize + 1;
-    // Tracker samples.
-    let mut times = Vec::with_capacity(count);
-    let mut solved: Vec<Vec<Option<SensorReading>>> = vec![Vec::with_capacity(count); sensors];
-    let mut sample_flags: Vec<Vec<u8>> = vec![Vec::with_capacity(count); sensors];
-    let mut previous: Vec<Option<(Vec3, Mat3)>> = vec![None; sensors];
-    let mut burst_left = vec![0usize; sensors];
-    let metal = config.metal_position.map(Vec3::from);
-    for i in 0..count {
-        let t = (i as f64 / config.rate_hz + jitter.sample(&mut rng)).clamp(0.0, duration_s);
-        times.push(t);
-        let (emitter, world) = clean(t);
-        for s in 0..sensors {
-            let mut flag = 0u8;
-            // Packet loss in bursts (a two-state channel).
-            if burst_left[s] == 0 && rng.random::<f64>() < config.burst_start_prob {
-                let p = 1.0 / config.mean_burst_len;
-                burst_left[s] = 1 + (rng.random::<f64>().ln() / (1.0 - p).ln()).floor().max(0.0) as usize;
-            }
-            if burst_left[s] > 0 {
-                burst_left[s] -= 1;
-                solved[s].push(None);
-                sample_flags[s].push(flags::DROPPED);
-                continue;
-            }
-            let p = emitter.rotation.transpose() * (world[s].position - emitter.position);
-            let r = emitter.rotation.transpose() * world[s].rotation;
-            let mut v = config.profile.voltages(&p, &r);
-            if let (Some(q), true) = (metal, config.metal_strength != 0.0) {
-                // The object's induced moment m' = strength * B_k(q) adds a field at p.
-                let scale = config.profile.emitter_scale();
-                let primary = coupling(&q);
-                let mut secondary = Mat3::zeros();
-                for k in 0..3 {
-                    let b = dipole_field(&(p - q), &(primary.column(k) * config.metal_strength));
-                    secondary.set_row(k, &(b.transpose() * r * scale[k]));
-                }
-                let gains = Mat3::from_diagonal(&Vec3::from(config.profile.gains));
-                v += secondary * gains;
-                if (p - q).norm() < 0.3 {
-                    flag |= flags::DISTORTED;
-                }
-            }
-            for x in v.iter_mut() {
-                *x += noise.sample(&mut rng) + *x * config.relative_noise * unit.sample(&mut rng);
-            }
-            let hint = SolveHint { previous: previous[s], prior: Some(prior[s]) };
-            match solve(&config.profile, &v, &hint) {
-                Ok(sol) if sol.position.norm() <= config.max_range_m => {
-                    if sol.hemisphere == Hemisphere::Ambiguous {
-                        flag |= flags::AMBIGUOUS;
-                    }
-                    previous[s] = Some((sol.position, sol.rotation));
-                    let reading = SensorReading {
-                        position: emitter.position + emitter.rotation * sol.position,
-                        rotation: emitter.rotation * sol.rotation,
-                    };
-                    solved[s].push(Some(reading));
-                    sample_flags[s].push(flag);
-                }
-                Ok(_) => {
-                    solved[s].push(None);
-                    sample_flags[s].push(flag | flags::OUT_OF_RANGE);
-                }
-                Err(_) => {
-                    previous[s] = None;
-                    solved[s].push(None);
-                    sample_flags[s].push(flag | flags::SOLVE_FAILED);
-                }
-            }
+/// The tracker's samples of every sensor, before resampling to the output rate.
+struct Samples {
+    /// Sample times, seconds.
+    times: Vec<f64>,
+    /// Per sensor, per sample: the solved world pose (None: no reading).
+    solved: Vec<Vec<Option<SensorReading>>>,
+    /// Per sensor, per sample: [`flags`].
+    flags: Vec<Vec<u8>>,
+}
+
+/// One sensor's channel: its packet-loss burst and the last solution (the
+/// solver's hint for the next sample).
+#[derive(Clone, Copy, Default)]
+struct Channel {
+    burst_left: usize,
+    previous: Option<(Vec3, Mat3)>,
+}
+
+impl Channel {
+    /// Whether this sample's packet is lost (bursts of geometric length: a two-state channel).
+    fn dropped(&mut self, config: &EmConfig, rng: &mut impl Rng) -> bool {
+        if self.burst_left == 0 && rng.random::<f64>() < config.burst_start_prob {
+            let p = 1.0 / config.mean_burst_len;
+            self.burst_left = 1 + (rng.random::<f64>().ln() / (1.0 - p).ln()).floor().max(0.0) as usize;
+        }
+        if self.burst_left == 0 {
+            return false;
+        }
+        self.burst_left -= 1;
+        true
+    }
+}
+
+/// The clean voltages (Eq. 2) of a sensor at `p`, `r` in the emitter frame, plus
+/// the field a metal object induces, with the DISTORTED flag near it.
+fn voltages(config: &EmConfig, p: &Vec3, r: &Mat3) -> (Mat3, u8) {
+    let mut v = config.profile.voltages(p, r);
+    let Some(q) = config.metal_position.map(Vec3::from).filter(|_| config.metal_strength != 0.0) else {
+        return (v, 0);
+    };
+    // The object's induced moment m' = strength * B_k(q) adds a field at p.
+    let scale = config.profile.emitter_scale();
+    let primary = coupling(&q);
+    let mut secondary = Mat3::zeros();
+    for k in 0..3 {
+        let b = dipole_field(&(p - q), &(primary.column(k) * config.metal_strength));
+        secondary.set_row(k, &(b.transpose() * r * scale[k]));
+    }
+    v += secondary * Mat3::from_diagonal(&Vec3::from(config.profile.gains));
+    (v, if (p - q).norm() < 0.3 { flags::DISTORTED } else { 0 })
+}
+
+/// Noise sources of one simulation.
+struct Noise {
+    voltage: Normal<f64>,
+    unit: Normal<f64>,
+    jitter: Normal<f64>,
+}
+
+impl Noise {
+    fn new(config: &EmConfig) -> Self {
+        Self {
+            voltage: Normal::new(0.0, config.noise_sigma().max(0.0)).expect("finite sigma"),
+            unit: Normal::new(0.0, 1.0).expect("unit normal"),
+            jitter: Normal::new(0.0, config.jitter_ms.max(0.0) * 1e-3).expect("finite jitter"),
         }
     }
-    // Output rate: interpolate between the two tracker samples around each output
-    // time; missing if either is missing (or the flags of the nearer one).
+}
+
+/// One sample of one sensor: its voltages with noise, solved (with the
+/// channel's hint and the prior direction) and mapped back to the world.
+fn measure(
+    config: &EmConfig,
+    noise: &Noise,
+    rng: &mut impl Rng,
+    channel: &mut Channel,
+    prior: Vec3,
+    emitter: &SensorReading,
+    world: &SensorReading,
+) -> (Option<SensorReading>, u8) {
+    let p = emitter.rotation.transpose() * (world.position - emitter.position);
+    let r = emitter.rotation.transpose() * world.rotation;
+    let (mut v, flag) = voltages(config, &p, &r);
+    for x in v.iter_mut() {
+        *x += noise.voltage.sample(rng) + *x * config.relative_noise * noise.unit.sample(rng);
+    }
+    let hint = SolveHint { previous: channel.previous, prior: Some(prior) };
+    match solve(&config.profile, &v, &hint) {
+        Ok(sol) if sol.position.norm() <= config.max_range_m => {
+            channel.previous = Some((sol.position, sol.rotation));
+            let ambiguous = if sol.hemisphere == Hemisphere::Ambiguous { flags::AMBIGUOUS } else { 0 };
+            let reading = SensorReading {
+                position: emitter.position + emitter.rotation * sol.position,
+                rotation: emitter.rotation * sol.rotation,
+            };
+            (Some(reading), flag | ambiguous)
+        }
+        Ok(_) => (None, flag | flags::OUT_OF_RANGE),
+        Err(_) => {
+            channel.previous = None;
+            (None, flag | flags::SOLVE_FAILED)
+        }
+    }
+}
+
+/// The tracker's samples at its own rate, with jittered timestamps.
+fn track(
+    config: &EmConfig,
+    duration_s: f64,
+    prior: &[Vec3],
+    seed: u64,
+    clean: &mut impl FnMut(f64) -> (SensorReading, Vec<SensorReading>),
+) -> Samples {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let noise = Noise::new(config);
+    let count = (duration_s * config.rate_hz).floor() as usize + 1;
+    let mut out = Samples {
+        times: Vec::with_capacity(count),
+        solved: vec![Vec::with_capacity(count); prior.len()],
+        flags: vec![Vec::with_capacity(count); prior.len()],
+    };
+    let mut channels = vec![Channel::default(); prior.len()];
+    for i in 0..count {
+        let t = (i as f64 / config.rate_hz + noise.jitter.sample(&mut rng)).clamp(0.0, duration_s);
+        out.times.push(t);
+        let (emitter, world) = clean(t);
+        for (s, channel) in channels.iter_mut().enumerate() {
+            let (reading, flag) = if channel.dropped(config, &mut rng) {
+                (None, flags::DROPPED)
+            } else {
+                measure(config, &noise, &mut rng, channel, prior[s], &emitter, &world[s])
+            };
+            out.solved[s].push(reading);
+            out.flags[s].push(flag);
+        }
+    }
+    out
+}
+
+/// The samples at the output rate: interpolated between the two tracker samples
+/// around each output time; missing if either is missing, with the flags of both.
+fn resample(
+    samples: &Samples,
+    duration_s: f64,
+    output_hz: f64,
+    clean: &mut impl FnMut(f64) -> (SensorReading, Vec<SensorReading>),
+) -> Simulated {
+    let times = &samples.times;
     let out_count = (duration_s * output_hz).floor() as usize + 1;
     let mut out = Simulated {
         timestamps: Vec::new(),
@@ -255,25 +312,35 @@ pub fn simulate(
         let a = if span > 0.0 { ((t - times[k]) / span).clamp(0.0, 1.0) } else { 0.0 };
         let (_, world) = clean(t);
         out.timestamps.push(t);
-        for s in 0..sensors {
-            match (solved[s][k], solved[s][k1]) {
-                (Some(x), Some(y)) => {
-                    out.readings.push(SensorReading {
-                        position: x.position * (1.0 - a) + y.position * a,
-                        rotation: rotation::slerp_matrices(&x.rotation, &y.rotation, a),
-                    });
-                    out.mask.push(true);
-                    out.flags.push(sample_flags[s][k] | sample_flags[s][k1]);
-                }
-                _ => {
-                    // Missing samples are zeros with mask false (as in the EM-POSE data), never NaN.
-                    out.readings.push(SensorReading { position: Vec3::zeros(), rotation: Mat3::zeros() });
-                    out.mask.push(false);
-                    out.flags.push(sample_flags[s][k] | sample_flags[s][k1]);
-                }
-            }
+        for (s, solved) in samples.solved.iter().enumerate() {
+            let reading = match (solved[k], solved[k1]) {
+                (Some(x), Some(y)) => Some(SensorReading {
+                    position: x.position * (1.0 - a) + y.position * a,
+                    rotation: rotation::slerp_matrices(&x.rotation, &y.rotation, a),
+                }),
+                _ => None,
+            };
+            // Missing samples are zeros with mask false (as in the EM-POSE data), never NaN.
+            out.readings.push(reading.unwrap_or(SensorReading { position: Vec3::zeros(), rotation: Mat3::zeros() }));
+            out.mask.push(reading.is_some());
+            out.flags.push(samples.flags[s][k] | samples.flags[s][k1]);
             out.clean.push(world[s]);
         }
     }
     out
+}
+
+/// Simulates `duration_s` seconds. `clean(t)` gives the world poses of the
+/// emitter and of each sensor at time t; `prior[s]` is a direction (emitter frame)
+/// sensor s is known to lie towards; output at `output_hz`.
+pub fn simulate(
+    config: &EmConfig,
+    duration_s: f64,
+    output_hz: f64,
+    prior: &[Vec3],
+    seed: u64,
+    mut clean: impl FnMut(f64) -> (SensorReading, Vec<SensorReading>),
+) -> Simulated {
+    let samples = track(config, duration_s, prior, seed, &mut clean);
+    resample(&samples, duration_s, output_hz, &mut clean)
 }

@@ -1,11 +1,15 @@
-//! The metrics themselves, on posed joints and global joint rotations.
+//! The metrics themselves, on posed joints and global joint rotations, scored
+//! over sequences: each frame of estimate and truth is posed once, each metric
+//! computed once per frame and pooled into the paper protocol and the
+//! all-frames variant; jitter is taken within each sequence, never across the
+//! boundary between two.
 
 use empose_body::{BodyModel, Kinematics, Mat3, Pose, Vec3};
 use empose_math::{procrustes::procrustes, rotation};
 
 use crate::joints::JointSets;
 
-/// Results of one evaluation.
+/// Results of one evaluation: means and per-frame standard deviations.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Evaluation {
     /// Mean per-joint position error, mm (translation removed).
@@ -14,7 +18,14 @@ pub struct Evaluation {
     pub pa_mpjpe_mm: f64,
     /// Mean per-joint angle error of global orientations (root = identity), degrees.
     pub mpjae_deg: f64,
-    /// Mean jitter of the predicted joints, m/s^3 (third finite difference x fps^3).
+    /// Standard deviation over frames of the per-frame MPJPE, mm.
+    pub mpjpe_std_mm: f64,
+    /// Standard deviation over frames of the per-frame PA-MPJPE, mm.
+    pub pa_mpjpe_std_mm: f64,
+    /// Standard deviation over frames of the per-frame MPJAE, degrees.
+    pub mpjae_std_deg: f64,
+    /// Mean jitter of the predicted joints over all frames, m/s^3 (third finite
+    /// difference x fps^3, within each sequence).
     pub jitter: f64,
     /// Frames evaluated.
     pub frames: usize,
@@ -33,6 +44,56 @@ pub struct JointError {
     pub mpjpe_mm: f64,
 }
 
+/// One sequence to score: estimates and truth frame by frame, which frames the
+/// paper protocol scores, and the frame rate (for jitter).
+#[derive(Debug, Clone)]
+pub struct ScoredSequence<'a> {
+    /// Estimated poses.
+    pub pred: &'a [Pose],
+    /// True poses, one per estimate.
+    pub truth: &'a [Pose],
+    /// Per frame: every sensor present (see [`every_sensor_present`]).
+    pub complete: Vec<bool>,
+    /// Frames per second.
+    pub fps: f64,
+}
+
+impl<'a> ScoredSequence<'a> {
+    /// A sequence whose sensor presence is `mask` (frames x `sensors`, frame-major).
+    pub fn new(pred: &'a [Pose], truth: &'a [Pose], mask: &[bool], sensors: usize, fps: f64) -> Self {
+        Self { pred, truth, complete: every_sensor_present(mask, sensors), fps }
+    }
+}
+
+/// Both protocols over a set of sequences.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scores {
+    /// The paper's protocol: frames with every sensor present; `None` when no
+    /// frame has them all.
+    pub paper: Option<Evaluation>,
+    /// Every frame.
+    pub all: Evaluation,
+    /// Jitter of the ground truth itself, for scale, m/s^3.
+    pub truth_jitter: f64,
+}
+
+/// Sequences that cannot be scored.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ScoreError {
+    /// No frames at all.
+    #[error("nothing to evaluate: the inputs hold no frames")]
+    NoFrames,
+    /// Estimates and truth of different lengths.
+    #[error("sequence {sequence}: {pred} estimated poses for {truth} true ones")]
+    Length { sequence: usize, pred: usize, truth: usize },
+    /// A presence mask not one flag per frame.
+    #[error("sequence {sequence}: presence for {complete} frames, {frames} frames")]
+    Mask { sequence: usize, complete: usize, frames: usize },
+    /// A frame rate that is not a positive number.
+    #[error("sequence {sequence}: frame rate {fps} is not positive")]
+    Fps { sequence: usize, fps: f64 },
+}
+
 /// Joints posed with zero translation (the protocol removes it) and the global
 /// rotations relative to the root.
 fn posed(model: &BodyModel, pose: &Pose) -> (Vec<Vec3>, Vec<Mat3>) {
@@ -43,8 +104,8 @@ fn posed(model: &BodyModel, pose: &Pose) -> (Vec<Vec3>, Vec<Mat3>) {
     (kin.positions, rel)
 }
 
-/// Mean norm of the third finite difference of each joint's trajectory, x fps^3.
-pub fn jitter(tracks: &[Vec<Vec3>], fps: f64) -> f64 {
+/// Sum and count of the third-difference norms of each joint's trajectory, x fps^3.
+fn jitter_sum(tracks: &[Vec<Vec3>], fps: f64) -> (f64, usize) {
     let (mut sum, mut n) = (0.0, 0usize);
     for w in tracks.windows(4) {
         for (((a, b), c), d) in w[0].iter().zip(&w[1]).zip(&w[2]).zip(&w[3]) {
@@ -52,6 +113,13 @@ pub fn jitter(tracks: &[Vec<Vec3>], fps: f64) -> f64 {
             n += 1;
         }
     }
+    (sum, n)
+}
+
+/// Mean norm of the third finite difference of each joint's trajectory, x fps^3
+/// (0 for fewer than four frames).
+pub fn jitter(tracks: &[Vec<Vec3>], fps: f64) -> f64 {
+    let (sum, n) = jitter_sum(tracks, fps);
     if n == 0 {
         0.0
     } else {
@@ -65,58 +133,131 @@ pub fn every_sensor_present(mask: &[bool], sensors: usize) -> Vec<bool> {
     mask.chunks(sensors.max(1)).map(|m| m.iter().all(|&p| p)).collect()
 }
 
-/// Evaluates predicted against true poses over the frames where `valid` holds
-/// (the paper protocol passes "all sensors present"; the all-frames variant all
-/// true). Averages pool all evaluated frames.
-pub fn evaluate(
-    model: &BodyModel,
-    sets: &JointSets,
-    pred: &[Pose],
-    truth: &[Pose],
-    valid: &[bool],
-    fps: f64,
-) -> Evaluation {
-    let mut per_joint = vec![0.0; model.num_joints()];
-    let (mut pa_sum, mut ang_sum, mut frames) = (0.0, 0.0, 0usize);
-    let mut pred_tracks = Vec::new();
-    for (f, (p, t)) in pred.iter().zip(truth).enumerate() {
-        let (pp, pr) = posed(model, p);
-        pred_tracks.push(sets.mpjpe.iter().map(|&j| pp[j]).collect::<Vec<_>>());
-        if !valid.get(f).copied().unwrap_or(true) {
-            continue;
+/// The three per-frame errors of one estimate against its truth, with each
+/// MPJPE joint's error.
+struct FrameErrors {
+    joint_m: Vec<f64>,
+    pa_m: f64,
+    angle_deg: f64,
+}
+
+fn frame_errors(sets: &JointSets, (pp, pr): &(Vec<Vec3>, Vec<Mat3>), (tp, tr): &(Vec<Vec3>, Vec<Mat3>)) -> FrameErrors {
+    let joint_m = sets.mpjpe.iter().map(|&j| (pp[j] - tp[j]).norm()).collect();
+    let a: Vec<Vec3> = sets.body.iter().map(|&j| pp[j]).collect();
+    let b: Vec<Vec3> = sets.body.iter().map(|&j| tp[j]).collect();
+    let fit = procrustes(&a, &b, true);
+    let pa_m = sets.mpjpe.iter().map(|&j| (fit.apply(&pp[j]) - tp[j]).norm()).sum::<f64>() / sets.mpjpe.len() as f64;
+    let angle_deg =
+        sets.mpjae.iter().map(|&j| rotation::log(&(tr[j].transpose() * pr[j])).norm().to_degrees()).sum::<f64>()
+            / sets.mpjae.len() as f64;
+    FrameErrors { joint_m, pa_m, angle_deg }
+}
+
+/// Running sums of one protocol.
+#[derive(Default)]
+struct Pool {
+    frames: usize,
+    joint_m: Vec<f64>,
+    /// (sum, sum of squares) of the per-frame MPJPE, PA-MPJPE and MPJAE.
+    mpjpe: (f64, f64),
+    pa: (f64, f64),
+    angle: (f64, f64),
+}
+
+impl Pool {
+    fn add(&mut self, e: &FrameErrors) {
+        if self.joint_m.is_empty() {
+            self.joint_m = vec![0.0; e.joint_m.len()];
         }
-        let (tp, tr) = posed(model, t);
-        for &j in &sets.mpjpe {
-            per_joint[j] += (pp[j] - tp[j]).norm();
+        for (s, v) in self.joint_m.iter_mut().zip(&e.joint_m) {
+            *s += v;
         }
-        let a: Vec<Vec3> = sets.body.iter().map(|&j| pp[j]).collect();
-        let b: Vec<Vec3> = sets.body.iter().map(|&j| tp[j]).collect();
-        let fit = procrustes(&a, &b, true);
-        pa_sum += sets.mpjpe.iter().map(|&j| (fit.apply(&pp[j]) - tp[j]).norm()).sum::<f64>() / sets.mpjpe.len() as f64;
-        ang_sum +=
-            sets.mpjae.iter().map(|&j| rotation::log(&(tr[j].transpose() * pr[j])).norm().to_degrees()).sum::<f64>()
-                / sets.mpjae.len() as f64;
-        frames += 1;
+        let mean = e.joint_m.iter().sum::<f64>() / e.joint_m.len() as f64;
+        for (acc, v) in [(&mut self.mpjpe, mean), (&mut self.pa, e.pa_m), (&mut self.angle, e.angle_deg)] {
+            acc.0 += v;
+            acc.1 += v * v;
+        }
+        self.frames += 1;
     }
-    let n = frames.max(1) as f64;
-    let per_joint_mm = sets
-        .body
-        .iter()
-        .zip(&sets.names)
-        .filter(|(j, _)| sets.mpjpe.contains(j))
-        .map(|(&j, &smpl)| JointError {
-            joint: model.joint_names[j].clone(),
-            smpl,
-            mpjpe_mm: per_joint[j] / n * 1000.0,
-        })
-        .collect();
-    let mpjpe_mm = sets.mpjpe.iter().map(|&j| per_joint[j] / n).sum::<f64>() / sets.mpjpe.len() as f64 * 1000.0;
-    Evaluation {
-        mpjpe_mm,
-        pa_mpjpe_mm: pa_sum / n * 1000.0,
-        mpjae_deg: ang_sum / n,
-        jitter: jitter(&pred_tracks, fps),
-        frames,
-        per_joint: per_joint_mm,
+
+    fn finish(self, model: &BodyModel, sets: &JointSets, jitter: f64) -> Evaluation {
+        let n = self.frames as f64;
+        let mean_std = |(s, q): (f64, f64)| {
+            let mean = s / n;
+            (mean, (q / n - mean * mean).max(0.0).sqrt())
+        };
+        let (mpjpe, mpjpe_std) = mean_std(self.mpjpe);
+        let (pa, pa_std) = mean_std(self.pa);
+        let (angle, angle_std) = mean_std(self.angle);
+        let smpl = sets.body.iter().zip(&sets.names);
+        let per_joint = sets
+            .mpjpe
+            .iter()
+            .zip(&self.joint_m)
+            .map(|(&j, sum)| JointError {
+                joint: model.joint_names[j].clone(),
+                smpl: smpl.clone().find(|(&b, _)| b == j).map_or("", |(_, &s)| s),
+                mpjpe_mm: sum / n * 1000.0,
+            })
+            .collect();
+        Evaluation {
+            mpjpe_mm: mpjpe * 1000.0,
+            pa_mpjpe_mm: pa * 1000.0,
+            mpjae_deg: angle,
+            mpjpe_std_mm: mpjpe_std * 1000.0,
+            pa_mpjpe_std_mm: pa_std * 1000.0,
+            mpjae_std_deg: angle_std,
+            jitter,
+            frames: self.frames,
+            per_joint,
+        }
     }
+}
+
+/// Scores estimates against truth over `seqs` (the EM-POSE protocol): MPJPE,
+/// PA-MPJPE and MPJAE pooled over the frames with every sensor present (the
+/// paper's) and over every frame, each with its per-frame standard deviation;
+/// jitter of estimate and truth within each sequence, pooled over every third
+/// difference.
+pub fn score(model: &BodyModel, sets: &JointSets, seqs: &[ScoredSequence]) -> Result<Scores, ScoreError> {
+    let (mut paper, mut all) = (Pool::default(), Pool::default());
+    let (mut jitter_pred, mut jitter_truth) = ((0.0, 0usize), (0.0, 0usize));
+    for (i, seq) in seqs.iter().enumerate() {
+        let frames = seq.truth.len();
+        if seq.pred.len() != frames {
+            return Err(ScoreError::Length { sequence: i, pred: seq.pred.len(), truth: frames });
+        }
+        if seq.complete.len() != frames {
+            return Err(ScoreError::Mask { sequence: i, complete: seq.complete.len(), frames });
+        }
+        if !(seq.fps.is_finite() && seq.fps > 0.0) {
+            return Err(ScoreError::Fps { sequence: i, fps: seq.fps });
+        }
+        let (mut pred_tracks, mut truth_tracks) = (Vec::with_capacity(frames), Vec::with_capacity(frames));
+        for ((p, t), &complete) in seq.pred.iter().zip(seq.truth).zip(&seq.complete) {
+            let (p, t) = (posed(model, p), posed(model, t));
+            let e = frame_errors(sets, &p, &t);
+            all.add(&e);
+            if complete {
+                paper.add(&e);
+            }
+            pred_tracks.push(sets.mpjpe.iter().map(|&j| p.0[j]).collect::<Vec<_>>());
+            truth_tracks.push(sets.mpjpe.iter().map(|&j| t.0[j]).collect::<Vec<_>>());
+        }
+        for (acc, tracks) in [(&mut jitter_pred, &pred_tracks), (&mut jitter_truth, &truth_tracks)] {
+            let (s, n) = jitter_sum(tracks, seq.fps);
+            acc.0 += s;
+            acc.1 += n;
+        }
+    }
+    if all.frames == 0 {
+        return Err(ScoreError::NoFrames);
+    }
+    let mean = |(s, n): (f64, usize)| if n == 0 { 0.0 } else { s / n as f64 };
+    let jitter = mean(jitter_pred);
+    Ok(Scores {
+        paper: (paper.frames > 0).then(|| paper.finish(model, sets, jitter)),
+        all: all.finish(model, sets, jitter),
+        truth_jitter: mean(jitter_truth),
+    })
 }

@@ -1,7 +1,13 @@
 //! Metric cases with known answers.
 
 use empose_body::{rotation, BodyModel, Pose, Vec3};
-use empose_eval::{evaluate, jitter, JointSets};
+use empose_eval::{jitter, score, Evaluation, JointSets, ScoreError, ScoredSequence};
+
+/// The paper-protocol evaluation of one sequence; `complete` per frame.
+fn evaluate(m: &BodyModel, s: &JointSets, pred: &[Pose], truth: &[Pose], complete: &[bool], fps: f64) -> Evaluation {
+    let seq = ScoredSequence::new(pred, truth, complete, 1, fps);
+    score(m, s, &[seq]).unwrap().paper.unwrap()
+}
 
 fn model() -> BodyModel {
     BodyModel::open_default()
@@ -96,4 +102,61 @@ fn the_paper_protocol_scores_frames_with_every_sensor_present() {
     let mask = [true, true, true, false, false, false, true, true];
     assert_eq!(empose_eval::every_sensor_present(&mask, 2), [true, false, false, true]);
     assert_eq!(empose_eval::every_sensor_present(&mask, 4), [false, false]);
+}
+
+#[test]
+fn standard_deviation_is_over_frames() {
+    // Frame errors 0 and e: mean e/2, standard deviation e/2.
+    let m = model();
+    let s = JointSets::for_model(&m).unwrap();
+    let truth = Pose::rest(&m);
+    let mut bent = truth.clone();
+    bent.rotations[m.joint("LeftForeArm").unwrap()] = Vec3::new(0.0, 0.0, 0.5);
+    let e = evaluate(&m, &s, &[bent.clone(), truth.clone()], &[truth.clone(), truth.clone()], &[true, true], 60.0);
+    let one = evaluate(&m, &s, &[bent], std::slice::from_ref(&truth), &[true], 60.0);
+    assert!(one.mpjpe_mm > 1.0 && one.mpjpe_std_mm == 0.0);
+    for (mean, std, single) in [
+        (e.mpjpe_mm, e.mpjpe_std_mm, one.mpjpe_mm),
+        (e.pa_mpjpe_mm, e.pa_mpjpe_std_mm, one.pa_mpjpe_mm),
+        (e.mpjae_deg, e.mpjae_std_deg, one.mpjae_deg),
+    ] {
+        assert!((mean - single / 2.0).abs() < 1e-9 && (std - single / 2.0).abs() < 1e-9, "{mean} {std} {single}");
+    }
+}
+
+#[test]
+fn jitter_never_crosses_a_sequence_boundary() {
+    // Two still sequences far apart: as one sequence the jump is jitter, as two it is not.
+    let m = model();
+    let s = JointSets::for_model(&m).unwrap();
+    let a = vec![Pose::rest(&m); 6];
+    let mut moved = Pose::rest(&m);
+    moved.rotations[0] = Vec3::new(0.0, 0.0, 1.0);
+    let b = vec![moved; 6];
+    let present = vec![true; 6];
+    let two = [ScoredSequence::new(&a, &a, &present, 1, 60.0), ScoredSequence::new(&b, &b, &present, 1, 60.0)];
+    let sc = score(&m, &s, &two).unwrap();
+    assert!(sc.all.jitter < 1e-6 && sc.truth_jitter < 1e-6, "{sc:?}");
+    let joined: Vec<Pose> = a.iter().chain(&b).cloned().collect();
+    let one = score(&m, &s, &[ScoredSequence::new(&joined, &joined, &[true; 12], 1, 60.0)]).unwrap();
+    assert!(one.all.jitter > 1.0 && one.truth_jitter == one.all.jitter);
+    // The paper protocol and every frame are one pass: same frames, same numbers here.
+    assert_eq!(sc.paper.as_ref().unwrap(), &sc.all);
+}
+
+#[test]
+fn sequences_that_cannot_be_scored_are_refused() {
+    let m = model();
+    let s = JointSets::for_model(&m).unwrap();
+    let p = vec![Pose::rest(&m); 3];
+    assert_eq!(score(&m, &s, &[]).unwrap_err(), ScoreError::NoFrames);
+    let short = ScoredSequence::new(&p[..2], &p, &[true; 3], 1, 60.0);
+    assert!(matches!(score(&m, &s, &[short]).unwrap_err(), ScoreError::Length { sequence: 0, pred: 2, truth: 3 }));
+    let mask = ScoredSequence::new(&p, &p, &[true; 2], 1, 60.0);
+    assert!(matches!(score(&m, &s, &[mask]).unwrap_err(), ScoreError::Mask { .. }));
+    let fps = ScoredSequence::new(&p, &p, &[true; 3], 1, f64::NAN);
+    assert!(matches!(score(&m, &s, &[fps]).unwrap_err(), ScoreError::Fps { .. }));
+    // No complete frame: no paper protocol, every frame still scored.
+    let none = score(&m, &s, &[ScoredSequence::new(&p, &p, &[false; 3], 1, 60.0)]).unwrap();
+    assert!(none.paper.is_none() && none.all.frames == 3);
 }

@@ -88,13 +88,7 @@ impl Estimator {
 
     /// The gradient input of this estimator (on skin-frame readings).
     pub fn gradient(&self) -> LgdGradient<'_> {
-        LgdGradient {
-            model: &self.model,
-            rig: &self.rig,
-            offsets: &[],
-            config: loss_config(&self.config),
-            layout: &self.layout,
-        }
+        LgdGradient::new(&self.model, &self.rig, loss_config(&self.config), &self.layout)
     }
 
     /// A fresh input normaliser.
@@ -104,13 +98,16 @@ impl Estimator {
         n
     }
 
-    /// Readings with the subject's offsets removed.
-    fn skin<'r>(&self, readings: &'r [SensorReading]) -> std::borrow::Cow<'r, [SensorReading]> {
+    /// Readings with the subject's offsets removed (Eq. 4 inverted), in `buffer`
+    /// when there are offsets to remove.
+    fn skin<'r>(&self, readings: &'r [SensorReading], buffer: &'r mut Vec<SensorReading>) -> &'r [SensorReading] {
         if self.offsets.is_empty() {
-            return readings.into();
+            return readings;
         }
         let s = self.rig.len();
-        readings.iter().enumerate().map(|(i, r)| self.offsets[i % s].remove(r)).collect::<Vec<_>>().into()
+        buffer.clear();
+        buffer.extend(readings.iter().enumerate().map(|(i, r)| self.offsets[i % s].remove(r)));
+        buffer
     }
 
     /// The N learned gradient steps of Eq. 5 on one frame, in place.
@@ -127,15 +124,20 @@ impl Estimator {
     pub fn lgd_step(&self, frame: &Normalised, params: &mut [f32], scratch: &mut Scratch) {
         let Some(step) = &self.net.step else { return };
         let (n, pl, d) = (params.len(), self.layout.pose_len(), frame.x.len());
-        let mut input = vec![0.0f32; d + 2 * n];
-        input[..d].copy_from_slice(&frame.x);
-        input[d..d + n].copy_from_slice(params);
+        // Taken out of the scratch while the gradient input uses the rest of it.
+        let mut input = std::mem::take(&mut scratch.step_input);
+        input.clear();
+        input.extend_from_slice(&frame.x);
+        input.extend_from_slice(params);
+        input.resize(d + 2 * n, 0.0);
         self.gradient().evaluate(params, &frame.measured, &frame.mask, scratch, &mut input[d + n..]);
-        let (mut dp, mut ds) = (vec![0.0f32; pl], vec![0.0f32; n - pl]);
-        step.pose.forward(&input, &mut dp);
-        step.shape.forward(&input, &mut ds);
+        let delta = &mut scratch.delta;
+        delta.resize(n, 0.0);
+        step.pose.forward(&input, &mut delta[..pl], &mut scratch.net);
+        step.shape.forward(&input, &mut delta[pl..], &mut scratch.net);
+        scratch.step_input = input;
         let alpha = self.config.sizes.alpha;
-        for (p, delta) in params.iter_mut().zip(dp.iter().chain(&ds)) {
+        for (p, delta) in params.iter_mut().zip(scratch.delta.iter()) {
             *p += alpha * delta;
         }
     }
@@ -188,7 +190,8 @@ impl Estimator {
     ) -> Result<(Vec<Normalised>, Vec<Vec<f32>>), ModelError> {
         let s = self.rig.len();
         let frames = self.check(readings, mask)?;
-        let readings = &self.skin(readings);
+        let mut buffer = Vec::new();
+        let readings = self.skin(readings, &mut buffer);
         let mut norm = self.normaliser();
         let normalised: Vec<Normalised> =
             (0..frames).map(|f| norm.push(&readings[f * s..(f + 1) * s], &mask[f * s..(f + 1) * s])).collect();
@@ -200,8 +203,8 @@ impl Estimator {
                 let frame = &normalised[f];
                 let mut params = vec![0.0f32; n];
                 match &features {
-                    Some((h, w)) => frame_head(&self.net.init, &h[f * w..(f + 1) * w], &mut params),
-                    None => frame_head(&self.net.init, &frame.x, &mut params),
+                    Some((h, w)) => frame_head(&self.net.init, &h[f * w..(f + 1) * w], &mut params, &mut scratch.net),
+                    None => frame_head(&self.net.init, &frame.x, &mut params, &mut scratch.net),
                 }
                 self.refine(frame, &mut params, scratch);
                 params
@@ -253,7 +256,17 @@ impl Estimator {
             Initialiser::Rnn { rnn, .. } => Some(rnn.zero_state()),
             _ => None,
         };
-        Ok(Stream { est: self, norm: self.normaliser(), lstm, scratch: Scratch::default(), gate: None })
+        Ok(Stream {
+            est: self,
+            norm: self.normaliser(),
+            lstm,
+            scratch: Scratch::default(),
+            gate: None,
+            frame: Normalised::default(),
+            params: Vec::new(),
+            hidden: Vec::new(),
+            skin: Vec::new(),
+        })
     }
 }
 
@@ -266,6 +279,12 @@ pub struct Stream<'a> {
     scratch: Scratch,
     /// The temporal gate's state.
     gate: Option<crate::gate::GateState>,
+    /// This frame's normalised input, Omega, recurrent features and skin-frame
+    /// readings, kept so that a frame allocates only the pose it returns.
+    frame: Normalised,
+    params: Vec<f32>,
+    hidden: Vec<f32>,
+    skin: Vec<SensorReading>,
 }
 
 impl Stream<'_> {
@@ -281,24 +300,24 @@ impl Stream<'_> {
                 est.rig.len()
             )));
         }
-        let frame = self.norm.push(&est.skin(readings), mask);
-        let mut params = vec![0.0f32; est.layout.len()];
-        let hidden = match (&est.net.init, &mut self.lstm) {
+        let readings = est.skin(readings, &mut self.skin);
+        self.norm.push_into(readings, mask, &mut self.frame);
+        let (frame, params, hidden) = (&self.frame, &mut self.params, &mut self.hidden);
+        params.clear();
+        params.resize(est.layout.len(), 0.0);
+        hidden.clear();
+        match (&est.net.init, &mut self.lstm) {
             (Initialiser::Rnn { rnn, .. }, Some(state)) => {
-                let h = rnn.step(state, &frame.x).to_vec();
-                frame_head(&est.net.init, &h, &mut params);
-                h
+                hidden.extend_from_slice(rnn.step(state, &frame.x));
+                frame_head(&est.net.init, hidden, params, &mut self.scratch.net);
             }
-            (init, _) => {
-                frame_head(init, &frame.x, &mut params);
-                Vec::new()
-            }
-        };
-        est.refine(&frame, &mut params, &mut self.scratch);
-        if let Some(gate) = &est.net.gate {
-            gate.apply(&hidden, &frame.rotation, &mut self.gate, &mut params);
+            (init, _) => frame_head(init, &frame.x, params, &mut self.scratch.net),
         }
-        Ok(est.world_pose(&frame, &params, &mut self.scratch))
+        est.refine(frame, params, &mut self.scratch);
+        if let Some(gate) = &est.net.gate {
+            gate.apply(hidden, &frame.rotation, &mut self.gate, params);
+        }
+        Ok(est.world_pose(frame, params, &mut self.scratch))
     }
 
     /// Starts over (a new recording).

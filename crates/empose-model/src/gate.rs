@@ -36,6 +36,10 @@ pub struct GateState {
     velocity: Vec<f32>,
     /// The normalised frame the output is in.
     frame: Mat3,
+    /// Buffers of one step: the prediction, the layer's input and output.
+    predicted: Vec<f32>,
+    input: Vec<f32>,
+    z: Vec<f32>,
 }
 
 impl TemporalGate {
@@ -51,18 +55,26 @@ impl TemporalGate {
     pub fn apply(&self, hidden: &[f32], frame: &Mat3, state: &mut Option<GateState>, params: &mut [f32]) {
         let n = params.len();
         let Some(st) = state else {
-            *state = Some(GateState { output: params.to_vec(), velocity: vec![0.0; n], frame: *frame });
+            *state = Some(GateState {
+                output: params.to_vec(),
+                velocity: vec![0.0; n],
+                frame: *frame,
+                predicted: Vec::with_capacity(n),
+                input: Vec::with_capacity(hidden.len() + n),
+                z: vec![0.0; 2 * n],
+            });
             return;
         };
-        let mut predicted = carry(&st.output, &st.frame, frame);
+        let (predicted, input, z) = (&mut st.predicted, &mut st.input, &mut st.z);
+        carry_into(&st.output, &st.frame, frame, predicted);
         for (p, u) in predicted.iter_mut().zip(&st.velocity) {
             *p += u;
         }
-        let mut input = Vec::with_capacity(hidden.len() + n);
+        input.clear();
         input.extend_from_slice(hidden);
-        input.extend(params.iter().zip(&predicted).map(|(p, q)| (p - q).abs()));
-        let mut z = vec![0.0f32; 2 * n];
-        self.lin.forward(&input, &mut z);
+        input.extend(params.iter().zip(predicted.iter()).map(|(p, q)| (p - q).abs()));
+        z.resize(2 * n, 0.0);
+        self.lin.forward(input, z);
         let sigmoid = |z: f32| 1.0 / (1.0 + (-z).exp());
         for k in 0..n {
             let residual = params[k] - predicted[k];
@@ -76,13 +88,14 @@ impl TemporalGate {
 
 /// The previous output `prev` (normalised frame `prev_frame`) in the coordinates
 /// of the frame `frame`: the root rotation (the first three entries) turned by
-/// `frame^T prev_frame`, everything else (rotations relative to parents, shape) as is.
-pub fn carry(prev: &[f32], prev_frame: &Mat3, frame: &Mat3) -> Vec<f32> {
-    let mut out = prev.to_vec();
+/// `frame^T prev_frame`, everything else (rotations relative to parents, shape)
+/// as is; written to `out`.
+pub fn carry_into(prev: &[f32], prev_frame: &Mat3, frame: &Mat3, out: &mut Vec<f32>) {
+    out.clear();
+    out.extend_from_slice(prev);
     let root = Vec3::new(prev[0] as f64, prev[1] as f64, prev[2] as f64);
     let turned = rotation::log(&(frame.transpose() * prev_frame * rotation::exp(&root)));
     for k in 0..3 {
         out[k] = turned[k] as f32;
     }
-    out
 }

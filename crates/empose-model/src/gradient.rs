@@ -1,5 +1,5 @@
-//! The LGD gradient input dL_r/dOmega (Eq. 6 differentiated analytically, design
-//! decision 1) in the normalised frame, and the joint loss used in training.
+//! The LGD gradient input dL_r/dOmega (Eq. 6 differentiated analytically,
+//! docs/architecture.md decision 1) in the normalised frame, and the joint loss used in training.
 //!
 //! The networks do not estimate translation, and the inputs are centred on the
 //! anchor sensor, so L_r is taken at the translation that best aligns the virtual
@@ -7,20 +7,26 @@
 //! For the squared form that translation is optimal, so by the envelope theorem
 //! the gradient at it is the exact total derivative w.r.t. Omega.
 
-use empose_body::{BodyModel, Kinematics, Mat3, Pose, PoseGradient, Vec3};
-use empose_sensors::loss::{residual_loss, usable};
-use empose_sensors::{LossConfig, RigState, SensorOffset, SensorReading, SensorRig};
+use empose_body::{BodyModel, Kinematics, Pose, PoseGradient, Vec3};
+use empose_sensors::loss::usable;
+use empose_sensors::{LossConfig, Objective, RigState, SensorReading, SensorRig};
 
 use crate::layout::ParamLayout;
 
-/// Reusable buffers for [`LgdGradient::evaluate`] and [`joint_loss`].
+/// Reusable per-thread buffers of one estimate: the body and sensor state of
+/// [`LgdGradient::evaluate`] and [`joint_loss`], and the networks' activations
+/// and LGD step vectors, so that a streamed frame allocates only its pose.
 #[derive(Debug, Clone, Default)]
 pub struct Scratch {
+    /// Activations of the MLPs.
+    pub(crate) net: crate::nets::Activations,
+    /// The LGD step's input `[x, Omega, dL_r/dOmega]` and its update.
+    pub(crate) step_input: Vec<f32>,
+    pub(crate) delta: Vec<f32>,
     pose: Option<Pose>,
     rig: RigState,
     grad: Option<PoseGradient>,
     shifted: Vec<SensorReading>,
-    reading_grads: Vec<(Mat3, Vec3)>,
     kin: Kinematics,
     force: Vec<Vec3>,
 }
@@ -36,17 +42,13 @@ impl Scratch {
     }
 }
 
-/// L_r of one subject's sensors, as the estimator's gradient input.
+/// L_r of one subject's sensors, as the estimator's gradient input: the
+/// objective on skin-frame sensors (the estimator takes the calibrated offsets
+/// out of the readings first, Eq. 4 inverted) over Omega's layout.
 #[derive(Debug, Clone, Copy)]
 pub struct LgdGradient<'a> {
-    /// Body model.
-    pub model: &'a BodyModel,
-    /// Sensors, in the network's input order.
-    pub rig: &'a SensorRig,
-    /// The subject's (mean) offsets; empty = sensors on the skin.
-    pub offsets: &'a [SensorOffset],
-    /// Residual form (the authors': Euclidean position + Frobenius orientation).
-    pub config: LossConfig,
+    /// L_r (Eq. 6) on the sensors in the network's input order, no offsets.
+    pub objective: Objective<'a>,
     /// Omega's layout.
     pub layout: &'a ParamLayout,
 }
@@ -68,7 +70,12 @@ fn best_translation(virtual_readings: &[SensorReading], measured: &[SensorReadin
     }
 }
 
-impl LgdGradient<'_> {
+impl<'a> LgdGradient<'a> {
+    /// The gradient input of `rig` on `model` with residual form `config`.
+    pub fn new(model: &'a BodyModel, rig: &'a SensorRig, config: LossConfig, layout: &'a ParamLayout) -> Self {
+        Self { objective: Objective { model, rig, offsets: &[], config }, layout }
+    }
+
     /// L_r at Omega = `params` against normalised `measured`, its gradient
     /// dL_r/dOmega into `out`, and the aligning translation.
     pub fn evaluate(
@@ -79,19 +86,20 @@ impl LgdGradient<'_> {
         scratch: &mut Scratch,
         out: &mut [f32],
     ) -> (f64, Vec3) {
-        let model = self.model;
-        scratch.set_pose(model, self.layout, params);
+        let o = &self.objective;
+        scratch.set_pose(o.model, self.layout, params);
         let pose = scratch.pose.as_ref().expect("set above");
-        self.rig.read(model, pose, self.offsets, &mut scratch.rig);
+        o.rig.read(o.model, pose, o.offsets, &mut scratch.rig);
         let t = best_translation(&scratch.rig.readings, measured, mask);
+        // Moving the measurements by -t is moving the body by +t: same residuals.
         scratch.shifted.clear();
-        scratch.shifted.extend(
-            scratch.rig.readings.iter().map(|r| SensorReading { position: r.position + t, rotation: r.rotation }),
-        );
-        let loss = residual_loss(&scratch.shifted, measured, mask, &self.config, &mut scratch.reading_grads);
+        scratch
+            .shifted
+            .extend(measured.iter().map(|m| SensorReading { position: m.position - t, rotation: m.rotation }));
+        let loss = o.residual(&scratch.shifted, mask, &mut scratch.rig);
         let grad = scratch.grad.as_mut().expect("set above");
         grad.clear();
-        self.rig.backward(model, pose, self.offsets, &scratch.reading_grads, &mut scratch.rig, grad);
+        o.backward(pose, &mut scratch.rig, grad);
         self.layout.gradient(grad, out);
         (loss, t)
     }
@@ -104,9 +112,10 @@ impl LgdGradient<'_> {
         mask: &[bool],
         scratch: &mut Scratch,
     ) -> Vec3 {
-        scratch.set_pose(self.model, self.layout, params);
-        let (model, pose) = (self.model, scratch.pose.as_ref().expect("set above"));
-        self.rig.read(model, pose, self.offsets, &mut scratch.rig);
+        let o = &self.objective;
+        scratch.set_pose(o.model, self.layout, params);
+        let pose = scratch.pose.as_ref().expect("set above");
+        o.rig.read(o.model, pose, o.offsets, &mut scratch.rig);
         best_translation(&scratch.rig.readings, measured, mask)
     }
 }

@@ -11,7 +11,7 @@ use crate::config::{Inputs, Reference, SMOOTHING_TAU_S};
 use empose_body::rotation;
 
 /// One frame made ready for the estimator.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Normalised {
     /// Network input: S x 3 positions, then S x 9 orientations.
     pub x: Vec<f32>,
@@ -80,8 +80,17 @@ impl Normaliser {
     /// Normalises one frame. A missing anchor is replaced by its last reading; before
     /// any anchor has been seen the frame is centred on the mean present sensor.
     pub fn push(&mut self, readings: &[SensorReading], mask: &[bool]) -> Normalised {
+        let mut out = Normalised::default();
+        self.push_into(readings, mask, &mut out);
+        out
+    }
+
+    /// [`Self::push`] into `out`, reusing its buffers (a stream allocates nothing per frame).
+    pub fn push_into(&mut self, readings: &[SensorReading], mask: &[bool], out: &mut Normalised) {
         let s = readings.len();
-        let present: Vec<bool> = (0..s).map(|i| usable(&readings[i], mask.get(i).copied().unwrap_or(true))).collect();
+        out.mask.clear();
+        out.mask.extend((0..s).map(|i| usable(&readings[i], mask.get(i).copied().unwrap_or(true))));
+        let present = &out.mask;
         if present.get(self.anchor).copied().unwrap_or(false) {
             self.held = Some(readings[self.anchor]);
         }
@@ -113,8 +122,10 @@ impl Normaliser {
                 (Mat3::identity(), mean)
             }
         };
-        let mut x = vec![0.0f32; 12 * s];
-        let mut measured = Vec::with_capacity(s);
+        let (x, measured) = (&mut out.x, &mut out.measured);
+        x.clear();
+        x.resize(12 * s, 0.0);
+        measured.clear();
         for i in 0..s {
             if !present[i] {
                 measured.push(SensorReading { position: Vec3::zeros(), rotation: Mat3::identity() });
@@ -138,7 +149,8 @@ impl Normaliser {
             }
             measured.push(m);
         }
-        Normalised { x, measured, mask: present, rotation, origin }
+        out.rotation = rotation;
+        out.origin = origin;
     }
 }
 

@@ -1,4 +1,4 @@
-//! The EM-POSE estimator at inference time (paper Sec. 5, design decision 3): a
+//! The EM-POSE estimator at inference time (paper Sec. 5; docs/architecture.md decision 3): a
 //! checkpoint (safetensors weights + JSON sidecar) loads into one of four
 //! architectures — `lgd-rnn` (an LSTM initial estimate refined by learned gradient
 //! descent, Eq. 5), `lgd` (the same without the RNN), `birnn` and `resnet` — that

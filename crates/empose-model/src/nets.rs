@@ -8,6 +8,25 @@ use crate::config::{Arch, ModelConfig};
 /// BatchNorm1d epsilon (torch's default).
 const BN_EPS: f32 = 1e-5;
 
+/// Reusable activations of one MLP or ResNet pass (one set per thread), so
+/// that a frame allocates nothing.
+#[derive(Debug, Clone, Default)]
+pub struct Activations {
+    h: Vec<f32>,
+    a: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl Activations {
+    /// The three hidden buffers, each `width` long.
+    fn sized(&mut self, width: usize) -> (&mut [f32], &mut [f32], &mut [f32]) {
+        for v in [&mut self.h, &mut self.a, &mut self.b] {
+            v.resize(width, 0.0);
+        }
+        (&mut self.h, &mut self.a, &mut self.b)
+    }
+}
+
 /// `Linear -> BatchNorm -> PReLU`, BatchNorm folded.
 #[derive(Debug, Clone)]
 struct Unit {
@@ -67,20 +86,18 @@ impl Mlp {
         self.output.outputs()
     }
 
-    /// One input vector to `out`.
-    pub fn forward(&self, x: &[f32], out: &mut [f32]) {
-        let hsz = self.input.lin.outputs();
-        let mut h = vec![0.0; hsz];
-        let (mut a, mut b) = (vec![0.0; hsz], vec![0.0; hsz]);
-        self.input.forward(x, &mut h);
+    /// One input vector to `out`, through the buffers `act`.
+    pub fn forward(&self, x: &[f32], out: &mut [f32], act: &mut Activations) {
+        let (h, a, b) = act.sized(self.input.lin.outputs());
+        self.input.forward(x, h);
         for [u0, u1] in &self.blocks {
-            u0.forward(&h, &mut a);
-            u1.forward(&a, &mut b);
-            for (hv, bv) in h.iter_mut().zip(&b) {
+            u0.forward(h, a);
+            u1.forward(a, b);
+            for (hv, bv) in h.iter_mut().zip(b.iter()) {
                 *hv += bv;
             }
         }
-        self.output.forward(&h, out);
+        self.output.forward(h, out);
     }
 }
 
@@ -124,22 +141,21 @@ impl ResNet {
         })
     }
 
-    fn forward(&self, x: &[f32], out: &mut [f32]) {
-        let hsz = self.input.outputs();
-        let (mut h, mut a, mut b) = (vec![0.0; hsz], vec![0.0; hsz], vec![0.0; hsz]);
-        self.input.forward(x, &mut h);
-        relu(&mut h);
+    fn forward(&self, x: &[f32], out: &mut [f32], act: &mut Activations) {
+        let (h, a, b) = act.sized(self.input.outputs());
+        self.input.forward(x, h);
+        relu(h);
         for [l0, l1] in &self.blocks {
-            l0.forward(&h, &mut a);
-            relu(&mut a);
-            l1.forward(&a, &mut b);
-            for (hv, bv) in h.iter_mut().zip(&b) {
+            l0.forward(h, a);
+            relu(a);
+            l1.forward(a, b);
+            for (hv, bv) in h.iter_mut().zip(b.iter()) {
                 *hv = (*hv + bv).max(0.0);
             }
         }
         let p = self.pose.outputs();
-        self.pose.forward(&h, &mut out[..p]);
-        self.shape.forward(&h, &mut out[p..]);
+        self.pose.forward(h, &mut out[..p]);
+        self.shape.forward(h, &mut out[p..]);
     }
 }
 
@@ -216,15 +232,15 @@ impl Network {
 }
 
 /// The frame-wise part of an initialiser: Omega^(0) from one frame's features
-/// (the RNN's hidden output, or the input itself).
-pub fn frame_head(init: &Initialiser, features: &[f32], out: &mut [f32]) {
+/// (the RNN's hidden output, or the input itself), through the buffers `act`.
+pub fn frame_head(init: &Initialiser, features: &[f32], out: &mut [f32], act: &mut Activations) {
     match init {
         Initialiser::Rnn { pose, shape, .. } | Initialiser::BiRnn { pose, shape, .. } => {
             let p = pose.outputs();
             pose.forward(features, &mut out[..p]);
             shape.forward(features, &mut out[p..]);
         }
-        Initialiser::Mlp(m) => m.forward(features, out),
-        Initialiser::ResNet(r) => r.forward(features, out),
+        Initialiser::Mlp(m) => m.forward(features, out, act),
+        Initialiser::ResNet(r) => r.forward(features, out, act),
     }
 }

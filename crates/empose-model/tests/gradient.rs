@@ -20,7 +20,7 @@ fn lgd_gradient_matches_finite_differences() {
     let mut rng = rand::rngs::StdRng::seed_from_u64(3);
     // Measured: the sensors of another pose, shifted (translation must not matter).
     let truth = random_params(&layout, &mut rng, 0.8);
-    let g = LgdGradient { model: &model, rig: &rig, offsets: &[], config: LossConfig::default(), layout: &layout };
+    let g = LgdGradient::new(&model, &rig, LossConfig::default(), &layout);
     let mut scratch = Scratch::default();
     let pose = layout.to_pose(&model, &truth);
     let mut st = empose_sensors::RigState::default();

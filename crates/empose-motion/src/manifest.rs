@@ -154,6 +154,59 @@ pub struct ManifestError {
 }
 
 impl Manifest {
+    /// A manifest of `clips` with their splits assigned (per dataset, so that
+    /// each keeps its own validation and test clips: [`split::assign`](crate::split::assign)
+    /// on the source names and content types), each clip's sampling weight from
+    /// `weights` (the last entry naming its dataset; 1 without), and the totals
+    /// per split and dataset and each dataset's share of the training windows.
+    /// The import-wide checks are left for the importer to fill in.
+    pub fn assemble(mut clips: Vec<ManifestClip>, failed: Vec<FailedInput>, weights: &[(String, f64)]) -> Self {
+        let weight_of = |d: &str| weights.iter().rev().find(|(n, _)| n == d).map_or(1.0, |(_, w)| *w);
+        let datasets: std::collections::BTreeSet<String> = clips.iter().map(|c| c.dataset.clone()).collect();
+        for d in &datasets {
+            let members: Vec<usize> = (0..clips.len()).filter(|&i| clips[i].dataset == *d).collect();
+            let own: Vec<(String, String)> =
+                members.iter().map(|&i| (clips[i].source.clone(), clips[i].content.clone())).collect();
+            for (&i, split) in members.iter().zip(crate::split::assign(&own)) {
+                clips[i].split = split;
+                clips[i].weight = weight_of(d);
+            }
+        }
+        let totals = |want: Split| {
+            let mut t = SplitTotals::default();
+            for d in &datasets {
+                t.datasets.insert(d.clone(), Totals::default());
+            }
+            for c in clips.iter().filter(|c| c.split == want) {
+                t.clips += 1;
+                t.frames += c.frames;
+                let d = t.datasets.entry(c.dataset.clone()).or_default();
+                d.clips += 1;
+                d.frames += c.frames;
+            }
+            t
+        };
+        let train_mass = |d: &str| -> f64 {
+            let frames = clips.iter().filter(|c| c.split == Split::Train && c.dataset == d && !c.quarantined);
+            frames.map(|c| c.frames as f64).sum::<f64>() * weight_of(d)
+        };
+        let total: f64 = datasets.iter().map(|d| train_mass(d)).sum();
+        Self {
+            failed,
+            splits: [Split::Train, Split::Validation, Split::Test].into_iter().map(|s| (s, totals(s))).collect(),
+            datasets: datasets
+                .iter()
+                .map(|d| {
+                    (d.clone(), DatasetShare { weight: weight_of(d), train_share: train_mass(d) / total.max(1e-12) })
+                })
+                .collect(),
+            quarantined: clips.iter().filter(|c| c.quarantined).count(),
+            split_rule: crate::split::RULE.into(),
+            clips,
+            ..Self::default()
+        }
+    }
+
     /// Reads `DIR/manifest.json`.
     pub fn read(dir: &Path) -> Result<Self, ManifestError> {
         let path = dir.join(FILE_NAME);
@@ -222,5 +275,58 @@ mod tests {
         std::fs::write(dir.path().join(FILE_NAME), r#"{"clips": [{"file": "a.npz", "split": "tran"}]}"#).unwrap();
         let err = Manifest::read(dir.path()).unwrap_err().to_string();
         assert!(err.contains("manifest.json") && err.contains("tran"), "{err}");
+    }
+
+    fn clip(dataset: &str, source: &str, frames: usize, quarantined: bool) -> ManifestClip {
+        ManifestClip {
+            file: format!("{source}.npz"),
+            split: Split::Train,
+            source: source.into(),
+            dataset: dataset.into(),
+            content: "all".into(),
+            frames,
+            fps: 60.0,
+            map: String::new(),
+            weight: 1.0,
+            retarget_mean_deg: 0.0,
+            retarget_max_deg: 0.0,
+            reference_max_deg: 0.0,
+            outside_limits_frac: None,
+            twist_repair_frac: None,
+            outside_limits_frac_repaired: None,
+            quarantined,
+        }
+    }
+
+    #[test]
+    fn assembling_splits_each_dataset_on_its_own_and_weights_the_training_share() {
+        let a: Vec<ManifestClip> = (0..40).map(|i| clip("a", &format!("a{i:02}.bvh"), 100, i == 0)).collect();
+        let b: Vec<ManifestClip> = (0..40).map(|i| clip("b", &format!("b{i:02}.bvh"), 50, false)).collect();
+        let failed = vec![FailedInput { input: "x.bvh".into(), error: "bad".into() }];
+        let m = Manifest::assemble([a.clone(), b].concat(), failed.clone(), &[("b".into(), 2.0), ("b".into(), 4.0)]);
+        assert_eq!(m.failed, failed);
+        assert_eq!(m.quarantined, 1);
+        // Each dataset is split as it would be alone.
+        let alone = Manifest::assemble(a, Vec::new(), &[]);
+        let splits_of =
+            |m: &Manifest, d: &str| m.clips.iter().filter(|c| c.dataset == d).map(|c| c.split).collect::<Vec<_>>();
+        assert_eq!(splits_of(&m, "a"), splits_of(&alone, "a"));
+        for d in ["a", "b"] {
+            for s in [Split::Validation, Split::Test] {
+                assert!(m.splits[&s].datasets[d].clips > 0, "{d} has {s} clips");
+            }
+        }
+        // The last weight given wins; totals add up; shares are frames x weight, quarantine out.
+        assert!(m.clips.iter().all(|c| c.weight == if c.dataset == "b" { 4.0 } else { 1.0 }));
+        let total: usize = m.splits.values().map(|t| t.frames).sum();
+        assert_eq!(total, 40 * 100 + 40 * 50);
+        let train = |d: &str, w: f64| {
+            let c = m.clips.iter().filter(|c| c.dataset == d && c.split == Split::Train && !c.quarantined);
+            c.map(|c| c.frames as f64 * w).sum::<f64>()
+        };
+        let (ta, tb) = (train("a", 1.0), train("b", 4.0));
+        assert!((m.datasets["a"].train_share - ta / (ta + tb)).abs() < 1e-12);
+        assert!((m.datasets["a"].train_share + m.datasets["b"].train_share - 1.0).abs() < 1e-12);
+        assert_eq!(m.split_rule, crate::split::RULE);
     }
 }

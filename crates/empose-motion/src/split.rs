@@ -78,6 +78,9 @@ pub fn content_of(file_name: &str) -> String {
     }
 }
 
+/// How [`assign`] splits, as the manifest states it.
+pub const RULE: &str = "per dataset: FNV-1a hash of the source file name: 80/10/10, then every content type with 3+ clips gets a validation and a test clip";
+
 /// Splits for clips given as (file name, content type).
 pub fn assign(clips: &[(String, String)]) -> Vec<Split> {
     let hashes: Vec<u64> = clips.iter().map(|(n, _)| name_hash(n)).collect();

@@ -1,9 +1,10 @@
-//! Pure-Rust inference layers for empose's networks (design decision 3: no
-//! libtorch at inference): weights read from a safetensors file under PyTorch's
+//! Pure-Rust inference layers for empose's networks (docs/architecture.md
+//! decision 3: no libtorch at inference): weights read from a safetensors file under PyTorch's
 //! parameter names, a Linear layer with an eval-mode BatchNorm folded into it,
 //! PReLU, and a multi-layer unidirectional LSTM with PyTorch's gate order that
 //! runs a whole sequence or one step at a time with its state carried (the
-//! causal streaming mode). f32 throughout, like the trained weights.
+//! causal streaming mode). Weights are held in f32, or in f16 when the file stores
+//! them so (half the memory traffic); inputs, activations and sums are f32.
 
 mod layers;
 mod weights;

@@ -101,10 +101,23 @@ impl Objective<'_> {
     /// L_r of `pose` against `measured`, counting only sensors present in `mask`.
     pub fn loss(&self, pose: &Pose, measured: &[SensorReading], mask: &[bool], state: &mut RigState) -> f64 {
         self.rig.read(self.model, pose, self.offsets, state);
+        self.residual(measured, mask, state)
+    }
+
+    /// L_r of the readings last read into `state` (by `self.rig.read`) against
+    /// `measured`; keeps dL_r/dreading in `state` for [`Self::backward`].
+    pub fn residual(&self, measured: &[SensorReading], mask: &[bool], state: &mut RigState) -> f64 {
         let mut g = std::mem::take(&mut state.reading_grads);
         let loss = residual_loss(&state.readings, measured, mask, &self.config, &mut g);
         state.reading_grads = g;
         loss
+    }
+
+    /// dL_r/dOmega at `pose` of the residual last computed in `state`, written to `grad`.
+    pub fn backward(&self, pose: &Pose, state: &mut RigState, grad: &mut PoseGradient) {
+        let g = std::mem::take(&mut state.reading_grads);
+        self.rig.backward(self.model, pose, self.offsets, &g, state, grad);
+        state.reading_grads = g;
     }
 
     /// L_r of `pose` and its gradient dL_r/dOmega (root orientation, every joint,
@@ -118,9 +131,7 @@ impl Objective<'_> {
         grad: &mut PoseGradient,
     ) -> f64 {
         let loss = self.loss(pose, measured, mask, state);
-        let g = std::mem::take(&mut state.reading_grads);
-        self.rig.backward(self.model, pose, self.offsets, &g, state, grad);
-        state.reading_grads = g;
+        self.backward(pose, state, grad);
         loss
     }
 }

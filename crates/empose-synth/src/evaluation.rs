@@ -1,11 +1,17 @@
 //! Sequences to score an estimator on, from recordings on disk or simulated
 //! from motion by [`Synthesis::recording`](crate::Synthesis::recording): the
-//! two are one type, read one way.
+//! two are one type, read one way, estimated one way and scored by the one
+//! EM-POSE protocol of empose-eval ([`evaluate`]), which `eval`, the demo and
+//! validation during training all run.
+
+use std::borrow::Cow;
+use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
 use empose_body::{BodyModel, Pose};
-use empose_model::Estimator;
+use empose_eval::{JointSets, ScoredSequence, Scores};
+use empose_model::{Estimator, OneEuro, PoseSmoother};
 use empose_sensors::{Recording, SensorOffset, SensorReading};
 
 /// One sequence to score: readings in an estimator's sensor order, presence,
@@ -33,11 +39,6 @@ impl EvalSequence {
         let (readings, mask) = sensor_inputs(rec, names)?;
         Ok(Self { readings, mask, offsets: calibrated_offsets(rec, names), truth, fps })
     }
-
-    /// Estimates of this sequence by `est`, offline or causally (frame by frame).
-    pub fn estimate(&self, est: &Estimator, causal: bool) -> Result<Vec<Pose>> {
-        estimate(est, &self.readings, &self.mask, &self.offsets, causal)
-    }
 }
 
 /// The readings and presence of a recording's sensors `names`, in that order;
@@ -59,10 +60,17 @@ pub fn sensor_inputs(rec: &Recording, names: &[String]) -> Result<(Vec<SensorRea
     Ok((readings, mask))
 }
 
+/// `est` calibrated with `offsets`: a copy that holds them, or `est` itself
+/// when there are none (its own offsets, none for a loaded checkpoint).
+pub fn calibrated<'a>(est: &'a Estimator, offsets: &[SensorOffset]) -> Result<Cow<'a, Estimator>> {
+    if offsets.is_empty() {
+        return Ok(Cow::Borrowed(est));
+    }
+    Ok(Cow::Owned(est.clone().with_offsets(offsets.to_vec())?))
+}
+
 /// Poses from readings in `est`'s sensor order with `offsets` (calibrated)
-/// taken out: offline, or causally with the state carried frame to frame. With
-/// no offsets `est` runs as it is (its own offsets, none for a loaded
-/// checkpoint); with some, on a copy that holds them.
+/// taken out: offline, or causally with the state carried frame to frame.
 pub fn estimate(
     est: &Estimator,
     readings: &[SensorReading],
@@ -70,13 +78,11 @@ pub fn estimate(
     offsets: &[SensorOffset],
     causal: bool,
 ) -> Result<Vec<Pose>> {
-    let calibrated;
-    let est = if offsets.is_empty() {
-        est
-    } else {
-        calibrated = est.clone().with_offsets(offsets.to_vec())?;
-        &calibrated
-    };
+    run(&*calibrated(est, offsets)?, readings, mask, causal)
+}
+
+/// Poses from readings in `est`'s sensor order, with `est`'s own offsets.
+fn run(est: &Estimator, readings: &[SensorReading], mask: &[bool], causal: bool) -> Result<Vec<Pose>> {
     if !causal {
         return Ok(est.estimate(readings, mask)?);
     }
@@ -86,6 +92,61 @@ pub fn estimate(
     }
     let mut stream = est.stream()?;
     readings.chunks(s).zip(mask.chunks(s)).map(|(r, m)| Ok(stream.push(r, m)?)).collect()
+}
+
+/// An estimator's results on a set of sequences.
+#[derive(Debug, Clone)]
+pub struct Report {
+    /// The EM-POSE scores of the estimates.
+    pub scores: Scores,
+    /// The scores of the estimates through the causal One-Euro filter, if asked.
+    pub smoothed: Option<Scores>,
+    /// The estimates, per sequence.
+    pub poses: Vec<Vec<Pose>>,
+    /// Seconds the estimator ran (calibration and scoring not counted).
+    pub seconds: f64,
+}
+
+impl Report {
+    /// Frames estimated per second.
+    pub fn frames_per_s(&self) -> f64 {
+        self.poses.iter().map(Vec::len).sum::<usize>() as f64 / self.seconds.max(1e-9)
+    }
+}
+
+/// Estimates every sequence (offline, or causally frame by frame), times the
+/// estimator, and scores the estimates against the truth by the EM-POSE
+/// protocol, optionally also through a causal One-Euro `smooth`ing.
+pub fn evaluate(est: &Estimator, seqs: &[EvalSequence], causal: bool, smooth: Option<OneEuro>) -> Result<Report> {
+    let mut poses = Vec::with_capacity(seqs.len());
+    let mut seconds = 0.0;
+    for seq in seqs {
+        let est = calibrated(est, &seq.offsets)?;
+        let start = Instant::now();
+        poses.push(run(&est, &seq.readings, &seq.mask, causal)?);
+        seconds += start.elapsed().as_secs_f64();
+    }
+    let scores = score(est, seqs, &poses)?;
+    let smoothed = match smooth {
+        Some(filter) => {
+            let filtered: Vec<Vec<Pose>> =
+                seqs.iter().zip(&poses).map(|(seq, p)| PoseSmoother::smooth(filter, seq.fps, p)).collect();
+            Some(score(est, seqs, &filtered)?)
+        }
+        None => None,
+    };
+    Ok(Report { scores, smoothed, poses, seconds })
+}
+
+/// The EM-POSE scores of estimates `pred` of `seqs` on `est`'s body model.
+fn score(est: &Estimator, seqs: &[EvalSequence], pred: &[Vec<Pose>]) -> Result<Scores> {
+    let sets = JointSets::for_model(&est.model)?;
+    let scored: Vec<ScoredSequence> = seqs
+        .iter()
+        .zip(pred)
+        .map(|(seq, p)| ScoredSequence::new(p, &seq.truth, &seq.mask, est.rig.len(), seq.fps))
+        .collect();
+    Ok(empose_eval::score(&est.model, &sets, &scored)?)
 }
 
 /// The calibrated offsets a recording carries for sensors `names` (identity for

@@ -5,9 +5,9 @@
 //! physics, noise and drops) normalised exactly as inference does, and a body
 //! model's skeleton as a retarget target. A clip simulated as a recording
 //! ([`Synthesis::recording`]) and a recording from disk become the same
-//! [`EvalSequence`], so `eval`, `simulate`, the demo and the benchmarks measure
-//! one thing. Training, evaluation, the demo and
-//! the benchmarks all draw their data from here, so they measure one thing.
+//! [`EvalSequence`], estimated and scored one way ([`evaluate`]). Training,
+//! evaluation, the demo and the benchmarks all draw their data from here, so
+//! they measure one thing.
 #![forbid(unsafe_code)]
 
 pub mod evaluation;
@@ -15,6 +15,6 @@ pub mod recording;
 pub mod skeleton;
 pub mod synthesis;
 
-pub use evaluation::{calibrated_offsets, estimate, sensor_inputs, EvalSequence};
+pub use evaluation::{calibrated, calibrated_offsets, estimate, evaluate, sensor_inputs, EvalSequence, Report};
 pub use skeleton::target_skeleton;
 pub use synthesis::{pose_at, prepare, Augment, Clips, Prepared, Sensors, Sequence, Synthesis, Wearer};

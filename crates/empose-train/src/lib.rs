@@ -1,4 +1,4 @@
-//! Training of the EM-POSE estimators (paper Sec. 5.3, design decision 2) with
+//! Training of the EM-POSE estimators (paper Sec. 5.3; docs/architecture.md decision 2) with
 //! libtorch through tch: synthetic sensor windows from motion capture, the four
 //! architectures under the parameter names empose-model runs at inference, the
 //! LGD unrolled with its gradient input from the analytic body code (fed in
@@ -15,6 +15,8 @@
 
 pub mod adam;
 pub mod nets;
+pub mod options;
 pub mod train;
 
-pub use train::{LossWeights, StepLosses, TrainOptions, Trainer, Validation};
+pub use options::{LossWeights, Resume, TrainOptions};
+pub use train::{StepLosses, Trainer, Validation};

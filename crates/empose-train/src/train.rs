@@ -10,127 +10,20 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
 use empose_body::{BodyModel, Vec3};
-use empose_eval::{evaluate, JointSets};
+use empose_eval::{JointSets, ScoredSequence};
 use empose_model::gradient::{joint_loss, joint_positions, Scratch};
-use empose_model::{config::FORMAT, Arch, Estimator, Inputs, ModelConfig, Normaliser, ParamLayout, Reference, Sizes};
+use empose_model::{config::FORMAT, Estimator, ModelConfig, Normaliser, ParamLayout};
 
 use crate::adam::Adam;
 use crate::nets::{l1, Network};
+use crate::options::TrainOptions;
 use empose_motion::split::Split;
 use empose_synth::{prepare, Augment, Clips, Prepared, Sensors, Sequence, Synthesis, Wearer};
-
-/// Weights of the training loss terms (the authors' published 6-sensor values).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct LossWeights {
-    /// L1 on pose parameters.
-    pub pose: f64,
-    /// L1 on shape.
-    pub shape: f64,
-    /// Sum of joint position errors.
-    pub fk: f64,
-    /// Reconstruction loss L_r.
-    pub r: f64,
-    /// Joint acceleration against the truth's over each window (not in the
-    /// paper; 0 = the authors' loss): `sum_t sum_j ||A_tj - A*_tj||`, with
-    /// `A_t = J_{t+1} - 2 J_t + J_{t-1}`. It penalises frame-to-frame noise the
-    /// truth does not have while leaving real accelerations free. On every
-    /// estimate, or with the temporal gate on the gated output only.
-    #[serde(default)]
-    pub acc: f64,
-}
-
-impl Default for LossWeights {
-    fn default() -> Self {
-        Self { pose: 10.0, shape: 1.0, fk: 0.1, r: 0.01, acc: 0.0 }
-    }
-}
-
-/// Everything a training run is a function of.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct TrainOptions {
-    /// Architecture.
-    pub arch: Arch,
-    /// Sensor names (input order).
-    pub sensors: Vec<String>,
-    /// Network sizes.
-    pub sizes: Sizes,
-    /// Input rotation reference.
-    pub reference: Reference,
-    /// Sensor quantities used.
-    pub inputs: Inputs,
-    /// Windows per batch.
-    pub batch: usize,
-    /// Window length, frames (at 60 fps).
-    pub window: usize,
-    /// Adam learning rate.
-    pub lr: f64,
-    /// Loss weights.
-    pub weights: LossWeights,
-    /// Optimiser steps in all.
-    pub steps: usize,
-    /// Seed of initialisation and batches.
-    pub seed: u64,
-    /// Simulate the EM tracker (noise, drops) instead of ideal sensors.
-    pub em: bool,
-    /// Random subject offsets per sequence.
-    pub offsets: bool,
-    /// Validate every this many steps (0: only at the end).
-    pub validate_every: usize,
-    /// Validation clips used (first ones of the validation split).
-    pub validation_clips: usize,
-    /// Store the inference weights as f16.
-    pub f16: bool,
-    /// Standard deviation of the random shape coefficients per sequence.
-    #[serde(default = "unit")]
-    pub shape_sigma: f64,
-    /// Motion and sensor augmentation (off: the paper's synthesis).
-    #[serde(default)]
-    pub augment: Augment,
-    /// The manifest's datasets trained and validated on (empty: all).
-    #[serde(default)]
-    pub datasets: Vec<String>,
-}
-
-fn unit() -> f64 {
-    1.0
-}
-
-impl TrainOptions {
-    /// The authors' settings for `arch` and `sensors`.
-    pub fn authors(arch: Arch, sensors: Vec<String>) -> Self {
-        let six = sensors.len() <= 6;
-        let mut sizes = Sizes::default();
-        if six {
-            sizes.iterations = 2;
-        }
-        Self {
-            arch,
-            sensors,
-            sizes,
-            reference: Reference::Smoothed,
-            inputs: Inputs::default(),
-            batch: 16,
-            window: 32,
-            lr: if six { 5e-4 } else { 1e-3 },
-            weights: LossWeights::default(),
-            steps: 10_000,
-            seed: 0,
-            em: false,
-            offsets: true,
-            validate_every: 1000,
-            validation_clips: 24,
-            f16: false,
-            shape_sigma: 1.0,
-            augment: Augment::default(),
-            datasets: Vec::new(),
-        }
-    }
-}
 
 /// Losses of one step (means over the N+1 estimates).
 #[derive(Debug, Clone, Copy, Default)]
@@ -147,7 +40,8 @@ pub struct StepLosses {
     pub r: f64,
 }
 
-/// Validation metrics from the pure-Rust estimator.
+/// Validation metrics from the pure-Rust estimator: the paper protocol, or every
+/// frame when no validation frame has every sensor present.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct Validation {
     /// MPJPE, mm.
@@ -427,25 +321,12 @@ impl Trainer {
         )?;
         let saved: TrainOptions = serde_json::from_value(meta["options"].clone())
             .with_context(|| format!("{}: no training options", meta_path.display()))?;
-        let (mut a, mut b) = (serde_json::to_value(&saved)?, serde_json::to_value(&self.data.options)?);
-        // The step budget, learning rate (a schedule by hand), the acceleration
-        // weight and the augmentation (a fine-tune), validation cadence and weight
-        // storage may change on resume; everything else must be the same run. The
-        // same sequence of commands gives the same weights.
-        for key in ["steps", "lr", "f16", "validate_every", "validation_clips", "shape_sigma", "augment"] {
-            a[key] = 0.into();
-            b[key] = 0.into();
-        }
-        a["weights"]["acc"] = 0.into();
-        b["weights"]["acc"] = 0.into();
-        // A gate may be added to a trained model (it starts nearly open).
-        let adds_gate = !saved.sizes.gate && self.data.options.sizes.gate;
-        if adds_gate {
-            a["sizes"]["gate"] = true.into();
-        }
-        if a != b {
-            bail!("{}: the checkpoint was made with other options ({a}) than these ({b})", meta_path.display());
-        }
+        let adds_gate = self
+            .data
+            .options
+            .resumes(&saved)
+            .map_err(|e| anyhow::anyhow!("{}: the checkpoint was made with other options: {e}", meta_path.display()))?
+            .adds_gate;
         let path = dir.join("state.safetensors");
         let stored: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&path)?.into_iter().collect();
         let get = |name: &str| stored.get(name).with_context(|| format!("{}: missing '{name}'", path.display()));
@@ -478,14 +359,23 @@ impl Trainer {
         self.export(scratch_dir)?;
         let est = Estimator::load(scratch_dir, self.data.model.clone())?;
         let sets = JointSets::for_model(&self.data.model)?;
-        let (mut pred, mut truth, mut valid) = (Vec::new(), Vec::new(), Vec::new());
         let s = self.data.sensors.rig.len();
-        for seq in &self.data.validation {
-            pred.extend(est.estimate(&seq.readings, &seq.mask)?);
-            truth.extend(seq.truth.iter().cloned());
-            valid.extend(empose_eval::every_sensor_present(&seq.mask, s));
-        }
-        let e = evaluate(&self.data.model, &sets, &pred, &truth, &valid, self.data.synthesis.fps);
+        let pred = self
+            .data
+            .validation
+            .iter()
+            .map(|seq| est.estimate(&seq.readings, &seq.mask))
+            .collect::<Result<Vec<_>, _>>()?;
+        let seqs: Vec<ScoredSequence> = self
+            .data
+            .validation
+            .iter()
+            .zip(&pred)
+            .map(|(seq, p)| ScoredSequence::new(p, &seq.truth, &seq.mask, s, self.data.synthesis.fps))
+            .collect();
+        let scores = empose_eval::score(&self.data.model, &sets, &seqs)?;
+        // Validation windows drop sensors at random: pool every frame when none has them all.
+        let e = scores.paper.unwrap_or(scores.all);
         Ok(Some(Validation { mpjpe_mm: e.mpjpe_mm, pa_mpjpe_mm: e.pa_mpjpe_mm, mpjae_deg: e.mpjae_deg }))
     }
 
@@ -616,13 +506,12 @@ impl Trainer {
 impl Data {
     /// The LGD gradient input, as the estimator computes it (on skin-frame sensors).
     fn gradient_input(&self) -> empose_model::LgdGradient<'_> {
-        empose_model::LgdGradient {
-            model: &self.model,
-            rig: &self.sensors.rig,
-            offsets: &[],
-            config: empose_model::loss_config(&self.config),
-            layout: &self.layout,
-        }
+        empose_model::LgdGradient::new(
+            &self.model,
+            &self.sensors.rig,
+            empose_model::loss_config(&self.config),
+            &self.layout,
+        )
     }
 
     /// Frames of the training clips.
@@ -786,6 +675,7 @@ fn truncate_log(path: &Path, step: usize) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use empose_model::{Arch, Sizes};
 
     #[test]
     fn mirroring_draws_about_half_the_windows_from_the_mirrored_clip() {
