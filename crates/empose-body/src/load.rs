@@ -50,6 +50,38 @@ pub(crate) fn from_reader(mut r: NpzReader) -> Result<BodyModel, ModelError> {
     r.check_shape("weights", &w.shape, &[Some(nv), Some(nj)])?;
     let weights = sparse_weights(&r, &w.data, nv, nj)?;
 
+    let faces = faces(&mut r, nv)?;
+
+    let (j_template, joint_shapedirs) = joints(&mut r, &vt.data, &sd.data, nv, nj, shape_dims)?;
+
+    let Metadata { joint_names, articulated, up_axis, id, rest_pose, tpose } = metadata(&mut r, nj)?;
+
+    Ok(BodyModel {
+        id,
+        joint_names,
+        parents,
+        order,
+        articulated,
+        v_template: vec3s(&vt.data),
+        shapedirs: sd.data,
+        posedirs,
+        joint_space: ShapeSpace::new(
+            j_template.iter().zip(joint_shapedirs.chunks_exact(3 * shape_dims.max(1))).map(|(t, d)| (*t, d)),
+            shape_dims,
+        ),
+        j_template,
+        joint_shapedirs,
+        weights,
+        faces,
+        shape_dims,
+        up_axis,
+        rest_pose,
+        tpose,
+    })
+}
+
+/// The triangles (`f`), each vertex index within the `nv` vertices.
+fn faces(r: &mut NpzReader, nv: usize) -> Result<Vec<[u32; 3]>, ModelError> {
     let f = r.require_ints("f")?;
     r.check_shape("f", &f.shape, &[None, Some(3)])?;
     if let Some((i, &bad)) = f.data.iter().enumerate().find(|(_, &i)| i < 0 || i as usize >= nv) {
@@ -57,10 +89,22 @@ pub(crate) fn from_reader(mut r: NpzReader) -> Result<BodyModel, ModelError> {
             .invalid("f", format!("face {} refers to vertex {bad}, but there are {nv} vertices", i / 3))
             .into());
     }
-    let faces: Vec<[u32; 3]> = f.data.chunks_exact(3).map(|c| [c[0] as u32, c[1] as u32, c[2] as u32]).collect();
+    Ok(f.data.chunks_exact(3).map(|c| [c[0] as u32, c[1] as u32, c[2] as u32]).collect())
+}
 
-    let (j_template, joint_shapedirs) = joints(&mut r, &vt.data, &sd.data, nv, nj, shape_dims)?;
+/// What a body-model file says beside its arrays: joint names, the articulated
+/// mask, up axis, id, rest-pose name and T-pose; SMPL and SMPL-H defaults by
+/// joint count.
+struct Metadata {
+    joint_names: Vec<String>,
+    articulated: Vec<bool>,
+    up_axis: UpAxis,
+    id: String,
+    rest_pose: Option<String>,
+    tpose: Option<Vec<Vec3>>,
+}
 
+fn metadata(r: &mut NpzReader, nj: usize) -> Result<Metadata, ModelError> {
     let joint_names = match r.strings("joint_names")? {
         Some(a) => {
             r.check_shape("joint_names", &a.shape, &[Some(nj)])?;
@@ -92,34 +136,12 @@ pub(crate) fn from_reader(mut r: NpzReader) -> Result<BodyModel, ModelError> {
     let tpose = match r.floats("tpose")? {
         Some(t) => {
             r.check_shape("tpose", &t.shape, &[Some(nj), Some(3)])?;
-            bounded(&r, "tpose", &t.data)?;
+            bounded(r, "tpose", &t.data)?;
             Some(vec3s(&t.data))
         }
         None => None,
     };
-
-    Ok(BodyModel {
-        id,
-        joint_names,
-        parents,
-        order,
-        articulated,
-        v_template: vec3s(&vt.data),
-        shapedirs: sd.data,
-        posedirs,
-        joint_space: ShapeSpace::new(
-            j_template.iter().zip(joint_shapedirs.chunks_exact(3 * shape_dims.max(1))).map(|(t, d)| (*t, d)),
-            shape_dims,
-        ),
-        j_template,
-        joint_shapedirs,
-        weights,
-        faces,
-        shape_dims,
-        up_axis,
-        rest_pose,
-        tpose,
-    })
+    Ok(Metadata { joint_names, articulated, up_axis, id, rest_pose, tpose })
 }
 
 /// Parents from a kintree table; the root's parent is negative, >= J, or 2^32-1.

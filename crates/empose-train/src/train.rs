@@ -68,7 +68,7 @@ pub struct Data {
     /// The training clips mirrored left/right (empty unless `augment.mirror`).
     mirrored: Vec<empose_motion::MotionClip>,
     /// (clip, first frame) of every window start, for uniform sampling.
-    starts: Vec<(u32, u32)>,
+    starts: Vec<WindowStart>,
     /// Cumulative sampling weight over `starts` (each start weighs its clip's weight).
     cumulative: Vec<f64>,
     validation: Vec<Sequence>,
@@ -96,6 +96,68 @@ fn mix(seed: u64, step: u64, k: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// The checkpoint sidecar of a run: the options' network, sensors and
+/// normalisation on `model`, anchored at the back sensor.
+fn checkpoint_config(options: &TrainOptions, model: &BodyModel, layout: &ParamLayout) -> Result<ModelConfig> {
+    let anchor = "back".to_string();
+    if !options.sensors.contains(&anchor) {
+        bail!("the sensors must include 'back', the anchor of the normalisation");
+    }
+    Ok(ModelConfig {
+        format: FORMAT,
+        arch: options.arch,
+        sizes: options.sizes,
+        sensors: options.sensors.clone(),
+        anchor,
+        body_model: model.id.clone(),
+        joints: layout.joints.iter().map(|&j| model.joint_names[j].clone()).collect(),
+        shape_dims: layout.shape_dims,
+        reference: options.reference,
+        inputs: options.inputs,
+        fps: Synthesis::default().fps,
+        training: serde_json::to_value(options)?,
+    })
+}
+
+/// A training window's first frame: (clip, frame).
+type WindowStart = (u32, u32);
+
+/// Every window start (clip, frame) of the training clips and the cumulative
+/// sampling weight up to each (the clip's weight per window).
+fn window_starts(train: &Clips, window: usize) -> Result<(Vec<WindowStart>, Vec<f64>)> {
+    let (mut starts, mut cumulative, mut total) = (Vec::new(), Vec::new(), 0.0);
+    for (c, clip) in train.clips.iter().enumerate() {
+        let w = train.weights.get(c).copied().unwrap_or(1.0);
+        for f in 0..clip.frames().saturating_sub(window - 1) {
+            starts.push((c as u32, f as u32));
+            total += w;
+            cumulative.push(total);
+        }
+    }
+    if starts.is_empty() {
+        bail!("no training clip is {window} frames long");
+    }
+    Ok((starts, cumulative))
+}
+
+/// Fixed validation sequences: up to 10 s of each clip, one seeded subject each.
+fn validation_sequences(
+    plain: &Synthesis,
+    model: &BodyModel,
+    sensors: &Sensors,
+    clips: &Clips,
+) -> Result<Vec<Sequence>> {
+    clips
+        .clips
+        .par_iter()
+        .enumerate()
+        .map(|(i, clip)| {
+            let frames = clip.frames().min(600);
+            plain.sequence(model, sensors, clip, 0.0, frames, 1_000_003 + i as u64)
+        })
+        .collect()
+}
+
 impl Trainer {
     /// A fresh run (weights from `options.seed`) on the clips of `data`.
     pub fn new(options: TrainOptions, data: &Path, model: BodyModel) -> Result<Self> {
@@ -116,24 +178,7 @@ impl Trainer {
             bail!("the window needs 2+ frames and the batch 1+ windows");
         }
         let layout = ParamLayout::articulated(&model);
-        let anchor = "back".to_string();
-        if !options.sensors.contains(&anchor) {
-            bail!("the sensors must include 'back', the anchor of the normalisation");
-        }
-        let config = ModelConfig {
-            format: FORMAT,
-            arch: options.arch,
-            sizes: options.sizes,
-            sensors: options.sensors.clone(),
-            anchor,
-            body_model: model.id.clone(),
-            joints: layout.joints.iter().map(|&j| model.joint_names[j].clone()).collect(),
-            shape_dims: layout.shape_dims,
-            reference: options.reference,
-            inputs: options.inputs,
-            fps: Synthesis::default().fps,
-            training: serde_json::to_value(&options)?,
-        };
+        let config = checkpoint_config(&options, &model, &layout)?;
         let sensors = Sensors::new(&model, &options.sensors)?;
         let normaliser = Normaliser::for_rig(
             &model,
@@ -166,34 +211,9 @@ impl Trainer {
         let mut named: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
         named.sort_by(|a, b| a.0.cmp(&b.0));
         let adam = Adam::new(named, options.lr);
-        let mut starts = Vec::new();
-        let mut cumulative = Vec::new();
-        let mut total = 0.0;
-        for (c, clip) in train.clips.iter().enumerate() {
-            let w = train.weights.get(c).copied().unwrap_or(1.0);
-            for f in 0..clip.frames().saturating_sub(options.window - 1) {
-                starts.push((c as u32, f as u32));
-                total += w;
-                cumulative.push(total);
-            }
-        }
-        if starts.is_empty() {
-            bail!("no training clip is {} frames long", options.window);
-        }
-        // Fixed validation sequences: up to 10 s of each clip, one seeded subject each.
-        let validation = validation
-            .map(|v| {
-                v.clips
-                    .par_iter()
-                    .enumerate()
-                    .map(|(i, clip)| {
-                        let frames = clip.frames().min(600);
-                        plain.sequence(&model, &sensors, clip, 0.0, frames, 1_000_003 + i as u64)
-                    })
-                    .collect::<Result<Vec<_>>>()
-            })
-            .transpose()?
-            .unwrap_or_default();
+        let (starts, cumulative) = window_starts(&train, options.window)?;
+        let validation =
+            validation.map(|v| validation_sequences(&plain, &model, &sensors, &v)).transpose()?.unwrap_or_default();
         let data = Data {
             options,
             model,
