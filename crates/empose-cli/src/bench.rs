@@ -171,12 +171,13 @@ pub fn em(json_out: bool) -> Result<()> {
     let prior = vec![Vec3::new(0.0, 1.0, 0.0); 12];
     let mut run = || {
         let start = Instant::now();
-        let sim = empose_em::simulate(&config, duration, 60.0, &prior, 1, |t| {
+        let sim = empose_em::simulate(&config, duration, 60.0, &prior, 1, |t, world| {
             let (r, tr) = clip.sample(t);
             pose.rotations.copy_from_slice(&r);
             pose.trans = tr;
             rig.read(&model, &pose, &[], &mut st);
-            (st.readings[12], st.readings[..12].to_vec())
+            world.copy_from_slice(&st.readings[..12]);
+            st.readings[12]
         });
         assert!(!sim.mask.is_empty());
         start.elapsed().as_secs_f64()

@@ -145,6 +145,12 @@ pub struct Simulated {
     pub flags: Vec<u8>,
 }
 
+/// A world-pose buffer entry before `clean` fills it.
+const UNSET: SensorReading = SensorReading {
+    position: Vec3::new(0.0, 0.0, 0.0),
+    rotation: Mat3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+};
+
 /// The tracker's samples of every sensor, before resampling to the output rate.
 struct Samples {
     /// Sample times, seconds.
@@ -256,7 +262,7 @@ fn track(
     duration_s: f64,
     prior: &[Vec3],
     seed: u64,
-    clean: &mut impl FnMut(f64) -> (SensorReading, Vec<SensorReading>),
+    clean: &mut impl FnMut(f64, &mut [SensorReading]) -> SensorReading,
 ) -> Samples {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let noise = Noise::new(config);
@@ -267,10 +273,11 @@ fn track(
         flags: vec![Vec::with_capacity(count); prior.len()],
     };
     let mut channels = vec![Channel::default(); prior.len()];
+    let mut world = vec![UNSET; prior.len()];
     for i in 0..count {
         let t = (i as f64 / config.rate_hz + noise.jitter.sample(&mut rng)).clamp(0.0, duration_s);
         out.times.push(t);
-        let (emitter, world) = clean(t);
+        let emitter = clean(t, &mut world);
         for (s, channel) in channels.iter_mut().enumerate() {
             let (reading, flag) = if channel.dropped(config, &mut rng) {
                 (None, flags::DROPPED)
@@ -290,9 +297,10 @@ fn resample(
     samples: &Samples,
     duration_s: f64,
     output_hz: f64,
-    clean: &mut impl FnMut(f64) -> (SensorReading, Vec<SensorReading>),
+    clean: &mut impl FnMut(f64, &mut [SensorReading]) -> SensorReading,
 ) -> Simulated {
     let times = &samples.times;
+    let mut world = vec![UNSET; samples.solved.len()];
     let out_count = (duration_s * output_hz).floor() as usize + 1;
     let mut out = Simulated {
         timestamps: Vec::new(),
@@ -310,7 +318,7 @@ fn resample(
         let k1 = (k + 1).min(times.len() - 1);
         let span = times[k1] - times[k];
         let a = if span > 0.0 { ((t - times[k]) / span).clamp(0.0, 1.0) } else { 0.0 };
-        let (_, world) = clean(t);
+        clean(t, &mut world);
         out.timestamps.push(t);
         for (s, solved) in samples.solved.iter().enumerate() {
             let reading = match (solved[k], solved[k1]) {
@@ -330,16 +338,17 @@ fn resample(
     out
 }
 
-/// Simulates `duration_s` seconds. `clean(t)` gives the world poses of the
-/// emitter and of each sensor at time t; `prior[s]` is a direction (emitter frame)
-/// sensor s is known to lie towards; output at `output_hz`.
+/// Simulates `duration_s` seconds. `clean(t, world)` writes the world pose of
+/// each sensor at time t into `world` (one per prior) and returns the
+/// emitter's; `prior[s]` is a direction (emitter frame) sensor s is known to
+/// lie towards; output at `output_hz`.
 pub fn simulate(
     config: &EmConfig,
     duration_s: f64,
     output_hz: f64,
     prior: &[Vec3],
     seed: u64,
-    mut clean: impl FnMut(f64) -> (SensorReading, Vec<SensorReading>),
+    mut clean: impl FnMut(f64, &mut [SensorReading]) -> SensorReading,
 ) -> Simulated {
     let samples = track(config, duration_s, prior, seed, &mut clean);
     resample(&samples, duration_s, output_hz, &mut clean)

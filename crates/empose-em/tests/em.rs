@@ -216,7 +216,10 @@ fn static_errors(config: &empose_em::EmConfig, distance: f64, seed: u64) -> (f64
         .collect();
     let prior: Vec<Vec3> = poses.iter().map(|p| p.position).collect();
     let emitter = SensorReading { position: Vec3::zeros(), rotation: Mat3::identity() };
-    let sim = empose_em::simulate(config, 5.0, 60.0, &prior, seed, |_| (emitter, poses.clone()));
+    let sim = empose_em::simulate(config, 5.0, 60.0, &prior, seed, |_, w| {
+        w.copy_from_slice(&poses);
+        emitter
+    });
     let mut pos = Vec::new();
     let mut ang = Vec::new();
     for ((r, c), m) in sim.readings.iter().zip(&sim.clean).zip(&sim.mask) {
@@ -269,7 +272,10 @@ fn faults_show_in_mask_and_flags_never_as_nan() {
         metal_strength: 2e3,
         ..Default::default()
     };
-    let sim = empose_em::simulate(&config, 20.0, 60.0, &rel, 11, |_| (emitter, world.clone()));
+    let sim = empose_em::simulate(&config, 20.0, 60.0, &rel, 11, |_, w| {
+        w.copy_from_slice(&world);
+        emitter
+    });
     let s = 3;
     let frames = sim.timestamps.len();
     assert_eq!(frames, 1201);

@@ -186,9 +186,10 @@ pub fn toml_subject(data: &[u8]) -> bool {
 pub fn toml_profile(data: &[u8]) -> bool {
     let Some(text) = text(data) else { return false };
     let Ok(config) = empose_em::EmConfig::parse(text, ORIGIN) else { return false };
-    let still = |_t: f64| {
+    let still = |_t: f64, world: &mut [SensorReading]| {
         let at = |x: f64| SensorReading { position: Vec3::new(x, 0.2, 0.1), rotation: empose_body::Mat3::identity() };
-        (at(0.0), vec![at(0.4), at(-0.5)])
+        world.copy_from_slice(&[at(0.4), at(-0.5)]);
+        at(0.0)
     };
     let prior = [Vec3::new(1.0, 0.0, 0.0), Vec3::new(-1.0, 0.0, 0.0)];
     let out = empose_em::simulate(&config, 0.05, 60.0, &prior, 1, still);

@@ -268,9 +268,10 @@ impl Sensors {
     ) -> empose_em::Simulated {
         let s = self.rig.len();
         let mut st = RigState::default();
-        empose_em::simulate(config, duration, fps, prior, seed, |t| {
+        empose_em::simulate(config, duration, fps, prior, seed, |t, world| {
             read(t, &self.with_emitter, &mut st);
-            (st.readings[s], st.readings[..s].to_vec())
+            world.copy_from_slice(&st.readings[..s]);
+            st.readings[s]
         })
     }
 }
