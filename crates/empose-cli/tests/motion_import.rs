@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use empose_body::{rotation, BodyModel, Mat3, Vec3};
+use empose_body::{pose_body, rotation, BodyModel, Mat3, Pose, Vec3};
 use empose_motion::{JointLimits, TargetSkeleton};
 use serde_json::Value;
 
@@ -461,4 +461,175 @@ fn amass_files_import_onto_smpl_as_they_are_and_onto_the_open_model_through_a_ma
     let (ok, _, err) =
         empose(&["motion", "import", demo.to_str().unwrap(), "--out", dir.path().join("x.npz").to_str().unwrap()]);
     assert!(!ok && err.contains("neither a BVH file nor an AMASS .npz"), "{err}");
+}
+
+fn bandai(name: &str) -> Option<std::path::PathBuf> {
+    let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/bandai-namco/dataset-2/data")
+        .join(name);
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("SKIPPED: needs ../shared/data/bandai-namco ({name} not present)");
+        None
+    }
+}
+
+#[test]
+fn bandai_walk_imports_with_natural_bodies_and_round_trips_through_bvh() {
+    let Some(src) = bandai("dataset-2_walk_feminine_002.bvh.gz") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let clip = dir.path().join("walk.npz");
+    let v = json(&["motion", "import", src.to_str().unwrap(), "--out", clip.to_str().unwrap(), "--json"]);
+    let item = &v["imported"][0];
+    assert_eq!(item["frames_in"], 255);
+    assert_eq!(item["frames_out"], 509, "30 -> 60 fps");
+    // Limbs follow the source's bones; the trunk and feet keep natural frames, so
+    // their bones point where this rig puts its joints (10.1° mean over Bandai).
+    let mean = item["retarget_mean_deg"].as_f64().unwrap();
+    assert!(mean <= 12.0, "retarget mean {mean} deg");
+    let info = json(&["motion", "info", clip.to_str().unwrap(), "--json"]);
+    assert_eq!(
+        (info["frames"].as_u64(), info["fps"].as_f64(), info["joints"].as_u64()),
+        (Some(509), Some(60.0), Some(31))
+    );
+    assert!((info["duration_s"].as_f64().unwrap() - 509.0 / 60.0).abs() < 1e-9);
+
+    // Natural bodies: the reference pose is a T-pose, the motion inside the anatomical limits.
+    assert!(item["reference_max_deg"].as_f64().unwrap() <= 10.0, "{item}");
+    assert!(item["outside_limits_frac"].as_f64().unwrap() < 0.01, "{item}");
+
+    // Export as BVH on the model's skeleton and re-import it with the automatic
+    // map (the model's own skeleton, referenced to its T-pose): the clip comes back.
+    let bvh = dir.path().join("walk.bvh");
+    let (ok, _, err) = empose(&["motion", "export", clip.to_str().unwrap(), "--out", bvh.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let model = BodyModel::open_default();
+    let back = dir.path().join("back.npz");
+    let v = json(&["motion", "import", bvh.to_str().unwrap(), "--out", back.to_str().unwrap(), "--json"]);
+    assert_eq!(v["imported"][0]["map"], "empose-open", "{v}");
+    assert!(v["imported"][0]["retarget_max_deg"].as_f64().unwrap() < 0.01, "{v}");
+    let a = empose_motion::MotionClip::read(&clip).unwrap();
+    let b = empose_motion::MotionClip::read(&back).unwrap();
+    assert_eq!(a.frames(), b.frames());
+    for f in (0..a.frames()).step_by(25) {
+        let pose = |c: &empose_motion::MotionClip| {
+            let mut p = Pose::rest(&model);
+            p.rotations.copy_from_slice(c.frame(f));
+            p.trans = c.trans[f];
+            pose_body(&model, &p).joints
+        };
+        let (ja, jb) = (pose(&a), pose(&b));
+        let worst = ja.iter().zip(&jb).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
+        assert!(worst < 1e-4, "frame {f}: joints differ by {worst} m");
+        for (j, (x, y)) in a.frame(f).iter().zip(b.frame(f)).enumerate() {
+            let d = empose_body::rotation::log(
+                &(empose_body::rotation::exp(x).transpose() * empose_body::rotation::exp(y)),
+            )
+            .norm();
+            assert!(d < 1e-4, "frame {f} joint {j}: rotations {d} rad apart");
+        }
+    }
+}
+
+#[test]
+fn motion_errors_are_clear() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.bvh");
+    std::fs::write(&bad, "HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 3 Xrotation Yrotation Zrotation\n}\nMOTION\nFrames: 2\nFrame Time: 0.1\n1 2 3\n").unwrap();
+    let (ok, _, err) =
+        empose(&["motion", "import", bad.to_str().unwrap(), "--out", dir.path().join("o").to_str().unwrap()]);
+    assert!(!ok && err.contains("bad.bvh") && err.contains("declares 2 frames"), "{err}");
+    let (ok, _, err) = empose(&["motion", "info", "/nonexistent/clip.npz"]);
+    assert!(!ok && err.contains("/nonexistent/clip.npz"), "{err}");
+    // Each cause once; a folder where a file is expected says so.
+    let (ok, _, err) = empose(&["motion", "info", "/nonexistent/clip.npz"]);
+    assert!(!ok && err.matches("No such file").count() == 1, "{err}");
+    let (ok, _, err) = empose(&["motion", "info", dir.path().to_str().unwrap()]);
+    assert!(!ok && err.contains("is a folder, not an .npz file") && !err.contains("os error 22"), "{err}");
+    let (ok, _, err) =
+        empose(&["motion", "import", bad.to_str().unwrap(), "--out", dir.path().join("o2").to_str().unwrap()]);
+    assert!(!ok && err.matches("declares 2 frames").count() == 1, "{err}");
+    // Two inputs into one .npz: refused, and no folder named o.npz appears.
+    let out = dir.path().join("o.npz");
+    let (ok, _, err) =
+        empose(&["motion", "import", bad.to_str().unwrap(), bad.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(!ok && err.contains("pass an output folder") && !out.exists(), "{err}");
+}
+
+#[test]
+fn built_in_joint_maps_name_real_model_joints() {
+    let model = BodyModel::open_default();
+    for (name, text) in empose_motion::retarget::BUILTIN_MAPS {
+        let map = empose_motion::JointMap::parse(text, name).unwrap();
+        for target in map.joints.values() {
+            assert!(model.joint(target).is_some(), "map {name}: target joint '{target}' is not in the open model");
+        }
+        assert!(map.joints.values().any(|t| t == "Hips"), "map {name} drives the root");
+    }
+}
+
+#[test]
+fn z_up_sources_in_other_units_land_upright() {
+    // The open model's own T-pose motion written Z-up in centimetres: after
+    // retargeting, the model stands upright at the same place.
+    let model = BodyModel::open_default();
+    let target = {
+        let reference = model.tpose.as_ref().unwrap().iter().map(empose_body::rotation::exp).collect();
+        empose_motion::TargetSkeleton {
+            names: model.joint_names.clone(),
+            parents: model.parents.clone(),
+            rest_joints: model.shaped_joints(&[0.0; 10]),
+            reference,
+            up_axis: 1,
+        }
+    };
+    let frames = 3;
+    let tpose = model.tpose.clone().unwrap();
+    let clip = empose_motion::MotionClip {
+        joint_names: model.joint_names.clone(),
+        poses: (0..frames).flat_map(|_| tpose.clone()).collect(),
+        trans: (0..frames).map(|f| Vec3::new(0.1 * f as f64, 0.9, 0.0)).collect(),
+        betas: vec![],
+        fps: 30.0,
+        source: "t".into(),
+        retarget_deg: None,
+        retarget_check: None,
+    };
+    // Y-up metres -> Z-up centimetres: (x, y, z) -> 100 (x, -z, y).
+    let to_z = empose_body::Mat3::new(1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0);
+    let mut bvh = empose_motion::bvh_from_clip(&clip, &target.parents, &target.rest_joints);
+    for j in &mut bvh.joints {
+        j.offset = to_z * j.offset * 100.0;
+    }
+    let c = bvh.channel_count();
+    for f in 0..frames {
+        // Root position channels, and every rotation in the new basis: R -> C R C^T.
+        let row = &mut bvh.values[f * c..(f + 1) * c];
+        let p = to_z * Vec3::new(row[0], row[1], row[2]) * 100.0;
+        row[..3].copy_from_slice(&[p.x, p.y, p.z]);
+        for (j, r) in clip.frame(f).iter().enumerate() {
+            let k = if j == 0 { 3 } else { 6 + 3 * (j - 1) };
+            let m = to_z * empose_body::rotation::exp(r) * to_z.transpose();
+            let (z, x, y) = empose_body::rotation::to_euler_zxy(&m);
+            row[k..k + 3].copy_from_slice(&[z.to_degrees(), x.to_degrees(), y.to_degrees()]);
+        }
+    }
+    let map = empose_motion::JointMap::parse(
+        &format!(
+            "name = \"z\"\nunits = 0.01\nup = \"z\"\n[reference]\npose = \"frame\"\nframe = 0\n[joints]\n{}",
+            model.joint_names.iter().map(|n| format!("{n} = \"{n}\"\n")).collect::<String>()
+        ),
+        "z",
+    )
+    .unwrap();
+    let r = empose_motion::Retargeter::new(&bvh, &map, &target).unwrap();
+    let (out, q) = r.run(&bvh, "z", None);
+    assert!(q.max_deg < 1e-3, "{q:?}");
+    for f in 0..frames {
+        assert!((out.trans[f] - clip.trans[f]).norm() < 1e-6, "frame {f}: {:?} vs {:?}", out.trans[f], clip.trans[f]);
+        for (a, b) in out.frame(f).iter().zip(clip.frame(f)) {
+            assert!((empose_body::rotation::exp(a) - empose_body::rotation::exp(b)).norm() < 1e-6);
+        }
+    }
 }

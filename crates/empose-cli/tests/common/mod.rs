@@ -1,5 +1,8 @@
-//! Running the `empose` binary from integration tests.
+//! Running the `empose` binary from integration tests, and the inputs they share.
+// Each test file uses its own part of this module.
+#![allow(dead_code)]
 
+use std::path::Path;
 use std::process::Command;
 
 use serde_json::Value;
@@ -20,4 +23,17 @@ pub fn json(args: &[&str]) -> Value {
     assert!(ok, "empose {args:?} failed: {stderr}");
     serde_json::from_str(&stdout)
         .unwrap_or_else(|e| panic!("stdout of {args:?} is not one JSON object ({e}): {stdout}"))
+}
+
+/// The tiny LGD-RNN checkpoint of empose-model's tests.
+pub const TINY: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../empose-model/tests/data/tiny-lgd-rnn");
+/// The committed demo walk.
+pub const DEMO_CLIP: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/motion/demo-walk.npz");
+
+/// The demo walk worn by a random subject with 12 EM sensors, as `dir/rec.npz`.
+pub fn simulated_recording(dir: &Path) -> std::path::PathBuf {
+    let rec = dir.join("rec.npz");
+    let args = ["simulate", "--motion", DEMO_CLIP, "--sensors", "12", "--subject", "random", "--em", "--out"];
+    json(&[&args[..], &[rec.to_str().unwrap(), "--json"]].concat());
+    rec
 }

@@ -1,0 +1,149 @@
+//! `empose demo`, `eval`, `infer`, `bench` and `train`: the `--json` contract,
+//! eval and infer on recordings and motion, refusals of what cannot be scored.
+
+use std::path::Path;
+
+mod common;
+use common::{empose, json, simulated_recording, DEMO_CLIP, TINY};
+
+#[test]
+fn demo_json() {
+    let v = json(&["demo", "--json"]);
+    let r = v["results"].as_array().unwrap();
+    assert_eq!(r.len(), 2);
+    for (row, sensors) in r.iter().zip([12, 6]) {
+        assert_eq!(row["sensors"], sensors);
+        assert_eq!(row["causal"], true);
+        let mpjpe = row["mpjpe_mm"].as_f64().unwrap();
+        // A trained model, not noise: well under the ~200 mm of an untrained one.
+        assert!(mpjpe > 1.0 && mpjpe < 100.0, "{sensors} sensors: MPJPE {mpjpe}");
+        assert!(row["pa_mpjpe_mm"].as_f64().unwrap() <= mpjpe);
+        assert!(row["mpjae_deg"].as_f64().unwrap() < 30.0);
+        assert!(row["fps"].as_f64().unwrap() > 0.0);
+    }
+    assert!(v["frames"].as_u64().unwrap() > 100);
+}
+
+#[test]
+fn eval_and_infer_contract() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = simulated_recording(dir.path());
+    let rec_s = rec.to_str().unwrap();
+    // The 6-sensor checkpoint picks its sensors out of a 12-sensor recording.
+    let v = json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--json"]);
+    for key in ["mpjpe_mm", "pa_mpjpe_mm", "mpjae_deg", "jitter"] {
+        assert!(v[key].as_f64().unwrap().is_finite(), "{key}: {v}");
+    }
+    assert_eq!(v["sensors"], 6);
+    assert_eq!(v["causal"], true);
+    assert!(v["frames"].as_u64().unwrap() > 0);
+    assert!(v["all_frames"]["frames"].as_u64().unwrap() >= v["frames"].as_u64().unwrap());
+    // Causal streaming scores the same as the offline pass.
+    let c = json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--causal", "--json"]);
+    assert!((c["mpjpe_mm"].as_f64().unwrap() - v["mpjpe_mm"].as_f64().unwrap()).abs() < 1e-6);
+    // A motion clip is simulated on the fly.
+    let m = json(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--em", "--json"]);
+    assert!(m["frames"].as_u64().unwrap() > 100);
+    // ... and scores exactly as the recording `simulate` writes of it (the first
+    // sequence of an evaluation with --seed 0 is drawn from seed 0).
+    let six = dir.path().join("six.npz");
+    let six_s = six.to_str().unwrap();
+    json(&["simulate", "--motion", DEMO_CLIP, "--sensors", "6", "--em", "--seed", "0", "--out", six_s, "--json"]);
+    let r = json(&["eval", "--checkpoint", TINY, "--data", six_s, "--json"]);
+    for key in ["frames", "mpjpe_mm", "pa_mpjpe_mm", "mpjae_deg", "jitter"] {
+        assert_eq!(r[key], m[key], "{key}: recording {r}, clip {m}");
+    }
+    // A recording at another rate than the checkpoint's is refused, naming both.
+    let fast = dir.path().join("fast.npz");
+    let (ok, _, err) = empose(&[
+        "simulate",
+        "--motion",
+        DEMO_CLIP,
+        "--sensors",
+        "12",
+        "--fps",
+        "120",
+        "--out",
+        fast.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", fast.to_str().unwrap()]);
+    assert!(!ok && err.contains("fast.npz") && err.contains("120.00 frames/s") && err.contains("runs at 60"), "{err}");
+    // --model reaches the estimator: a checkpoint of the open model refuses another body.
+    let smpl = concat!(env!("CARGO_MANIFEST_DIR"), "/../empose-body/tests/data/smpl_tiny.npz");
+    let never = dir.path().join("never.npz");
+    for args in [
+        vec!["eval", "--checkpoint", TINY, "--model", smpl, "--data", rec_s],
+        vec!["infer", "--checkpoint", TINY, "--model", smpl, "--input", rec_s, "--out", never.to_str().unwrap()],
+    ] {
+        let (ok, _, err) = empose(&args);
+        assert!(!ok && err.contains("empose-open-cmu_mb") && !never.exists(), "{args:?}: {err}");
+    }
+    // A sensor never present: the paper's protocol has nothing to score, and says so.
+    let mut r = empose_sensors::Recording::read(Path::new(rec_s)).unwrap();
+    let s = r.sensors();
+    let back = r.sensor_names.iter().position(|n| n == "back").unwrap();
+    (0..r.frames()).for_each(|f| r.mask[f * s + back] = false);
+    let masked = dir.path().join("masked.npz");
+    r.write(&masked).unwrap();
+    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", masked.to_str().unwrap()]);
+    assert!(!ok && err.contains("no frame has every sensor present"), "{err}");
+    // Ground truth on another skeleton (30 joints): an error naming both, not a panic.
+    let mut r = empose_sensors::Recording::read(Path::new(rec_s)).unwrap();
+    let gt = r.truth.as_mut().unwrap();
+    gt.poses = gt.poses.chunks(gt.joints).flat_map(|f| f[..30].to_vec()).collect();
+    gt.joints = 30;
+    let other = dir.path().join("other.npz");
+    r.write(&other).unwrap();
+    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", other.to_str().unwrap()]);
+    assert!(!ok && err.contains("other.npz: the ground truth has 30 joints") && !err.contains("panicked"), "{err}");
+    // Every frame of the clip once, none repeated.
+    let clip = empose_motion::MotionClip::read(Path::new(DEMO_CLIP)).unwrap();
+    assert_eq!(m["all_frames"]["frames"].as_u64(), Some(clip.frames() as u64), "{m}");
+    // Per joint under the model's names: the 20 MPJPE joints.
+    let names: Vec<&str> = m["per_joint_mm"].as_array().unwrap().iter().map(|j| j["joint"].as_str().unwrap()).collect();
+    assert!(names.len() == 20 && names.contains(&"RightUpLeg") && !names.contains(&"LHipJoint"), "{names:?}");
+
+    let out = dir.path().join("est.npz");
+    let out_s = out.to_str().unwrap();
+    let i = json(&["infer", "--checkpoint", TINY, "--input", rec_s, "--out", out_s, "--json"]);
+    assert!(i["frames"].as_u64().unwrap() > 100);
+    let info = json(&["motion", "info", out_s, "--json"]);
+    assert_eq!(info["joints"], 31);
+    // Nothing is overwritten unasked.
+    let (ok, _, err) = empose(&["infer", "--checkpoint", TINY, "--input", rec_s, "--out", out_s]);
+    assert!(!ok && err.contains("--force"), "{err}");
+    let (ok, _, err) = empose(&["eval", "--checkpoint", "/nonexistent", "--data", rec_s]);
+    assert!(!ok && err.contains("/nonexistent/config.json"), "{err}");
+}
+
+#[test]
+fn bench_infer_json() {
+    let v = json(&["bench", "infer", "--checkpoint", TINY, "--frames", "100", "--json"]);
+    assert!(v["offline_frames_per_s"].as_f64().unwrap() > 0.0);
+    let l = &v["causal_latency_ms"];
+    assert!(l["median"].as_f64().unwrap() > 0.0 && l["p99"].as_f64().unwrap() >= l["median"].as_f64().unwrap());
+    for few in ["0", "9"] {
+        let (ok, _, err) = empose(&["bench", "infer", "--checkpoint", TINY, "--frames", few]);
+        assert!(!ok && err.contains(&format!("--frames {few}")) && !err.contains("panicked"), "{err}");
+    }
+}
+
+#[test]
+fn bench_json_reports_both_paths_and_thread_counts() {
+    let v = json(&["bench", "body", "--frames", "500", "--json"]);
+    for path in ["full", "estimator"] {
+        let f = &v[path]["figures"];
+        assert!(f["single_thread_frames_per_s"].as_f64().unwrap() > 0.0, "{v}");
+        assert!(f["all_threads_frames_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    }
+}
+
+#[cfg(not(feature = "train"))]
+#[test]
+fn train_in_a_build_without_training_says_how_to_build_it() {
+    for args in [&["train", "--arch", "lgd-rnn", "--steps", "3"][..], &["train", "--help"]] {
+        let (ok, _, err) = empose(args);
+        assert!(!ok && err.contains("--features train") && err.contains("install-libtorch.sh"), "{err}");
+    }
+}
