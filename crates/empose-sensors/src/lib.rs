@@ -14,7 +14,7 @@ pub mod subject;
 
 pub use loss::{LossConfig, Norm, Objective};
 pub use placement::{EmitterSpec, Placement, SensorSpec, PRESET_12, PRESET_6};
-pub use recording::{GroundTruth, Recording, SubjectOffsets};
+pub use recording::{GroundTruth, JointCountMismatch, Recording, SubjectOffsets};
 pub use rig::{RigState, SensorRig};
 pub use subject::{Subject, SubjectSensor};
 

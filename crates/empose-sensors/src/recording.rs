@@ -30,16 +30,22 @@ pub struct GroundTruth {
     pub trans: Vec<Vec3>,
 }
 
+/// Ground truth on another skeleton than the body model asked for.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("the ground truth has {truth} joints, the body model '{model}' has {joints}")]
+pub struct JointCountMismatch {
+    /// Joints of the truth.
+    pub truth: usize,
+    /// The body model's id and joint count.
+    pub model: String,
+    pub joints: usize,
+}
+
 impl GroundTruth {
     /// The body pose of every frame on `model`, which must have the truth's joints.
-    pub fn poses_on(&self, model: &empose_body::BodyModel) -> Result<Vec<empose_body::Pose>, String> {
+    pub fn poses_on(&self, model: &empose_body::BodyModel) -> Result<Vec<empose_body::Pose>, JointCountMismatch> {
         if self.joints != model.num_joints() {
-            return Err(format!(
-                "the ground truth has {} joints, the body model '{}' has {}",
-                self.joints,
-                model.id,
-                model.num_joints()
-            ));
+            return Err(JointCountMismatch { truth: self.joints, model: model.id.clone(), joints: model.num_joints() });
         }
         Ok(self
             .poses

@@ -35,7 +35,7 @@ impl EvalSequence {
     /// offsets and its ground truth on `model`, at `fps`.
     pub fn from_recording(rec: &Recording, names: &[String], model: &BodyModel, fps: f64) -> Result<Self> {
         let truth = rec.truth.as_ref().context("no ground truth to evaluate against")?;
-        let truth = truth.poses_on(model).map_err(anyhow::Error::msg)?;
+        let truth = truth.poses_on(model)?;
         let (readings, mask) = sensor_inputs(rec, names)?;
         Ok(Self { readings, mask, offsets: calibrated_offsets(rec, names), truth, fps })
     }
