@@ -12,23 +12,13 @@ use common::{empose, json, simulated_recording, DEMO_CLIP, TINY};
 #[test]
 fn simulate_and_accuracy_json() {
     let dir = tempfile::tempdir().unwrap();
-    let clip = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
     let out = dir.path().join("sim.npz");
-    let v = json(&[
-        "simulate",
-        "--motion",
-        clip.to_str().unwrap(),
-        "--sensors",
-        "6",
-        "--subject",
-        "random",
-        "--em",
-        "--seed",
-        "3",
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-    ]);
+    // Six EM sensors worn by a random subject, seed 3.
+    let simulate = |out: &Path| {
+        let args = ["simulate", "--motion", DEMO_CLIP, "--sensors", "6", "--subject", "random", "--em", "--seed", "3"];
+        json(&[&args[..], &["--out", out.to_str().unwrap(), "--json"]].concat())
+    };
+    let v = simulate(&out);
     let sensors = v["sensors"].as_array().unwrap();
     assert_eq!(sensors.len(), 6);
     for s in sensors {
@@ -47,24 +37,10 @@ fn simulate_and_accuracy_json() {
     assert!(acc["sensors"][0]["median_pos_mm"].as_f64().unwrap() < 15.0);
     // Ideal virtual sensors: zero error, nothing dropped; the same seed gives the same file.
     let ideal = dir.path().join("ideal.npz");
-    let v = json(&["simulate", "--motion", clip.to_str().unwrap(), "--out", ideal.to_str().unwrap(), "--json"]);
+    let v = json(&["simulate", "--motion", DEMO_CLIP, "--out", ideal.to_str().unwrap(), "--json"]);
     assert!(v["sensors"].as_array().unwrap().iter().all(|s| s["median_pos_mm"] == 0.0 && s["dropped_frac"] == 0.0));
     let again = dir.path().join("sim2.npz");
-    json(&[
-        "simulate",
-        "--motion",
-        clip.to_str().unwrap(),
-        "--sensors",
-        "6",
-        "--subject",
-        "random",
-        "--em",
-        "--seed",
-        "3",
-        "--out",
-        again.to_str().unwrap(),
-        "--json",
-    ]);
+    simulate(&again);
     assert_eq!(empose_sensors::Recording::read(&again).unwrap(), rec, "deterministic for a fixed seed");
 }
 
