@@ -97,8 +97,8 @@ impl<'a> LgdGradient<'a> {
             .shifted
             .extend(measured.iter().map(|m| SensorReading { position: m.position - t, rotation: m.rotation }));
         let loss = o.residual(&scratch.shifted, mask, &mut scratch.rig);
+        // The skinning's reverse mode clears the gradient before it writes it.
         let grad = scratch.grad.as_mut().expect("set above");
-        grad.clear();
         o.backward(pose, &mut scratch.rig, grad);
         self.layout.gradient(grad, out);
         (loss, t)

@@ -113,7 +113,8 @@ impl Objective<'_> {
         loss
     }
 
-    /// dL_r/dOmega at `pose` of the residual last computed in `state`, written to `grad`.
+    /// dL_r/dOmega at `pose` of the residual last computed in `state`, written to
+    /// `grad` (which it overwrites).
     pub fn backward(&self, pose: &Pose, state: &mut RigState, grad: &mut PoseGradient) {
         let g = std::mem::take(&mut state.reading_grads);
         self.rig.backward(self.model, pose, self.offsets, &g, state, grad);

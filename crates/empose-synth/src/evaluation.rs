@@ -62,7 +62,7 @@ pub fn sensor_inputs(rec: &Recording, names: &[String]) -> Result<(Vec<SensorRea
 
 /// `est` calibrated with `offsets`: a copy that holds them, or `est` itself
 /// when there are none (its own offsets, none for a loaded checkpoint).
-pub fn calibrated<'a>(est: &'a Estimator, offsets: &[SensorOffset]) -> Result<Cow<'a, Estimator>> {
+fn calibrated<'a>(est: &'a Estimator, offsets: &[SensorOffset]) -> Result<Cow<'a, Estimator>> {
     if offsets.is_empty() {
         return Ok(Cow::Borrowed(est));
     }

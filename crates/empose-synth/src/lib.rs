@@ -15,6 +15,6 @@ pub mod recording;
 pub mod skeleton;
 pub mod synthesis;
 
-pub use evaluation::{calibrated, calibrated_offsets, estimate, evaluate, sensor_inputs, EvalSequence, Report};
+pub use evaluation::{calibrated_offsets, estimate, evaluate, sensor_inputs, EvalSequence, Report};
 pub use skeleton::target_skeleton;
 pub use synthesis::{pose_at, prepare, Augment, Clips, Prepared, Sensors, Sequence, Synthesis, Wearer};

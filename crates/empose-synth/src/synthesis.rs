@@ -364,8 +364,9 @@ impl Synthesis {
     }
 
     /// The body and sensor offsets of one sequence. The draws come in a fixed
-    /// order from `rng` (shape, subject, offsets, calibration error), whatever is
-    /// used, so that one seed gives one subject.
+    /// order from `rng` (shape, even for a clip with its own betas; then, unless
+    /// the sensors are on the skin, subject, offsets, calibration error), so that
+    /// one seed and wearer give one subject.
     pub(crate) fn draw(
         &self,
         model: &BodyModel,

@@ -30,16 +30,20 @@ fn causal_stream_equals_offline_estimate() {
     assert!(est.config.arch.causal());
     let seq = sequence(&est, 90, true);
     let offline = est.estimate(&seq.readings, &seq.mask).unwrap();
-    let s = est.rig.len();
-    let mut stream = est.stream().unwrap();
-    for (f, (r, m)) in seq.readings.chunks(s).zip(seq.mask.chunks(s)).enumerate() {
-        let p = stream.push(r, m).unwrap();
+    let streamed = empose_synth::estimate(&est, &seq.readings, &seq.mask, &[], true).unwrap();
+    assert_eq!(streamed.len(), offline.len());
+    for (f, p) in streamed.iter().enumerate() {
         for (a, b) in p.rotations.iter().zip(&offline[f].rotations) {
             assert!((a - b).norm() < 1e-6, "frame {f}: {a} vs {b}");
         }
         assert!((p.trans - offline[f].trans).norm() < 1e-6);
     }
     // A reset stream starts over exactly.
+    let s = est.rig.len();
+    let mut stream = est.stream().unwrap();
+    for (r, m) in seq.readings.chunks(s).zip(seq.mask.chunks(s)).take(30) {
+        stream.push(r, m).unwrap();
+    }
     stream.reset();
     let again = stream.push(&seq.readings[..s], &seq.mask[..s]).unwrap();
     assert!((again.rotations[0] - offline[0].rotations[0]).norm() < 1e-6);

@@ -184,10 +184,9 @@ fn temporal_gate_matches_tch_streams_like_offline_and_joins_a_trained_run() {
     assert_eq!(gated[0], refined[0], "the first frame has nothing to blend with");
     // Streaming carries the gate's state as the whole-recording pass does.
     let offline = est.estimate(&seq.readings, &seq.mask).unwrap();
-    let s = est.rig.len();
-    let mut stream = est.stream().unwrap();
-    for (f, (r, m)) in seq.readings.chunks(s).zip(seq.mask.chunks(s)).enumerate() {
-        let p = stream.push(r, m).unwrap();
+    let streamed = empose_synth::estimate(&est, &seq.readings, &seq.mask, &[], true).unwrap();
+    assert_eq!(streamed.len(), offline.len());
+    for (f, p) in streamed.iter().enumerate() {
         for (a, b) in p.rotations.iter().zip(&offline[f].rotations) {
             assert!((a - b).norm() < 1e-5, "frame {f}: {a} vs {b}");
         }
