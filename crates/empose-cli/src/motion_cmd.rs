@@ -10,8 +10,8 @@ use serde_json::json;
 
 use empose_body::BodyModel;
 use empose_motion::{
-    Bvh, JointLimits, JointMap, LimitsReport, MotionClip, ReferenceCheck, RepairReport, Retargeter, TargetSkeleton,
-    TwistRepair,
+    Bvh, JointAngleCheck, JointLimits, JointMap, LimitsReport, MotionClip, ReferenceCheck, RepairReport, Retargeter,
+    TargetSkeleton, TwistRepair,
 };
 use empose_synth::target_skeleton;
 
@@ -209,6 +209,7 @@ fn import_as_is(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup, clip: M
         fps: written.fps,
         mean_deg: 0.0,
         max_deg: 0.0,
+        joint_angles: None,
         reference: ReferenceCheck::default(),
         limits,
         repaired: None,
@@ -240,6 +241,8 @@ struct Imported {
     fps: f64,
     mean_deg: f64,
     max_deg: f64,
+    /// Joint angles against the source's (none for clips taken as they are).
+    joint_angles: Option<JointAngleCheck>,
     reference: ReferenceCheck,
     /// Frames outside the limits as retargeted.
     limits: Option<LimitsReport>,
@@ -264,7 +267,7 @@ impl Imported {
     /// One line of the text report.
     fn line(&self) -> String {
         format!(
-            "{} -> {}: {} frames at {:.1} fps, map {}, bones {:.2}° mean {:.2}° max, reference {:.1}° ({}), outside limits {}{}",
+            "{} -> {}: {} frames at {:.1} fps, map {}, bones {:.2}° mean {:.2}° max, joint angles {}, reference {:.1}° ({}), outside limits {}{}",
             self.input,
             self.output,
             self.frames_out,
@@ -272,6 +275,10 @@ impl Imported {
             self.map,
             self.mean_deg,
             self.max_deg,
+            self.joint_angles.as_ref().map_or("not measured".into(), |j| format!(
+                "{:.2}° mean {:.1}° max ({})",
+                j.mean_deg, j.max_deg, j.joint
+            )),
             self.reference.max_deg,
             self.reference.joint,
             self.outside_frac().map_or("not measured".into(), |f| format!("{:.2}%", 100.0 * f)),
@@ -287,6 +294,9 @@ impl Imported {
         json!({"input": self.input, "dataset": self.dataset, "output": self.output, "map": self.map,
                "frames_in": self.frames_in, "frames_out": self.frames_out, "fps": self.fps,
                "retarget_mean_deg": self.mean_deg, "retarget_max_deg": self.max_deg,
+               "joint_angle_mean_deg": self.joint_angles.as_ref().map(|j| j.mean_deg),
+               "joint_angle_max_deg": self.joint_angles.as_ref().map(|j| j.max_deg),
+               "joint_angle_joint": self.joint_angles.as_ref().map(|j| j.joint.clone()),
                "reference_max_deg": self.reference.max_deg,
                "reference_joint": (!self.reference.joint.is_empty()).then_some(&self.reference.joint),
                "reference_swing_deg": self.reference.swing_deg, "reference_twist_deg": self.reference.twist_deg,
@@ -357,6 +367,7 @@ fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result
         fps: clip.fps,
         mean_deg: quality.mean_deg,
         max_deg: quality.max_deg,
+        joint_angles: Some(quality.joint_angles),
         reference: quality.reference,
         limits: quality.limits,
         repaired,
@@ -484,6 +495,8 @@ fn print_import(a: &ImportArgs, ok: &[Imported], failed: &[(String, String)], se
             "failed": failed.iter().map(|(i, e)| json!({"input": i, "error": e})).collect::<Vec<_>>(),
             "warnings": warnings,
             "reference_max_deg": summary.reference_max_deg,
+            "joint_angle_mean_deg": summary.joint_angle_mean_deg,
+            "joint_angle_max_deg": summary.joint_angle_max_deg,
             "outside_limits_frac": summary.outside_frac,
             "outside_limits_frac_repaired": summary.repaired_outside_frac,
             "twist_repair_frac": summary.repaired_frac,
@@ -519,6 +532,9 @@ fn print_import(a: &ImportArgs, ok: &[Imported], failed: &[(String, String)], se
 /// Whole-import figures: the largest reference deviation and the frame-weighted outside fraction.
 struct ImportSummary {
     reference_max_deg: f64,
+    /// Joint angles against the source's: frame-weighted mean and the largest, degrees.
+    joint_angle_mean_deg: Option<f64>,
+    joint_angle_max_deg: Option<f64>,
     outside_frac: Option<f64>,
     /// After the twist repair.
     repaired_outside_frac: Option<f64>,
@@ -533,8 +549,11 @@ impl ImportSummary {
         let mean = |f: &dyn Fn(&Imported) -> Option<f64>| {
             ok.iter().map(|i| f(i).map(|x| x * i.frames_in as f64)).sum::<Option<f64>>().map(|s| s / frames)
         };
+        let angles: Vec<&JointAngleCheck> = ok.iter().filter_map(|i| i.joint_angles.as_ref()).collect();
         Self {
             reference_max_deg,
+            joint_angle_mean_deg: mean(&|i| i.joint_angles.as_ref().map(|j| j.mean_deg)),
+            joint_angle_max_deg: (!angles.is_empty()).then(|| angles.iter().map(|j| j.max_deg).fold(0.0, f64::max)),
             outside_frac: mean(&|i| i.outside_frac()),
             repaired_outside_frac: mean(&|i| i.repaired.as_ref().map(|r| r.1.outside_frac)),
             repaired_frac: mean(&|i| i.repaired.as_ref().map(|r| r.0.changed_frac())),
@@ -600,6 +619,8 @@ fn write_manifest(
             retarget_mean_deg: c.mean_deg,
             retarget_max_deg: c.max_deg,
             reference_max_deg: c.reference.max_deg,
+            joint_angle_mean_deg: c.joint_angles.as_ref().map(|j| j.mean_deg),
+            joint_angle_max_deg: c.joint_angles.as_ref().map(|j| j.max_deg),
             outside_limits_frac: c.outside_frac(),
             twist_repair_frac: c.repaired.as_ref().map(|r| r.0.changed_frac()),
             outside_limits_frac_repaired: c.repaired.as_ref().map(|r| r.1.outside_frac),
@@ -721,6 +742,10 @@ pub struct ReferenceArgs {
     /// Body-model .npz; default: the embedded open model.
     #[arg(long)]
     model: Option<PathBuf>,
+    /// Make the reference left-right symmetric: every take counts with its mirror
+    /// image, and each hinge fit pools both sides (the rig must be mirror-symmetric).
+    #[arg(long)]
+    symmetric: bool,
 }
 
 /// Prints a `[reference]` table (rotations that make the zero pose a T-pose),
@@ -761,16 +786,22 @@ pub fn reference(a: &ReferenceArgs) -> Result<()> {
         first.get_or_insert((bvh, map.clone()));
     }
     let (bvh, map) = first.expect("at least one file");
+    let mirror = a.symmetric.then(|| empose_motion::RigMirror::new(&bvh, &map, &target)).transpose()?;
+    if let Some(mirror) = &mirror {
+        let mirrored: Vec<_> = takes.iter().map(|t| mirror.mirrored(&bvh, t)).collect();
+        takes.extend(mirrored);
+    }
     let mut locals = empose_motion::mean_rotations(&takes);
     let hinge_files = if a.hinges.is_empty() { &a.files } else { &a.hinges };
     let motion = hinge_files.iter().map(Bvh::read).collect::<Result<Vec<_>, _>>()?;
-    let fits = empose_motion::align_hinges(&mut locals, &bvh, &map, &target, &motion)?;
+    let fits = empose_motion::align_hinges(&mut locals, &bvh, &map, &target, &motion, mirror.as_ref())?;
     let reference = empose_motion::reference_of(&locals);
     let names: Vec<String> =
         a.files.iter().map(|f| f.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()).collect();
     println!(
-        "# derived by `empose motion reference --frame {}` (map {map_name}) from the mean of: {}",
+        "# derived by `empose motion reference --frame {}{}` (map {map_name}) from the mean of: {}",
         a.frame,
+        if a.symmetric { " --symmetric" } else { "" },
         names.join(" ")
     );
     println!("# hinge axes fitted over every frame of {} takes:", motion.len());

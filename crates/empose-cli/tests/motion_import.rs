@@ -111,6 +111,9 @@ fn cmu_clips_on_the_character_creator_rig_import_through_their_map() {
     assert!(out.exists(), "--out a/b/x.npz creates a/b");
     assert!(item["reference_max_deg"].as_f64().unwrap() <= 10.0, "{item}");
     assert!(item["outside_limits_frac"].as_f64().unwrap() < 0.01, "{item}");
+    // Joint angles follow the source's within what the rigs' geometry allows (measured 2.3° / 12.9°).
+    assert!(item["joint_angle_mean_deg"].as_f64().unwrap() < 4.0, "{item}");
+    assert!(item["joint_angle_max_deg"].as_f64().unwrap() < 25.0, "{item}");
     // The dribbler stands upright: the head above the hips, feet near the floor.
     let clip = empose_motion::MotionClip::read(&out).unwrap();
     let (m, _) = open_target();
@@ -118,6 +121,35 @@ fn cmu_clips_on_the_character_creator_rig_import_through_their_map() {
     let joints = empose_body::pose_body(&m, &pose).joints;
     let (head, hips, foot) = (m.joint("Head").unwrap(), m.joint("Hips").unwrap(), m.joint("LeftFoot").unwrap());
     assert!(joints[head].y > joints[hips].y + 0.4 && joints[foot].y < joints[hips].y - 0.6, "{joints:?}");
+}
+
+#[test]
+fn a_symmetric_reference_from_lopsided_takes_has_mirror_image_sides() {
+    let (Some(a), Some(b)) = (shared("cmu-iclone/bvh/002_05.bvh.gz"), shared("cmu-iclone/bvh/006_05.bvh.gz")) else {
+        return;
+    };
+    let derive = |extra: &[&str]| {
+        let mut args = vec!["motion", "reference", a.to_str().unwrap(), b.to_str().unwrap()];
+        args.extend(extra);
+        let (ok, text, err) = empose(&args);
+        assert!(ok, "{err}");
+        let rot = |j: &str| -> Vec<f64> {
+            let line =
+                text.lines().find(|l| l.starts_with(&format!("{j} = ["))).unwrap_or_else(|| panic!("{j}: {text}"));
+            let inner = line.split_once('[').unwrap().1.trim_end_matches(']');
+            inner.split(',').map(|v| v.trim().parse().unwrap()).collect()
+        };
+        // The CC rig mirrors through its X: ZXY angles (z, x, y) of one side are (-z, x, -y) of the other.
+        ["Foot", "Thigh", "Upperarm", "Hand"]
+            .iter()
+            .map(|j| {
+                let (l, r) = (rot(&format!("CC_Base_L_{j}")), rot(&format!("CC_Base_R_{j}")));
+                (l[0] + r[0]).abs().max((l[1] - r[1]).abs()).max((l[2] + r[2]).abs())
+            })
+            .fold(0.0, f64::max)
+    };
+    assert!(derive(&[]) > 3.0, "two takes' stances are lopsided as measured: {}", derive(&[]));
+    assert!(derive(&["--symmetric"]) <= 0.011, "{}", derive(&["--symmetric"]));
 }
 
 #[test]

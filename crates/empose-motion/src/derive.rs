@@ -21,6 +21,7 @@ use crate::bvh::Bvh;
 use crate::retarget::{
     align, axis_change, JointMap, Mapping, ReferenceKind, ReferencePose, RetargetError, TargetSkeleton,
 };
+use crate::symmetry::RigMirror;
 
 /// The limbs whose T-pose differs from standing at ease: they are swung onto the
 /// target's T-pose bones. Everything else (hips, spine, neck, head, clavicles,
@@ -145,33 +146,35 @@ pub struct HingeFit {
 /// axis, the axis fitted to the hinge's rotations over every frame of `motion`.
 /// The hand and foot keep their world rotation. A standing take sets limb twist
 /// only to within the way a person lets the arms hang (about 20° here); the
-/// hinge's own motion sets it exactly.
+/// hinge's own motion sets it exactly. With `mirror`, each side's fit pools its
+/// own frames with the other side's reflected, so a symmetric reference stays so.
 pub fn align_hinges(
     locals: &mut BTreeMap<String, Mat3>,
     bvh: &Bvh,
     map: &JointMap,
     target: &TargetSkeleton,
     motion: &[Bvh],
+    mirror: Option<&RigMirror>,
 ) -> Result<Vec<HingeFit>, RetargetError> {
     let mapping = Mapping::new(bvh, map, target)?;
     let axes = axis_change(&map.up, target.up_axis);
     let n = bvh.joints.len();
-    let local_of = |locals: &BTreeMap<String, Mat3>, s: usize| {
-        locals.get(&bvh.joints[s].name).copied().unwrap_or_else(Mat3::identity)
+    let world_of = |locals: &BTreeMap<String, Mat3>| {
+        let mut world = vec![Mat3::identity(); n];
+        for s in 0..n {
+            let local = locals.get(&bvh.joints[s].name).copied().unwrap_or_else(Mat3::identity);
+            world[s] = bvh.joints[s].parent.map_or(axes, |p| world[p]) * local;
+        }
+        world
     };
-    let (_, p_ref) = target.pose(&target.reference, target.rest_joints[target.root()]);
-    let mut fits = Vec::new();
+    // Each hinge's scatter of rotation vectors (relative to the reference), over every frame.
+    let world = world_of(locals);
+    let mut hinges = Vec::new();
     for (upper, lower, axis) in HINGES {
         let (Some(tu), Some(tl)) = (target.index(upper), target.index(lower)) else { continue };
         let (Some(su), Some(sl)) = (mapping.source_of[tu], mapping.source_of[tl]) else { continue };
-        // The reference pose's world rotations (target axes).
-        let mut world = vec![Mat3::identity(); n];
-        for s in 0..n {
-            world[s] = bvh.joints[s].parent.map_or(axes, |p| world[p]) * local_of(locals, s);
-        }
         let rel0 = world[su].transpose() * world[sl];
-        let mut m = Mat3::zeros();
-        let mut frames = 0usize;
+        let (mut m, mut frames) = (Mat3::zeros(), 0usize);
         for take in motion {
             let (Some(a), Some(b)) = (take.joint(&bvh.joints[su].name), take.joint(&bvh.joints[sl].name)) else {
                 continue;
@@ -183,9 +186,26 @@ pub fn align_hinges(
                 frames += 1;
             }
         }
+        hinges.push((upper, axis, (tu, tl), (su, sl), m, frames));
+    }
+    // A rotation vector is a pseudovector: reflected, r -> -M r; its scatter M m M.
+    let pooled: Vec<(Mat3, usize)> = hinges
+        .iter()
+        .map(|&(_, _, _, (su, _), m, frames)| match mirror {
+            Some(mr) => hinges
+                .iter()
+                .find(|h| h.3 .0 == mr.partner(su) && h.3 .0 != su)
+                .map_or((m, frames), |h| (m + mr.reflect(&h.4), frames + h.5)),
+            None => (m, frames),
+        })
+        .collect();
+    let (_, p_ref) = target.pose(&target.reference, target.rest_joints[target.root()]);
+    let mut fits = Vec::new();
+    for ((upper, axis, (tu, tl), (su, sl), _, _), (m, frames)) in hinges.into_iter().zip(pooled) {
         if frames == 0 {
             continue;
         }
+        let world = world_of(locals);
         let eig = m.symmetric_eigen();
         let k = eig.eigenvalues.imax();
         let rms = (eig.eigenvalues.sum() / frames as f64).sqrt().to_degrees();

@@ -16,6 +16,7 @@ pub mod manifest;
 pub mod resample;
 pub mod retarget;
 pub mod split;
+pub mod symmetry;
 pub mod twist_repair;
 
 pub use anatomy::{JointLimits, LimitsReport, Reading, SwingTwist};
@@ -24,6 +25,8 @@ pub use clip::{bvh_from_clip, MotionClip};
 pub use derive::{align_hinges, mean_rotations, reference_of, standing_frame, standing_rotations, HingeFit};
 pub use manifest::{Manifest, ManifestClip};
 pub use retarget::{
-    JointMap, ReferenceCheck, ReferenceKind, ReferencePose, RetargetError, RetargetQuality, Retargeter, TargetSkeleton,
+    JointAngleCheck, JointMap, ReferenceCheck, ReferenceKind, ReferencePose, RetargetError, RetargetQuality,
+    Retargeter, TargetSkeleton,
 };
+pub use symmetry::RigMirror;
 pub use twist_repair::{RepairReport, TwistRepair};

@@ -89,6 +89,11 @@ pub struct ManifestClip {
     /// The reference pose against the T-pose, degrees.
     #[serde(default)]
     pub reference_max_deg: f64,
+    /// Joint angles against the source's (`JointAngleCheck`), degrees (mean, max).
+    #[serde(default)]
+    pub joint_angle_mean_deg: Option<f64>,
+    #[serde(default)]
+    pub joint_angle_max_deg: Option<f64>,
     /// Frames outside the anatomical limits as retargeted.
     #[serde(default)]
     pub outside_limits_frac: Option<f64>,
@@ -291,6 +296,8 @@ mod tests {
             retarget_mean_deg: 0.0,
             retarget_max_deg: 0.0,
             reference_max_deg: 0.0,
+            joint_angle_mean_deg: None,
+            joint_angle_max_deg: None,
             outside_limits_frac: None,
             twist_repair_frac: None,
             outside_limits_frac_repaired: None,

@@ -123,6 +123,9 @@ pub enum RetargetError {
     /// The declared reference frame is not in the file.
     #[error("joint map '{map}': reference frame {frame} is past the end of the file ({frames} frames)")]
     ReferenceFrame { map: String, frame: usize, frames: usize },
+    /// A symmetric reference was asked of a rig that is not mirror-symmetric.
+    #[error("joint map '{map}': the rig cannot be mirrored: {message}")]
+    Asymmetric { map: String, message: String },
 }
 
 impl JointMap {
@@ -247,13 +250,36 @@ pub struct ReferenceCheck {
     pub twist_deg: f64,
 }
 
+/// How far the retargeted joint angles move away from the source's over a clip.
+///
+/// At each mapped joint between two mapped bones, the angle the bones make
+/// (from joint positions), target minus source, less the same difference in
+/// the reference pose (where the rigs' own geometry sets it). A correct
+/// retarget turns each bone as its source bone turns, so this stays near zero
+/// on every frame; a bone whose correction lays it off its source bone (a
+/// wrong reference for it) bends differently from the source as the joint
+/// moves, which the per-map bone-direction figure cannot show: that one is
+/// the same constant on every frame of every clip.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct JointAngleCheck {
+    /// Mean over joints and frames of the angle difference, degrees.
+    pub mean_deg: f64,
+    /// Largest difference, degrees.
+    pub max_deg: f64,
+    /// The target joint where it is largest.
+    pub joint: String,
+}
+
 /// How well a retarget carried the source over.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RetargetQuality {
-    /// Mean angle between mapped source and target bone directions, degrees.
+    /// Mean angle between mapped source and target bone directions, degrees:
+    /// fixed by the map (the rigs' geometry), the same on every frame.
     pub mean_deg: f64,
     /// Largest such angle over all bones and frames, degrees.
     pub max_deg: f64,
+    /// Joint angles of the clip against the source's, frame by frame.
+    pub joint_angles: JointAngleCheck,
     /// The reference pose against the T-pose.
     pub reference: ReferenceCheck,
     /// Frames outside the anatomical limits (when limits were given).
@@ -273,6 +299,9 @@ pub struct Retargeter<'a> {
     scale: f64,
     /// Bones (source joint, source child, target joint, target child) to score.
     bones: Vec<(usize, usize, usize, usize)>,
+    /// Joint angles to follow: (source parent, joint, child), their target joints,
+    /// and the target-minus-source angle in the reference pose (radians).
+    angles: Vec<([usize; 3], [usize; 3], f64)>,
     /// The retargeted reference pose against the T-pose.
     reference: ReferenceCheck,
     /// The source's reference pose: world rotations and positions.
@@ -356,7 +385,7 @@ fn leg_length(names: &[&str], pos: impl Fn(&str) -> Option<Vec3>) -> Option<f64>
 
 /// World rotations and positions of the source skeleton for local rotations
 /// `local`, every joint at its offset.
-fn source_pose(bvh: &Bvh, local: &[Mat3]) -> (Vec<Mat3>, Vec<Vec3>) {
+pub(crate) fn source_pose(bvh: &Bvh, local: &[Mat3]) -> (Vec<Mat3>, Vec<Vec3>) {
     let n = bvh.joints.len();
     let parents: Vec<Option<usize>> = bvh.joints.iter().map(|j| j.parent).collect();
     let order: Vec<usize> = (0..n).collect();
@@ -563,12 +592,14 @@ impl<'a> Retargeter<'a> {
             }
             _ => 1.0,
         };
+        let angles = joint_angles(&bones, &mapping, bvh, &s_pos, &axes, &p_ref);
         let mut me = Self {
             target,
             source_of: mapping.source_of,
             correction,
             axes,
             scale: map.units * ratio,
+            angles,
             bones,
             reference: ReferenceCheck::default(),
             source_reference: (Vec::new(), Vec::new()),
@@ -650,6 +681,7 @@ impl<'a> Retargeter<'a> {
         let mut poses = Vec::with_capacity(frames * n);
         let mut trans = Vec::with_capacity(frames);
         let (mut sum, mut count, mut max) = (0.0, 0usize, 0.0f64);
+        let mut angles = AngleTally::default();
         let mut tally = LimitsTally::default();
         for f in 0..frames {
             let (s_rot, sp) = bvh.world(f);
@@ -660,6 +692,11 @@ impl<'a> Retargeter<'a> {
                 tally.add(l, &local);
             }
             let (_, tp) = t.pose(&local, root);
+            for (k, (src, tgt, offset)) in self.angles.iter().enumerate() {
+                if let (Some(a), Some(b)) = (angle_at(&sp, src), angle_at(&tp, tgt)) {
+                    angles.add(k, (b - a - offset).abs().to_degrees());
+                }
+            }
             for &(s, c, tj, tc) in &self.bones {
                 let a = self.axes * (sp[c] - sp[s]);
                 let b = tp[tc] - tp[tj];
@@ -677,6 +714,7 @@ impl<'a> Retargeter<'a> {
         let quality = RetargetQuality {
             mean_deg: if count > 0 { sum / count as f64 } else { 0.0 },
             max_deg: max,
+            joint_angles: angles.check(|k| t.names[self.angles[k].1[1]].clone()),
             reference: self.reference.clone(),
             limits: limits.map(|l| tally.report(l)),
         };
@@ -691,5 +729,61 @@ impl<'a> Retargeter<'a> {
             retarget_check: quality.limits.as_ref().map(|l| [quality.reference.max_deg, l.outside_frac]),
         };
         (clip, quality)
+    }
+}
+
+/// The angle at joint `j[1]` between the bones to `j[0]` and `j[2]`, radians.
+fn angle_at(pos: &[Vec3], j: &[usize; 3]) -> Option<f64> {
+    let a = (pos[j[0]] - pos[j[1]]).try_normalize(1e-9)?;
+    let b = (pos[j[2]] - pos[j[1]]).try_normalize(1e-9)?;
+    Some(a.dot(&b).clamp(-1.0, 1.0).acos())
+}
+
+/// The joint angles a [`JointAngleCheck`] follows: every scored bone whose
+/// source joint has a mapped parent, with its reference-pose difference.
+fn joint_angles(
+    bones: &[(usize, usize, usize, usize)],
+    mapping: &Mapping,
+    bvh: &Bvh,
+    s_pos: &[Vec3],
+    axes: &Mat3,
+    p_ref: &[Vec3],
+) -> Vec<([usize; 3], [usize; 3], f64)> {
+    let view: Vec<Vec3> = s_pos.iter().map(|p| axes * p).collect();
+    bones
+        .iter()
+        .filter_map(|&(s, c, t, tc)| {
+            let sp = mapping.mapped_parent(bvh, s)?;
+            let (src, tgt) = ([sp, s, c], [mapping.target_of[sp]?, t, tc]);
+            Some((src, tgt, angle_at(p_ref, &tgt)? - angle_at(&view, &src)?))
+        })
+        .collect()
+}
+
+/// Running sums of a [`JointAngleCheck`].
+#[derive(Default)]
+struct AngleTally {
+    sum: f64,
+    count: usize,
+    max: f64,
+    worst: Option<usize>,
+}
+
+impl AngleTally {
+    fn add(&mut self, k: usize, deg: f64) {
+        self.sum += deg;
+        self.count += 1;
+        if deg > self.max || self.worst.is_none() {
+            self.max = deg.max(self.max);
+            self.worst = Some(k);
+        }
+    }
+
+    fn check(&self, name: impl Fn(usize) -> String) -> JointAngleCheck {
+        JointAngleCheck {
+            mean_deg: if self.count > 0 { self.sum / self.count as f64 } else { 0.0 },
+            max_deg: self.max,
+            joint: self.worst.map(name).unwrap_or_default(),
+        }
     }
 }

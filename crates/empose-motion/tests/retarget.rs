@@ -532,3 +532,95 @@ fn empty_clips_do_not_panic() {
     assert_eq!(clip.sample(1.0).0.len(), 1);
     assert_eq!(clip.mirrored().frames(), 0);
 }
+
+#[test]
+fn joint_angles_follow_the_source_and_catch_a_bone_laid_off_it() {
+    let t = skeleton();
+    let clip = random_clip(&t, 40);
+    let q = joint_orients(t.names.len());
+    let bvh = rerig(&clip, &t, &q);
+    let declared = |turn: Mat3| {
+        let rotations = (0..t.names.len())
+            .map(|j| {
+                let parent = t.parents[j].map_or_else(Mat3::identity, |p| q[p]);
+                let extra = if t.names[j] == "LeftArm" { turn } else { Mat3::identity() };
+                let (z, x, y) = rotation::to_euler_zxy(&(parent.transpose() * t.reference[j] * q[j] * extra));
+                (t.names[j].clone(), [z.to_degrees(), x.to_degrees(), y.to_degrees()])
+            })
+            .collect();
+        identity_map(
+            &t,
+            ReferencePose { pose: ReferenceKind::Rotations, frame: None, order: Some("ZXY".into()), rotations },
+        )
+    };
+    let (_, good) = Retargeter::new(&bvh, &declared(Mat3::identity()), &t).unwrap().run(&bvh, "x", None);
+    assert!(good.joint_angles.max_deg < 1e-3, "{:?}", good.joint_angles);
+    // The upper arm's reference tilted by 30° off its bone: the bone-direction
+    // figure only grows by a constant, the elbow-side angle drifts frame by frame.
+    let (arm, fore) = (t.index("LeftArm").unwrap(), t.index("LeftForeArm").unwrap());
+    let bone = q[arm].transpose() * (t.rest_joints[fore] - t.rest_joints[arm]);
+    let tilt = rotation::exp(&(bone.cross(&Vec3::x()).normalize() * 30f64.to_radians()));
+    let (_, bad) = Retargeter::new(&bvh, &declared(tilt), &t).unwrap().run(&bvh, "x", None);
+    assert!(bad.joint_angles.max_deg > 10.0, "{:?}", bad.joint_angles);
+    assert!(bad.joint_angles.joint.starts_with("Left"), "{:?}", bad.joint_angles);
+}
+
+/// A standing pose that is not symmetric: the left arm hangs turned and the right leg stands out.
+fn lopsided_stance(t: &TargetSkeleton) -> MotionClip {
+    let mut clip = random_clip(t, 2);
+    let n = t.names.len();
+    for (j, r) in clip.poses[n..].iter_mut().enumerate() {
+        *r = match t.names[j].as_str() {
+            "LeftArm" => Vec3::new(0.0, 0.35, -0.6),
+            "RightArm" => Vec3::new(0.0, 0.0, 0.7),
+            "RightUpLeg" => Vec3::new(0.1, 0.3, -0.15),
+            _ => Vec3::zeros(),
+        };
+    }
+    clip
+}
+
+#[test]
+fn a_symmetric_reference_is_its_own_mirror_image() {
+    let t = skeleton();
+    let clip = lopsided_stance(&t);
+    let bvh = bvh_from_clip(&clip, &t.parents, &t.rest_joints);
+    let map = identity_map(&t, reference(ReferenceKind::Rest, None));
+    let take = empose_motion::standing_rotations(&bvh, &map, &t, 1).unwrap();
+    let mirror = empose_motion::RigMirror::new(&bvh, &map, &t).unwrap();
+    let mirrored = mirror.mirrored(&bvh, &take);
+    let asymmetry = |locals: &BTreeMap<String, Mat3>| {
+        [("LeftArm", "RightArm"), ("LeftForeArm", "RightForeArm"), ("LeftUpLeg", "RightUpLeg"), ("LeftLeg", "RightLeg")]
+            .iter()
+            .map(|(l, r)| {
+                let d = mirror.reflect(&locals[*l]).transpose() * locals[*r];
+                rotation::log(&d).norm().to_degrees()
+            })
+            .fold(0.0, f64::max)
+    };
+    let plain = empose_motion::mean_rotations(std::slice::from_ref(&take));
+    assert!(asymmetry(&plain) > 5.0, "the stance should be lopsided: {}", asymmetry(&plain));
+    let mut symmetric = empose_motion::mean_rotations(&[take, mirrored]);
+    assert!(asymmetry(&symmetric) < 1e-6, "{}", asymmetry(&symmetric));
+    // The hinge fit pools both sides, so the twists it sets are mirror images too.
+    let motion = [bvh_from_clip(&random_clip(&t, 30), &t.parents, &t.rest_joints)];
+    let fits = empose_motion::align_hinges(&mut symmetric, &bvh, &map, &t, &motion, Some(&mirror)).unwrap();
+    assert_eq!(fits.len(), 4);
+    for pair in fits.chunks(2) {
+        assert!((pair[0].twist_deg + pair[1].twist_deg).abs() < 1e-6, "{fits:?}");
+        assert!(pair[0].twist_deg.abs() > 0.01, "a fit that turns nothing shows nothing: {fits:?}");
+    }
+    assert!(asymmetry(&symmetric) < 1e-6, "{}", asymmetry(&symmetric));
+}
+
+#[test]
+fn a_rig_that_is_not_mirror_symmetric_cannot_be_mirrored() {
+    let t = skeleton();
+    let clip = lopsided_stance(&t);
+    let mut bvh = bvh_from_clip(&clip, &t.parents, &t.rest_joints);
+    let map = identity_map(&t, reference(ReferenceKind::Rest, None));
+    let right_leg = bvh.joint("RightLeg").unwrap();
+    bvh.joints[right_leg].offset += Vec3::new(0.0, 0.0, 0.2);
+    let err = empose_motion::RigMirror::new(&bvh, &map, &t).err().unwrap().to_string();
+    assert!(err.contains("cannot be mirrored") && err.contains("Leg"), "{err}");
+}

@@ -5,10 +5,11 @@ use empose_body::{Mat3, Vec3};
 use empose_npz::NpzOut;
 use empose_sensors::{Recording, SensorReading, PRESET_12};
 
-fn tmp(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("empose-rec-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
+/// A path in a fresh temporary folder, removed when the returned guard drops.
+fn tmp(name: &str) -> (tempfile::TempDir, std::path::PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(name);
+    (dir, path)
 }
 
 fn rot(k: f64) -> Mat3 {
@@ -28,7 +29,7 @@ fn empose_real_layout_loads_in_both_shapes() {
     let mut mask = vec![true; f * s];
     mask[5] = false;
     for (pos_shape, ori_shape) in [(vec![f, 36], vec![f, 108]), (vec![f, 12, 3], vec![f, 12, 3, 3])] {
-        let clean = tmp("s1_clean.npz");
+        let (_clean_dir, clean) = tmp("s1_clean.npz");
         NpzOut::new()
             .f64("sensor_pos", &pos_shape, pos.clone())
             .f64("sensor_oris", &ori_shape, oris.clone())
@@ -41,7 +42,7 @@ fn empose_real_layout_loads_in_both_shapes() {
             .f64("offset_r", &[s, 3, 3], (0..s).flat_map(|_| [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]).collect())
             .write_atomic(&clean)
             .unwrap();
-        let offsets = tmp("s1_offsets.npz");
+        let (_offsets_dir, offsets) = tmp("s1_offsets.npz");
         NpzOut::new()
             .f64("means", &[s, 3], vec![0.02; s * 3])
             .f64("covs", &[s, 3, 3], vec![0.0; s * 9])
@@ -62,7 +63,7 @@ fn empose_real_layout_loads_in_both_shapes() {
         let without = Recording::from_empose(&clean, None, 60.0).unwrap();
         assert_eq!(without.offsets.unwrap().means[0], Vec3::new(0.01, 0.01, 0.01));
     }
-    let bad = tmp("bad_clean.npz");
+    let (_bad_dir, bad) = tmp("bad_clean.npz");
     NpzOut::new().f64("sensor_pos", &[f, 30], vec![0.0; f * 30]).write_atomic(&bad).unwrap();
     let e = Recording::from_empose(&bad, None, 60.0).unwrap_err().to_string();
     assert!(e.contains("'sensor_pos'") && e.contains("(4, 30)") && e.contains("(4, 36)"), "{e}");
@@ -104,7 +105,7 @@ fn recording_round_trips_and_nan_readings_become_missing() {
         flags: Some(vec![0, 1, 2, 4, 8, 16]),
         source: "test".into(),
     };
-    let path = tmp("r.npz");
+    let (_path_dir, path) = tmp("r.npz");
     rec.write(&path).unwrap();
     let back = Recording::read(&path).unwrap();
     assert_eq!(back.sensor_names, rec.sensor_names);
