@@ -4,14 +4,16 @@
 //! A person's neutral is symmetric; one take's standing frame is not (weight on
 //! one leg, a foot turned out, a head tilt), and averaging takes only shrinks
 //! that if the asymmetries happen to cancel. Adding every take's mirror image to
-//! the mean makes the reference symmetric by construction. The mirror of a pose
-//! is defined on the rig's zero pose: with every rotation zero all joint frames
-//! are the source's world frame, so if the rig is mirror-symmetric there (its
-//! left joints' offsets are its right joints' reflected), reflecting a local
-//! rotation is `M R M` for the rig's reflection `M`, applied to the partner
-//! joint. The root's rotation is read in the target's world (the derivation
-//! removes the heading there), so the rig's zero pose must face the target's
-//! forward for the same `M` to reflect it; a rig that does not is refused.
+//! the mean makes the reference symmetric by construction. A pose's mirror
+//! image reflects each joint's world frame through the target's sagittal plane
+//! (`M_t`, on the left) and through the rig's own plane of symmetry (`M_rig`, on
+//! the right, in the joint's local axes) and gives it to the partner joint: with
+//! every rotation zero all joint frames are the source's world frame, so if the
+//! rig is mirror-symmetric there (its left joints' offsets are its right joints'
+//! reflected), `M_rig` carries a left joint's frame onto its right partner's.
+//! For joints below another posed joint this is `M_rig R M_rig` on the local
+//! rotation. An unmapped root (Bandai's ground projection) is no body part and
+//! stays as it is.
 
 use std::collections::BTreeMap;
 
@@ -20,18 +22,21 @@ use empose_math::{Mat3, Vec3};
 use crate::bvh::Bvh;
 use crate::retarget::{axis_change, source_pose, JointMap, Mapping, RetargetError, TargetSkeleton};
 
-/// Largest offset, as a share of the leg length, between a joint's zero-pose
+/// Largest offset, as a share of the rig's size, between a joint's zero-pose
 /// position and its partner's reflected one for the rig to count as symmetric.
 const SYMMETRY_TOLERANCE: f64 = 0.02;
-
-/// Largest angle between the rig's lateral axis in its zero pose and the target's.
-const MAX_FACING_DEG: f64 = 5.0;
 
 /// A source rig's left-right reflection.
 #[derive(Debug, Clone)]
 pub struct RigMirror {
     /// The reflection of the rig's zero pose (source coordinates).
     rig: Mat3,
+    /// The target's sagittal reflection (target coordinates).
+    world: Mat3,
+    /// Source axes -> target axes.
+    axes: Mat3,
+    /// An unmapped root, which keeps its rotation.
+    fixed_root: Option<usize>,
     /// The partner of each source joint (itself for joints on the midline).
     partner: Vec<usize>,
 }
@@ -84,18 +89,8 @@ impl RigMirror {
             return Err(asymmetric("the hips coincide in the zero pose".into()));
         };
         let rig = reflection(&lateral);
-        let axes = axis_change(&map.up, target.up_axis);
-        let (_, p_ref) = target.pose(&target.reference, target.rest_joints[target.root()]);
-        let (tl, tr) = (target.index("LeftUpLeg").expect("mapped"), target.index("RightUpLeg").expect("mapped"));
-        let t_lateral = axes.transpose() * (p_ref[tl] - p_ref[tr]).normalize();
-        let off = lateral.dot(&t_lateral).clamp(-1.0, 1.0).acos().to_degrees();
-        if off > MAX_FACING_DEG {
-            return Err(asymmetric(format!(
-                "the zero pose's hips lie {off:.0}° from the target's (the rig must face the target's forward)"
-            )));
-        }
         let scale = (p[l] - p[root]).norm() + (p[r] - p[root]).norm() + 1e-9;
-        let leg = (0..n).map(|s| (p[s] - p[l]).norm()).fold(scale, f64::max);
+        let size = (0..n).map(|s| (p[s] - p[l]).norm()).fold(scale, f64::max);
         // Only the mapped joints and the joints above them shape a derived reference.
         let mut needed = vec![false; n];
         for s in (0..n).filter(|&s| mapping.target_of[s].is_some()) {
@@ -107,23 +102,41 @@ impl RigMirror {
         }
         for s in (0..n).filter(|&s| needed[s]) {
             let miss = (rig * (p[s] - p[root]) - (p[partner[s]] - p[root])).norm();
-            if miss > SYMMETRY_TOLERANCE * leg {
+            if miss > SYMMETRY_TOLERANCE * size {
                 return Err(asymmetric(format!(
-                    "in the zero pose '{}' mirrored lies {miss:.3} units from '{}'",
+                    "its zero pose is not mirror-symmetric ('{}' mirrored lies {miss:.3} units from '{}')",
                     bvh.joints[s].name, bvh.joints[partner[s]].name
                 )));
             }
         }
-        Ok(Self { rig, partner })
+        let axes = axis_change(&map.up, target.up_axis);
+        let (_, p_ref) = target.pose(&target.reference, target.rest_joints[target.root()]);
+        let (tl, tr) = (target.index("LeftUpLeg").expect("mapped"), target.index("RightUpLeg").expect("mapped"));
+        let world = reflection(&(p_ref[tl] - p_ref[tr]).normalize());
+        let fixed_root = Some(root).filter(|&r| mapping.target_of[r].is_none());
+        Ok(Self { rig, world, axes, fixed_root, partner })
     }
 
-    /// The mirror image of a pose given as local rotations by source joint name.
+    /// The mirror image of a pose given as local rotations by source joint name
+    /// (joints not named are at zero); the result names the same joints' partners.
     pub fn mirrored(&self, bvh: &Bvh, locals: &BTreeMap<String, Mat3>) -> BTreeMap<String, Mat3> {
+        let n = bvh.joints.len();
+        let local = |s: usize| locals.get(&bvh.joints[s].name).copied().unwrap_or_else(Mat3::identity);
+        // World frames in target axes, as the derivation poses them (the root's parent is `axes`).
+        let mut world = vec![Mat3::identity(); n];
+        for s in 0..n {
+            world[s] = bvh.joints[s].parent.map_or(self.axes, |p| world[p]) * local(s);
+        }
+        let mut mirrored = world.clone();
+        for s in (0..n).filter(|&s| Some(s) != self.fixed_root) {
+            mirrored[self.partner[s]] = self.world * world[s] * self.rig;
+        }
         locals
-            .iter()
-            .filter_map(|(name, r)| {
-                let s = bvh.joint(name)?;
-                Some((bvh.joints[self.partner[s]].name.clone(), self.reflect(r)))
+            .keys()
+            .filter_map(|name| {
+                let s = self.partner[bvh.joint(name)?];
+                let parent = bvh.joints[s].parent.map_or(self.axes, |p| mirrored[p]);
+                Some((bvh.joints[s].name.clone(), parent.transpose() * mirrored[s]))
             })
             .collect()
     }
@@ -133,7 +146,7 @@ impl RigMirror {
         self.partner[s]
     }
 
-    /// A rotation relative to a joint's frame, reflected (`M R M`).
+    /// A rotation between two joints' frames below the root, reflected (`M_rig R M_rig`).
     pub fn reflect(&self, r: &Mat3) -> Mat3 {
         self.rig * r * self.rig
     }
