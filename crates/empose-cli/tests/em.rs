@@ -7,7 +7,7 @@ use std::path::Path;
 use empose_body::{BodyModel, Vec3};
 
 mod common;
-use common::{empose, json, simulated_recording, DEMO_CLIP, TINY};
+use common::{empose, json, DEMO_CLIP, TINY};
 
 #[test]
 fn simulate_and_accuracy_json() {
@@ -207,13 +207,18 @@ fn as_empose_files(rec: &empose_sensors::Recording, dir: &Path) -> std::path::Pa
 #[test]
 fn the_empose_real_data_layout_is_read_by_infer_calibrate_and_accuracy() {
     let dir = tempfile::tempdir().unwrap();
-    let rec = simulated_recording(dir.path());
+    // The EM-POSE files are at 30 frames/s (paper Sec. 4.1), the checkpoints at 60.
+    let rec = dir.path().join("rec.npz");
+    let args = ["simulate", "--motion", DEMO_CLIP, "--sensors", "12", "--subject", "random", "--em", "--fps", "30"];
+    json(&[&args[..], &["--out", rec.to_str().unwrap(), "--json"]].concat());
     let r = empose_sensors::Recording::read(&rec).unwrap();
     let clean = as_empose_files(&r, dir.path());
     let back = empose_sensors::Recording::open(&clean).unwrap();
     assert_eq!((back.frames(), back.sensor_names.len()), (r.frames(), 12));
+    assert!((back.timestamps[1] - back.timestamps[0] - 1.0 / 30.0).abs() < 1e-12, "read at 30 frames/s");
     assert!(back.offsets.is_some(), "the offsets file beside it is read");
-    // The same readings and offsets: the same estimate as from the original file.
+    // The same readings and offsets: the same estimate as from the original file,
+    // run at the checkpoint's 60 frames/s and written at the recording's 30.
     let (a, b) = (dir.path().join("a.npz"), dir.path().join("b.npz"));
     for (input, out) in [(&rec, &a), (&clean, &b)] {
         let (ok, _, err) = empose(&[
@@ -226,10 +231,18 @@ fn the_empose_real_data_layout_is_read_by_infer_calibrate_and_accuracy() {
             out.to_str().unwrap(),
         ]);
         assert!(ok, "{err}");
+        assert!(
+            err.contains("recorded at 30.00 frames/s, run at 60") && err.contains("1 frames interpolated"),
+            "{err}"
+        );
     }
     let (pa, pb) = (empose_motion::MotionClip::read(&a).unwrap(), empose_motion::MotionClip::read(&b).unwrap());
+    assert_eq!((pb.frames(), pb.fps), (r.frames(), 30.0), "one pose per recorded frame, at its rate");
     let worst = pa.poses.iter().zip(&pb.poses).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
     assert!(worst < 1e-6, "{worst}");
+    // Scored on the recorded frames only, not the interpolated ones.
+    let v = json(&["eval", "--checkpoint", TINY, "--data", rec.to_str().unwrap(), "--json"]);
+    assert_eq!(v["all_frames"]["frames"].as_u64().unwrap() as usize, r.frames(), "{v}");
     // Calibration against the motion, and accuracy against a reference recording.
     let subject = dir.path().join("subject.toml");
     let (ok, _, err) = empose(&[

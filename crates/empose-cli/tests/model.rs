@@ -53,22 +53,24 @@ fn eval_and_infer_contract() {
     for key in ["frames", "mpjpe_mm", "pa_mpjpe_mm", "mpjae_deg", "jitter"] {
         assert_eq!(r[key], m[key], "{key}: recording {r}, clip {m}");
     }
-    // A recording at another rate than the checkpoint's is refused, naming both.
-    let fast = dir.path().join("fast.npz");
-    let (ok, _, err) = empose(&[
-        "simulate",
-        "--motion",
-        DEMO_CLIP,
-        "--sensors",
-        "12",
-        "--fps",
-        "120",
-        "--out",
-        fast.to_str().unwrap(),
-    ]);
-    assert!(ok, "{err}");
-    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", fast.to_str().unwrap()]);
-    assert!(!ok && err.contains("fast.npz") && err.contains("120.00 frames/s") && err.contains("runs at 60"), "{err}");
+    // A recording a whole factor faster than the checkpoint's rate runs on every
+    // k-th frame (said on stderr); at any other rate it is refused, naming both rates.
+    let at = |fps: &str| {
+        let path = dir.path().join(format!("at{fps}.npz"));
+        let args = ["simulate", "--motion", DEMO_CLIP, "--sensors", "12", "--fps", fps, "--out"];
+        let (ok, _, err) = empose(&[&args[..], &[path.to_str().unwrap()]].concat());
+        assert!(ok, "{err}");
+        path
+    };
+    let fast = at("120");
+    let frames = empose_sensors::Recording::read(&fast).unwrap().frames();
+    let (ok, out, err) = empose(&["eval", "--checkpoint", TINY, "--data", fast.to_str().unwrap(), "--json"]);
+    assert!(ok && err.contains("recorded at 120.00 frames/s, run at 60") && err.contains("one frame in 2"), "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["all_frames"]["frames"].as_u64().unwrap() as usize, frames.div_ceil(2), "{v}");
+    let odd = at("90");
+    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", odd.to_str().unwrap()]);
+    assert!(!ok && err.contains("at90.npz") && err.contains("90.00 frames/s") && err.contains("runs at 60"), "{err}");
     // --model reaches the estimator: a checkpoint of the open model refuses another body.
     let smpl = concat!(env!("CARGO_MANIFEST_DIR"), "/../empose-body/tests/data/smpl_tiny.npz");
     let never = dir.path().join("never.npz");

@@ -8,6 +8,7 @@
 pub mod calibrate;
 pub mod loss;
 pub mod placement;
+pub mod rate;
 pub mod recording;
 pub mod rig;
 pub mod subject;

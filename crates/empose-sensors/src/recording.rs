@@ -13,9 +13,14 @@ use empose_npz::{Array, NpzError, NpzOut, NpzReader};
 use crate::placement::PRESET_12;
 use crate::SensorReading;
 
-/// Frame rate of the EM-POSE real-data files, which carry no timestamps: the
-/// rate the authors' models take them at.
-pub const EMPOSE_FPS: f64 = 60.0;
+/// Frame rate of the EM-POSE real-data files, which carry no timestamps. The
+/// paper (Sec. 4.1) downsamples the 120 Hz EM data to 30 Hz to match the RGB-D
+/// streams, and its frame counts agree: the 36 sequences of subjects 1-4 that
+/// the authors' README lists hold 54,030 frames, 30.0 minutes at 30 frames/s;
+/// with the hold-out subject, "36.8 minutes (approx. 66,000 frames)". The
+/// models are trained at 60 (their README: AMASS resampled to 60 fps), so a
+/// file is upsampled to the model's rate before it is run (`Recording::upsampled`).
+pub const EMPOSE_FPS: f64 = 30.0;
 
 /// Ground-truth body parameters of a recording.
 #[derive(Debug, Clone, PartialEq)]

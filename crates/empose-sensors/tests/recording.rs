@@ -118,3 +118,73 @@ fn recording_round_trips_and_nan_readings_become_missing() {
         assert_eq!(a, b);
     }
 }
+
+/// Three sensors over five frames, a dropped sample at frame 2, truth on two joints.
+fn moving_recording() -> Recording {
+    let (f, s) = (5usize, 3usize);
+    let readings = (0..f * s)
+        .map(|i| SensorReading { position: Vec3::new(i as f64, 0.1 * i as f64, -0.2), rotation: rot(i as f64) })
+        .collect();
+    let mut mask = vec![true; f * s];
+    mask[2 * s + 1] = false;
+    Recording {
+        sensor_names: vec!["a".into(), "b".into(), "c".into()],
+        timestamps: (0..f).map(|i| 0.5 + i as f64 / 30.0).collect(),
+        readings,
+        mask,
+        truth: Some(empose_sensors::GroundTruth {
+            poses: (0..f * 2).map(|i| Vec3::new(0.1 * i as f64, -0.05 * i as f64, 0.3)).collect(),
+            joints: 2,
+            betas: vec![0.5],
+            trans: (0..f).map(|i| Vec3::new(i as f64, 0.0, 1.0)).collect(),
+        }),
+        offsets: None,
+        worn_offsets: None,
+        clean: None,
+        flags: None,
+        source: "test".into(),
+    }
+}
+
+#[test]
+fn upsampling_keeps_every_frame_and_interpolates_between_them() {
+    let rec = moving_recording();
+    let up = rec.upsampled(2);
+    assert_eq!(up.frames(), 9);
+    let s = rec.sensors();
+    for i in 0..rec.frames() {
+        assert_eq!(up.frame(2 * i), rec.frame(i), "input frame {i} is kept exactly");
+        assert_eq!(up.frame_mask(2 * i), rec.frame_mask(i));
+        assert_eq!(up.timestamps[2 * i], rec.timestamps[i]);
+    }
+    // Half way: the mean position, the rotation half way along the geodesic.
+    let (a, b, m) = (rec.frame(1)[0], rec.frame(2)[0], up.frame(3)[0]);
+    assert!((m.position - (a.position + b.position) / 2.0).norm() < 1e-12);
+    let half = |x: &Mat3, y: &Mat3| empose_body::rotation::log(&(x.transpose() * y)).norm();
+    assert!((half(&a.rotation, &m.rotation) - half(&m.rotation, &b.rotation)).abs() < 1e-9);
+    assert!(half(&a.rotation, &m.rotation) > 0.05, "the rotations differ, so the test can fail");
+    // A dropped sample is not invented: the frames on either side of it are masked too.
+    let dropped: Vec<usize> = (0..up.frames()).filter(|&i| !up.frame_mask(i)[1]).collect();
+    assert_eq!(dropped, vec![3, 4, 5]);
+    assert_eq!(up.mask.iter().filter(|m| !**m).count(), 3, "{s} sensors, one dropped sample");
+    let truth = up.truth.as_ref().unwrap();
+    assert_eq!((truth.poses.len(), truth.trans.len()), (18, 9));
+    assert_eq!(truth.trans[1], Vec3::new(0.5, 0.0, 1.0));
+    assert_eq!(&truth.poses[4..6], &rec.truth.as_ref().unwrap().poses[2..4]);
+}
+
+#[test]
+fn decimating_an_upsampled_recording_gives_it_back() {
+    let rec = moving_recording();
+    for k in [2, 3, 4] {
+        let back = rec.upsampled(k).decimated(k);
+        assert_eq!(back, rec, "factor {k}");
+    }
+    let every_other = rec.decimated(2);
+    assert_eq!(every_other.frames(), 3);
+    assert_eq!(every_other.frame(1), rec.frame(2));
+    assert_eq!(
+        every_other.truth.unwrap().trans,
+        vec![Vec3::new(0.0, 0.0, 1.0), Vec3::new(2.0, 0.0, 1.0), Vec3::new(4.0, 0.0, 1.0)]
+    );
+}

@@ -28,6 +28,9 @@ pub struct EvalSequence {
     pub truth: Vec<Pose>,
     /// Frames per second.
     pub fps: f64,
+    /// Score every n-th frame only (n > 1: the sequence was upsampled to the
+    /// estimator's rate, and these are the recorded frames).
+    pub score_every: usize,
 }
 
 impl EvalSequence {
@@ -37,7 +40,13 @@ impl EvalSequence {
         let truth = rec.truth.as_ref().context("no ground truth to evaluate against")?;
         let truth = truth.poses_on(model)?;
         let (readings, mask) = sensor_inputs(rec, names)?;
-        Ok(Self { readings, mask, offsets: calibrated_offsets(rec, names), truth, fps })
+        Ok(Self { readings, mask, offsets: calibrated_offsets(rec, names), truth, fps, score_every: 1 })
+    }
+
+    /// The sequence scored on every `n`-th frame only (its recorded frames, when
+    /// it was upsampled `n` times to the estimator's rate).
+    pub fn scored_every(self, n: usize) -> Self {
+        Self { score_every: n.max(1), ..self }
     }
 }
 
@@ -141,10 +150,19 @@ pub fn evaluate(est: &Estimator, seqs: &[EvalSequence], causal: bool, smooth: Op
 /// The EM-POSE scores of estimates `pred` of `seqs` on `est`'s body model.
 fn score(est: &Estimator, seqs: &[EvalSequence], pred: &[Vec<Pose>]) -> Result<Scores> {
     let sets = JointSets::for_model(&est.model)?;
+    let every = |seq: &EvalSequence, p: &[Pose]| -> (Vec<Pose>, Vec<Pose>, Vec<bool>) {
+        let n = seq.score_every.max(1);
+        let s = est.rig.len();
+        let mask = seq.mask.chunks(s.max(1)).step_by(n).flatten().copied().collect();
+        (p.iter().step_by(n).cloned().collect(), seq.truth.iter().step_by(n).cloned().collect(), mask)
+    };
+    let kept: Vec<_> = seqs.iter().zip(pred).map(|(seq, p)| every(seq, p)).collect();
     let scored: Vec<ScoredSequence> = seqs
         .iter()
-        .zip(pred)
-        .map(|(seq, p)| ScoredSequence::new(p, &seq.truth, &seq.mask, est.rig.len(), seq.fps))
+        .zip(&kept)
+        .map(|(seq, (p, truth, mask))| {
+            ScoredSequence::new(p, truth, mask, est.rig.len(), seq.fps / seq.score_every.max(1) as f64)
+        })
         .collect();
     Ok(empose_eval::score(&est.model, &sets, &scored)?)
 }
