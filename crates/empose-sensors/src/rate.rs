@@ -57,8 +57,8 @@ impl Recording {
             }
         }
         let truth = self.truth.as_ref().map(|g| {
-            let joints = g.joints.max(1);
-            let mut poses = Vec::with_capacity(n * g.joints);
+            let joints = g.joints;
+            let mut poses = Vec::with_capacity(n * joints);
             let mut trans = Vec::with_capacity(n);
             for i in 0..n {
                 let (a, b, t) = between(i, k, f);
