@@ -13,7 +13,7 @@ use empose_model::{Estimator, OneEuro, PoseSmoother};
 use empose_motion::split::Split;
 use empose_motion::MotionClip;
 use empose_sensors::{Recording, Subject};
-use empose_synth::{Clips, EvalSequence, Sensors, Synthesis};
+use empose_synth::{AtRate, Clips, EvalSequence, RateChange, Sensors, Synthesis};
 
 #[derive(Args)]
 pub struct EvalArgs {
@@ -61,65 +61,24 @@ pub struct EvalArgs {
     json: bool,
 }
 
-/// A recording at the checkpoint's frame rate, which its temporal parts (LSTM,
-/// gate, smoothed reference) learned. A recording a whole factor slower is
-/// upsampled (every input frame kept; `Recording::upsampled`), one a whole
-/// factor faster decimated, with a note on stderr; any other rate is refused.
-struct AtCheckpointRate {
-    /// The recording to run the estimator on.
-    run: Recording,
-    /// Its frames that are the output's: every `step`-th (1 unless upsampled).
-    step: usize,
-    /// Frames per second of `run`.
-    fps: f64,
-}
-
-impl AtCheckpointRate {
-    fn new(rec: Recording, est: &Estimator, path: &Path) -> Result<Self> {
-        let want = est.config.fps;
-        let t = &rec.timestamps;
-        let fps = match t.len() {
-            0 | 1 => return Ok(Self { run: rec, step: 1, fps: want }),
-            n => {
-                let span = t[n - 1] - t[0];
-                if !(span.is_finite() && span > 0.0) {
-                    bail!("{}: timestamps run from {} to {} s; they must increase", path.display(), t[0], t[n - 1]);
-                }
-                (n - 1) as f64 / span
-            }
-        };
-        let near = |x: f64| (x - x.round()).abs() < 0.01 * x.round().max(1.0);
-        let (up, down) = (want / fps, fps / want);
-        let (run, step) = if near(up) && up.round() as usize == 1 {
-            return Ok(Self { run: rec, step: 1, fps });
-        } else if near(up) && up > 1.5 {
-            let k = up.round() as usize;
-            eprintln!(
-                "note: {}: recorded at {fps:.2} frames/s, run at {want} (the checkpoint's training rate) with {} frames interpolated between each pair; the output keeps the recording's frames",
-                path.display(),
-                k - 1
-            );
-            (rec.upsampled(k), k)
-        } else if near(down) && down > 1.5 {
-            let k = down.round() as usize;
-            eprintln!(
-                "note: {}: recorded at {fps:.2} frames/s, run at {want} (the checkpoint's training rate) on one frame in {k}; the output is at that rate",
-                path.display()
-            );
-            (rec.decimated(k), 1)
-        } else {
-            bail!(
-                "{}: recorded at {fps:.2} frames/s, but the checkpoint runs at {want} frames/s (its training rate), and that is no whole factor faster or slower; resample the recording to {want} frames/s",
-                path.display()
-            );
-        };
-        Ok(Self { run, step, fps: want })
+/// How `rec` runs at the checkpoint's rate (`empose_synth::at_rate`), said on
+/// stderr when it is resampled.
+fn checkpoint_rate(rec: &Recording, est: &Estimator, path: &Path) -> Result<AtRate> {
+    let rate = empose_synth::at_rate(rec, est.config.fps).with_context(|| path.display().to_string())?;
+    let (from, to) = (rate.recorded_fps, rate.fps);
+    match rate.change {
+        RateChange::Same => {}
+        RateChange::Upsampled(k) => eprintln!(
+            "note: {}: recorded at {from:.2} frames/s, run at {to} (the checkpoint's training rate) with {} frames interpolated between each pair; the output keeps the recording's frames",
+            path.display(),
+            k - 1
+        ),
+        RateChange::Decimated(k) => eprintln!(
+            "note: {}: recorded at {from:.2} frames/s, run at {to} (the checkpoint's training rate) on one frame in {k}; the output is at that rate",
+            path.display()
+        ),
     }
-
-    /// The output frames of poses estimated on `run`.
-    fn output<T: Clone>(&self, all: &[T]) -> Vec<T> {
-        all.iter().step_by(self.step).cloned().collect()
-    }
+    Ok(rate)
 }
 
 /// The seed offset of the i-th evaluation sequence: distinct for every sequence
@@ -164,9 +123,10 @@ pub fn sequences(
         }
         let reader = empose_npz::NpzReader::open(path)?;
         if reader.has("sensor_pos") {
-            let rate = AtCheckpointRate::new(Recording::open(path)?, est, path)?;
-            let seq = EvalSequence::from_recording(&rate.run, names, model, rate.fps).with_context(context)?;
-            out.push(seq.scored_every(rate.step));
+            let rec = Recording::open(path)?;
+            let rate = checkpoint_rate(&rec, est, path)?;
+            let seq = EvalSequence::from_recording(&rate.apply(&rec), names, model, rate.fps).with_context(context)?;
+            out.push(seq.scored_every(rate.step()));
         } else {
             let clip = MotionClip::from_reader(reader)?;
             out.push(simulate(&clip, sequence_seed(out.len())).with_context(context)?);
@@ -283,21 +243,29 @@ pub fn estimate_recording(
 ) -> Result<(Estimator, Vec<Pose>, Recording, f64)> {
     let est = Estimator::load(checkpoint, model)?;
     let names = est.config.sensors.clone();
-    let original = Recording::open(input)?;
-    let rate = AtCheckpointRate::new(original.clone(), &est, input)?;
-    let rec = &rate.run;
-    let (readings, mask) = empose_synth::sensor_inputs(rec, &names).with_context(|| input.display().to_string())?;
+    let recorded = Recording::open(input)?;
+    let rate = checkpoint_rate(&recorded, &est, input)?;
+    let run = rate.apply(&recorded);
+    let (readings, mask) = empose_synth::sensor_inputs(&run, &names).with_context(|| input.display().to_string())?;
     let offsets = match subject {
         Some(p) => Subject::from_file(p)?.mean_offsets(&names)?,
-        None => empose_synth::calibrated_offsets(rec, &names),
+        None => empose_synth::calibrated_offsets(&run, &names),
     };
     let mut poses = empose_synth::estimate(&est, &readings, &mask, &offsets, causal)?;
     if smooth {
         poses = PoseSmoother::smooth(OneEuro::default(), rate.fps, &poses);
     }
-    let out_fps = rate.fps / rate.step as f64;
-    let out_rec = if rate.step > 1 { original } else { rate.run.clone() };
-    Ok((est, rate.output(&poses), out_rec, out_fps))
+    // The output is at the recorded frames: every step-th pose of an upsampled run.
+    let step = rate.step();
+    let poses: Vec<Pose> = if step > 1 { poses.into_iter().step_by(step).collect() } else { poses };
+    let shown = match rate.change {
+        RateChange::Decimated(_) => run.into_owned(),
+        _ => {
+            drop(run);
+            recorded
+        }
+    };
+    Ok((est, poses, shown, rate.fps / step as f64))
 }
 
 pub fn infer(a: &InferArgs) -> Result<()> {

@@ -19,7 +19,7 @@ use empose_math::{rotation, Mat3, Vec3};
 
 use crate::bvh::Bvh;
 use crate::retarget::{
-    align, axis_change, JointMap, Mapping, ReferenceKind, ReferencePose, RetargetError, TargetSkeleton,
+    align, axis_change, world_of_locals, JointMap, Mapping, ReferenceKind, ReferencePose, RetargetError, TargetSkeleton,
 };
 use crate::symmetry::RigMirror;
 
@@ -85,15 +85,7 @@ pub fn standing_rotations(
             },
         };
     }
-    // Only mapped joints and the joints above them shape the mapped bones.
-    let mut needed = vec![false; n];
-    for s in (0..n).filter(|&s| mapping.target_of[s].is_some()) {
-        let mut j = Some(s);
-        while let Some(k) = j {
-            needed[k] = true;
-            j = bvh.joints[k].parent;
-        }
-    }
+    let needed = mapping.needed(bvh);
     Ok((0..n)
         .filter(|&s| needed[s])
         .map(|s| {
@@ -128,6 +120,16 @@ const HINGES: [(&str, &str, usize); 4] = [
     ("RightUpLeg", "RightLeg", 0),
 ];
 
+/// One hinge of [`align_hinges`]: its joints and the scatter of its rotations.
+struct Hinge {
+    upper: &'static str,
+    axis: usize,
+    target: (usize, usize),
+    source: (usize, usize),
+    scatter: Mat3,
+    frames: usize,
+}
+
 /// What [`align_hinges`] found for one hinge.
 #[derive(Debug, Clone)]
 pub struct HingeFit {
@@ -159,14 +161,7 @@ pub fn align_hinges(
     let mapping = Mapping::new(bvh, map, target)?;
     let axes = axis_change(&map.up, target.up_axis);
     let n = bvh.joints.len();
-    let world_of = |locals: &BTreeMap<String, Mat3>| {
-        let mut world = vec![Mat3::identity(); n];
-        for s in 0..n {
-            let local = locals.get(&bvh.joints[s].name).copied().unwrap_or_else(Mat3::identity);
-            world[s] = bvh.joints[s].parent.map_or(axes, |p| world[p]) * local;
-        }
-        world
-    };
+    let world_of = |locals: &BTreeMap<String, Mat3>| world_of_locals(bvh, locals, &axes);
     // Each hinge's scatter of rotation vectors (relative to the reference), over every frame.
     let world = world_of(locals);
     let mut hinges = Vec::new();
@@ -174,7 +169,7 @@ pub fn align_hinges(
         let (Some(tu), Some(tl)) = (target.index(upper), target.index(lower)) else { continue };
         let (Some(su), Some(sl)) = (mapping.source_of[tu], mapping.source_of[tl]) else { continue };
         let rel0 = world[su].transpose() * world[sl];
-        let (mut m, mut frames) = (Mat3::zeros(), 0usize);
+        let (mut scatter, mut frames) = (Mat3::zeros(), 0usize);
         for take in motion {
             let (Some(a), Some(b)) = (take.joint(&bvh.joints[su].name), take.joint(&bvh.joints[sl].name)) else {
                 continue;
@@ -182,26 +177,30 @@ pub fn align_hinges(
             for f in 0..take.frames() {
                 let (rot, _) = take.world(f);
                 let r = rotation::log(&(rel0.transpose() * rot[a].transpose() * rot[b]));
-                m += r * r.transpose();
+                scatter += r * r.transpose();
                 frames += 1;
             }
         }
-        hinges.push((upper, axis, (tu, tl), (su, sl), m, frames));
+        hinges.push(Hinge { upper, axis, target: (tu, tl), source: (su, sl), scatter, frames });
     }
     // A rotation vector is a pseudovector: reflected, r -> -M r; its scatter M m M.
     let pooled: Vec<(Mat3, usize)> = hinges
         .iter()
-        .map(|&(_, _, _, (su, _), m, frames)| match mirror {
-            Some(mr) => hinges
-                .iter()
-                .find(|h| h.3 .0 == mr.partner(su) && h.3 .0 != su)
-                .map_or((m, frames), |h| (m + mr.reflect(&h.4), frames + h.5)),
-            None => (m, frames),
+        .map(|h| {
+            let other = mirror.and_then(|mr| {
+                let partner = mr.partner(h.source.0);
+                hinges.iter().find(|o| o.source.0 == partner && partner != h.source.0).map(|o| (mr, o))
+            });
+            match other {
+                Some((mr, o)) => (h.scatter + mr.reflect(&o.scatter), h.frames + o.frames),
+                None => (h.scatter, h.frames),
+            }
         })
         .collect();
     let (_, p_ref) = target.pose(&target.reference, target.rest_joints[target.root()]);
     let mut fits = Vec::new();
-    for ((upper, axis, (tu, tl), (su, sl), _, _), (m, frames)) in hinges.into_iter().zip(pooled) {
+    for (h, (m, frames)) in hinges.into_iter().zip(pooled) {
+        let Hinge { upper, axis, target: (tu, tl), source: (su, sl), .. } = h;
         if frames == 0 {
             continue;
         }

@@ -394,6 +394,14 @@ pub(crate) fn source_pose(bvh: &Bvh, local: &[Mat3]) -> (Vec<Mat3>, Vec<Vec3>) {
     (g, p)
 }
 
+/// World rotations, in target axes (`axes` above the root), of the source pose
+/// with local rotations `locals` by joint name (joints not named at zero).
+pub(crate) fn world_of_locals(bvh: &Bvh, locals: &BTreeMap<String, Mat3>, axes: &Mat3) -> Vec<Mat3> {
+    let local: Vec<Mat3> =
+        bvh.joints.iter().map(|j| locals.get(&j.name).copied().unwrap_or_else(Mat3::identity)).collect();
+    source_pose(bvh, &local).0.iter().map(|g| axes * g).collect()
+}
+
 /// Mapped source joints and their target joints, both ways.
 pub(crate) struct Mapping {
     pub(crate) source_of: Vec<Option<usize>>,
@@ -478,6 +486,19 @@ impl Mapping {
 
     fn mapped_descendants(children: &[Vec<usize>], s: usize) -> usize {
         children[s].iter().map(|&c| 1 + Self::mapped_descendants(children, c)).sum()
+    }
+
+    /// Which source joints shape the mapped bones: the mapped ones and every joint above them.
+    pub(crate) fn needed(&self, bvh: &Bvh) -> Vec<bool> {
+        let mut needed = vec![false; bvh.joints.len()];
+        for s in (0..bvh.joints.len()).filter(|&s| self.target_of[s].is_some()) {
+            let mut j = Some(s);
+            while let Some(k) = j {
+                needed[k] = true;
+                j = bvh.joints[k].parent;
+            }
+        }
+        needed
     }
 
     /// Mapped children (through unmapped joints) of each source joint.

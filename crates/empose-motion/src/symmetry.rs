@@ -20,7 +20,7 @@ use std::collections::BTreeMap;
 use empose_math::{Mat3, Vec3};
 
 use crate::bvh::Bvh;
-use crate::retarget::{axis_change, source_pose, JointMap, Mapping, RetargetError, TargetSkeleton};
+use crate::retarget::{axis_change, source_pose, world_of_locals, JointMap, Mapping, RetargetError, TargetSkeleton};
 
 /// Largest offset, as a share of the rig's size, between a joint's zero-pose
 /// position and its partner's reflected one for the rig to count as symmetric.
@@ -92,14 +92,7 @@ impl RigMirror {
         let scale = (p[l] - p[root]).norm() + (p[r] - p[root]).norm() + 1e-9;
         let size = (0..n).map(|s| (p[s] - p[l]).norm()).fold(scale, f64::max);
         // Only the mapped joints and the joints above them shape a derived reference.
-        let mut needed = vec![false; n];
-        for s in (0..n).filter(|&s| mapping.target_of[s].is_some()) {
-            let mut j = Some(s);
-            while let Some(k) = j {
-                needed[k] = true;
-                j = bvh.joints[k].parent;
-            }
-        }
+        let needed = mapping.needed(bvh);
         for s in (0..n).filter(|&s| needed[s]) {
             let miss = (rig * (p[s] - p[root]) - (p[partner[s]] - p[root])).norm();
             if miss > SYMMETRY_TOLERANCE * size {
@@ -121,12 +114,8 @@ impl RigMirror {
     /// (joints not named are at zero); the result names the same joints' partners.
     pub fn mirrored(&self, bvh: &Bvh, locals: &BTreeMap<String, Mat3>) -> BTreeMap<String, Mat3> {
         let n = bvh.joints.len();
-        let local = |s: usize| locals.get(&bvh.joints[s].name).copied().unwrap_or_else(Mat3::identity);
         // World frames in target axes, as the derivation poses them (the root's parent is `axes`).
-        let mut world = vec![Mat3::identity(); n];
-        for s in 0..n {
-            world[s] = bvh.joints[s].parent.map_or(self.axes, |p| world[p]) * local(s);
-        }
+        let world = world_of_locals(bvh, locals, &self.axes);
         let mut mirrored = world.clone();
         for s in (0..n).filter(|&s| Some(s) != self.fixed_root) {
             mirrored[self.partner[s]] = self.world * world[s] * self.rig;

@@ -146,21 +146,26 @@ fn joint_orients(n: usize) -> Vec<Mat3> {
         .collect()
 }
 
+/// The T-pose in the local rotations of a skeleton rerigged with joint orients
+/// `q` (see [`rerig`]), each joint's frame turned further by `extra(j)`.
+fn declared_tpose(t: &TargetSkeleton, q: &[Mat3], extra: impl Fn(usize) -> Mat3) -> ReferencePose {
+    let rotations = (0..t.names.len())
+        .map(|j| {
+            let parent = t.parents[j].map_or_else(Mat3::identity, |p| q[p]);
+            let (z, x, y) = rotation::to_euler_zxy(&(parent.transpose() * t.reference[j] * q[j] * extra(j)));
+            (t.names[j].clone(), [z.to_degrees(), x.to_degrees(), y.to_degrees()])
+        })
+        .collect();
+    ReferencePose { pose: ReferenceKind::Rotations, frame: None, order: Some("ZXY".into()), rotations }
+}
+
 #[test]
 fn declared_rotations_carry_twist_and_the_rest_pose_does_not() {
     let t = skeleton();
     let clip = random_clip(&t, 10);
     let q = joint_orients(t.names.len());
     let bvh = rerig(&clip, &t, &q);
-    // The T-pose in the rerigged skeleton's local rotations.
-    let rotations = (0..t.names.len())
-        .map(|j| {
-            let parent = t.parents[j].map_or_else(Mat3::identity, |p| q[p]);
-            let (z, x, y) = rotation::to_euler_zxy(&(parent.transpose() * t.reference[j] * q[j]));
-            (t.names[j].clone(), [z.to_degrees(), x.to_degrees(), y.to_degrees()])
-        })
-        .collect();
-    let declared = ReferencePose { pose: ReferenceKind::Rotations, frame: None, order: Some("ZXY".into()), rotations };
+    let declared = declared_tpose(&t, &q, |_| Mat3::identity());
     let good = Retargeter::new(&bvh, &identity_map(&t, declared), &t).unwrap();
     let (out, q_good) = good.run(&bvh, "x", None);
     assert!(q_good.reference.max_deg < 1e-3, "{:?}", q_good.reference);
@@ -539,25 +544,14 @@ fn joint_angles_follow_the_source_and_catch_a_bone_laid_off_it() {
     let clip = random_clip(&t, 40);
     let q = joint_orients(t.names.len());
     let bvh = rerig(&clip, &t, &q);
-    let declared = |turn: Mat3| {
-        let rotations = (0..t.names.len())
-            .map(|j| {
-                let parent = t.parents[j].map_or_else(Mat3::identity, |p| q[p]);
-                let extra = if t.names[j] == "LeftArm" { turn } else { Mat3::identity() };
-                let (z, x, y) = rotation::to_euler_zxy(&(parent.transpose() * t.reference[j] * q[j] * extra));
-                (t.names[j].clone(), [z.to_degrees(), x.to_degrees(), y.to_degrees()])
-            })
-            .collect();
-        identity_map(
-            &t,
-            ReferencePose { pose: ReferenceKind::Rotations, frame: None, order: Some("ZXY".into()), rotations },
-        )
-    };
+    let arm = t.index("LeftArm").unwrap();
+    let declared =
+        |turn: Mat3| identity_map(&t, declared_tpose(&t, &q, |j| if j == arm { turn } else { Mat3::identity() }));
     let (_, good) = Retargeter::new(&bvh, &declared(Mat3::identity()), &t).unwrap().run(&bvh, "x", None);
     assert!(good.joint_angles.max_deg < 1e-3, "{:?}", good.joint_angles);
     // The upper arm's reference tilted by 30° off its bone: the bone-direction
     // figure only grows by a constant, the elbow-side angle drifts frame by frame.
-    let (arm, fore) = (t.index("LeftArm").unwrap(), t.index("LeftForeArm").unwrap());
+    let fore = t.index("LeftForeArm").unwrap();
     let bone = q[arm].transpose() * (t.rest_joints[fore] - t.rest_joints[arm]);
     let tilt = rotation::exp(&(bone.cross(&Vec3::x()).normalize() * 30f64.to_radians()));
     let (_, bad) = Retargeter::new(&bvh, &declared(tilt), &t).unwrap().run(&bvh, "x", None);

@@ -147,21 +147,32 @@ pub fn evaluate(est: &Estimator, seqs: &[EvalSequence], causal: bool, smooth: Op
     Ok(Report { scores, smoothed, poses, seconds })
 }
 
+/// Estimates, truth and mask at the recorded frames of an upsampled sequence.
+type RecordedFrames = (Vec<Pose>, Vec<Pose>, Vec<bool>);
+
 /// The EM-POSE scores of estimates `pred` of `seqs` on `est`'s body model.
 fn score(est: &Estimator, seqs: &[EvalSequence], pred: &[Vec<Pose>]) -> Result<Scores> {
     let sets = JointSets::for_model(&est.model)?;
-    let every = |seq: &EvalSequence, p: &[Pose]| -> (Vec<Pose>, Vec<Pose>, Vec<bool>) {
-        let n = seq.score_every.max(1);
-        let s = est.rig.len();
-        let mask = seq.mask.chunks(s.max(1)).step_by(n).flatten().copied().collect();
-        (p.iter().step_by(n).cloned().collect(), seq.truth.iter().step_by(n).cloned().collect(), mask)
-    };
-    let kept: Vec<_> = seqs.iter().zip(pred).map(|(seq, p)| every(seq, p)).collect();
+    let s = est.rig.len();
+    // Upsampled sequences are scored at their recorded frames only; the others as they are.
+    let kept: Vec<Option<RecordedFrames>> = seqs
+        .iter()
+        .zip(pred)
+        .map(|(seq, p)| {
+            let n = seq.score_every;
+            (n > 1).then(|| {
+                let mask = seq.mask.chunks(s.max(1)).step_by(n).flatten().copied().collect();
+                (p.iter().step_by(n).cloned().collect(), seq.truth.iter().step_by(n).cloned().collect(), mask)
+            })
+        })
+        .collect();
     let scored: Vec<ScoredSequence> = seqs
         .iter()
+        .zip(pred)
         .zip(&kept)
-        .map(|(seq, (p, truth, mask))| {
-            ScoredSequence::new(p, truth, mask, est.rig.len(), seq.fps / seq.score_every.max(1) as f64)
+        .map(|((seq, p), kept)| match kept {
+            Some((p, truth, mask)) => ScoredSequence::new(p, truth, mask, s, seq.fps / seq.score_every as f64),
+            None => ScoredSequence::new(p, &seq.truth, &seq.mask, s, seq.fps),
         })
         .collect();
     Ok(empose_eval::score(&est.model, &sets, &scored)?)
