@@ -50,6 +50,7 @@ RUNS = [
     ("lgd-rnn-6-bandai-only", 6, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
     ("lgd-rnn-12-bandai-only", 12, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
 ]
+FITS = [("pos-ori", 6), ("pos-only", 6), ("pos-ori", 12), ("pos-only", 12)]
 BANDAI, CMU = "bandai-namco", "cmu-iclone"
 
 
@@ -104,7 +105,8 @@ def main():
 
     def measured(key, ckpt, args):
         path = os.path.join(cache_dir, key.replace(" ", "_") + ".json")
-        stamp = os.path.getmtime(os.path.join(ckpt, "weights.safetensors"))
+        # A checkpoint's weights, or for an optimisation baseline its pose prior, date the measurement.
+        stamp = os.path.getmtime(os.path.join(ckpt, "weights.safetensors") if os.path.isdir(ckpt) else ckpt)
         if os.path.exists(path) and os.path.getmtime(path) > stamp:
             return json.load(open(path))
         value = json.loads(run(args, capture=True))
@@ -129,6 +131,21 @@ def main():
             results[(name, "cmu-all")] = measured(f"{name}-cmu-all-em", ckpt, args)
         bench[name] = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
 
+    # Table 1: the optimisation baselines (`empose fit`), scored by the same eval code.
+    prior = os.path.join(ROOT, "assets/priors/pose-gmm-16.safetensors")
+    for method, sensors in FITS:
+        name = f"{method}-{sensors}"
+        base = ["eval", "--method", method, "--sensors", str(sensors), "--json", "--seed", "7", "--em"]
+        results[(name, "bandai-em")] = measured(
+            f"{name}-{a.clips}-em", prior, base + ["--data", a.data, "--dataset", BANDAI, "--clips", str(a.clips)])
+        results[(name, "cmu-test")] = measured(f"{name}-cmu-test-em", prior, base + ["--data", a.data, "--dataset", CMU])
+
+    def speed(name, em):
+        return bench[name]["offline_frames_per_s"] if name in bench else em["frames_per_s"]
+
+    def pm(r, key):
+        return f"{r[key]:.1f} ± {r['std'][key]:.1f}"
+
     def row(name):
         ideal, em, cmu = results[(name, "bandai")], results[(name, "bandai-em")], results[(name, "cmu-test")]
         b = bench[name]
@@ -146,6 +163,26 @@ def main():
     first = models[0][0]
     any_em = results[(first, "bandai-em")]
     cmu_test = results[(first, "cmu-test")]
+    table1 = [
+        "## Table 1: optimisation against learning",
+        "",
+        "`pos-ori` / `pos-only`: `empose fit` (docs/fit.md): every frame minimises L_r (Eq. 6, each term",
+        "over its noise) plus the pose prior of assets/priors and a shape regulariser, by L-BFGS from the",
+        "previous frame (causal), with the subject's calibrated offsets; `pos-only` matches positions alone.",
+        "EM, paper protocol, mean ± standard deviation over frames; the learned rows are the shipped",
+        "models. Frames/s on one thread (fit: the whole evaluation; learned: `bench infer`, offline).",
+        "The synthetic sensors are made by the very body, placement and skinning the fit inverts, so",
+        "here its model of the measurement is exact but for noise and calibration error: its lead over",
+        "the learned models is not the paper's real-data order (docs/fit.md, \"What the numbers mean\").",
+        "",
+        "| method | sensors | Bandai MPJPE mm | PA-MPJPE mm | MPJAE ° | jitter (x truth) | CMU test MPJPE mm | frames/s |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name in [f"{m}-{s}" for m, s in FITS] + ["shipped lgd-rnn-6", "shipped lgd-rnn-12"]:
+        em, ct = results[(name, "bandai-em")], results[(name, "cmu-test")]
+        table1.append(f"| {name} | {em['sensors']} | {pm(em, 'mpjpe_mm')} | {pm(em, 'pa_mpjpe_mm')} | "
+                     f"{pm(em, 'mpjae_deg')} | {em['jitter']:.0f} ({em['jitter'] / em['truth_jitter']:.1f}x) | "
+                     f"{pm(ct, 'mpjpe_mm')} | {speed(name, em):.0f} |")
     lines = [
         "# Results",
         "",
@@ -162,6 +199,8 @@ def main():
         f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1, same data and offsets. The shipped models",
         "are trained longer with the recipe of assets/models/README.md. Speed: one thread of this 2-core VM,",
         "offline = a whole recording at once, causal = one frame in, one pose out.",
+        "",
+    ] + table1 + [
         "",
         "## Table 2: architectures",
         "",

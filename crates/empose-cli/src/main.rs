@@ -7,6 +7,7 @@ mod bench_model;
 mod body_cmd;
 mod demo;
 mod em_cmd;
+mod fit_cmd;
 mod model_cmd;
 mod motion_cmd;
 mod render_cmd;
@@ -79,6 +80,10 @@ enum Command {
     Eval(model_cmd::EvalArgs),
     /// Estimate poses from a sensor recording; writes a motion clip.
     Infer(model_cmd::InferArgs),
+    /// Fit the body to a recording frame by frame (optimisation baseline, paper Table 1: pos-ori or pos-only).
+    Fit(fit_cmd::FitArgs),
+    /// Learn the pose prior of `fit` (a Gaussian mixture over joint rotations) from a motion directory's train split.
+    Prior(fit_cmd::PriorArgs),
     /// Throughput and latency; without a subcommand, the estimator (and in a training build, training) benchmarks.
     Bench {
         #[command(subcommand)]
@@ -205,6 +210,8 @@ fn main() {
         )),
         Command::Eval(args) => model_cmd::eval(&args),
         Command::Infer(args) => model_cmd::infer(&args),
+        Command::Fit(args) => fit_cmd::fit(&args),
+        Command::Prior(args) => fit_cmd::prior(&args),
         Command::Bench { command: None, json } => bench_model::all(json),
         Command::Demo { json, obj_dir, seed, force } => demo::run(json, obj_dir.map(|d| (d, force)), seed),
         Command::Bench { command: Some(BenchCommand::Body { frames, json }), .. } => bench::body(frames, json),

@@ -15,11 +15,20 @@ use empose_motion::MotionClip;
 use empose_sensors::{Recording, Subject};
 use empose_synth::{AtRate, Clips, EvalSequence, RateChange, Sensors, Synthesis};
 
+use crate::fit_cmd::{FitOptions, FitParts};
+
 #[derive(Args)]
+#[command(group(clap::ArgGroup::new("estimator").required(true).args(["checkpoint", "method"])))]
 pub struct EvalArgs {
     /// Checkpoint directory (config.json + weights.safetensors).
     #[arg(long)]
-    checkpoint: PathBuf,
+    checkpoint: Option<PathBuf>,
+    /// An optimisation baseline instead of a checkpoint: pos-ori or pos-only (`empose fit`).
+    #[arg(long)]
+    method: Option<String>,
+    /// How the baseline runs (with --method only).
+    #[command(flatten)]
+    fit: FitOptions,
     /// Body-model .npz the checkpoint was trained on; default: the embedded open model.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -87,9 +96,19 @@ fn sequence_seed(i: usize) -> u64 {
     2 * i as u64
 }
 
+/// What evaluation sequences are made for: a body model, its sensors, the rate
+/// motion is simulated at, and the checkpoint whose training rate recordings
+/// are brought to (none for an optimisation baseline: recordings run as recorded).
+pub struct SequenceTarget<'a> {
+    pub model: &'a BodyModel,
+    pub names: &'a [String],
+    pub fps: f64,
+    pub checkpoint: Option<&'a Estimator>,
+}
+
 /// Loads or simulates the evaluation sequences of `paths`.
 pub fn sequences(
-    est: &Estimator,
+    target: &SequenceTarget,
     paths: &[PathBuf],
     em: bool,
     seed: u64,
@@ -97,11 +116,9 @@ pub fn sequences(
     split: Split,
     datasets: &[String],
 ) -> Result<Vec<EvalSequence>> {
-    let model = &est.model;
-    let names = &est.config.sensors;
+    let (model, names) = (target.model, target.names);
     let sensors = Sensors::new(model, names)?;
-    let synthesis =
-        Synthesis { em: em.then(empose_em::EmConfig::default), fps: est.config.fps, ..Synthesis::default() };
+    let synthesis = Synthesis { em: em.then(empose_em::EmConfig::default), fps: target.fps, ..Synthesis::default() };
     // Motion is scored as the recording `simulate` would write of it.
     let simulate = |clip: &MotionClip, k: u64| -> Result<EvalSequence> {
         let rec = synthesis.recording(model, &sensors, clip, seed.wrapping_mul(7919).wrapping_add(k))?;
@@ -124,6 +141,11 @@ pub fn sequences(
         let reader = empose_npz::NpzReader::open(path)?;
         if reader.has("sensor_pos") {
             let rec = Recording::open(path)?;
+            let Some(est) = target.checkpoint else {
+                let fps = empose_synth::recorded_fps(&rec).with_context(context)?.unwrap_or(target.fps);
+                out.push(EvalSequence::from_recording(&rec, names, model, fps).with_context(context)?);
+                continue;
+            };
             let rate = checkpoint_rate(&rec, est, path)?;
             let seq = EvalSequence::from_recording(&rate.apply(&rec), names, model, rate.fps).with_context(context)?;
             out.push(seq.scored_every(rate.step()));
@@ -136,26 +158,55 @@ pub fn sequences(
 }
 
 pub fn eval(a: &EvalArgs) -> Result<()> {
-    let est = Estimator::load(&a.checkpoint, BodyModel::load_or_default(a.model.as_deref())?)?;
-    if a.causal && !est.config.arch.causal() {
-        bail!("--causal: '{}' is not a causal architecture", est.config.arch.name());
-    }
-    let seqs = sequences(&est, &a.data, a.em, a.seed, a.clips, a.split, &a.datasets)?;
-    if seqs.is_empty() {
-        bail!("no sequences to evaluate");
-    }
+    let model = BodyModel::load_or_default(a.model.as_deref())?;
     let filter = OneEuro { min_cutoff: a.smooth_min_cutoff, beta: a.smooth_beta, ..OneEuro::default() };
-    let report = empose_synth::evaluate(&est, &seqs, a.causal, a.smooth.then_some(filter))?;
+    let smooth = a.smooth.then_some(filter);
+    let seqs_for = |target: &SequenceTarget| -> Result<Vec<EvalSequence>> {
+        let seqs = sequences(target, &a.data, a.em, a.seed, a.clips, a.split, &a.datasets)?;
+        if seqs.is_empty() {
+            bail!("no sequences to evaluate");
+        }
+        Ok(seqs)
+    };
+    let (name, sensors, causal, seqs, report) = match (&a.checkpoint, &a.method) {
+        (Some(path), _) => {
+            let est = Estimator::load(path, model)?;
+            if a.causal && !est.config.arch.causal() {
+                bail!("--causal: '{}' is not a causal architecture", est.config.arch.name());
+            }
+            let target = SequenceTarget {
+                model: &est.model,
+                names: &est.config.sensors,
+                fps: est.config.fps,
+                checkpoint: Some(&est),
+            };
+            let seqs = seqs_for(&target)?;
+            let report = empose_synth::evaluate(&est, &seqs, a.causal, smooth)?;
+            let causal = a.causal || est.config.arch.causal();
+            (est.config.arch.name().to_string(), est.config.sensors.len(), causal, seqs, report)
+        }
+        (None, Some(method)) => {
+            let parts = FitParts::new(method, &a.fit, model)?;
+            let names = parts.rig.names.clone();
+            // Motion is simulated at the rate the shipped checkpoints were trained at, so the rows compare.
+            let target =
+                SequenceTarget { model: &parts.model, names: &names, fps: Synthesis::default().fps, checkpoint: None };
+            let seqs = seqs_for(&target)?;
+            let fitter = parts.fitter();
+            let report = empose_synth::evaluate(&fitter, &seqs, true, smooth)?;
+            (parts.method.name().to_string(), names.len(), true, seqs, report)
+        }
+        (None, None) => bail!("give --checkpoint or --method"),
+    };
     let sc = &report.scores;
     let paper =
         sc.paper.as_ref().context("no frame has every sensor present, and the paper's protocol scores only those")?;
     let smoothed = report.smoothed.as_ref().and_then(|s| s.paper.as_ref());
-    let causal = a.causal || est.config.arch.causal();
     if a.json {
         return crate::print_json(&json!({
             "mpjpe_mm": paper.mpjpe_mm, "pa_mpjpe_mm": paper.pa_mpjpe_mm, "mpjae_deg": paper.mpjae_deg,
             "std": spread(paper), "jitter": paper.jitter, "truth_jitter": sc.truth_jitter, "frames": paper.frames,
-            "causal": causal, "sensors": est.config.sensors.len(), "arch": est.config.arch.name(),
+            "causal": causal, "sensors": sensors, "arch": name,
             "sequences": seqs.len(), "frames_per_s": report.frames_per_s(),
             "all_frames": {"mpjpe_mm": sc.all.mpjpe_mm, "pa_mpjpe_mm": sc.all.pa_mpjpe_mm, "mpjae_deg": sc.all.mpjae_deg, "std": spread(&sc.all), "frames": sc.all.frames},
             "per_joint_mm": paper.per_joint.iter().map(|e| json!({"joint": e.joint, "smpl": e.smpl, "mpjpe_mm": e.mpjpe_mm})).collect::<Vec<_>>(),
@@ -163,9 +214,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
         }));
     }
     println!(
-        "{} ({} sensors, {}): {} sequences",
-        est.config.arch.name(),
-        est.config.sensors.len(),
+        "{name} ({sensors} sensors, {}): {} sequences",
         if causal { "causal" } else { "offline, bidirectional" },
         seqs.len()
     );

@@ -35,6 +35,7 @@ pub const TARGETS: &[(&str, Target)] = &[
     ("toml_limits", toml_limits),
     ("checkpoint_config", checkpoint_config),
     ("checkpoint_weights", checkpoint_weights),
+    ("prior", prior),
 ];
 
 const ORIGIN: &str = "<fuzz input>";
@@ -230,6 +231,22 @@ pub fn checkpoint_config(data: &[u8]) -> bool {
 pub fn checkpoint_weights(data: &[u8]) -> bool {
     let Ok(weights) = empose_nn::Weights::from_bytes(ORIGIN, data) else { return false };
     bind(tiny_config().clone(), &weights)
+}
+
+/// A pose prior (`fit --prior`): bound to the open model, then one frame of
+/// the 6 sensors at rest fitted under it (a few iterations).
+pub fn prior(data: &[u8]) -> bool {
+    let Ok(prior) = empose_fit::PosePrior::from_bytes(ORIGIN, data) else { return false };
+    let model = open_model();
+    let Ok(prior) = prior.for_model(model) else { return false };
+    let rig = SensorRig::new(model, &Placement::preset("6", model).expect("the 6-sensor preset")).expect("its rig");
+    let mut state = RigState::default();
+    rig.read(model, &Pose::rest(model), &[], &mut state);
+    let settings = empose_fit::FitSettings { iterations: 3, first_iterations: 3, ..Default::default() };
+    let fitter = empose_fit::Fitter { model, rig: &rig, prior: &prior, method: empose_fit::FitMethod::PosOri, settings };
+    let poses = fitter.fit(&state.readings, &vec![true; rig.len()], &[]).expect("one frame of the rig's own readings");
+    assert_eq!(poses.len(), 1, "one pose per frame");
+    true
 }
 
 /// Binds a sidecar and weights as `Estimator::new` does; the networks are

@@ -11,6 +11,7 @@ use anyhow::{bail, Context, Result};
 
 use empose_body::{BodyModel, Pose};
 use empose_eval::{JointSets, ScoredSequence, Scores};
+use empose_fit::Fitter;
 use empose_model::{Estimator, OneEuro, PoseSmoother};
 use empose_sensors::{Recording, SensorOffset, SensorReading};
 
@@ -78,6 +79,61 @@ fn calibrated<'a>(est: &'a Estimator, offsets: &[SensorOffset]) -> Result<Cow<'a
     Ok(Cow::Owned(est.clone().with_offsets(offsets.to_vec())?))
 }
 
+/// What turns sensor readings into poses: a trained estimator or an
+/// optimisation baseline. Both are estimated and scored by [`evaluate`].
+pub trait PoseMethod {
+    /// The body model the poses are on.
+    fn body_model(&self) -> &BodyModel;
+    /// Sensors per frame, in the method's input order.
+    fn sensor_count(&self) -> usize;
+    /// Poses from readings in the method's sensor order, with the calibrated
+    /// `offsets` (empty: none): offline, or causally frame by frame.
+    fn poses(
+        &self,
+        readings: &[SensorReading],
+        mask: &[bool],
+        offsets: &[SensorOffset],
+        causal: bool,
+    ) -> Result<Vec<Pose>>;
+}
+
+impl PoseMethod for Estimator {
+    fn body_model(&self) -> &BodyModel {
+        &self.model
+    }
+    fn sensor_count(&self) -> usize {
+        self.rig.len()
+    }
+    fn poses(
+        &self,
+        readings: &[SensorReading],
+        mask: &[bool],
+        offsets: &[SensorOffset],
+        causal: bool,
+    ) -> Result<Vec<Pose>> {
+        estimate(self, readings, mask, offsets, causal)
+    }
+}
+
+impl PoseMethod for Fitter<'_> {
+    fn body_model(&self) -> &BodyModel {
+        self.model
+    }
+    fn sensor_count(&self) -> usize {
+        self.rig.len()
+    }
+    /// Always causal: every frame is fitted from the previous one's solution.
+    fn poses(
+        &self,
+        readings: &[SensorReading],
+        mask: &[bool],
+        offsets: &[SensorOffset],
+        _causal: bool,
+    ) -> Result<Vec<Pose>> {
+        Ok(self.fit(readings, mask, offsets)?)
+    }
+}
+
 /// Poses from readings in `est`'s sensor order with `offsets` (calibrated)
 /// taken out: offline, or causally with the state carried frame to frame.
 pub fn estimate(
@@ -124,23 +180,27 @@ impl Report {
 }
 
 /// Estimates every sequence (offline, or causally frame by frame), times the
-/// estimator, and scores the estimates against the truth by the EM-POSE
+/// method, and scores the estimates against the truth by the EM-POSE
 /// protocol, optionally also through a causal One-Euro `smooth`ing.
-pub fn evaluate(est: &Estimator, seqs: &[EvalSequence], causal: bool, smooth: Option<OneEuro>) -> Result<Report> {
+pub fn evaluate<M: PoseMethod + ?Sized>(
+    method: &M,
+    seqs: &[EvalSequence],
+    causal: bool,
+    smooth: Option<OneEuro>,
+) -> Result<Report> {
     let mut poses = Vec::with_capacity(seqs.len());
     let mut seconds = 0.0;
     for seq in seqs {
-        let est = calibrated(est, &seq.offsets)?;
         let start = Instant::now();
-        poses.push(run(&est, &seq.readings, &seq.mask, causal)?);
+        poses.push(method.poses(&seq.readings, &seq.mask, &seq.offsets, causal)?);
         seconds += start.elapsed().as_secs_f64();
     }
-    let scores = score(est, seqs, &poses)?;
+    let scores = score_poses(method, seqs, &poses)?;
     let smoothed = match smooth {
         Some(filter) => {
             let filtered: Vec<Vec<Pose>> =
                 seqs.iter().zip(&poses).map(|(seq, p)| PoseSmoother::smooth(filter, seq.fps, p)).collect();
-            Some(score(est, seqs, &filtered)?)
+            Some(score_poses(method, seqs, &filtered)?)
         }
         None => None,
     };
@@ -150,10 +210,10 @@ pub fn evaluate(est: &Estimator, seqs: &[EvalSequence], causal: bool, smooth: Op
 /// Estimates, truth and mask at the recorded frames of an upsampled sequence.
 type RecordedFrames = (Vec<Pose>, Vec<Pose>, Vec<bool>);
 
-/// The EM-POSE scores of estimates `pred` of `seqs` on `est`'s body model.
-fn score(est: &Estimator, seqs: &[EvalSequence], pred: &[Vec<Pose>]) -> Result<Scores> {
-    let sets = JointSets::for_model(&est.model)?;
-    let s = est.rig.len();
+/// The EM-POSE scores of estimates `pred` of `seqs` on `method`'s body model.
+pub fn score_poses<M: PoseMethod + ?Sized>(method: &M, seqs: &[EvalSequence], pred: &[Vec<Pose>]) -> Result<Scores> {
+    let sets = JointSets::for_model(method.body_model())?;
+    let s = method.sensor_count();
     // Upsampled sequences are scored at their recorded frames only; the others as they are.
     let kept: Vec<Option<RecordedFrames>> = seqs
         .iter()
@@ -175,7 +235,7 @@ fn score(est: &Estimator, seqs: &[EvalSequence], pred: &[Vec<Pose>]) -> Result<S
             None => ScoredSequence::new(p, &seq.truth, &seq.mask, s, seq.fps),
         })
         .collect();
-    Ok(empose_eval::score(&est.model, &sets, &scored)?)
+    Ok(empose_eval::score(method.body_model(), &sets, &scored)?)
 }
 
 /// The calibrated offsets a recording carries for sensors `names` (identity for

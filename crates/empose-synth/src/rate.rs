@@ -31,18 +31,25 @@ pub struct AtRate {
     pub fps: f64,
 }
 
-/// The rate change that runs `rec` at `want` frames per second.
-pub fn at_rate(rec: &Recording, want: f64) -> Result<AtRate> {
+/// The frame rate of `rec` from its timestamps (`None` for fewer than two frames).
+pub fn recorded_fps(rec: &Recording) -> Result<Option<f64>> {
     let t = &rec.timestamps;
-    let recorded_fps = match t.len() {
-        0 | 1 => return Ok(AtRate { change: RateChange::Same, recorded_fps: want, fps: want }),
+    match t.len() {
+        0 | 1 => Ok(None),
         n => {
             let span = t[n - 1] - t[0];
             if !(span.is_finite() && span > 0.0) {
                 bail!("timestamps run from {} to {} s; they must increase", t[0], t[n - 1]);
             }
-            (n - 1) as f64 / span
+            Ok(Some((n - 1) as f64 / span))
         }
+    }
+}
+
+/// The rate change that runs `rec` at `want` frames per second.
+pub fn at_rate(rec: &Recording, want: f64) -> Result<AtRate> {
+    let Some(recorded_fps) = recorded_fps(rec)? else {
+        return Ok(AtRate { change: RateChange::Same, recorded_fps: want, fps: want });
     };
     let whole = |x: f64| ((x - x.round()).abs() < 0.01 * x.round().max(1.0)).then(|| x.round() as usize);
     let change = match (whole(want / recorded_fps), whole(recorded_fps / want)) {

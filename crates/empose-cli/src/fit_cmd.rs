@@ -1,0 +1,305 @@
+//! `empose fit` and `empose prior`: the optimisation baselines (paper Table 1)
+//! on a recording, and the pose prior they use, learned from staged motion.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::json;
+
+use empose_body::{BodyModel, Pose, Vec3};
+use empose_fit::{FitMethod, FitSettings, Fitter, PosePrior, PriorSettings};
+use empose_motion::split::Split;
+use empose_motion::MotionClip;
+use empose_sensors::{Placement, Recording, SensorRig, Subject};
+use empose_synth::{Clips, PoseMethod};
+
+/// The pose prior shipped with empose: learned by `empose prior` from the train
+/// split of the import in docs/motion.md (assets/priors/README.md).
+pub const DEFAULT_PRIOR: &[u8] = include_bytes!("../../../assets/priors/pose-gmm-16.safetensors");
+
+/// How an optimisation baseline runs: shared by `fit` and `eval --method`.
+#[derive(Args, Clone)]
+pub struct FitOptions {
+    /// Sensors fitted: 6, 12 (the paper's presets) or a placement TOML file.
+    #[arg(long, default_value = "12")]
+    pub sensors: String,
+    /// Pose prior (.safetensors from `empose prior`); default: the shipped one.
+    #[arg(long)]
+    pub prior: Option<PathBuf>,
+    /// Weight of the prior's energy (lambda_p).
+    #[arg(long, default_value_t = FitSettings::default().prior_weight)]
+    pub prior_weight: f64,
+    /// Weight of the shape regulariser |beta|^2 / 2 (lambda_beta).
+    #[arg(long, default_value_t = FitSettings::default().shape_weight)]
+    pub shape_weight: f64,
+    /// Position noise sigma_p of the sensor term, metres.
+    #[arg(long, default_value_t = FitSettings::default().position_sigma_m)]
+    pub position_sigma: f64,
+    /// Orientation noise sigma_R of the sensor term, radians.
+    #[arg(long, default_value_t = FitSettings::default().orientation_sigma_rad)]
+    pub orientation_sigma: f64,
+    /// L-BFGS iterations per frame at most.
+    #[arg(long, default_value_t = FitSettings::default().iterations)]
+    pub iterations: u64,
+}
+
+impl FitOptions {
+    /// The fit settings these options ask for.
+    pub fn settings(&self) -> Result<FitSettings> {
+        let s = FitSettings {
+            prior_weight: self.prior_weight,
+            shape_weight: self.shape_weight,
+            position_sigma_m: self.position_sigma,
+            orientation_sigma_rad: self.orientation_sigma,
+            iterations: self.iterations,
+            ..FitSettings::default()
+        };
+        if !(s.prior_weight >= 0.0
+            && s.shape_weight >= 0.0
+            && s.position_sigma_m > 0.0
+            && s.orientation_sigma_rad > 0.0)
+        {
+            bail!("--prior-weight and --shape-weight must be >= 0, --position-sigma and --orientation-sigma > 0");
+        }
+        Ok(s)
+    }
+
+    /// The prior, bound to `model`.
+    pub fn prior(&self, model: &BodyModel) -> Result<PosePrior> {
+        let prior = match &self.prior {
+            Some(p) => PosePrior::read(p)?,
+            None => PosePrior::from_bytes("the shipped prior", DEFAULT_PRIOR)?,
+        };
+        Ok(prior.for_model(model)?)
+    }
+
+    /// The sensors fitted, on `model`.
+    pub fn rig(&self, model: &BodyModel) -> Result<SensorRig> {
+        Ok(SensorRig::new(model, &Placement::preset(&self.sensors, model)?)?)
+    }
+}
+
+/// A fit method's parts, owned: what a [`Fitter`] borrows.
+pub struct FitParts {
+    pub model: BodyModel,
+    pub rig: SensorRig,
+    pub prior: PosePrior,
+    pub method: FitMethod,
+    pub settings: FitSettings,
+}
+
+impl FitParts {
+    /// The parts for `method` with `options` on `model`.
+    pub fn new(method: &str, options: &FitOptions, model: BodyModel) -> Result<Self> {
+        let method = FitMethod::parse(method)?;
+        let rig = options.rig(&model)?;
+        let prior = options.prior(&model)?;
+        Ok(Self { model, rig, prior, method, settings: options.settings()? })
+    }
+
+    /// The fitter over these parts.
+    pub fn fitter(&self) -> Fitter<'_> {
+        Fitter { model: &self.model, rig: &self.rig, prior: &self.prior, method: self.method, settings: self.settings }
+    }
+}
+
+#[derive(Args)]
+pub struct FitArgs {
+    /// Sensor recording (.npz, empose or EM-POSE layout).
+    #[arg(long)]
+    input: PathBuf,
+    /// pos-ori (positions and orientations) or pos-only (positions, as MoSh).
+    #[arg(long)]
+    method: String,
+    #[command(flatten)]
+    options: FitOptions,
+    /// Body-model .npz; default: the embedded open model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Calibrated subject (TOML from `empose calibrate`); default: the recording's offsets, else none.
+    #[arg(long)]
+    subject: Option<PathBuf>,
+    /// Output motion clip (.npz): poses, trans, betas on the body model.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Overwrite an existing output.
+    #[arg(long)]
+    force: bool,
+    /// Print one JSON object on stdout (progress and logs go to stderr).
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn fit(a: &FitArgs) -> Result<()> {
+    if let Some(out) = &a.out {
+        empose_io::check_output(out, a.force)?;
+    }
+    let parts = FitParts::new(&a.method, &a.options, BodyModel::load_or_default(a.model.as_deref())?)?;
+    let fitter = parts.fitter();
+    let rec = Recording::open(&a.input)?;
+    let names = parts.rig.names.clone();
+    let (readings, mask) = empose_synth::sensor_inputs(&rec, &names).with_context(|| a.input.display().to_string())?;
+    let offsets = match &a.subject {
+        Some(p) => Subject::from_file(p)?.mean_offsets(&names)?,
+        None => empose_synth::calibrated_offsets(&rec, &names),
+    };
+    let fps = empose_synth::recorded_fps(&rec)
+        .with_context(|| a.input.display().to_string())?
+        .unwrap_or(empose_sensors::recording::EMPOSE_FPS);
+    let start = Instant::now();
+    let poses = fit_with_progress(&fitter, &readings, &mask, &offsets, a.json)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let speed = poses.len() as f64 / seconds.max(1e-9);
+    let scores = match &rec.truth {
+        Some(_) => {
+            let seq = empose_synth::EvalSequence::from_recording(&rec, &names, &parts.model, fps)?;
+            Some(empose_synth::evaluation::score_poses(
+                &fitter,
+                std::slice::from_ref(&seq),
+                std::slice::from_ref(&poses),
+            )?)
+        }
+        None => None,
+    };
+    if let Some(out) = &a.out {
+        clip_of(&parts.model, &poses, fps, format!("fitted by {} from {}", parts.method.name(), a.input.display()))
+            .write(out)?;
+    }
+    let paper = scores.as_ref().and_then(|s| s.paper.clone());
+    if a.json {
+        return crate::print_json(&json!({
+            "method": parts.method.name(), "sensors": names.len(), "frames": poses.len(), "frames_per_s": speed,
+            "out": a.out.as_ref().map(|p| p.display().to_string()),
+            "mpjpe_mm": paper.as_ref().map(|e| e.mpjpe_mm), "pa_mpjpe_mm": paper.as_ref().map(|e| e.pa_mpjpe_mm),
+            "mpjae_deg": paper.as_ref().map(|e| e.mpjae_deg), "jitter": paper.as_ref().map(|e| e.jitter),
+        }));
+    }
+    println!("{} ({} sensors): {} frames, {speed:.0} frames/s", parts.method.name(), names.len(), poses.len());
+    if let Some(e) = &paper {
+        println!(
+            "against the recording's truth (paper protocol, {} frames): MPJPE {:.1} mm, PA-MPJPE {:.1} mm, MPJAE {:.1}°, jitter {:.0} m/s³",
+            e.frames, e.mpjpe_mm, e.pa_mpjpe_mm, e.mpjae_deg, e.jitter
+        );
+    }
+    if let Some(out) = &a.out {
+        eprintln!("wrote {}", out.display());
+    }
+    Ok(())
+}
+
+/// Fits frame by frame with a progress bar on stderr (hidden for `quiet`).
+fn fit_with_progress(
+    fitter: &Fitter<'_>,
+    readings: &[empose_sensors::SensorReading],
+    mask: &[bool],
+    offsets: &[empose_sensors::SensorOffset],
+    quiet: bool,
+) -> Result<Vec<Pose>> {
+    let frames = readings.len() / fitter.sensor_count().max(1);
+    let bar = if quiet { ProgressBar::hidden() } else { ProgressBar::new(frames as u64) };
+    bar.set_style(
+        ProgressStyle::with_template("fitting {bar:40} {pos}/{len} frames, {per_sec}, {eta}")
+            .unwrap_or(ProgressStyle::default_bar()),
+    );
+    let poses = fitter.fit_reporting(readings, mask, offsets, || bar.inc(1))?;
+    bar.finish_and_clear();
+    Ok(poses)
+}
+
+/// Poses as a motion clip (shape: the mean over frames).
+pub fn clip_of(model: &BodyModel, poses: &[Pose], fps: f64, source: String) -> MotionClip {
+    let mut betas = vec![0.0; model.shape_dims];
+    for p in poses {
+        for (b, v) in betas.iter_mut().zip(&p.betas) {
+            *b += v / poses.len().max(1) as f64;
+        }
+    }
+    MotionClip {
+        joint_names: model.joint_names.clone(),
+        poses: poses.iter().flat_map(|p| p.rotations.iter().copied()).collect(),
+        trans: poses.iter().map(|p| p.trans).collect::<Vec<Vec3>>(),
+        betas,
+        fps,
+        source,
+        retarget_deg: None,
+        retarget_check: None,
+    }
+}
+
+#[derive(Args)]
+pub struct PriorArgs {
+    /// Motion directory with manifest.json (its train split is used).
+    #[arg(long)]
+    data: PathBuf,
+    /// Output prior (.safetensors).
+    #[arg(long)]
+    out: PathBuf,
+    /// Mixture components.
+    #[arg(long, default_value_t = PriorSettings::default().components)]
+    components: usize,
+    /// Frames drawn from the split (evenly spaced over all its frames).
+    #[arg(long, default_value_t = 20_000)]
+    frames: usize,
+    /// Clips of these datasets of the manifest only (repeatable; default: all).
+    #[arg(long = "dataset")]
+    datasets: Vec<String>,
+    /// Body-model .npz the clips are on; default: the embedded open model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Overwrite an existing output.
+    #[arg(long)]
+    force: bool,
+    /// Print one JSON object on stdout (progress and logs go to stderr).
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn prior(a: &PriorArgs) -> Result<()> {
+    empose_io::check_output(&a.out, a.force)?;
+    if a.frames == 0 {
+        bail!("--frames must be at least 1");
+    }
+    let model = BodyModel::load_or_default(a.model.as_deref())?;
+    let clips = Clips::load(&a.data, Split::Train, None, &a.datasets)?;
+    let poses = sample_poses(&model, &clips.clips, a.frames, &a.data)?;
+    let start = Instant::now();
+    eprintln!("fitting {} components to {} poses from {} clips", a.components, poses.len(), clips.clips.len());
+    let settings = PriorSettings { components: a.components, ..PriorSettings::default() };
+    let prior = PosePrior::learn(&model, &poses, settings)?;
+    let bytes = prior.to_bytes();
+    empose_io::write_atomic(&a.out, |w| w.write_all(&bytes)).with_context(|| a.out.display().to_string())?;
+    let seconds = start.elapsed().as_secs_f64();
+    if a.json {
+        return crate::print_json(&json!({"out": a.out.display().to_string(), "poses": poses.len(),
+            "clips": clips.clips.len(), "components": a.components, "seconds": seconds}));
+    }
+    eprintln!("wrote {} ({:.0} s)", a.out.display(), seconds);
+    Ok(())
+}
+
+/// About `n` poses evenly spaced over all frames of `clips` (each on `model`'s joints).
+fn sample_poses(model: &BodyModel, clips: &[MotionClip], n: usize, dir: &Path) -> Result<Vec<Vec<Vec3>>> {
+    let j = model.num_joints();
+    let total: usize = clips.iter().map(MotionClip::frames).sum();
+    if total == 0 {
+        bail!("{}: the train split has no frames", dir.display());
+    }
+    let step = (total / n).max(1);
+    let mut out = Vec::with_capacity(n);
+    let mut k = 0usize;
+    for clip in clips {
+        if clip.joint_names != model.joint_names {
+            bail!("{}: a clip ({}) is not on body model '{}'", dir.display(), clip.source, model.id);
+        }
+        for f in 0..clip.frames() {
+            if k.is_multiple_of(step) {
+                out.push(clip.poses[f * j..(f + 1) * j].to_vec());
+            }
+            k += 1;
+        }
+    }
+    Ok(out)
+}

@@ -1,0 +1,80 @@
+//! `empose fit`, `eval --method` and `empose prior`: the optimisation baselines
+//! on a recording, scored by the same code as a checkpoint, and the prior they
+//! learn from a motion directory.
+
+use std::path::Path;
+
+mod common;
+use common::{empose, json, simulated_recording, DEMO_CLIP};
+
+#[test]
+fn fit_writes_a_clip_and_scores_as_eval_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = simulated_recording(dir.path());
+    let rec_s = rec.to_str().unwrap();
+    let out = dir.path().join("fitted.npz");
+    let out_s = out.to_str().unwrap();
+    let f = json(&["fit", "--input", rec_s, "--method", "pos-ori", "--out", out_s, "--json"]);
+    let mpjpe = f["mpjpe_mm"].as_f64().unwrap();
+    // A body fitted to 12 EM sensors of a walk: centimetres, not the ~200 mm of a rest pose.
+    assert!(mpjpe > 1.0 && mpjpe < 50.0, "pos-ori MPJPE {mpjpe}: {f}");
+    assert!(f["frames_per_s"].as_f64().unwrap() > 0.0);
+    let info = json(&["motion", "info", out_s, "--json"]);
+    assert_eq!(info["frames"], f["frames"], "{info}");
+    // The same recording through `eval --method`: the same poses, the same scores.
+    let e = json(&["eval", "--method", "pos-ori", "--data", rec_s, "--json"]);
+    assert!((e["mpjpe_mm"].as_f64().unwrap() - mpjpe).abs() < 1e-9, "{e} vs {f}");
+    assert_eq!(e["arch"], "pos-ori");
+    assert_eq!(e["causal"], true);
+    // Positions alone do worse than positions and orientations on the same sensors.
+    let p = json(&["eval", "--method", "pos-only", "--data", rec_s, "--json"]);
+    assert!(p["mpjpe_mm"].as_f64().unwrap() > mpjpe, "pos-only {p} vs pos-ori {mpjpe}");
+    // An existing output is kept unless asked.
+    let (ok, _, err) = empose(&["fit", "--input", rec_s, "--method", "pos-ori", "--out", out_s]);
+    assert!(!ok && err.contains("fitted.npz"), "{err}");
+}
+
+#[test]
+fn bad_methods_settings_and_priors_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = simulated_recording(dir.path());
+    let rec_s = rec.to_str().unwrap();
+    let (ok, _, err) = empose(&["fit", "--input", rec_s, "--method", "lbfgs"]);
+    assert!(!ok && err.contains("'lbfgs'") && err.contains("pos-ori or pos-only"), "{err}");
+    let (ok, _, err) = empose(&["fit", "--input", rec_s, "--method", "pos-ori", "--position-sigma", "0"]);
+    assert!(!ok && err.contains("--position-sigma"), "{err}");
+    let not_prior = dir.path().join("prior.safetensors");
+    std::fs::write(&not_prior, b"no tensors here").unwrap();
+    let (ok, _, err) =
+        empose(&["fit", "--input", rec_s, "--method", "pos-ori", "--prior", not_prior.to_str().unwrap()]);
+    assert!(!ok && err.contains("prior.safetensors"), "{err}");
+    let (ok, _, err) = empose(&["eval", "--data", rec_s]);
+    assert!(!ok && err.contains("--checkpoint") && err.contains("--method"), "{err}");
+}
+
+#[test]
+fn prior_learns_from_a_motion_directory_and_fit_uses_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let bvh = dir.path().join("bvh");
+    std::fs::create_dir_all(&bvh).unwrap();
+    // Four copies of the demo walk: whatever the split by name, some are training clips.
+    for name in ["walk_a", "walk_b", "walk_c", "walk_d"] {
+        let out = bvh.join(format!("{name}.bvh"));
+        let (ok, _, err) = empose(&["motion", "export", DEMO_CLIP, "--out", out.to_str().unwrap()]);
+        assert!(ok, "{err}");
+    }
+    let motion = dir.path().join("motion");
+    let (ok, _, err) = empose(&["motion", "import", bvh.to_str().unwrap(), "--out", motion.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let prior = dir.path().join("p.safetensors");
+    let prior_s = prior.to_str().unwrap();
+    let motion_s = motion.to_str().unwrap();
+    let v = json(&["prior", "--data", motion_s, "--out", prior_s, "--components", "2", "--frames", "400", "--json"]);
+    assert!(v["poses"].as_u64().unwrap() >= 100, "{v}");
+    assert!(Path::new(prior_s).exists());
+    let (ok, _, err) = empose(&["prior", "--data", motion_s, "--out", prior_s, "--components", "2"]);
+    assert!(!ok && err.contains("p.safetensors"), "an existing prior is kept: {err}");
+    let rec = simulated_recording(dir.path());
+    let f = json(&["fit", "--input", rec.to_str().unwrap(), "--method", "pos-ori", "--prior", prior_s, "--json"]);
+    assert!(f["mpjpe_mm"].as_f64().unwrap() < 50.0, "{f}");
+}

@@ -1,0 +1,25 @@
+//! The optimisation baselines of EM-POSE (paper Table 1): instead of a learned
+//! estimator, every frame's pose and shape are found by minimising the
+//! reconstruction loss L_r (Eq. 6) between measured and virtual sensors, plus a
+//! learned pose prior (a Gaussian mixture over the joint rotations, fitted to
+//! staged motion, as SMPLify's) and a shape regulariser, warm-started from the
+//! previous frame so that the fit is causal. `pos+ori` matches positions and
+//! orientations, `pos-only` positions alone (as MoSh fits markers). The
+//! gradients are the body and sensor crates' analytic ones; L-BFGS is argmin's.
+
+pub mod fitter;
+pub mod prior;
+
+pub use fitter::{FitMethod, FitSettings, Fitter};
+pub use prior::{PosePrior, PriorSettings};
+
+/// An error fitting or loading a prior, naming what was wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum FitError {
+    /// The pose prior could not be fitted, read or bound to the body model.
+    #[error("pose prior: {0}")]
+    Prior(String),
+    /// Inputs or settings do not fit together.
+    #[error("fit: {0}")]
+    Settings(String),
+}

@@ -1,0 +1,266 @@
+//! The optimisation baselines: the prior's and the objective's gradients
+//! against finite differences, the prior file's round trip, and fits that
+//! recover known poses from ideal sensors (and fail without orientations
+//! where positions cannot decide).
+
+use empose_body::{rotation, BodyModel, Pose, Vec3};
+use empose_fit::{prior::prior_joints, FitMethod, FitSettings, Fitter, PosePrior, PriorSettings};
+use empose_sensors::{Placement, RigState, SensorOffset, SensorReading, SensorRig};
+use rand::{Rng, SeedableRng};
+
+fn model() -> BodyModel {
+    BodyModel::open_default()
+}
+
+fn rig(model: &BodyModel, preset: &str) -> SensorRig {
+    SensorRig::new(model, &Placement::preset(preset, model).unwrap()).unwrap()
+}
+
+/// Poses whose body joints scatter around a bent-elbow, bent-knee stance, in two clusters.
+fn stance_poses(model: &BodyModel, n: usize, spread: f64, seed: u64) -> Vec<Vec<Vec3>> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let joints = prior_joints(model);
+    (0..n)
+        .map(|i| {
+            let mut r = vec![Vec3::zeros(); model.num_joints()];
+            let centre = if i % 2 == 0 { 0.3 } else { -0.2 };
+            for &j in &joints {
+                r[j] = Vec3::new(
+                    centre + spread * rng.random_range(-1.0..1.0),
+                    spread * rng.random_range(-1.0..1.0),
+                    0.5 * centre + spread * rng.random_range(-1.0..1.0),
+                );
+            }
+            r
+        })
+        .collect()
+}
+
+fn prior(model: &BodyModel) -> PosePrior {
+    let settings = PriorSettings { components: 2, ..PriorSettings::default() };
+    PosePrior::learn(model, &stance_poses(model, 400, 0.4, 1), settings).unwrap().for_model(model).unwrap()
+}
+
+fn pose_from(model: &BodyModel, rotations: &[Vec3]) -> Pose {
+    let mut p = Pose::rest(model);
+    p.rotations.copy_from_slice(rotations);
+    p
+}
+
+#[test]
+fn prior_energy_gradient_matches_finite_differences() {
+    let m = model();
+    let pr = prior(&m);
+    let pose = pose_from(&m, &stance_poses(&m, 1, 0.5, 9)[0]);
+    let mut grad = vec![Vec3::zeros(); m.num_joints()];
+    let e = pr.energy(&pose, 1.0, &mut grad);
+    assert!(e.is_finite());
+    let h = 1e-6;
+    let mut checked = 0;
+    for &j in &prior_joints(&m) {
+        for (a, analytic) in grad[j].iter().enumerate() {
+            let (mut plus, mut minus) = (pose.clone(), pose.clone());
+            plus.rotations[j][a] += h;
+            minus.rotations[j][a] -= h;
+            let mut sink = vec![Vec3::zeros(); m.num_joints()];
+            let fd = (pr.energy(&plus, 1.0, &mut sink) - pr.energy(&minus, 1.0, &mut sink)) / (2.0 * h);
+            assert!((fd - analytic).abs() <= 1e-5 * (1.0 + fd.abs()), "joint {j} axis {a}: {fd} vs {analytic}");
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 3 * prior_joints(&m).len());
+}
+
+#[test]
+fn em_finds_the_two_stances_the_poses_scatter_around() {
+    let m = model();
+    let pr = prior(&m);
+    let d = 3 * prior_joints(&m).len();
+    let mut found: Vec<(f64, f64)> = (0..pr.components()).map(|k| (pr.component(k).1[0], pr.component(k).0)).collect();
+    found.sort_by(|a, b| a.0.total_cmp(&b.0));
+    // Uniform scatter of +-0.4 about 0.3 and -0.2 on every joint's first axis, half the poses each.
+    assert!((found[0].0 + 0.2).abs() < 0.05 && (found[1].0 - 0.3).abs() < 0.05, "{found:?}");
+    assert!((found[0].1 - 0.5).abs() < 0.05, "{found:?}");
+    let means: Vec<&[f64]> = (0..2).map(|k| pr.component(k).1).collect();
+    let z_mean = |k: usize| (0..d).filter(|i| i % 3 == 2).map(|i| means[k][i]).sum::<f64>() / (d / 3) as f64;
+    let (lo, hi) = if means[0][0] < means[1][0] { (0, 1) } else { (1, 0) };
+    assert!((z_mean(lo) + 0.1).abs() < 0.03 && (z_mean(hi) - 0.15).abs() < 0.03, "{} {}", z_mean(lo), z_mean(hi));
+}
+
+#[test]
+fn prior_prefers_the_poses_it_learned() {
+    let m = model();
+    let pr = prior(&m);
+    let mut sink = vec![Vec3::zeros(); m.num_joints()];
+    let learned = pose_from(&m, &stance_poses(&m, 1, 0.0, 3)[0]);
+    let mut odd = learned.clone();
+    for j in prior_joints(&m) {
+        odd.rotations[j] = Vec3::new(-1.5, 1.2, 0.9);
+    }
+    assert!(pr.energy(&learned, 1.0, &mut sink) + 50.0 < pr.energy(&odd, 1.0, &mut sink));
+}
+
+#[test]
+fn prior_file_round_trips_and_bad_files_are_named() {
+    let m = model();
+    let pr = prior(&m);
+    let bytes = pr.to_bytes();
+    let back = PosePrior::from_bytes("p.safetensors", &bytes).unwrap().for_model(&m).unwrap();
+    let pose = pose_from(&m, &stance_poses(&m, 1, 0.5, 4)[0]);
+    let (mut g1, mut g2) = (vec![Vec3::zeros(); m.num_joints()], vec![Vec3::zeros(); m.num_joints()]);
+    let (e1, e2) = (pr.energy(&pose, 1.0, &mut g1), back.energy(&pose, 1.0, &mut g2));
+    assert!((e1 - e2).abs() < 1e-9 * e1.abs().max(1.0), "{e1} vs {e2}");
+    assert_eq!(back.joints, pr.joints);
+    let err = PosePrior::from_bytes("p.safetensors", b"not a file").unwrap_err().to_string();
+    assert!(err.contains("p.safetensors"), "{err}");
+    let mut renamed = back.clone();
+    renamed.joints[0] = "Tail".into();
+    let err = renamed.for_model(&m).unwrap_err().to_string();
+    assert!(err.contains("'Tail'"), "{err}");
+    let few = PosePrior::learn(&m, &stance_poses(&m, 5, 0.1, 1), PriorSettings::default()).unwrap_err().to_string();
+    assert!(few.contains("too few"), "{few}");
+}
+
+/// The ideal readings of `pose`.
+fn read(model: &BodyModel, rig: &SensorRig, pose: &Pose, offsets: &[SensorOffset]) -> Vec<SensorReading> {
+    let mut state = RigState::default();
+    rig.read(model, pose, offsets, &mut state);
+    state.readings.clone()
+}
+
+fn truth(model: &BodyModel) -> Pose {
+    let mut p = pose_from(model, &stance_poses(model, 1, 0.15, 5)[0]);
+    p.trans = Vec3::new(0.3, -0.2, 0.1);
+    p.rotations[0] = Vec3::new(0.1, 2.1, -0.05);
+    p.betas[0] = 0.8;
+    p.betas[2] = -0.5;
+    p
+}
+
+fn offsets(n: usize) -> Vec<SensorOffset> {
+    (0..n)
+        .map(|i| SensorOffset {
+            translation: Vec3::new(0.01, -0.005 * i as f64 / n as f64, 0.02),
+            rotation: rotation::exp(&Vec3::new(0.1, -0.05, 0.2 * i as f64 / n as f64)),
+        })
+        .collect()
+}
+
+#[test]
+fn objective_gradient_matches_finite_differences() {
+    let m = model();
+    let r = rig(&m, "12");
+    let pr = prior(&m);
+    let off = offsets(r.len());
+    let measured = read(&m, &r, &truth(&m), &off);
+    let mask = vec![true; r.len()];
+    let mut at = truth(&m);
+    at.rotations[3] += Vec3::new(0.1, -0.2, 0.05);
+    at.trans += Vec3::new(0.02, 0.0, -0.01);
+    at.betas[1] = 0.4;
+    for method in [FitMethod::PosOri, FitMethod::PosOnly] {
+        let f = Fitter { model: &m, rig: &r, prior: &pr, method, settings: FitSettings::default() };
+        let (_, g) = f.objective(&at, &measured, &mask, &off);
+        let value = |p: &Pose| f.objective(p, &measured, &mask, &off).0;
+        let h = 1e-6;
+        let tol = |fd: f64| 1e-4 * (1.0 + fd.abs());
+        for j in (0..m.num_joints()).filter(|&j| m.articulated[j]) {
+            for a in 0..3 {
+                let (mut plus, mut minus) = (at.clone(), at.clone());
+                plus.rotations[j][a] += h;
+                minus.rotations[j][a] -= h;
+                let fd = (value(&plus) - value(&minus)) / (2.0 * h);
+                assert!(
+                    (fd - g.rotations[j][a]).abs() < tol(fd),
+                    "{method:?} joint {j}/{a}: {fd} vs {}",
+                    g.rotations[j][a]
+                );
+            }
+        }
+        for a in 0..3 {
+            let (mut plus, mut minus) = (at.clone(), at.clone());
+            plus.trans[a] += h;
+            minus.trans[a] -= h;
+            let fd = (value(&plus) - value(&minus)) / (2.0 * h);
+            assert!((fd - g.trans[a]).abs() < tol(fd), "{method:?} trans {a}: {fd} vs {}", g.trans[a]);
+        }
+        for b in 0..m.shape_dims {
+            let (mut plus, mut minus) = (at.clone(), at.clone());
+            plus.betas[b] += h;
+            minus.betas[b] -= h;
+            let fd = (value(&plus) - value(&minus)) / (2.0 * h);
+            assert!((fd - g.betas[b]).abs() < tol(fd), "{method:?} beta {b}: {fd} vs {}", g.betas[b]);
+        }
+    }
+}
+
+/// Mean distance of the model joints, metres.
+fn joint_error(model: &BodyModel, a: &Pose, b: &Pose) -> f64 {
+    let ka = empose_body::Kinematics::new(model, a);
+    let kb = empose_body::Kinematics::new(model, b);
+    ka.positions.iter().zip(&kb.positions).map(|(x, y)| (x - y).norm()).sum::<f64>() / ka.positions.len() as f64
+}
+
+#[test]
+fn pos_ori_recovers_a_turned_and_moved_body_from_ideal_sensors() {
+    let m = model();
+    let r = rig(&m, "12");
+    let pr = prior(&m);
+    let off = offsets(r.len());
+    let t = truth(&m);
+    let measured = read(&m, &r, &t, &off);
+    let mask = vec![true; r.len()];
+    // The prior is weak against exact sensors: the fit must land on the truth, heading 120 deg away from rest.
+    let settings = FitSettings { prior_weight: 0.01, ..FitSettings::default() };
+    let f = Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings };
+    let fitted = f.fit(&measured, &mask, &off).unwrap();
+    let err = joint_error(&m, &fitted[0], &t);
+    assert!(err < 0.01, "first frame: {:.1} mm", err * 1e3);
+    // A second frame, moved a little, from the first one's solution.
+    let mut t2 = t.clone();
+    t2.rotations[16] += Vec3::new(0.3, 0.0, 0.1);
+    t2.trans += Vec3::new(0.05, 0.0, 0.0);
+    let both: Vec<SensorReading> = measured.iter().copied().chain(read(&m, &r, &t2, &off)).collect();
+    let fitted = f.fit(&both, &[mask.clone(), mask.clone()].concat(), &off).unwrap();
+    let err2 = joint_error(&m, &fitted[1], &t2);
+    assert!(err2 < 0.01, "second frame: {:.1} mm", err2 * 1e3);
+}
+
+#[test]
+fn missing_and_nan_sensors_are_data() {
+    let m = model();
+    let r = rig(&m, "12");
+    let pr = prior(&m);
+    let t = truth(&m);
+    let mut measured = read(&m, &r, &t, &[]);
+    measured[3].position[0] = f64::NAN;
+    let mut mask = vec![true; r.len()];
+    mask[5] = false;
+    let settings = FitSettings { prior_weight: 0.01, ..FitSettings::default() };
+    let f = Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings };
+    let nothing = vec![false; r.len()];
+    let frames: Vec<SensorReading> = measured.iter().copied().chain(measured.iter().copied()).collect();
+    let fitted = f.fit(&frames, &[mask.clone(), nothing].concat(), &[]).unwrap();
+    assert!(joint_error(&m, &fitted[0], &t) < 0.02);
+    assert_eq!(fitted[1], fitted[0], "a frame without sensors keeps the previous pose");
+    let err = f.fit(&frames[..5], &mask[..5], &[]).unwrap_err().to_string();
+    assert!(err.contains("5 readings"), "{err}");
+}
+
+#[test]
+fn with_six_sensors_positions_alone_leave_what_orientations_pin_down() {
+    let m = model();
+    let r = rig(&m, "6");
+    let pr = prior(&m);
+    let t = truth(&m);
+    let measured = read(&m, &r, &t, &[]);
+    let mask = vec![true; r.len()];
+    let settings = FitSettings { prior_weight: 0.01, ..FitSettings::default() };
+    let err = |method| {
+        let f = Fitter { model: &m, rig: &r, prior: &pr, method, settings };
+        joint_error(&m, &f.fit(&measured, &mask, &[]).unwrap()[0], &t)
+    };
+    let (ori, pos) = (err(FitMethod::PosOri), err(FitMethod::PosOnly));
+    assert!(ori < 0.02, "pos+ori with 6 sensors: {:.1} mm", ori * 1e3);
+    assert!(pos > ori, "pos-only {:.1} mm, pos+ori {:.1} mm", pos * 1e3, ori * 1e3);
+}
