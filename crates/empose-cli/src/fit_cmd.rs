@@ -165,8 +165,13 @@ pub fn fit(a: &FitArgs) -> Result<()> {
         None => None,
     };
     if let Some(out) = &a.out {
-        clip_of(&parts.model, &poses, fps, format!("fitted by {} from {}", parts.method.name(), a.input.display()))
-            .write(out)?;
+        crate::model_cmd::clip_of(
+            &parts.model,
+            &poses,
+            fps,
+            format!("fitted by {} from {}", parts.method.name(), a.input.display()),
+        )
+        .write(out)?;
     }
     let paper = scores.as_ref().and_then(|s| s.paper.clone());
     if a.json {
@@ -207,26 +212,6 @@ fn fit_with_progress(
     let poses = fitter.fit_reporting(readings, mask, offsets, || bar.inc(1))?;
     bar.finish_and_clear();
     Ok(poses)
-}
-
-/// Poses as a motion clip (shape: the mean over frames).
-pub fn clip_of(model: &BodyModel, poses: &[Pose], fps: f64, source: String) -> MotionClip {
-    let mut betas = vec![0.0; model.shape_dims];
-    for p in poses {
-        for (b, v) in betas.iter_mut().zip(&p.betas) {
-            *b += v / poses.len().max(1) as f64;
-        }
-    }
-    MotionClip {
-        joint_names: model.joint_names.clone(),
-        poses: poses.iter().flat_map(|p| p.rotations.iter().copied()).collect(),
-        trans: poses.iter().map(|p| p.trans).collect::<Vec<Vec3>>(),
-        betas,
-        fps,
-        source,
-        retarget_deg: None,
-        retarget_check: None,
-    }
 }
 
 #[derive(Args)]

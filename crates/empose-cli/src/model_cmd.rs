@@ -317,6 +317,26 @@ pub fn estimate_recording(
     Ok((est, poses, shown, rate.fps / step as f64))
 }
 
+/// Estimated poses as a motion clip on `model` (shape: the mean over frames).
+pub fn clip_of(model: &BodyModel, poses: &[Pose], fps: f64, source: String) -> MotionClip {
+    let mut betas = vec![0.0; model.shape_dims];
+    for p in poses {
+        for (b, v) in betas.iter_mut().zip(&p.betas) {
+            *b += v / poses.len().max(1) as f64;
+        }
+    }
+    MotionClip {
+        joint_names: model.joint_names.clone(),
+        poses: poses.iter().flat_map(|p| p.rotations.iter().copied()).collect(),
+        trans: poses.iter().map(|p| p.trans).collect::<Vec<Vec3>>(),
+        betas,
+        fps,
+        source,
+        retarget_deg: None,
+        retarget_check: None,
+    }
+}
+
 pub fn infer(a: &InferArgs) -> Result<()> {
     empose_io::check_output(&a.out, a.force)?;
     let start = Instant::now();
@@ -329,29 +349,9 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         a.smooth,
     )?;
     let seconds = start.elapsed().as_secs_f64();
-    let j = est.model.num_joints();
-    let mut betas = vec![0.0; est.model.shape_dims];
-    for p in &poses {
-        for (b, v) in betas.iter_mut().zip(&p.betas) {
-            *b += v / poses.len().max(1) as f64;
-        }
-    }
-    let clip = MotionClip {
-        joint_names: est.model.joint_names.clone(),
-        poses: poses.iter().flat_map(|p| p.rotations.iter().copied()).collect(),
-        trans: poses.iter().map(|p| p.trans).collect::<Vec<Vec3>>(),
-        betas,
-        fps,
-        source: format!(
-            "estimated by {} ({}) from {}",
-            est.config.arch.name(),
-            a.checkpoint.display(),
-            a.input.display()
-        ),
-        retarget_deg: None,
-        retarget_check: None,
-    };
-    debug_assert_eq!(clip.poses.len(), poses.len() * j);
+    let source =
+        format!("estimated by {} ({}) from {}", est.config.arch.name(), a.checkpoint.display(), a.input.display());
+    let clip = clip_of(&est.model, &poses, fps, source);
     clip.write(&a.out)?;
     if a.json {
         return crate::print_json(

@@ -227,7 +227,8 @@ impl Component {
     fn new(weight: f64, mean: Vec<f64>, precision: Vec<f64>) -> Result<Self, FitError> {
         let d = mean.len();
         let scale = precision.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let asymmetric = (0..d).any(|r| (0..r).any(|c| (precision[r * d + c] - precision[c * d + r]).abs() > 1e-9 * scale));
+        let asymmetric =
+            (0..d).any(|r| (0..r).any(|c| (precision[r * d + c] - precision[c * d + r]).abs() > 1e-9 * scale));
         if precision.len() != d * d || asymmetric {
             return Err(FitError::Prior("a component's precision matrix is not symmetric".into()));
         }

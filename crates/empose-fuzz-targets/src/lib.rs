@@ -243,7 +243,8 @@ pub fn prior(data: &[u8]) -> bool {
     let mut state = RigState::default();
     rig.read(model, &Pose::rest(model), &[], &mut state);
     let settings = empose_fit::FitSettings { iterations: 3, first_iterations: 3, ..Default::default() };
-    let fitter = empose_fit::Fitter { model, rig: &rig, prior: &prior, method: empose_fit::FitMethod::PosOri, settings };
+    let fitter =
+        empose_fit::Fitter { model, rig: &rig, prior: &prior, method: empose_fit::FitMethod::PosOri, settings };
     let poses = fitter.fit(&state.readings, &vec![true; rig.len()], &[]).expect("one frame of the rig's own readings");
     assert_eq!(poses.len(), 1, "one pose per frame");
     true
