@@ -152,9 +152,9 @@ def main():
         causal = "yes" if ideal["causal"] else "no"
         lat = b["causal_latency_ms"]
         lat = f"{lat['median']:.2f}" if lat else "—"
-        return (f"| {name} | {ideal['sensors']} | {causal} | {ideal['mpjpe_mm']:.1f} | {ideal['pa_mpjpe_mm']:.1f} | "
-                f"{ideal['mpjae_deg']:.1f} | {em['mpjpe_mm']:.1f} | {em['pa_mpjpe_mm']:.1f} | {em['mpjae_deg']:.1f} | "
-                f"{em['jitter']:.0f} ({em['jitter'] / em['truth_jitter']:.1f}x) | {cmu['mpjpe_mm']:.1f} | "
+        return (f"| {name} | {ideal['sensors']} | {causal} | {pm(ideal, 'mpjpe_mm')} | {pm(ideal, 'pa_mpjpe_mm')} | "
+                f"{pm(ideal, 'mpjae_deg')} | {pm(em, 'mpjpe_mm')} | {pm(em, 'pa_mpjpe_mm')} | {pm(em, 'mpjae_deg')} | "
+                f"{em['jitter']:.0f} ({em['jitter'] / em['truth_jitter']:.1f}x) | {pm(cmu, 'mpjpe_mm')} | "
                 f"{cmu['mpjpe_mm'] / em['mpjpe_mm']:.2f} | {b['offline_frames_per_s']:.0f} | {lat} |")
 
     head = ("| model | sensors | causal | MPJPE mm | PA-MPJPE mm | MPJAE ° | EM: MPJPE mm | EM: PA-MPJPE mm | "
@@ -198,7 +198,8 @@ def main():
         f"Comparison models: {a.steps} steps each (batch 16 x 32 frames, EM noise on, the authors' loss, no",
         f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1, same data and offsets. The shipped models",
         "are trained longer with the recipe of assets/models/README.md. Speed: one thread of this 2-core VM,",
-        "offline = a whole recording at once, causal = one frame in, one pose out.",
+        "offline = a whole recording at once, causal = one frame in, one pose out. Every figure x ± y is",
+        "the mean and the standard deviation over the scored frames (the paper's ±).",
         "",
     ] + table1 + [
         "",
