@@ -132,7 +132,7 @@ def main():
         bench[name] = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
 
     # Table 1: the optimisation baselines (`empose fit`), scored by the same eval code.
-    prior = os.path.join(ROOT, "assets/priors/pose-gmm-16.safetensors")
+    prior = os.path.join(ROOT, "assets/priors/pose-gmm-32.safetensors")
     for method, sensors in FITS:
         name = f"{method}-{sensors}"
         base = ["eval", "--method", method, "--sensors", str(sensors), "--json", "--seed", "7", "--em"]

@@ -11,14 +11,15 @@ use serde_json::json;
 
 use empose_body::{BodyModel, Pose, Vec3};
 use empose_fit::{FitMethod, FitSettings, Fitter, PosePrior, PriorSettings};
+use empose_model::Estimator;
 use empose_motion::split::Split;
 use empose_motion::MotionClip;
 use empose_sensors::{Placement, Recording, SensorRig, Subject};
-use empose_synth::{Clips, PoseMethod};
+use empose_synth::{Clips, PoseMethod, Refined};
 
 /// The pose prior shipped with empose: learned by `empose prior` from the train
 /// split of the import in docs/motion.md (assets/priors/README.md).
-pub const DEFAULT_PRIOR: &[u8] = include_bytes!("../../../assets/priors/pose-gmm-16.safetensors");
+pub const DEFAULT_PRIOR: &[u8] = include_bytes!("../../../assets/priors/pose-gmm-32.safetensors");
 
 /// How an optimisation baseline runs: shared by `fit` and `eval --method`.
 #[derive(Args, Clone)]
@@ -44,6 +45,10 @@ pub struct FitOptions {
     /// L-BFGS iterations per frame at most.
     #[arg(long, default_value_t = FitSettings::default().iterations)]
     pub iterations: u64,
+    /// Start every frame from this checkpoint's causal estimate instead of the
+    /// previous frame's fit (a refinement of the learned pose; same sensors).
+    #[arg(long)]
+    pub init: Option<PathBuf>,
 }
 
 impl FitOptions {
@@ -104,6 +109,21 @@ impl FitParts {
     pub fn fitter(&self) -> Fitter<'_> {
         Fitter { model: &self.model, rig: &self.rig, prior: &self.prior, method: self.method, settings: self.settings }
     }
+
+    /// The checkpoint of `--init`, if given, on the fit's body model; its sensors must be the fit's.
+    pub fn init(&self, options: &FitOptions) -> Result<Option<Estimator>> {
+        let Some(dir) = &options.init else { return Ok(None) };
+        let est = Estimator::load(dir, self.model.clone())?;
+        if est.config.sensors != self.rig.names {
+            bail!(
+                "--init {}: its sensors {:?} are not the fitted ones {:?} (give --sensors to match)",
+                dir.display(),
+                est.config.sensors,
+                self.rig.names
+            );
+        }
+        Ok(Some(est))
+    }
 }
 
 #[derive(Args)]
@@ -149,8 +169,12 @@ pub fn fit(a: &FitArgs) -> Result<()> {
     let fps = empose_synth::recorded_fps(&rec)
         .with_context(|| a.input.display().to_string())?
         .unwrap_or(empose_sensors::recording::EMPOSE_FPS);
+    let init = parts.init(&a.options)?;
     let start = Instant::now();
-    let poses = fit_with_progress(&fitter, &readings, &mask, &offsets, a.json)?;
+    let poses = match &init {
+        Some(est) => Refined { estimator: est, fitter: fitter.clone() }.poses(&readings, &mask, &offsets, true)?,
+        None => fit_with_progress(&fitter, &readings, &mask, &offsets, a.json)?,
+    };
     let seconds = start.elapsed().as_secs_f64();
     let speed = poses.len() as f64 / seconds.max(1e-9);
     let scores = match &rec.truth {

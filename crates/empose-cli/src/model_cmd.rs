@@ -193,8 +193,17 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
                 SequenceTarget { model: &parts.model, names: &names, fps: Synthesis::default().fps, checkpoint: None };
             let seqs = seqs_for(&target)?;
             let fitter = parts.fitter();
-            let report = empose_synth::evaluate(&fitter, &seqs, true, smooth)?;
-            (parts.method.name().to_string(), names.len(), true, seqs, report)
+            let (name, report) = match parts.init(&a.fit)? {
+                Some(est) => {
+                    let refined = empose_synth::Refined { estimator: &est, fitter };
+                    (
+                        format!("{}+{}", est.config.arch.name(), parts.method.name()),
+                        empose_synth::evaluate(&refined, &seqs, true, smooth)?,
+                    )
+                }
+                None => (parts.method.name().to_string(), empose_synth::evaluate(&fitter, &seqs, true, smooth)?),
+            };
+            (name, names.len(), true, seqs, report)
         }
         (None, None) => bail!("give --checkpoint or --method"),
     };

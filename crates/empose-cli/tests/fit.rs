@@ -5,7 +5,7 @@
 use std::path::Path;
 
 mod common;
-use common::{empose, json, simulated_recording, DEMO_CLIP};
+use common::{empose, json, simulated_recording, DEMO_CLIP, TINY};
 
 #[test]
 fn fit_writes_a_clip_and_scores_as_eval_does() {
@@ -29,6 +29,12 @@ fn fit_writes_a_clip_and_scores_as_eval_does() {
     // Positions alone do worse than positions and orientations on the same sensors.
     let p = json(&["eval", "--method", "pos-only", "--data", rec_s, "--json"]);
     assert!(p["mpjpe_mm"].as_f64().unwrap() > mpjpe, "pos-only {p} vs pos-ori {mpjpe}");
+    // Every frame refined from a checkpoint's causal estimate (the tiny 6-sensor one).
+    let r = json(&["eval", "--method", "pos-ori", "--sensors", "6", "--init", TINY, "--data", rec_s, "--json"]);
+    assert_eq!(r["arch"], "lgd-rnn+pos-ori");
+    let tiny = json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--json"]);
+    let (refined, start) = (r["mpjpe_mm"].as_f64().unwrap(), tiny["mpjpe_mm"].as_f64().unwrap());
+    assert!(refined < start, "the fit improves its start: {refined} vs the tiny checkpoint's {start}");
     // An existing output is kept unless asked.
     let (ok, _, err) = empose(&["fit", "--input", rec_s, "--method", "pos-ori", "--out", out_s]);
     assert!(!ok && err.contains("fitted.npz"), "{err}");
@@ -48,6 +54,8 @@ fn bad_methods_settings_and_priors_are_named() {
     let (ok, _, err) =
         empose(&["fit", "--input", rec_s, "--method", "pos-ori", "--prior", not_prior.to_str().unwrap()]);
     assert!(!ok && err.contains("prior.safetensors"), "{err}");
+    let (ok, _, err) = empose(&["fit", "--input", rec_s, "--method", "pos-ori", "--sensors", "12", "--init", TINY]);
+    assert!(!ok && err.contains("--init") && err.contains("not the fitted ones"), "{err}");
     let (ok, _, err) = empose(&["eval", "--data", rec_s]);
     assert!(!ok && err.contains("--checkpoint") && err.contains("--method"), "{err}");
 }

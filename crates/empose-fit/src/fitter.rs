@@ -358,6 +358,40 @@ impl<'a> Fitter<'a> {
         offsets: &[SensorOffset],
         mut frame_done: impl FnMut(),
     ) -> Result<Vec<Pose>, FitError> {
+        let (s, offsets) = self.checked(readings, mask, offsets)?;
+        let mut out: Vec<Pose> = Vec::with_capacity(readings.len() / s);
+        for (r, m) in readings.chunks(s).zip(mask.chunks(s)) {
+            let pose = self.fit_frame(out.last(), r, m, &offsets);
+            out.push(pose);
+            frame_done();
+        }
+        Ok(out)
+    }
+
+    /// Fits every frame from its own start (one pose per frame, e.g. a learned
+    /// estimate) instead of the previous frame's solution: a refinement.
+    pub fn refine(
+        &self,
+        starts: &[Pose],
+        readings: &[SensorReading],
+        mask: &[bool],
+        offsets: &[SensorOffset],
+    ) -> Result<Vec<Pose>, FitError> {
+        let (s, offsets) = self.checked(readings, mask, offsets)?;
+        if starts.len() * s != readings.len() {
+            return Err(FitError::Settings(format!("{} starts for {} frames", starts.len(), readings.len() / s)));
+        }
+        let frames = readings.chunks(s).zip(mask.chunks(s)).zip(starts);
+        Ok(frames.map(|((r, m), start)| self.fit_frame(Some(start), r, m, &offsets)).collect())
+    }
+
+    /// The sensor count, after checking the inputs' sizes, and one offset per sensor.
+    fn checked(
+        &self,
+        readings: &[SensorReading],
+        mask: &[bool],
+        offsets: &[SensorOffset],
+    ) -> Result<(usize, Vec<SensorOffset>), FitError> {
         let s = self.rig.len();
         if s == 0 || !readings.len().is_multiple_of(s) || mask.len() != readings.len() {
             return Err(FitError::Settings(format!(
@@ -369,14 +403,7 @@ impl<'a> Fitter<'a> {
         if !offsets.is_empty() && offsets.len() != s {
             return Err(FitError::Settings(format!("{} offsets for {s} sensors", offsets.len())));
         }
-        let none = vec![SensorOffset::default(); s];
-        let offsets = if offsets.is_empty() { &none[..] } else { offsets };
-        let mut out: Vec<Pose> = Vec::with_capacity(readings.len() / s);
-        for (r, m) in readings.chunks(s).zip(mask.chunks(s)) {
-            let pose = self.fit_frame(out.last(), r, m, offsets);
-            out.push(pose);
-            frame_done();
-        }
-        Ok(out)
+        let offsets = if offsets.is_empty() { vec![SensorOffset::default(); s] } else { offsets.to_vec() };
+        Ok((s, offsets))
     }
 }

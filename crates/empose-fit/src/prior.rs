@@ -55,7 +55,7 @@ pub struct PriorSettings {
 
 impl Default for PriorSettings {
     fn default() -> Self {
-        Self { components: 16, regularisation: 1e-4, max_iterations: 200 }
+        Self { components: 32, regularisation: 1e-4, max_iterations: 200 }
     }
 }
 

@@ -134,6 +134,34 @@ impl PoseMethod for Fitter<'_> {
     }
 }
 
+/// A fit started at every frame from a learned estimator's causal estimate:
+/// the estimator's pose refined against the sensors (still causal).
+pub struct Refined<'a> {
+    /// The estimator whose poses start each frame.
+    pub estimator: &'a Estimator,
+    /// The fit that refines them.
+    pub fitter: Fitter<'a>,
+}
+
+impl PoseMethod for Refined<'_> {
+    fn body_model(&self) -> &BodyModel {
+        self.fitter.model
+    }
+    fn sensor_count(&self) -> usize {
+        self.fitter.rig.len()
+    }
+    fn poses(
+        &self,
+        readings: &[SensorReading],
+        mask: &[bool],
+        offsets: &[SensorOffset],
+        _causal: bool,
+    ) -> Result<Vec<Pose>> {
+        let starts = estimate(self.estimator, readings, mask, offsets, true)?;
+        Ok(self.fitter.refine(&starts, readings, mask, offsets)?)
+    }
+}
+
 /// Poses from readings in `est`'s sensor order with `offsets` (calibrated)
 /// taken out: offline, or causally with the state carried frame to frame.
 pub fn estimate(

@@ -16,7 +16,9 @@ pub mod recording;
 pub mod skeleton;
 pub mod synthesis;
 
-pub use evaluation::{calibrated_offsets, estimate, evaluate, sensor_inputs, EvalSequence, PoseMethod, Report};
+pub use evaluation::{
+    calibrated_offsets, estimate, evaluate, sensor_inputs, EvalSequence, PoseMethod, Refined, Report,
+};
 pub use rate::{at_rate, recorded_fps, AtRate, RateChange};
 pub use skeleton::target_skeleton;
 pub use synthesis::{pose_at, prepare, Augment, Clips, Prepared, Sensors, Sequence, Synthesis, Wearer};
