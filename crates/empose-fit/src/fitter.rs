@@ -157,7 +157,9 @@ struct FrameProblem<'p, 'a> {
 }
 
 impl FrameProblem<'_, '_> {
-    fn evaluate(&self, x: &[f64]) -> (f64, Vec<f64>) {
+    /// Evaluates E and its gradient at `x` unless `x` is the point last evaluated
+    /// (argmin asks for cost and gradient of one point separately); the value.
+    fn evaluate(&self, x: &[f64]) -> f64 {
         let mut c = self.cache.borrow_mut();
         if c.x.as_slice() != x {
             let Cache { pose, pose_grad, state, .. } = &mut *c;
@@ -174,12 +176,13 @@ impl FrameProblem<'_, '_> {
             if finite && c.best.as_ref().is_none_or(|(b, _)| value < *b) {
                 c.best = Some((value, x.to_vec()));
             }
-            c.x = x.to_vec();
+            c.x.clear();
+            c.x.extend_from_slice(x);
             // A non-finite point (a rotation through pi) is made merely bad, so the line search backs off.
             c.value = if finite { value } else { f64::MAX / 4.0 };
             c.grad = if finite { grad } else { vec![0.0; x.len()] };
         }
-        (c.value, c.grad.clone())
+        c.value
     }
 }
 
@@ -187,7 +190,7 @@ impl CostFunction for FrameProblem<'_, '_> {
     type Param = Vec<f64>;
     type Output = f64;
     fn cost(&self, x: &Vec<f64>) -> Result<f64, ArgminError> {
-        Ok(self.evaluate(x).0)
+        Ok(self.evaluate(x))
     }
 }
 
@@ -195,7 +198,8 @@ impl Gradient for FrameProblem<'_, '_> {
     type Param = Vec<f64>;
     type Gradient = Vec<f64>;
     fn gradient(&self, x: &Vec<f64>) -> Result<Vec<f64>, ArgminError> {
-        Ok(self.evaluate(x).1)
+        self.evaluate(x);
+        Ok(self.cache.borrow().grad.clone())
     }
 }
 
@@ -224,7 +228,7 @@ impl<'a> Fitter<'a> {
         let layout = Layout::new(self.model);
         let cache = RefCell::new(self.cache(pose));
         let problem = self.problem(&layout, measured, mask, offsets, &cache);
-        let (value, _) = problem.evaluate(&layout.read(pose));
+        let value = problem.evaluate(&layout.read(pose));
         let g = cache.into_inner().pose_grad;
         (value, g)
     }
@@ -266,7 +270,7 @@ impl<'a> Fitter<'a> {
         let cache = RefCell::new(self.cache(start));
         let problem = self.problem(&layout, measured, mask, offsets, &cache);
         let x0 = layout.read(start);
-        let (v0, _) = problem.evaluate(&x0);
+        let v0 = problem.evaluate(&x0);
         let solver = LBFGS::new(MoreThuenteLineSearch::new(), 10);
         // A failed line search ends the frame's iterations; the best point evaluated stands.
         let _ = Executor::new(problem, solver).configure(|st| st.param(x0.clone()).max_iters(iterations)).run();

@@ -39,6 +39,8 @@ struct Component {
     mean: Vec<f64>,
     /// Precision matrix P_k = Sigma_k^-1, row-major D x D.
     precision: Vec<f64>,
+    /// Its Cholesky factor L (P = L L^T), row-major D x D, lower triangle.
+    chol: Vec<f64>,
 }
 
 /// Settings of [`PosePrior::learn`].
@@ -127,25 +129,35 @@ impl PosePrior {
     pub fn energy(&self, pose: &Pose, scale: f64, grad: &mut [Vec3]) -> f64 {
         let x = self.features(pose);
         let d = x.len();
+        // Per component y = L^T (x - mu) with P = L L^T, so the Mahalanobis term is |y|^2
+        // at half the work of P (x - mu); P (x - mu) = L y is formed below only where it counts.
+        let mut ys = vec![0.0; self.components.len() * d];
+        let mut diff = vec![0.0; d];
         let mut terms = Vec::with_capacity(self.components.len());
-        let mut pd = Vec::with_capacity(self.components.len());
-        for c in &self.components {
-            let diff: Vec<f64> = x.iter().zip(&c.mean).map(|(a, m)| a - m).collect();
-            let p_diff: Vec<f64> =
-                (0..d).map(|r| c.precision[r * d..(r + 1) * d].iter().zip(&diff).map(|(p, v)| p * v).sum()).collect();
-            let mahalanobis: f64 = diff.iter().zip(&p_diff).map(|(a, b)| a * b).sum();
-            terms.push(c.log_scale - 0.5 * mahalanobis);
-            pd.push(p_diff);
+        for (c, y) in self.components.iter().zip(ys.chunks_mut(d.max(1))) {
+            for ((v, a), m) in diff.iter_mut().zip(&x).zip(&c.mean) {
+                *v = a - m;
+            }
+            for (r, yr) in y.iter_mut().enumerate() {
+                *yr = (r..d).map(|k| c.chol[k * d + r] * diff[k]).sum();
+            }
+            terms.push(c.log_scale - 0.5 * y.iter().map(|v| v * v).sum::<f64>());
         }
         let top = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let sum: f64 = terms.iter().map(|t| (t - top).exp()).sum();
         let log_density = top + sum.ln();
-        // d(-log p)/dx = sum_k gamma_k P_k (x - mu_k), gamma_k the responsibilities.
-        for (t, p_diff) in terms.iter().zip(&pd) {
+        // d(-log p)/dx = sum_k gamma_k P_k (x - mu_k), gamma_k the responsibilities;
+        // components with a negligible share of the density add nothing measurable.
+        for ((t, c), y) in terms.iter().zip(&self.components).zip(ys.chunks(d.max(1))) {
             let gamma = (t - log_density).exp() * scale;
+            if gamma.abs() < 1e-12 * scale.abs().max(f64::MIN_POSITIVE) {
+                continue;
+            }
             for (slot, &j) in self.indices.iter().enumerate() {
-                for a in 0..3 {
-                    grad[j][a] += gamma * p_diff[3 * slot + a];
+                for (a, g) in grad[j].iter_mut().enumerate() {
+                    let r = 3 * slot + a;
+                    let p_diff: f64 = (0..=r).map(|k| c.chol[r * d + k] * y[k]).sum();
+                    *g += gamma * p_diff;
                 }
             }
         }
@@ -232,13 +244,17 @@ impl Component {
         if precision.len() != d * d || asymmetric {
             return Err(FitError::Prior("a component's precision matrix is not symmetric".into()));
         }
-        let log_det_p = log_det(&precision, d)
-            .ok_or_else(|| FitError::Prior("a component's precision matrix is not positive definite".into()))?;
+        let l = nalgebra::DMatrix::from_row_slice(d, d, &precision)
+            .cholesky()
+            .ok_or_else(|| FitError::Prior("a component's precision matrix is not positive definite".into()))?
+            .unpack();
+        let log_det_p = 2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
+        let chol: Vec<f64> = l.transpose().iter().copied().collect();
         if weight <= 0.0 {
             return Err(FitError::Prior(format!("a component has weight {weight}")));
         }
         let log_scale = weight.ln() + 0.5 * log_det_p - 0.5 * d as f64 * (2.0 * std::f64::consts::PI).ln();
-        Ok(Self { weight, log_scale, mean, precision })
+        Ok(Self { weight, log_scale, mean, precision, chol })
     }
 }
 
@@ -337,12 +353,6 @@ fn e_step(x: &nalgebra::DMatrix<f64>, params: &[Gaussian], resp: &mut nalgebra::
         }
     }
     Ok(total / n as f64)
-}
-
-/// log det of a symmetric positive definite D x D matrix by Cholesky; None when it is not.
-fn log_det(a: &[f64], d: usize) -> Option<f64> {
-    let l = nalgebra::DMatrix::from_row_slice(d, d, a).cholesky()?;
-    Some(2.0 * l.l_dirty().diagonal().iter().map(|v| v.ln()).sum::<f64>())
 }
 
 /// The joints a prior covers on `model`: the articulated ones but the root (its rotation is the heading).

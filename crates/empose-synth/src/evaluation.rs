@@ -196,7 +196,7 @@ pub struct Report {
     pub smoothed: Option<Scores>,
     /// The estimates, per sequence.
     pub poses: Vec<Vec<Pose>>,
-    /// Seconds the estimator ran (calibration and scoring not counted).
+    /// Seconds the method ran, taking the calibrated offsets in included (scoring not counted).
     pub seconds: f64,
 }
 
