@@ -1,17 +1,22 @@
 #!/usr/bin/env python3
-"""Results tables of docs/results.md, from one script (issue 5, item 6; issue 11, item 8).
+"""Results tables and figures of docs/results.md, from one script (issue 5, item 6; issue 11, item 8; issue 13).
 
 Trains the comparison models of Table 2 (ResNet, BiRNN, LGD-RNN; 6 and 12
-sensors), the Table 3 ablations that apply (no RNN, positions only,
-orientations only, no offset augmentation, the temporal gate) and the
+sensors), the Table 3 ablations (no RNN, positions only, orientations only,
+skin-trained, no t, no [R|t], the temporal gate), the Table 4 cross-subject
+models (LGD-RNN and BiRNN on the offsets of four fixed subjects) and the
 cross-dataset models (LGD-RNN trained on Bandai Namco alone), all with the same
-budget on one import of both datasets, then evaluates them and the shipped
-models on the Bandai test split with and without the EM tracker model, on the
-CMU test clips, and (cross-dataset) on all CMU clips, and writes the tables.
+budget on one import of both datasets; evaluates them, the shipped models and
+the optimisation baselines (Table 1) on the Bandai test split with and without
+the EM tracker model, on the CMU test clips, (cross-dataset) on all CMU clips
+and (Table 4) on an unseen fifth subject calibrated with and without reference
+poses; and draws the figures (Fig. 6 per-sensor EM accuracy, Fig. 7 hard poses,
+MPJPE against dropped samples, metal and calibration error) with `empose plot`
+and `empose render`.
 
   source <(scripts/install-libtorch.sh --env)
   cargo build --release -p empose-cli --features train
-  python3 scripts/results.py --data data/motion --runs runs/results --steps 1500 --jobs 2
+  python3 scripts/results.py --data data/motion --runs runs/results --steps 1000 --jobs 2 --clips 100
 
 Runs that already have a checkpoint are not retrained (delete them to redo).
 """
@@ -46,12 +51,131 @@ RUNS = [
     ("ablation-pos-only-12", 12, ["--arch", "lgd-rnn", "--pos-only"]),
     ("ablation-ori-only-12", 12, ["--arch", "lgd-rnn", "--ori-only"]),
     ("ablation-no-offsets-12", 12, ["--arch", "lgd-rnn", "--no-offsets"]),
+    ("ablation-no-t-12", 12, ["--arch", "lgd-rnn", "--offsets", "no-t"]),
+    ("ablation-no-rt-12", 12, ["--arch", "lgd-rnn", "--offsets", "no-rt"]),
     ("ablation-gate-12", 12, ["--arch", "lgd-rnn", "--gate"]),
     ("lgd-rnn-6-bandai-only", 6, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
     ("lgd-rnn-12-bandai-only", 12, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
 ]
 FITS = [("pos-ori", 6), ("pos-only", 6), ("pos-ori", 12), ("pos-only", 12)]
+# Table 4: trained on the offsets of subjects 1-4 (made by `empose sensors subject --seed k`), tested on subject 5.
+KNOWN_SUBJECTS, UNSEEN_SUBJECT = [1, 2, 3, 4], 5
+CROSS_SUBJECT = [("lgd-rnn-6-subjects-1-4", 6, ["--arch", "lgd-rnn"]), ("birnn-6-subjects-1-4", 6, ["--arch", "birnn"]),
+                 ("lgd-rnn-12-subjects-1-4", 12, ["--arch", "lgd-rnn"]), ("birnn-12-subjects-1-4", 12, ["--arch", "birnn"])]
+
+
+def subject_file(runs, k):
+    return os.path.join(runs, "subjects", f"subject-{k}.toml")
 BANDAI, CMU = "bandai-namco", "cmu-iclone"
+
+
+# Robustness sweeps (issue 13, item 5): the methods, and the points of each sweep.
+SWEEP_METHODS = [("LGD-RNN (shipped lgd-rnn-12)", "checkpoint", "shipped lgd-rnn-12"),
+                 ("BiRNN (birnn-12)", "checkpoint", "birnn-12"),
+                 ("pos+ori (empose fit)", "method", "pos-ori")]
+DROP_FRACTIONS = [0.0, 0.1, 0.2, 0.3, 0.5]
+BURST_LEN = 6.0
+METAL_STRENGTHS = [0.0, 20000.0, 50000.0, 100000.0, 200000.0]
+METAL_POSITION = [0.0, 0.0, 0.4]
+CALIBRATION_ERRORS = [(0.0, 0.0), (5.0, 2.0), (10.0, 4.0), (20.0, 8.0), (40.0, 16.0)]
+
+
+def short_name(sensor):
+    """right_lower_arm -> R lower arm: a bar label that fits under its bar."""
+    side, _, rest = sensor.partition("_")
+    return f"{side[0].upper()} {rest.replace('_', ' ')}" if side in ("left", "right") else sensor.replace("_", " ")
+
+
+def figures(a, measured, checkpoints, prior, manifest):
+    """Fig. 6, Fig. 7 and the robustness plots: PNGs in docs/img, their chart JSON beside the runs."""
+    fig_dir = os.path.join(a.runs, "figures")
+    img = os.path.join(ROOT, "docs", "img")
+    os.makedirs(fig_dir, exist_ok=True)
+
+    def plot(name, chart, size):
+        spec = os.path.join(fig_dir, name + ".json")
+        with open(spec, "w") as f:
+            json.dump(chart, f, indent=1)
+        run(["plot", spec, "--out", os.path.join(img, name + ".png"), "--size", size, "--force"])
+
+    def clip(dataset, content=None, name=None):
+        for c in manifest["clips"]:
+            if c["dataset"] == dataset and c["split"] == "test" and (content is None or c.get("content") == content) \
+                    and (name is None or c["file"] == name):
+                return os.path.join(a.data, c["file"])
+        sys.exit(f"no {dataset} test clip {content or name} in {a.data}")
+
+    # Fig. 6: per-sensor EM accuracy on an arms-overhead-and-down clip (Bandai has no jumping jacks).
+    jj = clip(BANDAI, content="raise-up-both-hands")
+    rec = os.path.join(fig_dir, "fig6-recording.npz")
+    run(["simulate", "--motion", jj, "--sensors", "12", "--em", "--seed", "7", "--out", rec, "--force"], capture=True)
+    acc = json.loads(run(["accuracy", "--a", rec, "--json"], capture=True))["sensors"]
+    plot("fig6-em-accuracy", {
+        "kind": "bars", "title": f"EM tracker against the clean sensors, {os.path.basename(jj)} (12 sensors)",
+        "categories": [short_name(x["name"]) for x in acc],
+        "series": [{"name": "median position error, mm", "y": [x["median_pos_mm"] for x in acc]},
+                   {"name": "median angle error, degrees", "y": [x["median_ang_deg"] for x in acc]}]}, "1100x560")
+
+    # Fig. 7: estimate next to truth on the hardest test clip (climbing, sitting, lowering to the ground).
+    hard = clip(CMU, name="001_08.npz")
+    for sensors in (12, 6):
+        rec = os.path.join(fig_dir, f"fig7-recording-{sensors}.npz")
+        run(["simulate", "--motion", hard, "--sensors", str(sensors), "--em", "--seed", "7", "--out", rec, "--force"],
+            capture=True)
+        run(["render", "--recording", rec, "--checkpoint", checkpoints[f"shipped lgd-rnn-{sensors}"], "--causal",
+             "--sensors", str(sensors), "--size", "160x240", "--columns", "8", "--force",
+             "--out", os.path.join(img, f"fig7-{sensors}.png")])
+
+    # Robustness: MPJPE (all frames, causal where the method is) against one fault at a time.
+    def sweep(key, flags):
+        out = {}
+        for label, kind, what in SWEEP_METHODS:
+            if kind == "checkpoint":
+                ckpt = checkpoints[what]
+                base = ["eval", "--checkpoint", ckpt] + (["--causal"] if "lgd" in what else [])
+                stamp = ckpt
+            else:
+                base = ["eval", "--method", what, "--sensors", "12"]
+                stamp = prior
+            args = base + ["--data", a.data, "--dataset", BANDAI, "--clips", str(a.sweep_clips), "--json",
+                           "--seed", "7", "--em"] + flags
+            out[label] = measured(f"sweep-{key}-{what.replace(' ', '_')}-{a.sweep_clips}", stamp, args)
+        return out
+
+    def lines(name, title, x_label, xs, results, x_of=None):
+        series = []
+        for label, _, _ in SWEEP_METHODS:
+            rs = [r[label] for r in results]
+            series.append({"name": label, "x": [x_of(r) if x_of else x for x, r in zip(xs, rs)],
+                           "y": [r["all_frames"]["mpjpe_mm"] for r in rs]})
+        plot(name, {"kind": "lines", "title": title, "x_label": x_label, "y_label": "MPJPE, mm (every frame)",
+                    "series": series}, "760x460")
+        return series
+
+    drops = []
+    for f in DROP_FRACTIONS:
+        prof = os.path.join(fig_dir, f"profile-drop-{f:.2f}.toml")
+        with open(prof, "w") as fh:
+            fh.write(f"burst_start_prob = {f / (BURST_LEN * (1.0 - f)):.6f}\nmean_burst_len = {BURST_LEN}\n")
+        drops.append(sweep(f"drop-{f:.2f}", ["--profile", prof]))
+    drop_series = lines("fig-dropped-samples", f"MPJPE against dropped samples ({a.sweep_clips} Bandai test clips, 12 sensors)",
+                        "sensor samples missing, % (bursts of 6 samples, plus out of range)", DROP_FRACTIONS, drops,
+                        x_of=lambda r: 100.0 * r["missing_samples_frac"])
+    metals = []
+    for m in METAL_STRENGTHS:
+        prof = os.path.join(fig_dir, f"profile-metal-{m:.0f}.toml")
+        with open(prof, "w") as fh:
+            fh.write(f"metal_position = {METAL_POSITION}\nmetal_strength = {m}\n")
+        metals.append(sweep(f"metal-{m:.0f}", ["--profile", prof]))
+    metal_series = lines("fig-metal", f"MPJPE against metal distortion ({a.sweep_clips} Bandai test clips, 12 sensors)",
+                         f"induced moment per unit field, A m²/T (object at {METAL_POSITION} m from the emitter)",
+                         METAL_STRENGTHS, metals)
+    cals = [sweep(f"calibration-{mm:.0f}", ["--calibration-mm", str(mm), "--calibration-deg", str(deg)])
+            for mm, deg in CALIBRATION_ERRORS]
+    cal_series = lines("fig-calibration", f"MPJPE against calibration error ({a.sweep_clips} Bandai test clips, 12 sensors)",
+                       "offset calibration error, mm per axis (and 0.4 x as many degrees)",
+                       [mm for mm, _ in CALIBRATION_ERRORS], cals)
+    return {"fig6": (os.path.basename(jj), acc), "drop": drop_series, "metal": metal_series, "calibration": cal_series}
 
 
 def main():
@@ -65,18 +189,29 @@ def main():
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default=os.path.join(ROOT, "docs", "results.md"))
     p.add_argument("--jobs", type=int, default=1, help="trainings run side by side (threads each = threads / jobs)")
+    p.add_argument("--subject-clips", type=int, default=40, help="Bandai test clips of Table 4")
+    p.add_argument("--sweep-clips", type=int, default=10, help="Bandai test clips of each robustness point")
+    p.add_argument("--only", nargs="*", default=None, help="train only these runs (names)")
+    p.add_argument("--train-only", action="store_true", help="train the comparison runs, measure nothing")
     p.add_argument("--empose", default=None, help="the empose binary (default: target/release/empose, built with --features train)")
     a = p.parse_args()
     EMPOSE = a.empose or EMPOSE
     os.makedirs(a.runs, exist_ok=True)
     per_job = max(1, a.threads // a.jobs)
+    os.makedirs(os.path.join(a.runs, "subjects"), exist_ok=True)
+    for k in KNOWN_SUBJECTS + [UNSEEN_SUBJECT]:
+        if not os.path.exists(subject_file(a.runs, k)):
+            run(["sensors", "subject", "--seed", str(k), "--out", subject_file(a.runs, k)])
+    known = ["--subjects"] + [subject_file(a.runs, k) for k in KNOWN_SUBJECTS]
     pending = []
-    for name, sensors, flags in RUNS:
+    for name, sensors, flags in RUNS + [(n, s, f + known) for n, s, f in CROSS_SUBJECT]:
         out = os.path.join(a.runs, name)
         if os.path.exists(os.path.join(out, "weights.safetensors")) and os.path.exists(os.path.join(out, "state.json")):
             st = json.load(open(os.path.join(out, "state.json")))
             if st["step"] >= a.steps:
                 continue
+        if a.only is not None and name not in a.only:
+            continue
         it = "4" if sensors == 12 else "2"
         cmd = ["train", "--sensors", str(sensors), "--data", a.data, "--out", out, "--steps", str(a.steps),
                "--rnn-hidden", str(a.hidden), "--mlp-hidden", str(a.hidden), "--baseline-hidden", str(2 * a.hidden),
@@ -95,6 +230,8 @@ def main():
                     sys.exit(f"training failed: {pr.args}")
                 procs.remove(pr)
         time.sleep(2)
+    if a.train_only:
+        return
 
     models = [(name, os.path.join(a.runs, name)) for name, _, _ in RUNS]
     models += [("shipped lgd-rnn-12", os.path.join(ROOT, "assets/models/lgd-rnn-12")),
@@ -139,6 +276,35 @@ def main():
         results[(name, "bandai-em")] = measured(
             f"{name}-{a.clips}-em", prior, base + ["--data", a.data, "--dataset", BANDAI, "--clips", str(a.clips)])
         results[(name, "cmu-test")] = measured(f"{name}-cmu-test-em", prior, base + ["--data", a.data, "--dataset", CMU])
+
+    # Table 4: subject 5, never seen in training, calibrated on a simulated calibration sequence.
+    subjects_dir = os.path.join(a.runs, "subjects")
+    rom = os.path.join(subjects_dir, "calibration-sequence.npz")
+    cal_rec = os.path.join(subjects_dir, f"subject-{UNSEEN_SUBJECT}-calibration.npz")
+    if not os.path.exists(cal_rec):
+        run(["motion", "calibration", "--out", rom, "--force"])
+        run(["simulate", "--motion", rom, "--sensors", "12", "--subject", subject_file(a.runs, UNSEEN_SUBJECT), "--em",
+             "--seed", "11", "--out", cal_rec, "--force"], capture=True)
+    calibrations = {}
+    for how, flags in [("reference", []), ("blind", ["--blind"])]:
+        out = os.path.join(subjects_dir, f"subject-{UNSEEN_SUBJECT}-{how}.toml")
+        fitted = json.loads(run(["calibrate", "--recording", cal_rec, "--out", out, "--force", "--json"] + flags,
+                                capture=True))["sensors"]
+        calibrations[how] = (out, fitted)
+    cross_rows = []
+    for name, ckpt_or_method, sensors in (
+            [(n, os.path.join(a.runs, n), s) for n, s, _ in CROSS_SUBJECT]
+            + [(n, os.path.join(a.runs, n), int(n.split("-")[-1])) for n in ["lgd-rnn-6", "birnn-6", "lgd-rnn-12", "birnn-12"]]
+            + [(f"pos-ori-{k}", "pos-ori", k) for k in (6, 12)]):
+        cells = {}
+        for how, (cal, _) in calibrations.items():
+            base = (["eval", "--checkpoint", ckpt_or_method] if os.path.isdir(ckpt_or_method)
+                    else ["eval", "--method", ckpt_or_method, "--sensors", str(sensors)])
+            args = base + ["--data", a.data, "--dataset", BANDAI, "--clips", str(a.subject_clips), "--json", "--seed",
+                           "7", "--em", "--subject", subject_file(a.runs, UNSEEN_SUBJECT), "--calibration", cal]
+            stamp = ckpt_or_method if os.path.isdir(ckpt_or_method) else prior
+            cells[how] = measured(f"{name}-{a.subject_clips}-subject-{UNSEEN_SUBJECT}-{how}", stamp, args)
+        cross_rows.append((name, sensors, cells))
 
     def speed(name, em):
         return bench[name]["offline_frames_per_s"] if name in bench else em["frames_per_s"]
@@ -210,16 +376,47 @@ def main():
     for name in ["resnet-6", "birnn-6", "lgd-rnn-6", "resnet-12", "birnn-12", "lgd-rnn-12",
                  "shipped lgd-rnn-6", "shipped lgd-rnn-12"]:
         lines.append(row(name))
-    lines += ["", "## Table 3: ablations (12 sensors, same budget as lgd-rnn-12 above)", "", head]
+    lines += ["", "## Table 3: ablations (12 sensors, same budget as lgd-rnn-12 above)", "",
+              "no-rnn: per-frame MLP initialiser (frame-wise LGD). pos-only / ori-only: one modality, in the input and",
+              "in L_r. no-offsets: trained on skin sensors, the calibrated offsets still taken out at test (this",
+              "project's pipeline). no-t / no-rt, as the paper defines them: trained with the offsets' translations",
+              "zero (only the calibrated rotations taken out at test), and trained on the skin with the raw",
+              "readings fed in (nothing taken out at test). gate: the learned temporal gate (docs/estimator.md).",
+              "Every row is tested on sensors worn with real offsets.", "", head]
     for name in ["lgd-rnn-12", "ablation-no-rnn-12", "ablation-pos-only-12", "ablation-ori-only-12",
-                 "ablation-no-offsets-12", "ablation-gate-12"]:
+                 "ablation-no-offsets-12", "ablation-no-t-12", "ablation-no-rt-12", "ablation-gate-12"]:
         lines.append(row(name))
+    def cal_summary(fitted):
+        t = [x["translation_error_mm"] for x in fitted]
+        r = [x["rotation_error_deg"] for x in fitted]
+        return f"{sum(t) / len(t):.1f} mm / {sum(r) / len(r):.2f}° mean, {max(t):.1f} mm / {max(r):.2f}° worst"
+    lines += [
+        "",
+        "## Table 4: an unseen subject",
+        "",
+        f"Trained on the offsets of subjects {', '.join(map(str, KNOWN_SUBJECTS))} only (`--subjects`, one per sequence;",
+        "`empose sensors subject --seed k`), tested on subject 5, whose offsets no model saw, as the paper's",
+        "Sec. 6.4. Subject 5's offsets come from `empose calibrate` on a simulated EM recording of the",
+        "calibration sequence (`empose motion calibration`: a T-pose, then head and limb rotations),",
+        "against its reference poses, or blind. Calibration error per sensor against the worn offsets:",
+        f"reference {cal_summary(calibrations['reference'][1])}; blind {cal_summary(calibrations['blind'][1])}.",
+        "Beside them the Table 2 models, trained on a new random subject every sequence, and the",
+        f"pos+ori fit. Bandai test ({a.subject_clips} clips), EM, paper protocol, MPJPE / PA-MPJPE mm, mean ± std over frames.",
+        "",
+        "| model | sensors | trained on | reference calibration | blind calibration |",
+        "|---|---|---|---|---|",
+    ]
+    for name, sensors, cells in cross_rows:
+        trained = ("subjects 1-4" if "subjects" in name else "—" if name.startswith("pos-ori") else "random subjects")
+        ref, blind = cells["reference"], cells["blind"]
+        lines.append(f"| {name} | {sensors} | {trained} | {pm(ref, 'mpjpe_mm')} / {pm(ref, 'pa_mpjpe_mm')} | "
+                     f"{pm(blind, 'mpjpe_mm')} / {pm(blind, 'pa_mpjpe_mm')} |")
     lines += [
         "",
         "## Cross-dataset: motion from a studio the model never saw",
         "",
         "LGD-RNN trained on Bandai Namco alone (`--dataset bandai-namco`) against the same budget on both",
-        f"datasets, and the shipped models; EM, MPJPE / PA-MPJPE in mm. All CMU: the {len(all_cmu)} CMU clips",
+        f"datasets, and the shipped models; EM, MPJPE / PA-MPJPE in mm, mean ± std over frames. All CMU: the {len(all_cmu)} CMU clips",
         "(the with-CMU models trained on the unquarantined ones of the train split).",
         "",
         "| model | sensors | Bandai test | CMU test | all CMU | CMU test / Bandai |",
@@ -228,10 +425,11 @@ def main():
     for name in ["lgd-rnn-6-bandai-only", "lgd-rnn-6", "shipped lgd-rnn-6", "lgd-rnn-12-bandai-only", "lgd-rnn-12",
                  "shipped lgd-rnn-12"]:
         bd, ct, ca = results[(name, "bandai-em")], results[(name, "cmu-test")], results[(name, "cmu-all")]
-        lines.append(f"| {name} | {bd['sensors']} | {bd['mpjpe_mm']:.1f} / {bd['pa_mpjpe_mm']:.1f} | "
-                     f"{ct['mpjpe_mm']:.1f} / {ct['pa_mpjpe_mm']:.1f} | {ca['mpjpe_mm']:.1f} / {ca['pa_mpjpe_mm']:.1f} | "
+        lines.append(f"| {name} | {bd['sensors']} | {pm(bd, 'mpjpe_mm')} / {pm(bd, 'pa_mpjpe_mm')} | "
+                     f"{pm(ct, 'mpjpe_mm')} / {pm(ct, 'pa_mpjpe_mm')} | {pm(ca, 'mpjpe_mm')} / {pm(ca, 'pa_mpjpe_mm')} | "
                      f"{ct['mpjpe_mm'] / bd['mpjpe_mm']:.2f} |")
     lines.append("")
+    lines += figure_section(a, figures(a, measured, dict(models), prior, manifest))
     tmp = a.out + ".tmp"
     with open(tmp, "w") as f:
         f.write("\n".join(lines))
@@ -239,6 +437,64 @@ def main():
     with open(os.path.join(a.runs, "results.json"), "w") as f:
         json.dump({f"{k[0]} {k[1]}": v for k, v in results.items()}, f, indent=1)
     print(f"wrote {a.out}", file=sys.stderr)
+
+
+def figure_section(a, fig):
+    """The figures' part of docs/results.md: each PNG, what it shows, its values."""
+    clip, acc = fig["fig6"]
+    worst = max(acc, key=lambda x: x["median_pos_mm"])
+    best = min(acc, key=lambda x: x["median_pos_mm"])
+    out = [
+        "## Figures",
+        "",
+        "Made by this script: `empose plot` draws each chart from its JSON (kept in the runs folder),",
+        "`empose render` the bodies.",
+        "",
+        "### Fig. 6: EM accuracy per sensor",
+        "",
+        f"{clip} (arms raised overhead and lowered, the nearest to jumping jacks in the data), 12 sensors",
+        "through the EM tracker model; per sensor the median error of the EM reading against the clean",
+        "sensor after a rigid alignment of the two tracks (`empose accuracy`, paper Sec. 6.1).",
+        f"Best {best['name']} ({best['median_pos_mm']:.1f} mm), worst {worst['name']} ({worst['median_pos_mm']:.1f} mm):",
+        "the error grows with the distance from the emitter on the lower back, as the paper's Fig. 6.",
+        "",
+        "![EM accuracy per sensor](img/fig6-em-accuracy.png)",
+        "",
+        "### Fig. 7: hard poses, estimate next to truth",
+        "",
+        "CMU 001_08 (test split: climbing, sitting, dangling the legs, lowering to the ground), EM,",
+        "the shipped models run causally; truth grey, estimate coloured by per-joint error (red at",
+        "100 mm), front view above side view, 8 frames evenly over the clip. 12 sensors, then 6:",
+        "",
+        "![12 sensors](img/fig7-12.png)",
+        "",
+        "![6 sensors](img/fig7-6.png)",
+        "",
+        "### Robustness: dropped samples, metal, calibration error",
+        "",
+        f"{a.sweep_clips} Bandai test clips, EM, 12 sensors, one fault at a time; MPJPE over every frame",
+        "(the paper protocol would drop the frames the fault touches). LGD-RNN is the shipped model run",
+        "causally, BiRNN the Table 2 run (offline), pos+ori the Table 1 fit (causal).",
+        "",
+        "![dropped samples](img/fig-dropped-samples.png)",
+        "",
+        "![metal](img/fig-metal.png)",
+        "",
+        "![calibration error](img/fig-calibration.png)",
+        "",
+    ]
+    for key, title, unit in [("drop", "samples missing", "%"), ("metal", "metal strength", "A m²/T"),
+                             ("calibration", "calibration error", "mm")]:
+        series = fig[key]
+        xs = series[0]["x"]
+        out.append(f"| MPJPE mm at {title} ({unit}) | " + " | ".join(f"{x:.3g}" for x in xs) + " |")
+        out.append("|---|" + "---|" * len(xs))
+        for sr in series:
+            vals = " | ".join(f"{y:.1f}" if y is not None else "—" for y in sr["y"])
+            xs_own = "" if sr["x"] == xs else " (x: " + ", ".join(f"{x:.3g}" for x in sr["x"]) + ")"
+            out.append(f"| {sr['name']}{xs_own} | {vals} |")
+        out.append("")
+    return out
 
 
 if __name__ == "__main__":

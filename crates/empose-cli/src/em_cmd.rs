@@ -50,6 +50,22 @@ pub struct SimulateArgs {
     json: bool,
 }
 
+/// The EM tracker model asked for: the profile TOML when one is given, the
+/// built-in one for `--em`, none (ideal virtual sensors) otherwise.
+pub fn em_config(em: bool, profile: Option<&Path>) -> Result<Option<EmConfig>> {
+    Ok(match (profile, em) {
+        (Some(p), _) => Some(
+            EmConfig::parse(
+                &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
+                &p.display().to_string(),
+            )
+            .map_err(anyhow::Error::msg)?,
+        ),
+        (None, true) => Some(EmConfig::default()),
+        (None, false) => None,
+    })
+}
+
 /// `empose simulate`: the clip through `empose_synth::Synthesis::recording`,
 /// the one path `eval`, the demo and the benchmarks take for motion.
 pub fn simulate(a: &SimulateArgs) -> Result<()> {
@@ -66,17 +82,7 @@ pub fn simulate(a: &SimulateArgs) -> Result<()> {
         "none" => Wearer::Skin,
         path => Wearer::Subject(Subject::from_file(Path::new(path))?),
     };
-    let em = match (&a.profile, a.em) {
-        (Some(p), _) => Some(
-            EmConfig::parse(
-                &std::fs::read_to_string(p).with_context(|| p.display().to_string())?,
-                &p.display().to_string(),
-            )
-            .map_err(anyhow::Error::msg)?,
-        ),
-        (None, true) => Some(EmConfig::default()),
-        (None, false) => None,
-    };
+    let em = em_config(a.em, a.profile.as_deref())?;
     let synthesis = Synthesis { fps: a.fps, em, wearer, ..Synthesis::default() };
     let recording = synthesis.recording(&m, &sensors, &clip, a.seed).with_context(|| a.motion.display().to_string())?;
     recording.write(&a.out)?;

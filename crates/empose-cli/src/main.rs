@@ -60,6 +60,8 @@ enum Command {
     },
     /// Draw a clip, or an estimate next to its truth, as a PNG contact sheet or an animated GIF (front and side).
     Render(render_cmd::RenderArgs),
+    /// Draw a chart (lines against a swept quantity, or bars per category) from its JSON as a PNG.
+    Plot(render_cmd::PlotArgs),
     /// Synthesise a sensor recording from a motion clip (ideal, or through the EM physics with --em).
     Simulate(em_cmd::SimulateArgs),
     /// Estimate a subject's sensor offsets from a calibration recording with reference poses.
@@ -117,6 +119,21 @@ enum MotionCommand {
     Export(motion_cmd::ExportArgs),
     /// Print a joint map's `[reference]` rotations derived from a frame where the actor stands naturally.
     Reference(motion_cmd::ReferenceArgs),
+    /// Write the calibration sequence (paper Sec. 4.1: a T-pose, then head and limb rotations) as a clip.
+    Calibration {
+        /// Output clip (.npz).
+        #[arg(long)]
+        out: PathBuf,
+        /// Length, seconds (the first half second is the T-pose).
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        /// Body-model .npz; default: the embedded open model.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Overwrite an existing output.
+        #[arg(long)]
+        force: bool,
+    },
     /// Frames, fps, duration, joints and source of a motion clip.
     Info {
         /// Motion clip .npz.
@@ -139,6 +156,23 @@ enum SensorsCommand {
         /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
+    },
+    /// Write a random plausible subject (how one person wears the sensors) as a subject TOML.
+    Subject {
+        /// Seed of the draw: the same seed gives the same subject.
+        #[arg(long)]
+        seed: u64,
+        /// 6, 12 or a placement TOML file: the sensors the subject wears.
+        #[arg(long, default_value = "12")]
+        sensors: String,
+        /// Output subject TOML.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Overwrite an existing output.
+        #[arg(long)]
+        force: bool,
     },
 }
 
@@ -190,10 +224,17 @@ fn main() {
         Command::Body { command: BodyCommand::Info { model, json } } => body_cmd::info(model.as_deref(), json),
         Command::Body { command: BodyCommand::Export(args) } => body_cmd::export(&args),
         Command::Render(args) => render_cmd::render(&args),
+        Command::Plot(args) => render_cmd::plot(&args),
         Command::Motion { command: MotionCommand::Import(args) } => motion_cmd::import(&args),
         Command::Motion { command: MotionCommand::Export(args) } => motion_cmd::export(&args),
         Command::Motion { command: MotionCommand::Reference(args) } => motion_cmd::reference(&args),
         Command::Motion { command: MotionCommand::Info { file, json } } => motion_cmd::info(&file, json),
+        Command::Motion { command: MotionCommand::Calibration { out, seconds, model, force } } => {
+            motion_cmd::calibration(&out, seconds, model.as_deref(), force)
+        }
+        Command::Sensors { command: SensorsCommand::Subject { seed, sensors, out, model, force } } => {
+            sensors_cmd::subject(seed, &sensors, &out, model.as_deref(), force)
+        }
         Command::Sensors { command: SensorsCommand::Show { preset, model, json } } => {
             sensors_cmd::show(&preset, model.as_deref(), json)
         }

@@ -13,7 +13,7 @@ use empose_model::{Estimator, OneEuro, PoseSmoother};
 use empose_motion::split::Split;
 use empose_motion::MotionClip;
 use empose_sensors::{Recording, Subject};
-use empose_synth::{AtRate, Clips, EvalSequence, RateChange, Sensors, Synthesis};
+use empose_synth::{AtRate, Clips, EvalSequence, RateChange, Sensors, Synthesis, Wearer};
 
 use crate::fit_cmd::{FitOptions, FitParts};
 
@@ -39,6 +39,25 @@ pub struct EvalArgs {
     /// Simulate the EM tracker for data that is simulated here.
     #[arg(long)]
     em: bool,
+    /// EM profile TOML for data simulated here (noise, drops, metal; docs/em.md).
+    #[arg(long, requires = "em")]
+    profile: Option<PathBuf>,
+    /// Calibration error of the offsets taken out, for data simulated here:
+    /// standard deviation per axis, millimetres.
+    #[arg(long, default_value_t = Synthesis::default().calibration_sigma.0 * 1000.0)]
+    calibration_mm: f64,
+    /// The same for the offsets' rotations, degrees.
+    #[arg(long, default_value_t = Synthesis::default().calibration_sigma.1.to_degrees())]
+    calibration_deg: f64,
+    /// Who wears the sensors in data simulated here: a subject TOML (default: a
+    /// random subject per sequence).
+    #[arg(long)]
+    subject: Option<PathBuf>,
+    /// The offsets the estimator is given for data simulated here: a subject TOML
+    /// from `empose calibrate` (default: the wearer's mean offsets with the
+    /// --calibration-mm/--calibration-deg error).
+    #[arg(long, conflicts_with_all = ["calibration_mm", "calibration_deg"])]
+    calibration: Option<PathBuf>,
     /// Seed of the simulated subjects: the i-th sequence simulated here (in the
     /// order of --data, a folder's clips in manifest order) draws from
     /// `seed * 7919 + 2 i`, its own stream.
@@ -106,11 +125,12 @@ pub struct SequenceTarget<'a> {
     pub checkpoint: Option<&'a Estimator>,
 }
 
-/// Loads or simulates the evaluation sequences of `paths`.
+/// Loads or simulates (by `synthesis`, at the target's rate) the evaluation
+/// sequences of `paths`.
 pub fn sequences(
     target: &SequenceTarget,
     paths: &[PathBuf],
-    em: bool,
+    synthesis: &Synthesis,
     seed: u64,
     max_clips: usize,
     split: Split,
@@ -118,7 +138,7 @@ pub fn sequences(
 ) -> Result<Vec<EvalSequence>> {
     let (model, names) = (target.model, target.names);
     let sensors = Sensors::new(model, names)?;
-    let synthesis = Synthesis { em: em.then(empose_em::EmConfig::default), fps: target.fps, ..Synthesis::default() };
+    let synthesis = Synthesis { fps: target.fps, ..synthesis.clone() };
     // Motion is scored as the recording `simulate` would write of it.
     let simulate = |clip: &MotionClip, k: u64| -> Result<EvalSequence> {
         let rec = synthesis.recording(model, &sensors, clip, seed.wrapping_mul(7919).wrapping_add(k))?;
@@ -157,12 +177,29 @@ pub fn sequences(
     Ok(out)
 }
 
+/// How `eval` simulates motion: the EM tracker asked for and the calibration error.
+fn simulation(a: &EvalArgs) -> Result<Synthesis> {
+    let (mm, deg) = (a.calibration_mm, a.calibration_deg);
+    if !(mm.is_finite() && (0.0..=1000.0).contains(&mm) && deg.is_finite() && (0.0..=180.0).contains(&deg)) {
+        bail!("--calibration-mm {mm} / --calibration-deg {deg}: expected 0 to 1000 mm and 0 to 180 degrees");
+    }
+    let subject = |p: &Option<PathBuf>| p.as_deref().map(Subject::from_file).transpose();
+    Ok(Synthesis {
+        em: crate::em_cmd::em_config(a.em, a.profile.as_deref())?,
+        calibration_sigma: (mm / 1000.0, deg.to_radians()),
+        wearer: subject(&a.subject)?.map_or(Wearer::Random, Wearer::Subject),
+        calibration: subject(&a.calibration)?,
+        ..Synthesis::default()
+    })
+}
+
 pub fn eval(a: &EvalArgs) -> Result<()> {
     let model = BodyModel::load_or_default(a.model.as_deref())?;
     let filter = OneEuro { min_cutoff: a.smooth_min_cutoff, beta: a.smooth_beta, ..OneEuro::default() };
     let smooth = a.smooth.then_some(filter);
+    let synthesis = simulation(a)?;
     let seqs_for = |target: &SequenceTarget| -> Result<Vec<EvalSequence>> {
-        let seqs = sequences(target, &a.data, a.em, a.seed, a.clips, a.split, &a.datasets)?;
+        let seqs = sequences(target, &a.data, &synthesis, a.seed, a.clips, a.split, &a.datasets)?;
         if seqs.is_empty() {
             bail!("no sequences to evaluate");
         }
@@ -211,8 +248,11 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     let paper =
         sc.paper.as_ref().context("no frame has every sensor present, and the paper's protocol scores only those")?;
     let smoothed = report.smoothed.as_ref().and_then(|s| s.paper.as_ref());
+    let samples: usize = seqs.iter().map(|q| q.mask.len()).sum();
+    let missing = seqs.iter().flat_map(|q| &q.mask).filter(|&&m| !m).count() as f64 / samples.max(1) as f64;
     if a.json {
         return crate::print_json(&json!({
+            "missing_samples_frac": missing,
             "mpjpe_mm": paper.mpjpe_mm, "pa_mpjpe_mm": paper.pa_mpjpe_mm, "mpjae_deg": paper.mpjae_deg,
             "std": spread(paper), "jitter": paper.jitter, "truth_jitter": sc.truth_jitter, "frames": paper.frames,
             "causal": causal, "sensors": sensors, "arch": name,

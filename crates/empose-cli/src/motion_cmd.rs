@@ -820,3 +820,16 @@ pub fn reference(a: &ReferenceArgs) -> Result<()> {
     }
     Ok(())
 }
+
+/// `empose motion calibration`: the calibration sequence as a clip.
+pub fn calibration(out: &Path, seconds: f64, model: Option<&Path>, force: bool) -> Result<()> {
+    empose_io::check_output(out, force)?;
+    if !(1.0..=600.0).contains(&seconds) {
+        bail!("--seconds {seconds}: expected 1 to 600");
+    }
+    let m = BodyModel::load_or_default(model)?;
+    let clip = empose_synth::calibration_motion(&m, seconds)?;
+    clip.write(out)?;
+    eprintln!("wrote {} ({} frames at {} fps)", out.display(), clip.frames(), clip.fps);
+    Ok(())
+}

@@ -249,3 +249,28 @@ mod tests {
         assert!(panel_size("240").is_err() && panel_size("0x10").is_err());
     }
 }
+
+#[derive(Args)]
+pub struct PlotArgs {
+    /// Chart JSON (`empose_plot::Chart`: kind "lines" or "bars"; docs/results.md's figures).
+    chart: PathBuf,
+    /// Output PNG.
+    #[arg(long)]
+    out: PathBuf,
+    /// Image size in pixels, WxH.
+    #[arg(long, default_value = "720x440")]
+    size: String,
+    /// Overwrite an existing output.
+    #[arg(long)]
+    force: bool,
+}
+
+/// `empose plot`: a chart from its JSON, as a PNG.
+pub fn plot(a: &PlotArgs) -> Result<()> {
+    empose_io::check_output(&a.out, a.force)?;
+    let (w, h) = panel_size(&a.size)?;
+    let text = std::fs::read_to_string(&a.chart).with_context(|| a.chart.display().to_string())?;
+    empose_plot::Chart::parse(&text, &a.chart.display().to_string())?.write_png(&a.out, w, h)?;
+    eprintln!("wrote {}", a.out.display());
+    Ok(())
+}

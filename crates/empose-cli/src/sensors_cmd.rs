@@ -39,3 +39,16 @@ pub fn show(preset: &str, model: Option<&Path>, json_out: bool) -> Result<()> {
     }
     Ok(())
 }
+
+/// `empose sensors subject`: a random plausible subject for the preset's sensors.
+pub fn subject(seed: u64, preset: &str, out: &Path, model: Option<&Path>, force: bool) -> Result<()> {
+    use rand::SeedableRng;
+    empose_io::check_output(out, force)?;
+    let m = BodyModel::load_or_default(model)?;
+    let names = Placement::preset(preset, &m)?.names();
+    let mut subject = empose_sensors::Subject::random(&names, &mut rand::rngs::StdRng::seed_from_u64(seed));
+    subject.name = format!("random subject, seed {seed}");
+    empose_io::write_bytes(out, subject.to_toml().as_bytes())?;
+    eprintln!("wrote {} ({} sensors)", out.display(), names.len());
+    Ok(())
+}

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 
 #[derive(Args)]
@@ -60,9 +60,18 @@ pub struct TrainArgs {
     /// Orientations only (ablation).
     #[arg(long)]
     ori_only: bool,
-    /// Train without subject offsets: sensors on the skin (ablation).
+    /// Train without subject offsets: sensors on the skin (ablation; the
+    /// calibrated offsets are still taken out at inference).
     #[arg(long)]
     no_offsets: bool,
+    /// What training and the checkpoint model of the offsets: full, no-t
+    /// (translations zero, Table 3) or no-rt (on the skin, raw readings in).
+    #[arg(long, default_value = "full", conflicts_with = "no_offsets")]
+    offsets: String,
+    /// Subject TOML files whose offsets training draws, one per sequence (paper
+    /// Table 4: known participants); default: a new random subject every sequence.
+    #[arg(long, num_args = 1.., conflicts_with = "no_offsets")]
+    subjects: Vec<std::path::PathBuf>,
     /// Validate every N steps.
     #[arg(long, default_value_t = 1000)]
     validate_every: usize,
@@ -125,6 +134,12 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
     o.seed = a.seed;
     o.em = a.em;
     o.offsets = !a.no_offsets;
+    o.offset_model = empose_model::OffsetModel::parse(&a.offsets)
+        .ok_or_else(|| anyhow::anyhow!("--offsets: '{}' is not full, no-t or no-rt", a.offsets))?;
+    o.subjects = a.subjects.iter().map(|p| empose_sensors::Subject::from_file(p)).collect::<Result<_, _>>()?;
+    for (s, path) in o.subjects.iter().zip(&a.subjects) {
+        s.mean_offsets(&o.sensors).with_context(|| format!("--subjects {}", path.display()))?;
+    }
     o.f16 = a.f16;
     o.validate_every = a.validate_every;
     o.validation_clips = a.validation_clips;

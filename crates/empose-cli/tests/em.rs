@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use empose_body::{BodyModel, Vec3};
+use empose_body::BodyModel;
 
 mod common;
 use common::{empose, json, DEMO_CLIP, TINY};
@@ -117,44 +117,19 @@ fn calibration_with_reference_poses_recovers_the_offsets() {
 
 #[test]
 fn blind_calibration_from_a_t_pose_and_range_of_motion() {
-    use empose_body::rotation;
-    let m = BodyModel::open_default();
-    let t = m.tpose.clone().unwrap();
-    let (mut poses, mut trans) = (Vec::new(), Vec::new());
-    for f in 0..300 {
-        let time = f as f64 / 60.0;
-        let a = if time < 0.5 { 0.0 } else { ((time - 0.5) * 1.5).sin() };
-        let mut p = t.clone();
-        let mut set = |n: &str, v: Vec3| {
-            let j = m.joint(n).unwrap();
-            p[j] = rotation::log(&(rotation::exp(&p[j]) * rotation::exp(&v)));
-        };
-        set("LeftArm", Vec3::new(0.0, 0.6 * a, 0.8 * a));
-        set("RightArm", Vec3::new(0.0, -0.6 * a, -0.8 * a));
-        set("LeftForeArm", Vec3::new(0.0, 0.9 * a.abs(), 0.0));
-        set("RightForeArm", Vec3::new(0.0, -0.9 * a.abs(), 0.0));
-        set("LeftUpLeg", Vec3::new(-0.7 * a.max(0.0), 0.0, 0.2 * a));
-        set("RightUpLeg", Vec3::new(0.7 * a.min(0.0), 0.0, -0.2 * a));
-        set("LeftLeg", Vec3::new(0.9 * a.max(0.0), 0.0, 0.0));
-        set("RightLeg", Vec3::new(-0.9 * a.min(0.0), 0.0, 0.0));
-        set("Spine", Vec3::new(0.2 * a, 0.3 * a, 0.0));
-        set("Neck", Vec3::new(0.3 * a, 0.4 * a, 0.0));
-        poses.extend(p);
-        trans.push(Vec3::new(0.0, 0.9, 0.0));
-    }
-    let clip = empose_motion::MotionClip {
-        joint_names: m.joint_names.clone(),
-        poses,
-        trans,
-        betas: vec![],
-        fps: 60.0,
-        source: "ROM".into(),
-        retarget_deg: None,
-        retarget_check: None,
-    };
     let dir = tempfile::tempdir().unwrap();
     let clip_path = dir.path().join("rom.npz");
-    clip.write(&clip_path).unwrap();
+    let (ok, _, stderr) = empose(&["motion", "calibration", "--out", clip_path.to_str().unwrap()]);
+    assert!(ok, "{stderr}");
+    let clip = empose_motion::MotionClip::read(&clip_path).unwrap();
+    let m = BodyModel::open_default();
+    assert_eq!((clip.frames(), clip.fps), (300, 60.0));
+    // It starts in the T-pose (what --blind takes the first frame for) and then moves.
+    let t = m.tpose.clone().unwrap();
+    let j = m.joint_names.len();
+    assert!(clip.poses[..j].iter().zip(&t).all(|(a, b)| (a - b).norm() < 1e-5));
+    let arm = m.joint("LeftArm").unwrap();
+    assert!((clip.poses[60 * j + arm] - t[arm]).norm() > 0.3);
     let rec = dir.path().join("rom_sim.npz");
     json(&[
         "simulate",
@@ -287,4 +262,45 @@ fn bad_simulate_arguments_are_named() {
     // A sensor set that is no preset or table names the sensors, not a flag it does not have.
     let (ok, _, err) = empose(&["simulate", "--motion", DEMO_CLIP, "--sensors", "7", "--out", "x.npz"]);
     assert!(!ok && err.contains("sensors '7'") && !err.contains("--preset"), "{err}");
+}
+
+#[test]
+fn a_subject_is_drawn_by_seed_and_the_calibration_given_to_eval_is_the_one_used() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = |n: &str| dir.path().join(n).to_str().unwrap().to_string();
+    let subject = |seed: &str, out: &str| {
+        let (ok, _, stderr) = empose(&["sensors", "subject", "--seed", seed, "--out", &path(out)]);
+        assert!(ok, "{stderr}");
+        std::fs::read_to_string(path(out)).unwrap()
+    };
+    let (a, again, b) = (subject("5", "a.toml"), subject("5", "a2.toml"), subject("6", "b.toml"));
+    assert!(a == again && a != b);
+    assert_eq!(empose_sensors::Subject::from_file(Path::new(&path("a.toml"))).unwrap().sensors.len(), 12);
+    let (ok, _, stderr) = empose(&["sensors", "subject", "--seed", "5", "--out", &path("a.toml")]);
+    assert!(!ok && stderr.contains("a.toml"), "overwrote: {stderr}");
+    // The fit takes the offsets it is given: the wearer's own beat another subject's.
+    let eval = |calibration: &str| {
+        json(&[
+            "eval",
+            "--method",
+            "pos-ori",
+            "--sensors",
+            "6",
+            "--data",
+            DEMO_CLIP,
+            "--em",
+            "--json",
+            "--subject",
+            &path("a.toml"),
+            "--calibration",
+            &path(calibration),
+        ])["mpjpe_mm"]
+            .as_f64()
+            .unwrap()
+    };
+    let (own, other) = (eval("a.toml"), eval("b.toml"));
+    assert!(own < 40.0 && other > 2.0 * own, "own calibration {own} mm, another subject's {other} mm");
+    let (ok, _, stderr) =
+        empose(&["eval", "--method", "pos-ori", "--data", DEMO_CLIP, "--calibration", &path("missing.toml"), "--json"]);
+    assert!(!ok && stderr.contains("missing.toml"), "{stderr}");
 }

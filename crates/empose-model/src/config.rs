@@ -3,6 +3,8 @@
 
 use std::path::Path;
 
+use empose_body::Vec3;
+use empose_sensors::SensorOffset;
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
@@ -135,6 +137,49 @@ impl Default for Inputs {
     }
 }
 
+/// What the estimator models of the subject's sensor offsets O_p (paper Sec. 5.3);
+/// Table 3's "no t" and "no [R|t]" ablations model less of them than they are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum OffsetModel {
+    /// Rotation and translation: training draws both, and the calibrated offsets
+    /// are taken out of every reading before estimation (the default).
+    #[default]
+    #[serde(rename = "full")]
+    Full,
+    /// "no t": training draws the rotations only (translations zero), and only the
+    /// calibrated rotations are taken out; a real sensor's lift off the skin stays in.
+    #[serde(rename = "no-t")]
+    NoTranslation,
+    /// "no [R|t]": training puts the sensors on the skin, and the network sees the
+    /// raw readings, offsets and all.
+    #[serde(rename = "no-rt")]
+    Raw,
+}
+
+impl OffsetModel {
+    /// Parses `full`, `no-t`, `no-rt`.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "full" => Some(Self::Full),
+            "no-t" => Some(Self::NoTranslation),
+            "no-rt" => Some(Self::Raw),
+            _ => None,
+        }
+    }
+
+    /// The part of `offsets` this model knows of, the part taken out of the
+    /// readings (empty: nothing is).
+    pub fn modelled(self, offsets: &[SensorOffset]) -> Vec<SensorOffset> {
+        match self {
+            Self::Full => offsets.to_vec(),
+            Self::NoTranslation => {
+                offsets.iter().map(|o| SensorOffset { translation: Vec3::zeros(), rotation: o.rotation }).collect()
+            }
+            Self::Raw => Vec::new(),
+        }
+    }
+}
+
 /// Everything in a checkpoint besides the weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -163,6 +208,9 @@ pub struct ModelConfig {
     /// (sidecars without it were trained at 60).
     #[serde(default = "default_fps")]
     pub fps: f64,
+    /// What the estimator models of the sensor offsets (sidecars without it: all).
+    #[serde(default)]
+    pub offsets: OffsetModel,
     /// How the weights were made (command, data, steps, seed); free-form record.
     #[serde(default)]
     pub training: serde_json::Value,
@@ -276,5 +324,27 @@ mod tests {
         let none = SIDECAR.replace("\"rnn_hidden\": 8", "\"rnn_hidden\": 8, \"rnn_layers\": 0");
         let err = ModelConfig::parse(&none, "c.json").unwrap_err().to_string();
         assert!(err.contains("sizes.rnn_layers = 0: expected 1 to 16"), "{err}");
+    }
+
+    #[test]
+    fn the_offset_model_defaults_to_full_and_each_ablation_keeps_what_it_says() {
+        assert_eq!(ModelConfig::parse(SIDECAR, "c.json").unwrap().offsets, OffsetModel::Full);
+        let with = |m: &str| SIDECAR.replacen("\"format\": 1", &format!("\"format\": 1, \"offsets\": \"{m}\""), 1);
+        for (name, m) in
+            [("full", OffsetModel::Full), ("no-t", OffsetModel::NoTranslation), ("no-rt", OffsetModel::Raw)]
+        {
+            assert_eq!(ModelConfig::parse(&with(name), "c.json").unwrap().offsets, m);
+            assert_eq!(OffsetModel::parse(name), Some(m));
+        }
+        let err = ModelConfig::parse(&with("some"), "c.json").unwrap_err().to_string();
+        assert!(err.contains("c.json") && err.contains("unknown variant"), "{err}");
+        let o = SensorOffset {
+            translation: Vec3::new(0.01, -0.02, 0.03),
+            rotation: empose_body::rotation::exp(&Vec3::new(0.3, 0.1, -0.2)),
+        };
+        assert_eq!(OffsetModel::Full.modelled(&[o]), vec![o]);
+        let no_t = OffsetModel::NoTranslation.modelled(&[o]);
+        assert_eq!((no_t[0].translation, no_t[0].rotation), (Vec3::zeros(), o.rotation));
+        assert!(OffsetModel::Raw.modelled(&[o]).is_empty());
     }
 }

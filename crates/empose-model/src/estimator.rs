@@ -72,7 +72,8 @@ impl Estimator {
 
     /// Takes a subject's calibrated (mean) offsets out of every reading before
     /// estimation (inverse Eq. 4), so the network sees skin-frame sensors; without
-    /// them the sensors are taken to sit on the skin.
+    /// them the sensors are taken to sit on the skin. Only the part the checkpoint
+    /// models ([`crate::OffsetModel`]) is taken out.
     pub fn with_offsets(mut self, offsets: Vec<SensorOffset>) -> Result<Self, ModelError> {
         if !offsets.is_empty() && offsets.len() != self.rig.len() {
             return Err(ModelError::Input(format!(
@@ -82,7 +83,7 @@ impl Estimator {
                 self.config.sensors
             )));
         }
-        self.offsets = offsets;
+        self.offsets = self.config.offsets.modelled(&offsets);
         Ok(self)
     }
 

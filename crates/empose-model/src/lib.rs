@@ -18,7 +18,7 @@ pub mod layout;
 pub mod nets;
 pub mod smooth;
 
-pub use config::{Arch, Inputs, ModelConfig, Reference, Sizes};
+pub use config::{Arch, Inputs, ModelConfig, OffsetModel, Reference, Sizes};
 pub use estimator::{loss_config, rig_for, Estimator, Stream};
 pub use gradient::{joint_loss, LgdGradient};
 pub use input::{Normalised, Normaliser};

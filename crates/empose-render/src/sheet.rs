@@ -56,8 +56,12 @@ impl Layout {
         let n = body.vertices.len().max(1) as f64;
         let mean = body.vertices.iter().fold(Vec3::zeros(), |a, v| a + v) / n;
         let ground = mean - self.up * self.up.dot(&mean) + self.up * self.floor;
-        // The floor sits 4% above the panel's bottom edge.
-        let centre = ground + self.up * (self.span * 0.46);
+        // The floor sits 4% above the panel's bottom edge, unless the body is
+        // higher than the panel above it (climbing, jumping): then the view follows
+        // the body up so that its top is 4% below the panel's top edge.
+        let top = body.vertices.iter().map(|v| self.up.dot(v)).fold(f64::NEG_INFINITY, f64::max);
+        let lift = (top - (self.floor + self.span * 0.92)).max(0.0);
+        let centre = ground + self.up * (self.span * 0.46 + lift);
         let cam = Camera::new(view, self.up, self.forward, centre, self.span, self.width, self.height);
         let mut canvas = Canvas::new(self.width, self.height);
         canvas.ground(&cam, &ground);
@@ -125,4 +129,44 @@ pub fn write_gif(frames: &[RgbImage], delay_ms: u32, path: &Path) -> Result<(), 
         Ok(())
     })
     .map_err(|e| error(path, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rows of `img` holding red (the body's colour here).
+    fn red_rows(img: &RgbImage) -> Vec<u32> {
+        (0..img.height())
+            .filter(|&y| (0..img.width()).any(|x| img.get_pixel(x, y)[0] > 200 && img.get_pixel(x, y)[1] < 80))
+            .collect()
+    }
+
+    #[test]
+    fn a_body_above_the_panel_is_followed_up_and_one_on_the_floor_stands_on_it() {
+        let layout = Layout {
+            views: vec![View::Front],
+            width: 80,
+            height: 120,
+            up: Vec3::y(),
+            forward: Vec3::z(),
+            span: 2.0,
+            floor: 0.0,
+            columns: 1,
+        };
+        // A flat upright triangle 0.8 m tall, standing on the floor, then lifted 2.5 m.
+        let body = |lift: f64| Body {
+            vertices: vec![Vec3::new(-0.3, lift, 0.0), Vec3::new(0.3, lift, 0.0), Vec3::new(0.0, lift + 0.8, 0.0)],
+            face_colours: vec![[1.0, 0.0, 0.0]],
+            sensors: Vec::new(),
+        };
+        let standing = red_rows(&layout.panel(&body(0.0), &[[0, 1, 2]], View::Front));
+        // Its base on the floor, 4% above the bottom edge.
+        assert!((standing.last().copied().unwrap() as i64 - 115).abs() <= 1, "{standing:?}");
+        let climbing = red_rows(&layout.panel(&body(2.5), &[[0, 1, 2]], View::Front));
+        assert!(!climbing.is_empty(), "the lifted body left the panel");
+        // Its top 4% below the panel's top edge, all of it in view.
+        assert!((climbing[0] as i64 - 5).abs() <= 1, "{climbing:?}");
+        assert!(climbing.len() > 40, "{} rows", climbing.len());
+    }
 }

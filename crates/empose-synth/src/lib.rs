@@ -10,12 +10,14 @@
 //! they measure one thing.
 #![forbid(unsafe_code)]
 
+pub mod calibration;
 pub mod evaluation;
 pub mod rate;
 pub mod recording;
 pub mod skeleton;
 pub mod synthesis;
 
+pub use calibration::calibration_motion;
 pub use evaluation::{
     calibrated_offsets, estimate, evaluate, sensor_inputs, EvalSequence, PoseMethod, Refined, Report,
 };

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use empose_body::{rotation, BodyModel, Mat3, Pose, Vec3};
 use empose_em::EmConfig;
 use empose_model::gradient::{joint_positions, Scratch};
-use empose_model::{Normalised, Normaliser, ParamLayout};
+use empose_model::{Normalised, Normaliser, OffsetModel, ParamLayout};
 use empose_motion::split::Split;
 use empose_motion::MotionClip;
 use empose_sensors::{Placement, RigState, SensorOffset, SensorReading, SensorRig, SensorSpec, Subject};
@@ -74,6 +74,9 @@ pub enum Wearer {
     Random,
     /// This subject, its offsets drawn for every sequence from its distribution.
     Subject(Subject),
+    /// One of these subjects, picked at random for every sequence (paper Sec. 5.3:
+    /// training on the offsets of a few known participants).
+    OneOf(Vec<Subject>),
     /// Sensors on the skin: no offsets and nothing to calibrate.
     Skin,
 }
@@ -114,6 +117,13 @@ pub struct Synthesis {
     pub shape_sigma: f64,
     /// Augmentation of the motion and the sensors (training only).
     pub augment: Augment,
+    /// What the estimator is given as the subject's offsets: a calibration's
+    /// result (`empose calibrate`) taken as it is; `None`: the subject's mean
+    /// offsets with a random error of `calibration_sigma`.
+    pub calibration: Option<Subject>,
+    /// How much of the drawn offsets the sensors wear: `Full` but for training
+    /// Table 3's "no t" (translations zero) and "no [R|t]" (on the skin) ablations.
+    pub offset_model: OffsetModel,
 }
 
 impl Default for Synthesis {
@@ -125,6 +135,8 @@ impl Default for Synthesis {
             calibration_sigma: (0.003, 0.02),
             shape_sigma: 1.0,
             augment: Augment::default(),
+            offset_model: OffsetModel::Full,
+            calibration: None,
         }
     }
 }
@@ -380,24 +392,39 @@ impl Synthesis {
             betas.iter_mut().zip(clip.betas.iter().chain(std::iter::repeat(&0.0))).for_each(|(b, c)| *b = *c);
         }
         let subject = match &self.wearer {
+            _ if self.offset_model == OffsetModel::Raw => {
+                let zero = vec![SensorOffset::default(); names.len()];
+                return Ok(Draw { betas, worn: zero.clone(), calibrated: zero, covs: Vec::new(), drift: Vec::new() });
+            }
             Wearer::Skin => {
                 let zero = vec![SensorOffset::default(); names.len()];
                 return Ok(Draw { betas, worn: zero.clone(), calibrated: zero, covs: Vec::new(), drift: Vec::new() });
             }
             Wearer::Random => std::borrow::Cow::Owned(Subject::random(names, rng)),
             Wearer::Subject(subject) => std::borrow::Cow::Borrowed(subject),
+            Wearer::OneOf(subjects) if subjects.is_empty() => bail!("no subjects to pick a wearer from"),
+            Wearer::OneOf(subjects) => std::borrow::Cow::Borrowed(&subjects[rng.random_range(0..subjects.len())]),
         };
-        let worn = subject.sample_offsets(names, rng)?;
+        // "no t": the subject's translations are zero, as worn and as calibrated.
+        let worn_part = |o: Vec<SensorOffset>| match self.offset_model {
+            OffsetModel::NoTranslation => OffsetModel::NoTranslation.modelled(&o),
+            _ => o,
+        };
+        let worn = worn_part(subject.sample_offsets(names, rng)?);
         let mean = subject.mean_offsets(names)?;
         let (st, sr) = self.calibration_sigma;
-        let calibrated = mean
-            .iter()
-            .map(|o| {
-                let dt = Vec3::new(gaussian(rng), gaussian(rng), gaussian(rng)) * st;
-                let dr = Vec3::new(gaussian(rng), gaussian(rng), gaussian(rng)) * sr;
-                SensorOffset { translation: o.translation + dt, rotation: o.rotation * rotation::exp(&dr) }
-            })
-            .collect();
+        let calibrated: Vec<SensorOffset> = match &self.calibration {
+            Some(c) => c.mean_offsets(names).context("the calibration given")?,
+            None => mean
+                .iter()
+                .map(|o| {
+                    let dt = Vec3::new(gaussian(rng), gaussian(rng), gaussian(rng)) * st;
+                    let dr = Vec3::new(gaussian(rng), gaussian(rng), gaussian(rng)) * sr;
+                    SensorOffset { translation: o.translation + dt, rotation: o.rotation * rotation::exp(&dr) }
+                })
+                .collect(),
+        };
+        let calibrated = worn_part(calibrated);
         let covs = names
             .iter()
             .map(|n| {

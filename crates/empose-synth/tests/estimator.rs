@@ -149,3 +149,36 @@ fn f16_storage_is_computed_in_f16_and_agrees_with_f32() {
         .fold(0.0, f64::max);
     assert!(worst > 0.0 && worst < 0.02, "f16 vs f32 rotations differ by {worst} rad");
 }
+
+#[test]
+fn an_ablated_offset_model_takes_out_only_the_offsets_it_models() {
+    use empose_model::OffsetModel;
+    use empose_sensors::SensorOffset;
+    let full = Estimator::load(&data("tiny-lgd-rnn"), BodyModel::open_default()).unwrap();
+    let with_model = |m: OffsetModel| {
+        let mut e = full.clone();
+        e.config.offsets = m;
+        e
+    };
+    let seq = sequence(&full, 12, false);
+    let offsets: Vec<SensorOffset> = (0..full.rig.len())
+        .map(|i| SensorOffset {
+            translation: Vec3::new(0.01, 0.02 * i as f64, -0.015),
+            rotation: empose_body::rotation::exp(&Vec3::new(0.4, -0.1 * i as f64, 0.2)),
+        })
+        .collect();
+    let run = |e: &Estimator, o: &[SensorOffset]| {
+        e.clone().with_offsets(o.to_vec()).unwrap().estimate(&seq.readings, &seq.mask).unwrap()
+    };
+    let differ = |a: &[empose_body::Pose], b: &[empose_body::Pose]| {
+        a.iter().zip(b).map(|(p, q)| (p.trans - q.trans).norm()).fold(0.0, f64::max)
+    };
+    let raw_model = with_model(OffsetModel::Raw);
+    assert_eq!(differ(&run(&raw_model, &offsets), &run(&raw_model, &[])), 0.0);
+    let rotations: Vec<SensorOffset> =
+        offsets.iter().map(|o| SensorOffset { translation: Vec3::zeros(), rotation: o.rotation }).collect();
+    assert_eq!(differ(&run(&with_model(OffsetModel::NoTranslation), &offsets), &run(&full, &rotations)), 0.0);
+    // The offsets matter, so the two checks above can fail.
+    assert!(differ(&run(&full, &offsets), &run(&full, &rotations)) > 1e-4);
+    assert!(differ(&run(&full, &rotations), &run(&full, &[])) > 1e-4);
+}

@@ -94,3 +94,50 @@ fn a_clip_on_another_skeleton_or_too_short_is_refused() {
     let e = Synthesis::default().recording(&model, &sensors, &short, 0).unwrap_err().to_string();
     assert!(e.contains("at least 2 frames"), "{e}");
 }
+
+#[test]
+fn known_subjects_are_worn_one_per_sequence_and_a_given_calibration_is_taken_as_it_is() {
+    use rand::SeedableRng;
+    let (model, sensors, clip, names) = setup();
+    let draw = |seed| empose_sensors::Subject::random(&names, &mut rand::rngs::StdRng::seed_from_u64(seed));
+    let (a, b) = (draw(1), draw(2));
+    let rotations = |s: &empose_sensors::Subject| -> Vec<_> {
+        s.mean_offsets(&names).unwrap().iter().map(|o| o.rotation).collect()
+    };
+    let one_of = Synthesis { wearer: Wearer::OneOf(vec![a.clone(), b.clone()]), ..Synthesis::default() };
+    let mut worn_by = [0, 0];
+    for seed in 0..12 {
+        let rec = one_of.recording(&model, &sensors, &clip, seed).unwrap();
+        let worn = &rec.worn_offsets.as_ref().unwrap().rotations;
+        let k = [&a, &b].iter().position(|s| &rotations(s) == worn).expect("worn by one of the two subjects");
+        worn_by[k] += 1;
+    }
+    assert!(worn_by[0] > 0 && worn_by[1] > 0, "{worn_by:?}");
+    let empty = Synthesis { wearer: Wearer::OneOf(Vec::new()), ..Synthesis::default() };
+    assert!(empty.recording(&model, &sensors, &clip, 0).unwrap_err().to_string().contains("no subjects"));
+
+    // Worn by a, calibrated as b: the estimator is given b's mean offsets, exactly.
+    let given = Synthesis { wearer: Wearer::Subject(a.clone()), calibration: Some(b.clone()), ..Synthesis::default() };
+    let rec = given.recording(&model, &sensors, &clip, 4).unwrap();
+    let b_mean = b.mean_offsets(&names).unwrap();
+    let offsets = rec.offsets.as_ref().unwrap();
+    assert!(offsets.means.iter().zip(&b_mean).all(|(m, o)| (m - o.translation).norm() < 1e-12));
+    assert_eq!(offsets.rotations, rotations(&b));
+    assert_eq!(rec.worn_offsets.as_ref().unwrap().rotations, rotations(&a));
+}
+
+#[test]
+fn the_no_t_ablation_wears_and_calibrates_rotations_only_and_no_rt_the_skin() {
+    let (model, sensors, clip, _) = setup();
+    let no_t = Synthesis { offset_model: empose_model::OffsetModel::NoTranslation, ..Synthesis::default() };
+    let rec = no_t.recording(&model, &sensors, &clip, 3).unwrap();
+    let (given, worn) = (rec.offsets.as_ref().unwrap(), rec.worn_offsets.as_ref().unwrap());
+    assert!(given.means.iter().chain(&worn.means).all(|t| t.norm() == 0.0));
+    let full = Synthesis::default().recording(&model, &sensors, &clip, 3).unwrap();
+    assert!(full.worn_offsets.as_ref().unwrap().means.iter().all(|t| t.norm() > 1e-3));
+    assert!(worn.rotations.iter().all(|r| (r - empose_body::Mat3::identity()).norm() > 1e-3));
+    let no_rt = Synthesis { offset_model: empose_model::OffsetModel::Raw, ..Synthesis::default() };
+    let rec = no_rt.recording(&model, &sensors, &clip, 3).unwrap();
+    let worn = rec.worn_offsets.as_ref().map(|w| w.means.iter().all(|t| t.norm() == 0.0)).unwrap_or(true);
+    assert!(worn, "no [R|t] puts the sensors on the skin");
+}

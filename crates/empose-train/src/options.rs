@@ -3,7 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use empose_model::{Arch, Inputs, Reference, Sizes};
+use empose_model::{Arch, Inputs, OffsetModel, Reference, Sizes};
+use empose_sensors::Subject;
 use empose_synth::Augment;
 
 /// Weights of the training loss terms (the authors' published 6-sensor values).
@@ -76,6 +77,14 @@ pub struct TrainOptions {
     /// The manifest's datasets trained and validated on (empty: all).
     #[serde(default)]
     pub datasets: Vec<String>,
+    /// What the training data and the checkpoint model of the offsets (Table 3's
+    /// "no t" and "no [R|t]" ablations model less).
+    #[serde(default)]
+    pub offset_model: OffsetModel,
+    /// The participants whose offsets training draws, one per sequence (Table 4's
+    /// known subjects); empty: a new random subject for every sequence.
+    #[serde(default)]
+    pub subjects: Vec<Subject>,
 }
 
 fn unit() -> f64 {
@@ -110,6 +119,8 @@ impl TrainOptions {
             shape_sigma: 1.0,
             augment: Augment::default(),
             datasets: Vec::new(),
+            offset_model: OffsetModel::Full,
+            subjects: Vec::new(),
         }
     }
 }

@@ -115,6 +115,7 @@ fn checkpoint_config(options: &TrainOptions, model: &BodyModel, layout: &ParamLa
         reference: options.reference,
         inputs: options.inputs,
         fps: Synthesis::default().fps,
+        offsets: options.offset_model,
         training: serde_json::to_value(options)?,
     })
 }
@@ -189,10 +190,15 @@ impl Trainer {
             config.fps,
         );
         let synthesis = Synthesis {
-            wearer: if options.offsets { Wearer::Random } else { Wearer::Skin },
+            wearer: match (options.offsets, options.subjects.is_empty()) {
+                (false, _) => Wearer::Skin,
+                (true, true) => Wearer::Random,
+                (true, false) => Wearer::OneOf(options.subjects.clone()),
+            },
             em: options.em.then(empose_em::EmConfig::default),
             shape_sigma: options.shape_sigma,
             augment: options.augment,
+            offset_model: options.offset_model,
             ..Synthesis::default()
         };
         // Validation measures the plain synthesis, whatever the training draws.
