@@ -152,21 +152,23 @@ def figures(a, measured, checkpoints, prior, manifest):
                     "series": series}, "760x460")
         return series
 
-    drops = []
-    for f in DROP_FRACTIONS:
-        prof = os.path.join(fig_dir, f"profile-drop-{f:.2f}.toml")
-        with open(prof, "w") as fh:
-            fh.write(f"burst_start_prob = {f / (BURST_LEN * (1.0 - f)):.6f}\nmean_burst_len = {BURST_LEN}\n")
-        drops.append(sweep(f"drop-{f:.2f}", ["--profile", prof]))
+    def profile_points(prefix, values, label, text):
+        """One sweep point per value, each through an EM profile with `text(value)` in it."""
+        points = []
+        for v in values:
+            prof = os.path.join(fig_dir, f"profile-{prefix}-{label(v)}.toml")
+            with open(prof, "w") as fh:
+                fh.write(text(v))
+            points.append(sweep(f"{prefix}-{label(v)}", ["--profile", prof]))
+        return points
+
+    drops = profile_points("drop", DROP_FRACTIONS, lambda f: f"{f:.2f}", lambda f: (
+        f"burst_start_prob = {f / (BURST_LEN * (1.0 - f)):.6f}\nmean_burst_len = {BURST_LEN}\n"))
     drop_series = lines("fig-dropped-samples", f"MPJPE against dropped samples ({a.sweep_clips} Bandai test clips, 12 sensors)",
                         "sensor samples missing, % (bursts of 6 samples, plus out of range)", DROP_FRACTIONS, drops,
                         x_of=lambda r: 100.0 * r["missing_samples_frac"])
-    metals = []
-    for m in METAL_STRENGTHS:
-        prof = os.path.join(fig_dir, f"profile-metal-{m:.0f}.toml")
-        with open(prof, "w") as fh:
-            fh.write(f"metal_position = {METAL_POSITION}\nmetal_strength = {m}\n")
-        metals.append(sweep(f"metal-{m:.0f}", ["--profile", prof]))
+    metals = profile_points("metal", METAL_STRENGTHS, lambda m: f"{m:.0f}", lambda m: (
+        f"metal_position = {METAL_POSITION}\nmetal_strength = {m}\n"))
     metal_series = lines("fig-metal", f"MPJPE against metal distortion ({a.sweep_clips} Bandai test clips, 12 sensors)",
                          f"induced moment per unit field, A m²/T (object at {METAL_POSITION} m from the emitter)",
                          METAL_STRENGTHS, metals)

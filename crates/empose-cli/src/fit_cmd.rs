@@ -52,6 +52,24 @@ pub struct FitOptions {
 }
 
 impl FitOptions {
+    /// The first option set away from its default, by flag (`eval --checkpoint`
+    /// refuses it rather than ignore it; clap's `requires` skips defaulted options).
+    pub fn first_set(&self) -> Option<&'static str> {
+        let d = FitSettings::default();
+        [
+            ("--sensors", self.sensors != "12"),
+            ("--prior", self.prior.is_some()),
+            ("--prior-weight", self.prior_weight != d.prior_weight),
+            ("--shape-weight", self.shape_weight != d.shape_weight),
+            ("--position-sigma", self.position_sigma != d.position_sigma_m),
+            ("--orientation-sigma", self.orientation_sigma != d.orientation_sigma_rad),
+            ("--iterations", self.iterations != d.iterations),
+            ("--init", self.init.is_some()),
+        ]
+        .into_iter()
+        .find_map(|(flag, set)| set.then_some(flag))
+    }
+
     /// The fit settings these options ask for.
     pub fn settings(&self) -> Result<FitSettings> {
         let s = FitSettings {

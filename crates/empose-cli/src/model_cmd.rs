@@ -207,6 +207,9 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     };
     let (name, sensors, causal, seqs, report) = match (&a.checkpoint, &a.method) {
         (Some(path), _) => {
+            if let Some(flag) = a.fit.first_set() {
+                bail!("{flag} sets up an optimisation baseline: give it with --method, not --checkpoint");
+            }
             let est = Estimator::load(path, model)?;
             if a.causal && !est.config.arch.causal() {
                 bail!("--causal: '{}' is not a causal architecture", est.config.arch.name());

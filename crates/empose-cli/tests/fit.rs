@@ -58,6 +58,11 @@ fn bad_methods_settings_and_priors_are_named() {
     assert!(!ok && err.contains("--init") && err.contains("not the fitted ones"), "{err}");
     let (ok, _, err) = empose(&["eval", "--data", rec_s]);
     assert!(!ok && err.contains("--checkpoint") && err.contains("--method"), "{err}");
+    // A fit option with a checkpoint would be ignored: refused by name instead.
+    for option in [["--sensors", "6"], ["--prior-weight", "0.5"], ["--init", TINY]] {
+        let (ok, _, err) = empose(&[&["eval", "--checkpoint", TINY, "--data", rec_s][..], &option[..]].concat());
+        assert!(!ok && err.contains(option[0]) && err.contains("--method"), "{option:?}: {err}");
+    }
 }
 
 #[test]
