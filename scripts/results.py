@@ -80,6 +80,21 @@ METAL_POSITION = [0.0, 0.0, 0.4]
 CALIBRATION_ERRORS = [(0.0, 0.0), (5.0, 2.0), (10.0, 4.0), (20.0, 8.0), (40.0, 16.0)]
 
 
+def measure_model(a, measured, all_cmu, name, ckpt, results, bench):
+    """A checkpoint's rows of Tables 2 and 3 and the cross-dataset table, into `results` and `bench`."""
+    for em in (False, True):
+        args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--dataset", BANDAI, "--clips", str(a.clips),
+                "--json", "--seed", "7"] + (["--em"] if em else [])
+        results[(name, "bandai-em" if em else "bandai")] = measured(
+            f"{name}-{a.clips}{'-em' if em else ''}", ckpt, args)
+    args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--dataset", CMU, "--json", "--seed", "7", "--em"]
+    results[(name, "cmu-test")] = measured(f"{name}-cmu-test-em", ckpt, args)
+    if name.startswith("lgd-rnn") or name.startswith("shipped"):
+        args = ["eval", "--checkpoint", ckpt, "--data"] + all_cmu + ["--json", "--seed", "7", "--em"]
+        results[(name, "cmu-all")] = measured(f"{name}-cmu-all-em", ckpt, args)
+    bench[name] = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
+
+
 def short_name(sensor):
     """right_lower_arm -> R lower arm: a bar label that fits under its bar."""
     side, _, rest = sensor.partition("_")
@@ -258,17 +273,7 @@ def main():
     all_cmu = [os.path.join(a.data, c["file"]) for c in manifest["clips"] if c["dataset"] == CMU]
     results, bench = {}, {}
     for name, ckpt in models:
-        for em in (False, True):
-            args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--dataset", BANDAI, "--clips", str(a.clips),
-                    "--json", "--seed", "7"] + (["--em"] if em else [])
-            results[(name, "bandai-em" if em else "bandai")] = measured(
-                f"{name}-{a.clips}{'-em' if em else ''}", ckpt, args)
-        args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--dataset", CMU, "--json", "--seed", "7", "--em"]
-        results[(name, "cmu-test")] = measured(f"{name}-cmu-test-em", ckpt, args)
-        if name.startswith("lgd-rnn") or name.startswith("shipped"):
-            args = ["eval", "--checkpoint", ckpt, "--data"] + all_cmu + ["--json", "--seed", "7", "--em"]
-            results[(name, "cmu-all")] = measured(f"{name}-cmu-all-em", ckpt, args)
-        bench[name] = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
+        measure_model(a, measured, all_cmu, name, ckpt, results, bench)
 
     # Table 1: the optimisation baselines (`empose fit`), scored by the same eval code.
     prior = os.path.join(ROOT, "assets/priors/pose-gmm-32.safetensors")

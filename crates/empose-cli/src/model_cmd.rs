@@ -248,20 +248,25 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
         (None, None) => bail!("give --checkpoint or --method"),
     };
     let sc = &report.scores;
-    let paper =
-        sc.paper.as_ref().context("no frame has every sensor present, and the paper's protocol scores only those")?;
+    // With many drops no frame may have every sensor: the paper's protocol then
+    // scores nothing (null in --json), and every frame is still scored.
+    let paper = sc.paper.as_ref();
+    if paper.is_none() {
+        eprintln!("no frame has every sensor present, so the paper's protocol scores none; all frames are scored");
+    }
     let smoothed = report.smoothed.as_ref().and_then(|s| s.paper.as_ref());
     let samples: usize = seqs.iter().map(|q| q.mask.len()).sum();
     let missing = seqs.iter().flat_map(|q| &q.mask).filter(|&&m| !m).count() as f64 / samples.max(1) as f64;
     if a.json {
         return crate::print_json(&json!({
             "missing_samples_frac": missing,
-            "mpjpe_mm": paper.mpjpe_mm, "pa_mpjpe_mm": paper.pa_mpjpe_mm, "mpjae_deg": paper.mpjae_deg,
-            "std": spread(paper), "jitter": paper.jitter, "truth_jitter": sc.truth_jitter, "frames": paper.frames,
+            "mpjpe_mm": paper.map(|p| p.mpjpe_mm), "pa_mpjpe_mm": paper.map(|p| p.pa_mpjpe_mm),
+            "mpjae_deg": paper.map(|p| p.mpjae_deg), "std": paper.map(spread), "jitter": paper.map(|p| p.jitter),
+            "truth_jitter": sc.truth_jitter, "frames": paper.map_or(0, |p| p.frames),
             "causal": causal, "sensors": sensors, "arch": name,
             "sequences": seqs.len(), "frames_per_s": report.frames_per_s(),
             "all_frames": {"mpjpe_mm": sc.all.mpjpe_mm, "pa_mpjpe_mm": sc.all.pa_mpjpe_mm, "mpjae_deg": sc.all.mpjae_deg, "std": spread(&sc.all), "frames": sc.all.frames},
-            "per_joint_mm": paper.per_joint.iter().map(|e| json!({"joint": e.joint, "smpl": e.smpl, "mpjpe_mm": e.mpjpe_mm})).collect::<Vec<_>>(),
+            "per_joint_mm": paper.map(|p| p.per_joint.iter().map(|e| json!({"joint": e.joint, "smpl": e.smpl, "mpjpe_mm": e.mpjpe_mm})).collect::<Vec<_>>()),
             "smoothed": smoothed.map(|s| json!({"mpjpe_mm": s.mpjpe_mm, "pa_mpjpe_mm": s.pa_mpjpe_mm, "mpjae_deg": s.mpjae_deg, "std": spread(s), "jitter": s.jitter, "min_cutoff_hz": filter.min_cutoff, "beta": filter.beta})),
         }));
     }
@@ -271,7 +276,8 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
         seqs.len()
     );
     println!("{:>12} {:>16} {:>16} {:>14} {:>12}", "frames", "MPJPE", "PA-MPJPE", "MPJAE", "jitter");
-    let mut rows = vec![("paper", paper), ("all frames", &sc.all)];
+    let mut rows: Vec<(&str, &Evaluation)> = paper.map(|p| ("paper", p)).into_iter().collect();
+    rows.push(("all frames", &sc.all));
     if let Some(s) = smoothed {
         rows.push(("smoothed", s));
     }

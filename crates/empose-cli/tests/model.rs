@@ -81,15 +81,22 @@ fn eval_and_infer_contract() {
         let (ok, _, err) = empose(&args);
         assert!(!ok && err.contains("empose-open-cmu_mb") && !never.exists(), "{args:?}: {err}");
     }
-    // A sensor never present: the paper's protocol has nothing to score, and says so.
+    // A sensor never present: the paper's protocol has nothing to score and says so,
+    // and every frame is still scored.
     let mut r = empose_sensors::Recording::read(Path::new(rec_s)).unwrap();
     let s = r.sensors();
     let back = r.sensor_names.iter().position(|n| n == "back").unwrap();
     (0..r.frames()).for_each(|f| r.mask[f * s + back] = false);
     let masked = dir.path().join("masked.npz");
     r.write(&masked).unwrap();
-    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", masked.to_str().unwrap()]);
-    assert!(!ok && err.contains("no frame has every sensor present"), "{err}");
+    let (ok, out, err) = empose(&["eval", "--checkpoint", TINY, "--data", masked.to_str().unwrap()]);
+    assert!(ok && err.contains("no frame has every sensor present") && out.contains("all frames"), "{err}");
+    assert!(!out.contains("paper"), "{out}");
+    let v = json(&["eval", "--checkpoint", TINY, "--data", masked.to_str().unwrap(), "--json"]);
+    assert!(v["mpjpe_mm"].is_null() && v["frames"] == 0, "{v}");
+    assert!(v["all_frames"]["mpjpe_mm"].as_f64().unwrap() > 0.0 && v["all_frames"]["frames"].as_u64() > Some(0), "{v}");
+    // The back is one sensor in six, never there; EM drops add to it.
+    assert!(v["missing_samples_frac"].as_f64().unwrap() >= 1.0 / s as f64, "{v}");
     // Ground truth on another skeleton (30 joints): an error naming both, not a panic.
     let mut r = empose_sensors::Recording::read(Path::new(rec_s)).unwrap();
     let gt = r.truth.as_mut().unwrap();
