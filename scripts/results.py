@@ -18,9 +18,13 @@ and `empose render`.
   cargo build --release -p empose-cli --features train
   python3 scripts/results.py --data data/motion --runs runs/results --steps 1000 --jobs 2 --clips 100
 
-Runs that already have a checkpoint are not retrained (delete them to redo).
+Runs that already have a checkpoint are not retrained (delete them to redo). Every measurement is
+kept in docs/results-data (committed) with the SHA-256 of the weights it used, so a later session
+regenerates the document without retraining what it does not change: a run that is gone but was
+measured in full (docs/results-data/runs.json) is not retrained.
 """
 import argparse
+import hashlib
 import json
 import os
 import subprocess
@@ -78,6 +82,43 @@ BURST_LEN = 6.0
 METAL_STRENGTHS = [0.0, 20000.0, 50000.0, 100000.0, 200000.0]
 METAL_POSITION = [0.0, 0.0, 0.4]
 CALIBRATION_ERRORS = [(0.0, 0.0), (5.0, 2.0), (10.0, 4.0), (20.0, 8.0), (40.0, 16.0)]
+
+
+def weights_of(ckpt):
+    """The file a measurement depends on: a checkpoint's weights, or an optimisation baseline's prior."""
+    return os.path.join(ckpt, "weights.safetensors") if not ckpt.endswith(".safetensors") else ckpt
+
+
+def measurement(committed_dir, legacy_dir, key, ckpt, args):
+    """`empose ARGS --json`, cached in `committed_dir` (in git, so that a later session need not retrain
+    what was measured) with the SHA-256 of the weights it used: reused while those weights are unchanged,
+    or when they are gone (a run of an earlier session). A measurement in `legacy_dir` newer than the
+    weights (this script's earlier, per-machine cache) is taken over."""
+    name = key.replace(" ", "_") + ".json"
+    path, legacy = os.path.join(committed_dir, name), os.path.join(legacy_dir, name)
+    weights = weights_of(ckpt)
+    stamp = hashlib.sha256(open(weights, "rb").read()).hexdigest() if os.path.exists(weights) else None
+    if os.path.exists(path):
+        cached = json.load(open(path))
+        if stamp is None or cached["weights_sha256"] == stamp:
+            return cached["value"]
+    if stamp is None:
+        sys.exit(f"{key}: no measurement and no weights at {weights}")
+    if os.path.exists(legacy) and os.path.getmtime(legacy) > os.path.getmtime(weights):
+        value = json.load(open(legacy))
+    else:
+        value = json.loads(run(args, capture=True))
+    os.makedirs(committed_dir, exist_ok=True)
+    with open(path + ".tmp", "w") as f:
+        json.dump({"weights_sha256": stamp, "args": args, "value": value}, f, indent=1)
+    os.replace(path + ".tmp", path)
+    return value
+
+
+def measured_before(committed_dir, name):
+    """Whether an earlier regeneration measured run `name` in full (runs.json, committed)."""
+    index = os.path.join(committed_dir, "runs.json")
+    return os.path.exists(index) and name in json.load(open(index))["measured"]
 
 
 def measure_model(a, measured, all_cmu, name, ckpt, results, bench):
@@ -208,7 +249,10 @@ def main():
     p.add_argument("--jobs", type=int, default=1, help="trainings run side by side (threads each = threads / jobs)")
     p.add_argument("--subject-clips", type=int, default=40, help="Bandai test clips of Table 4")
     p.add_argument("--sweep-clips", type=int, default=10, help="Bandai test clips of each robustness point")
+    p.add_argument("--measurements", default=os.path.join(ROOT, "docs", "results-data"),
+                   help="committed measurement cache (JSON per measurement, keyed by the weights' SHA-256)")
     p.add_argument("--only", nargs="*", default=None, help="train only these runs (names)")
+    p.add_argument("--no-train", action="store_true", help="train nothing: measure what is there or was measured")
     p.add_argument("--train-only", action="store_true", help="train the comparison runs, measure nothing")
     p.add_argument("--empose", default=None, help="the empose binary (default: target/release/empose, built with --features train)")
     a = p.parse_args()
@@ -229,12 +273,16 @@ def main():
                 continue
         if a.only is not None and name not in a.only:
             continue
+        if not os.path.exists(out) and measured_before(a.measurements, name):
+            continue
         it = "4" if sensors == 12 else "2"
         cmd = ["train", "--sensors", str(sensors), "--data", a.data, "--out", out, "--steps", str(a.steps),
                "--rnn-hidden", str(a.hidden), "--mlp-hidden", str(a.hidden), "--baseline-hidden", str(2 * a.hidden),
                "--iterations", it, "--em", "--seed", "1", "--threads", str(per_job), "--validate-every", "0",
                "--validation-clips", "4", "--checkpoint-every", "250", "--resume"] + flags
         pending.append(cmd)
+    if a.no_train:
+        pending = []
     procs = []
     while pending or procs:
         while pending and len(procs) < a.jobs:
@@ -254,26 +302,27 @@ def main():
     models += [("shipped lgd-rnn-12", os.path.join(ROOT, "assets/models/lgd-rnn-12")),
                ("shipped lgd-rnn-6", os.path.join(ROOT, "assets/models/lgd-rnn-6"))]
     # Each measurement is cached beside the runs, keyed by the weights it used.
-    cache_dir = os.path.join(a.runs, "measurements")
-    os.makedirs(cache_dir, exist_ok=True)
+    legacy_dir = os.path.join(a.runs, "measurements")
 
     def measured(key, ckpt, args):
-        path = os.path.join(cache_dir, key.replace(" ", "_") + ".json")
-        # A checkpoint's weights, or for an optimisation baseline its pose prior, date the measurement.
-        stamp = os.path.getmtime(os.path.join(ckpt, "weights.safetensors") if os.path.isdir(ckpt) else ckpt)
-        if os.path.exists(path) and os.path.getmtime(path) > stamp:
-            return json.load(open(path))
-        value = json.loads(run(args, capture=True))
-        with open(path + ".tmp", "w") as f:
-            json.dump(value, f)
-        os.replace(path + ".tmp", path)
-        return value
+        return measurement(a.measurements, legacy_dir, key, ckpt, args)
 
     manifest = json.load(open(os.path.join(a.data, "manifest.json")))
     all_cmu = [os.path.join(a.data, c["file"]) for c in manifest["clips"] if c["dataset"] == CMU]
     results, bench = {}, {}
+    # A run neither trained here nor measured before is left out of this regeneration, and its row says so.
+    missing = set()
+
+    def available(name, ckpt):
+        if os.path.exists(weights_of(ckpt)) or measured_before(a.measurements, name):
+            return True
+        missing.add(name)
+        print(f"{name}: not trained, not measured before: left out", file=sys.stderr)
+        return False
+
     for name, ckpt in models:
-        measure_model(a, measured, all_cmu, name, ckpt, results, bench)
+        if available(name, ckpt):
+            measure_model(a, measured, all_cmu, name, ckpt, results, bench)
 
     # Table 1: the optimisation baselines (`empose fit`), scored by the same eval code.
     prior = os.path.join(ROOT, "assets/priors/pose-gmm-32.safetensors")
@@ -303,6 +352,8 @@ def main():
             [(n, os.path.join(a.runs, n), s) for n, s, _ in CROSS_SUBJECT]
             + [(n, os.path.join(a.runs, n), int(n.split("-")[-1])) for n in ["lgd-rnn-6", "birnn-6", "lgd-rnn-12", "birnn-12"]]
             + [(f"pos-ori-{k}", "pos-ori", k) for k in (6, 12)]):
+        if ckpt_or_method != "pos-ori" and not available(name, ckpt_or_method):
+            continue
         cells = {}
         for how, (cal, _) in calibrations.items():
             base = (["eval", "--checkpoint", ckpt_or_method] if os.path.isdir(ckpt_or_method)
@@ -380,9 +431,12 @@ def main():
         "",
         head,
     ]
+    def gap(name, columns):
+        return f"| {name} | " + " | ".join(["not in this regeneration"] + ["—"] * (columns - 2)) + " |"
+
     for name in ["resnet-6", "birnn-6", "lgd-rnn-6", "resnet-12", "birnn-12", "lgd-rnn-12",
                  "shipped lgd-rnn-6", "shipped lgd-rnn-12"]:
-        lines.append(row(name))
+        lines.append(gap(name, 14) if name in missing else row(name))
     lines += ["", "## Table 3: ablations (12 sensors, same budget as lgd-rnn-12 above)", "",
               "no-rnn: per-frame MLP initialiser (frame-wise LGD). pos-only / ori-only: one modality, in the input and",
               "in L_r. no-offsets: trained on skin sensors, the calibrated offsets still taken out at test (this",
@@ -392,7 +446,7 @@ def main():
               "Every row is tested on sensors worn with real offsets.", "", head]
     for name in ["lgd-rnn-12", "ablation-no-rnn-12", "ablation-pos-only-12", "ablation-ori-only-12",
                  "ablation-no-offsets-12", "ablation-no-t-12", "ablation-no-rt-12", "ablation-gate-12"]:
-        lines.append(row(name))
+        lines.append(gap(name, 14) if name in missing else row(name))
     def cal_summary(fitted):
         t = [x["translation_error_mm"] for x in fitted]
         r = [x["rotation_error_deg"] for x in fitted]
@@ -418,6 +472,9 @@ def main():
         ref, blind = cells["reference"], cells["blind"]
         lines.append(f"| {name} | {sensors} | {trained} | {pm(ref, 'mpjpe_mm')} / {pm(ref, 'pa_mpjpe_mm')} | "
                      f"{pm(blind, 'mpjpe_mm')} / {pm(blind, 'pa_mpjpe_mm')} |")
+    left_out = [n for n, _, _ in CROSS_SUBJECT if n in missing]
+    if left_out:
+        lines += ["", f"Not in this regeneration (not trained, not measured before): {', '.join(left_out)}."]
     lines += [
         "",
         "## Cross-dataset: motion from a studio the model never saw",
@@ -431,6 +488,9 @@ def main():
     ]
     for name in ["lgd-rnn-6-bandai-only", "lgd-rnn-6", "shipped lgd-rnn-6", "lgd-rnn-12-bandai-only", "lgd-rnn-12",
                  "shipped lgd-rnn-12"]:
+        if name in missing:
+            lines.append(gap(name, 6))
+            continue
         bd, ct, ca = results[(name, "bandai-em")], results[(name, "cmu-test")], results[(name, "cmu-all")]
         lines.append(f"| {name} | {bd['sensors']} | {pm(bd, 'mpjpe_mm')} / {pm(bd, 'pa_mpjpe_mm')} | "
                      f"{pm(ct, 'mpjpe_mm')} / {pm(ct, 'pa_mpjpe_mm')} | {pm(ca, 'mpjpe_mm')} / {pm(ca, 'pa_mpjpe_mm')} | "
@@ -441,6 +501,9 @@ def main():
     with open(tmp, "w") as f:
         f.write("\n".join(lines))
     os.replace(tmp, a.out)
+    with open(os.path.join(a.measurements, "runs.json.tmp"), "w") as f:
+        json.dump({"measured": sorted(n for n, _, _ in RUNS + CROSS_SUBJECT if n not in missing)}, f, indent=1)
+    os.replace(os.path.join(a.measurements, "runs.json.tmp"), os.path.join(a.measurements, "runs.json"))
     with open(os.path.join(a.runs, "results.json"), "w") as f:
         json.dump({f"{k[0]} {k[1]}": v for k, v in results.items()}, f, indent=1)
     print(f"wrote {a.out}", file=sys.stderr)
