@@ -281,6 +281,8 @@ def main():
                "--iterations", it, "--em", "--seed", "1", "--threads", str(per_job), "--validate-every", "0",
                "--validation-clips", "4", "--checkpoint-every", "250", "--resume"] + flags
         pending.append(cmd)
+    if a.only:  # in the order asked for
+        pending.sort(key=lambda cmd: a.only.index(cmd[cmd.index("--out") + 1].split(os.sep)[-1]))
     if a.no_train:
         pending = []
     procs = []
@@ -313,8 +315,14 @@ def main():
     # A run neither trained here nor measured before is left out of this regeneration, and its row says so.
     missing = set()
 
+    def trained(ckpt):
+        if not os.path.exists(weights_of(ckpt)):
+            return False
+        state = os.path.join(ckpt, "state.json")  # a shipped checkpoint has none: it is done
+        return not os.path.exists(state) or json.load(open(state))["step"] >= a.steps
+
     def available(name, ckpt):
-        if os.path.exists(weights_of(ckpt)) or measured_before(a.measurements, name):
+        if trained(ckpt) or measured_before(a.measurements, name):
             return True
         missing.add(name)
         print(f"{name}: not trained, not measured before: left out", file=sys.stderr)
@@ -422,8 +430,11 @@ def main():
         f"Comparison models: {a.steps} steps each (batch 16 x 32 frames, EM noise on, the authors' loss, no",
         f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1, same data and offsets. The shipped models",
         "are trained longer with the recipe of assets/models/README.md. Speed: one thread of this 2-core VM,",
-        "offline = a whole recording at once, causal = one frame in, one pose out. Every figure x ± y is",
-        "the mean and the standard deviation over the scored frames (the paper's ±).",
+        "offline = a whole recording at once, causal = one frame in, one pose out (`bench infer`, run on a",
+        "quiet machine). The fits' frames/s come from their evaluation runs, which in the 2026-12-20",
+        "measurements ran beside training jobs: about 5x below what a fit does alone (220-270 frames/s,",
+        "docs/fit.md). Every figure x ± y is the mean and the standard deviation over the scored frames",
+        "(the paper's ±).",
         "",
     ] + table1 + [
         "",
