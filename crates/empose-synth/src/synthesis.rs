@@ -96,6 +96,14 @@ pub(crate) struct Draw {
     pub drift: Vec<(Vec3, Vec3)>,
 }
 
+impl Draw {
+    /// `sensors` sensors on the skin of a body of shape `betas`: no offsets, nothing to calibrate.
+    fn on_skin(betas: Vec<f64>, sensors: usize) -> Self {
+        let zero = vec![SensorOffset::default(); sensors];
+        Self { betas, worn: zero.clone(), calibrated: zero, covs: Vec::new(), drift: Vec::new() }
+    }
+}
+
 /// How synthetic sequences and recordings are made. The one rule for training,
 /// `eval`, `simulate`, the demo and the benchmarks: the clip's own betas when it
 /// has them, else a random shape (`shape_sigma`); offsets drawn per sequence from
@@ -392,25 +400,17 @@ impl Synthesis {
             betas.iter_mut().zip(clip.betas.iter().chain(std::iter::repeat(&0.0))).for_each(|(b, c)| *b = *c);
         }
         let subject = match &self.wearer {
-            _ if self.offset_model == OffsetModel::Raw => {
-                let zero = vec![SensorOffset::default(); names.len()];
-                return Ok(Draw { betas, worn: zero.clone(), calibrated: zero, covs: Vec::new(), drift: Vec::new() });
-            }
-            Wearer::Skin => {
-                let zero = vec![SensorOffset::default(); names.len()];
-                return Ok(Draw { betas, worn: zero.clone(), calibrated: zero, covs: Vec::new(), drift: Vec::new() });
-            }
+            // "no [R|t]" trains on the skin whoever the wearer.
+            Wearer::Skin => return Ok(Draw::on_skin(betas, names.len())),
+            _ if self.offset_model == OffsetModel::Raw => return Ok(Draw::on_skin(betas, names.len())),
             Wearer::Random => std::borrow::Cow::Owned(Subject::random(names, rng)),
             Wearer::Subject(subject) => std::borrow::Cow::Borrowed(subject),
             Wearer::OneOf(subjects) if subjects.is_empty() => bail!("no subjects to pick a wearer from"),
             Wearer::OneOf(subjects) => std::borrow::Cow::Borrowed(&subjects[rng.random_range(0..subjects.len())]),
         };
-        // "no t": the subject's translations are zero, as worn and as calibrated.
-        let worn_part = |o: Vec<SensorOffset>| match self.offset_model {
-            OffsetModel::NoTranslation => OffsetModel::NoTranslation.modelled(&o),
-            _ => o,
-        };
-        let worn = worn_part(subject.sample_offsets(names, rng)?);
+        // "no t": the subject's translations are zero, as worn and as calibrated
+        // (the one rule the estimator applies too: `OffsetModel::modelled`).
+        let worn = self.offset_model.modelled(&subject.sample_offsets(names, rng)?);
         let mean = subject.mean_offsets(names)?;
         let (st, sr) = self.calibration_sigma;
         let calibrated: Vec<SensorOffset> = match &self.calibration {
@@ -424,7 +424,7 @@ impl Synthesis {
                 })
                 .collect(),
         };
-        let calibrated = worn_part(calibrated);
+        let calibrated = self.offset_model.modelled(&calibrated);
         let covs = names
             .iter()
             .map(|n| {
