@@ -58,6 +58,7 @@ RUNS = [
     ("ablation-no-t-12", 12, ["--arch", "lgd-rnn", "--offsets", "no-t"]),
     ("ablation-no-rt-12", 12, ["--arch", "lgd-rnn", "--offsets", "no-rt"]),
     ("ablation-gate-12", 12, ["--arch", "lgd-rnn", "--gate"]),
+    ("lgd-rnn-any-12", 12, ["--arch", "lgd-rnn", "--subsets", "6"]),
     ("lgd-rnn-6-bandai-only", 6, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
     ("lgd-rnn-12-bandai-only", 12, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
 ]
@@ -71,6 +72,10 @@ CROSS_SUBJECT = [("lgd-rnn-6-subjects-1-4", 6, ["--arch", "lgd-rnn"]), ("birnn-6
 def subject_file(runs, k):
     return os.path.join(runs, "subjects", f"subject-{k}.toml")
 BANDAI, CMU = "bandai-namco", "cmu-iclone"
+# The any-subset model fine-tuned from the shipped lgd-rnn-12 (issue 13, item 6): shipped in
+# assets/models when within 10% of both dedicated models.
+ANY_FINE_TUNE = "lgd-rnn-any-12 fine-tune"
+SHIPPED_ANY = os.path.join(ROOT, "assets/models/lgd-rnn-any-12")
 
 
 # Robustness sweeps (issue 13, item 5): the methods, and the points of each sweep.
@@ -254,6 +259,8 @@ def main():
     p.add_argument("--only", nargs="*", default=None, help="train only these runs (names)")
     p.add_argument("--no-train", action="store_true", help="train nothing: measure what is there or was measured")
     p.add_argument("--train-only", action="store_true", help="train the comparison runs, measure nothing")
+    p.add_argument("--any-fine-tune", default=SHIPPED_ANY,
+                   help="the any-subset fine-tune of the shipped lgd-rnn-12 (default: the shipped one)")
     p.add_argument("--empose", default=None, help="the empose binary (default: target/release/empose, built with --features train)")
     a = p.parse_args()
     EMPOSE = a.empose or EMPOSE
@@ -302,7 +309,8 @@ def main():
 
     models = [(name, os.path.join(a.runs, name)) for name, _, _ in RUNS]
     models += [("shipped lgd-rnn-12", os.path.join(ROOT, "assets/models/lgd-rnn-12")),
-               ("shipped lgd-rnn-6", os.path.join(ROOT, "assets/models/lgd-rnn-6"))]
+               ("shipped lgd-rnn-6", os.path.join(ROOT, "assets/models/lgd-rnn-6")),
+               (ANY_FINE_TUNE, a.any_fine_tune)]
     # Each measurement is cached beside the runs, keyed by the weights it used.
     legacy_dir = os.path.join(a.runs, "measurements")
 
@@ -507,17 +515,81 @@ def main():
                      f"{pm(ct, 'mpjpe_mm')} / {pm(ct, 'pa_mpjpe_mm')} | {pm(ca, 'mpjpe_mm')} / {pm(ca, 'pa_mpjpe_mm')} | "
                      f"{ct['mpjpe_mm'] / bd['mpjpe_mm']:.2f} |")
     lines.append("")
+    lines += subset_section(a, measured, results, dict(models), missing)
     lines += figure_section(a, figures(a, measured, dict(models), prior, manifest))
     tmp = a.out + ".tmp"
     with open(tmp, "w") as f:
         f.write("\n".join(lines))
     os.replace(tmp, a.out)
     with open(os.path.join(a.measurements, "runs.json.tmp"), "w") as f:
-        json.dump({"measured": sorted(n for n, _, _ in RUNS + CROSS_SUBJECT if n not in missing)}, f, indent=1)
+        done = [n for n, _, _ in RUNS + CROSS_SUBJECT] + [ANY_FINE_TUNE]
+        json.dump({"measured": sorted(n for n in done if n not in missing)}, f, indent=1)
     os.replace(os.path.join(a.measurements, "runs.json.tmp"), os.path.join(a.measurements, "runs.json"))
     with open(os.path.join(a.runs, "results.json"), "w") as f:
         json.dump({f"{k[0]} {k[1]}": v for k, v in results.items()}, f, indent=1)
     print(f"wrote {a.out}", file=sys.stderr)
+
+
+def subset_section(a, measured, results, checkpoints, missing):
+    """Issue 13, item 6: one LGD-RNN trained on random sensor subsets against the dedicated 6- and
+    12-sensor models, per subset size (EM, Bandai test, paper protocol over the sensors worn)."""
+    def em(name, flags, key):
+        if not flags:
+            return results[(name, "bandai-em")]
+        args = ["eval", "--checkpoint", checkpoints[name], "--data", a.data, "--dataset", BANDAI, "--clips",
+                str(a.clips), "--json", "--seed", "7", "--em"] + flags
+        return measured(f"{name}-{a.clips}-em-{key}", checkpoints[name], args)
+
+    def pm(r):
+        return f"{r['mpjpe_mm']:.1f} ± {r['std']['mpjpe_mm']:.1f}"
+
+    out = [
+        "## One model for any sensor subset",
+        "",
+        "LGD-RNN for the 12 sensors trained with a random subset of them worn in each sequence (`train",
+        "--subsets 6`: a quarter of the sequences keep all 12, a quarter the paper's 6-sensor preset, the",
+        "rest a random 6 to 11, the back sensor, the anchor, always among them; the others missing",
+        "throughout), against the dedicated models, per sensors worn (`eval --sensors-worn 6` for the",
+        "preset, `--random-sensors K` for a random K per clip, the same K for every model). The dedicated",
+        "12-sensor model is given the same subsets (the sensors left off missing); the 6-sensor one can",
+        f"only run on its preset. Bandai test ({a.clips} clips), EM, MPJPE mm, mean ± std over the frames",
+        "with every worn sensor present. Ratio: the any-subset model over the dedicated one.",
+        "",
+    ]
+    shipped = os.path.abspath(a.any_fine_tune) == os.path.abspath(SHIPPED_ANY)
+    pairs = [("comparison runs", "lgd-rnn-any-12", "lgd-rnn-12", "lgd-rnn-6", f"{a.steps} steps each, as Table 2"),
+             ("shipped models", ANY_FINE_TUNE, "shipped lgd-rnn-12", "shipped lgd-rnn-6",
+              "the any-subset model fine-tuned from the shipped lgd-rnn-12 with `--subsets 6`, "
+              + ("shipped as assets/models/lgd-rnn-any-12, recipe in assets/models/README.md" if shipped
+                 else "not shipped, recipe in docs/estimator.md"))]
+    verdicts = []
+    for label, any_name, d12, d6, note in pairs:
+        if any(n in missing or n not in checkpoints for n in (any_name, d12, d6)):
+            out += [f"{label}: not in this regeneration.", ""]
+            continue
+        out += [f"**{label}** ({note}):", "",
+                "| sensors worn | any-subset | dedicated 12 | dedicated 6 | ratio |", "|---|---|---|---|---|"]
+        rows = [("all 12", [], "all", True, False)] + [
+            (f"random {k}", ["--random-sensors", str(k)], f"random-{k}", True, False) for k in (11, 10, 9, 8, 7, 6)]
+        rows.insert(1, ("6-sensor preset", ["--sensors-worn", "6"], "preset-6", True, True))
+        ratios = {}
+        for title, flags, key, with12, with6 in rows:
+            mine = em(any_name, flags, key)
+            twelve = em(d12, flags, key)
+            six = results[(d6, "bandai-em")] if with6 else None
+            dedicated = six if with6 else twelve
+            ratio = mine["mpjpe_mm"] / dedicated["mpjpe_mm"]
+            ratios[key] = ratio
+            out.append(f"| {title} | {pm(mine)} | {pm(twelve)} | {pm(six) if six else '—'} | {ratio:.2f} |")
+        ok = ratios["all"] <= 1.1 and ratios["preset-6"] <= 1.1
+        verdicts.append((label, ratios["all"], ratios["preset-6"], ok))
+        out.append("")
+    for label, r12, r6, ok in verdicts:
+        out.append(f"{label}: {100 * (r12 - 1):+.0f}% against the dedicated 12-sensor model on all 12, "
+                   f"{100 * (r6 - 1):+.0f}% against the dedicated 6-sensor model on its preset: "
+                   + ("within 10% of both." if ok else "not within 10% of both."))
+    out.append("")
+    return out
 
 
 def figure_section(a, fig):

@@ -72,7 +72,7 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize) -> Result<serde_json:
     }
     // The input `eval` scores for this clip, its calibration taken out by the estimator.
     let rec = synthesis.recording(&model, &sensors, &clip, 1)?;
-    let seq = EvalSequence::from_recording(&rec, &est.config.sensors, &model, synthesis.fps)?;
+    let seq = EvalSequence::from_recording(&rec, &est.config.sensors, &model, synthesis.fps, false)?;
     let est = est.with_offsets(seq.offsets.clone())?;
     let s = est.rig.len();
     let (readings, mask) = (&seq.readings[..n * s], &seq.mask[..n * s]);

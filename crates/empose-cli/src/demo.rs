@@ -97,7 +97,7 @@ fn measure(seed: u64) -> Result<Demo> {
     let mut truth = Vec::new();
     for (name, _, _) in MODELS {
         let est = shipped(name, model.clone())?;
-        let seq = EvalSequence::from_recording(&recording, &est.config.sensors, &model, synthesis.fps)?;
+        let seq = EvalSequence::from_recording(&recording, &est.config.sensors, &model, synthesis.fps, false)?;
         let report = empose_synth::evaluate(&est, std::slice::from_ref(&seq), true, Some(OneEuro::default()))?;
         truth = seq.truth;
         rows.push(Row { sensors: est.rig.len(), report });

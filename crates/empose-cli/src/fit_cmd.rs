@@ -179,7 +179,8 @@ pub fn fit(a: &FitArgs) -> Result<()> {
     let fitter = parts.fitter();
     let rec = Recording::open(&a.input)?;
     let names = parts.rig.names.clone();
-    let (readings, mask) = empose_synth::sensor_inputs(&rec, &names).with_context(|| a.input.display().to_string())?;
+    let empose_synth::SensorInputs { readings, mask, .. } =
+        empose_synth::sensor_inputs(&rec, &names, false).with_context(|| a.input.display().to_string())?;
     let offsets = match &a.subject {
         Some(p) => Subject::from_file(p)?.mean_offsets(&names)?,
         None => empose_synth::calibrated_offsets(&rec, &names),
@@ -197,7 +198,7 @@ pub fn fit(a: &FitArgs) -> Result<()> {
     let speed = poses.len() as f64 / seconds.max(1e-9);
     let scores = match &rec.truth {
         Some(_) => {
-            let seq = empose_synth::EvalSequence::from_recording(&rec, &names, &parts.model, fps)?;
+            let seq = empose_synth::EvalSequence::from_recording(&rec, &names, &parts.model, fps, false)?;
             Some(empose_synth::evaluation::score_poses(
                 &fitter,
                 std::slice::from_ref(&seq),

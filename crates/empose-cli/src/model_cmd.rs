@@ -84,9 +84,40 @@ pub struct EvalArgs {
     /// One-Euro cutoff increase per rad/s (or m/s).
     #[arg(long, default_value_t = empose_model::OneEuro::default().beta)]
     smooth_beta: f64,
+    /// Only these sensors are worn, the others missing in every frame: 6 (the
+    /// paper's 6-sensor preset) or comma-separated names, 'back' among them.
+    #[arg(long, conflicts_with = "random_sensors")]
+    sensors_worn: Option<String>,
+    /// Each sequence wears a random K of the sensors ('back' among them), drawn
+    /// from the sequence's seed.
+    #[arg(long)]
+    random_sensors: Option<usize>,
     /// Print one JSON object on stdout (progress and logs go to stderr).
     #[arg(long)]
     json: bool,
+}
+
+/// The sequences with only the sensors `--sensors-worn` or `--random-sensors`
+/// ask for worn (all of them unchanged when neither is given).
+fn wear_subsets(a: &EvalArgs, names: &[String], seqs: Vec<EvalSequence>) -> Result<Vec<EvalSequence>> {
+    use empose_synth::subsets::{named_subset, random_subset};
+    if let Some(spec) = &a.sensors_worn {
+        let subset: Vec<String> = match spec.as_str() {
+            "6" => empose_sensors::PRESET_6.iter().map(|s| s.to_string()).collect(),
+            list => list.split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect(),
+        };
+        let kept = named_subset(names, &subset).context("--sensors-worn")?;
+        return Ok(seqs.into_iter().map(|q| q.wearing(kept.clone())).collect());
+    }
+    let Some(k) = a.random_sensors else { return Ok(seqs) };
+    seqs.into_iter()
+        .enumerate()
+        .map(|(i, q)| {
+            let seed = a.seed.wrapping_mul(7919).wrapping_add(sequence_seed(i)) ^ 0x5E45_0125_0000_0013;
+            let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(seed);
+            Ok(q.wearing(random_subset(names, k, &mut rng).context("--random-sensors")?))
+        })
+        .collect()
 }
 
 /// How `rec` runs at the checkpoint's rate (`empose_synth::at_rate`), said on
@@ -142,7 +173,7 @@ pub fn sequences(
     // Motion is scored as the recording `simulate` would write of it.
     let simulate = |clip: &MotionClip, k: u64| -> Result<EvalSequence> {
         let rec = synthesis.recording(model, &sensors, clip, seed.wrapping_mul(7919).wrapping_add(k))?;
-        EvalSequence::from_recording(&rec, names, model, synthesis.fps)
+        EvalSequence::from_recording(&rec, names, model, synthesis.fps, false)
     };
     let mut out = Vec::new();
     for path in paths {
@@ -163,11 +194,12 @@ pub fn sequences(
             let rec = Recording::open(path)?;
             let Some(est) = target.checkpoint else {
                 let fps = empose_synth::recorded_fps(&rec).with_context(context)?.unwrap_or(target.fps);
-                out.push(EvalSequence::from_recording(&rec, names, model, fps).with_context(context)?);
+                out.push(EvalSequence::from_recording(&rec, names, model, fps, false).with_context(context)?);
                 continue;
             };
             let rate = checkpoint_rate(&rec, est, path)?;
-            let seq = EvalSequence::from_recording(&rate.apply(&rec), names, model, rate.fps).with_context(context)?;
+            let seq = EvalSequence::from_recording(&rate.apply(&rec), names, model, rate.fps, est.config.any_subset())
+                .with_context(context)?;
             out.push(seq.scored_every(rate.step()));
         } else {
             let clip = MotionClip::from_reader(reader)?;
@@ -200,6 +232,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     let synthesis = simulation(a)?;
     let seqs_for = |target: &SequenceTarget| -> Result<Vec<EvalSequence>> {
         let seqs = sequences(target, &a.data, &synthesis, a.seed, a.clips, a.split, &a.datasets)?;
+        let seqs = wear_subsets(a, target.names, seqs)?;
         if seqs.is_empty() {
             bail!("no sequences to evaluate");
         }
@@ -255,23 +288,32 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
         eprintln!("no frame has every sensor present, so the paper's protocol scores none; all frames are scored");
     }
     let smoothed = report.smoothed.as_ref().and_then(|s| s.paper.as_ref());
-    let samples: usize = seqs.iter().map(|q| q.mask.len()).sum();
-    let missing = seqs.iter().flat_map(|q| &q.mask).filter(|&&m| !m).count() as f64 / samples.max(1) as f64;
+    // Missing among the sensors worn: what the tracker dropped, not what was left off.
+    let worn_samples = |q: &EvalSequence| match q.worn.iter().filter(|&&w| w).count() {
+        0 => q.mask.len(),
+        k => q.mask.len() / q.worn.len() * k,
+    };
+    let samples: usize = seqs.iter().map(worn_samples).sum();
+    let missing = seqs.iter().map(|q| q.scoring_mask().iter().filter(|&&m| !m).count()).sum::<usize>() as f64
+        / samples.max(1) as f64;
+    let worn = seqs.first().map_or(sensors, |q| q.worn.iter().filter(|&&w| w).count());
+    let worn = if worn == 0 { sensors } else { worn };
     if a.json {
         return crate::print_json(&json!({
             "missing_samples_frac": missing,
             "mpjpe_mm": paper.map(|p| p.mpjpe_mm), "pa_mpjpe_mm": paper.map(|p| p.pa_mpjpe_mm),
             "mpjae_deg": paper.map(|p| p.mpjae_deg), "std": paper.map(spread), "jitter": paper.map(|p| p.jitter),
             "truth_jitter": sc.truth_jitter, "frames": paper.map_or(0, |p| p.frames),
-            "causal": causal, "sensors": sensors, "arch": name,
+            "causal": causal, "sensors": sensors, "sensors_worn": worn, "arch": name,
             "sequences": seqs.len(), "frames_per_s": report.frames_per_s(),
             "all_frames": {"mpjpe_mm": sc.all.mpjpe_mm, "pa_mpjpe_mm": sc.all.pa_mpjpe_mm, "mpjae_deg": sc.all.mpjae_deg, "std": spread(&sc.all), "frames": sc.all.frames},
             "per_joint_mm": paper.map(|p| p.per_joint.iter().map(|e| json!({"joint": e.joint, "smpl": e.smpl, "mpjpe_mm": e.mpjpe_mm})).collect::<Vec<_>>()),
             "smoothed": smoothed.map(|s| json!({"mpjpe_mm": s.mpjpe_mm, "pa_mpjpe_mm": s.pa_mpjpe_mm, "mpjae_deg": s.mpjae_deg, "std": spread(s), "jitter": s.jitter, "min_cutoff_hz": filter.min_cutoff, "beta": filter.beta})),
         }));
     }
+    let worn_note = if worn < sensors { format!(", {worn} worn") } else { String::new() };
     println!(
-        "{name} ({sensors} sensors, {}): {} sequences",
+        "{name} ({sensors} sensors{worn_note}, {}): {} sequences",
         if causal { "causal" } else { "offline, bidirectional" },
         seqs.len()
     );
@@ -353,7 +395,9 @@ pub fn estimate_recording(
     let recorded = Recording::open(input)?;
     let rate = checkpoint_rate(&recorded, &est, input)?;
     let run = rate.apply(&recorded);
-    let (readings, mask) = empose_synth::sensor_inputs(&run, &names).with_context(|| input.display().to_string())?;
+    let empose_synth::SensorInputs { readings, mask, .. } =
+        empose_synth::sensor_inputs(&run, &names, est.config.any_subset())
+            .with_context(|| input.display().to_string())?;
     let offsets = match subject {
         Some(p) => Subject::from_file(p)?.mean_offsets(&names)?,
         None => empose_synth::calibrated_offsets(&run, &names),

@@ -105,6 +105,15 @@ pub struct TrainArgs {
     /// Augmentation: sensors turn on the skin by this much over a window, degrees.
     #[arg(long, default_value_t = 0.0)]
     slip_deg: f64,
+    /// Augmentation: each sequence wears a random subset of at least this many of
+    /// the sensors (the anchor among them; a quarter keep all, a quarter the
+    /// 6-sensor preset): one model for any sensor set (0: off).
+    #[arg(long, default_value_t = 0)]
+    subsets: usize,
+    /// Start from this checkpoint's weights (a fine-tune of the same network;
+    /// the optimiser starts afresh). Ignored when --resume continues a run.
+    #[arg(long)]
+    init_from: Option<PathBuf>,
     /// Train (and validate) on these datasets of the manifest only (repeatable;
     /// default: all), e.g. `--dataset bandai-namco` for a cross-dataset check.
     #[arg(long = "dataset")]
@@ -194,7 +203,12 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
         mirror: a.mirror,
         time_warp: a.time_warp,
         slip: (a.slip_mm / 1000.0, a.slip_deg.to_radians()),
+        subsets: a.subsets,
     };
+    if a.subsets > o.sensors.len() {
+        bail!("--subsets {} asks for more sensors than the {} trained", a.subsets, o.sensors.len());
+    }
+    o.init_from = a.init_from.as_ref().map(|p| p.display().to_string());
     // Steps from epochs need the frame count, known once the clips are loaded.
     o.steps = a.steps.unwrap_or(1000);
     Ok(o)
@@ -219,6 +233,10 @@ pub fn train(a: &TrainArgs) -> Result<()> {
         let steps = (e * frames as f64 / (o.batch * o.window) as f64).ceil() as usize;
         trainer.data.options.steps = steps.max(1);
         trainer.data.config.training = serde_json::to_value(&trainer.data.options)?;
+    }
+    if let (Some(dir), false) = (&a.init_from, a.resume && state.exists()) {
+        trainer.init_from(dir).with_context(|| format!("--init-from {}", dir.display()))?;
+        eprintln!("starting from the weights of {}", dir.display());
     }
     if a.resume && state.exists() {
         for d in [a.out.clone(), a.out.join("best")].iter().filter(|d| d.is_dir()) {

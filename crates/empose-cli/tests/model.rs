@@ -156,3 +156,84 @@ fn train_in_a_build_without_training_says_how_to_build_it() {
         assert!(!ok && err.contains("--features train") && err.contains("install-libtorch.sh"), "{err}");
     }
 }
+
+#[test]
+fn eval_wears_the_sensor_subsets_asked_for() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = simulated_recording(dir.path());
+    let rec_s = rec.to_str().unwrap();
+    let full = json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--json"]);
+    let three = "back,head,right_lower_arm";
+    let v = json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--sensors-worn", three, "--json"]);
+    assert_eq!((v["sensors"].as_u64(), v["sensors_worn"].as_u64()), (Some(6), Some(3)), "{v}");
+    // Sensors left off do not count as missing: the paper's protocol still scores.
+    assert!(v["frames"].as_u64() >= full["frames"].as_u64() && full["frames"].as_u64() > Some(0), "{v}");
+    assert!((0.0..0.1).contains(&v["missing_samples_frac"].as_f64().unwrap()), "what the tracker dropped: {v}");
+    assert!((v["mpjpe_mm"].as_f64().unwrap() - full["mpjpe_mm"].as_f64().unwrap()).abs() > 1e-3, "{v}");
+    // The same as a recording whose other sensors are never present.
+    let mut r = empose_sensors::Recording::read(Path::new(rec_s)).unwrap();
+    let s = r.sensors();
+    for (k, m) in r.mask.iter_mut().enumerate() {
+        *m &= three.split(',').any(|n| n == r.sensor_names[k % s]);
+    }
+    let masked = dir.path().join("three.npz");
+    r.write(&masked).unwrap();
+    let m = json(&["eval", "--checkpoint", TINY, "--data", masked.to_str().unwrap(), "--json"]);
+    assert!(m["mpjpe_mm"].is_null(), "{m}");
+    assert_eq!(m["all_frames"]["mpjpe_mm"], v["all_frames"]["mpjpe_mm"], "{m} {v}");
+    // Random subsets: the size asked, the same for the same seed, other for another.
+    let random = |seed: &str| {
+        json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--random-sensors", "4", "--seed", seed, "--json"])
+    };
+    let (a, b) = (random("0"), random("0"));
+    assert_eq!(a["sensors_worn"], 4);
+    assert_eq!(a["mpjpe_mm"], b["mpjpe_mm"]);
+    assert!((1..6).map(|k| random(&k.to_string())["mpjpe_mm"].clone()).any(|m| m != a["mpjpe_mm"]));
+    for (flag, value, says) in [
+        ("--sensors-worn", "back,tail", "'tail'"),
+        ("--sensors-worn", "head,left_lower_arm", "'back'"),
+        ("--random-sensors", "9", "9 sensors out of 6"),
+    ] {
+        let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", rec_s, flag, value]);
+        assert!(!ok && err.contains(flag) && err.contains(says) && !err.contains("panicked"), "{err}");
+    }
+}
+
+#[test]
+fn a_checkpoint_trained_on_subsets_takes_a_recording_that_lacks_sensors() {
+    let dir = tempfile::tempdir().unwrap();
+    // Four of the checkpoint's six sensors, from the built-in placement table.
+    let table = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/sensors/empose-open.toml"));
+    let table = table.unwrap();
+    let mut blocks = table.split("[[sensor]]");
+    let mut four = blocks.next().unwrap().to_string();
+    for b in blocks.filter(|b| {
+        ["back", "head", "right_lower_arm", "left_lower_leg"].iter().any(|n| b.contains(&format!("\"{n}\"")))
+    }) {
+        four += "[[sensor]]";
+        four += b;
+    }
+    let placement = dir.path().join("four.toml");
+    std::fs::write(&placement, four).unwrap();
+    let rec = dir.path().join("four.npz");
+    let args = ["simulate", "--motion", DEMO_CLIP, "--sensors", placement.to_str().unwrap(), "--em", "--out"];
+    json(&[&args[..], &[rec.to_str().unwrap(), "--json"]].concat());
+    let rec_s = rec.to_str().unwrap();
+    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", rec_s]);
+    assert!(!ok && err.contains("no sensor 'right_lower_leg'") && err.contains("--subsets"), "{err}");
+    // The same weights, marked as trained on subsets.
+    let ckpt = dir.path().join("any");
+    std::fs::create_dir(&ckpt).unwrap();
+    std::fs::copy(Path::new(TINY).join("weights.safetensors"), ckpt.join("weights.safetensors")).unwrap();
+    let mut config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(Path::new(TINY).join("config.json")).unwrap()).unwrap();
+    config["training"]["augment"] = serde_json::json!({"subsets": 3});
+    std::fs::write(ckpt.join("config.json"), config.to_string()).unwrap();
+    let ckpt_s = ckpt.to_str().unwrap();
+    let v = json(&["eval", "--checkpoint", ckpt_s, "--data", rec_s, "--json"]);
+    assert!(v["mpjpe_mm"].as_f64().unwrap().is_finite() && v["frames"].as_u64() > Some(0), "{v}");
+    assert_eq!((v["sensors"].as_u64(), v["sensors_worn"].as_u64()), (Some(6), Some(4)), "{v}");
+    let out = dir.path().join("est.npz");
+    let i = json(&["infer", "--checkpoint", ckpt_s, "--input", rec_s, "--out", out.to_str().unwrap(), "--json"]);
+    assert!(i["frames"].as_u64() > Some(100), "{i}");
+}

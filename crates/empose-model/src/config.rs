@@ -247,6 +247,12 @@ impl ModelConfig {
         self.sensors.iter().position(|s| s == &self.anchor).unwrap_or(0)
     }
 
+    /// Whether the network was trained on random subsets of its sensors (`train
+    /// --subsets`), so that a recording may lack some of them.
+    pub fn any_subset(&self) -> bool {
+        self.training["augment"]["subsets"].as_u64().is_some_and(|k| k > 0)
+    }
+
     /// Reads `config.json` of a checkpoint directory.
     pub fn read(path: &Path) -> Result<Self, ModelError> {
         let text = std::fs::read_to_string(path)

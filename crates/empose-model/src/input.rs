@@ -128,7 +128,7 @@ impl Normaliser {
         measured.clear();
         for i in 0..s {
             if !present[i] {
-                measured.push(SensorReading { position: Vec3::zeros(), rotation: Mat3::identity() });
+                measured.push(SensorReading::absent());
                 continue;
             }
             let m = SensorReading {

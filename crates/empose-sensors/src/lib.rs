@@ -31,6 +31,13 @@ pub struct SensorReading {
     pub rotation: Mat3,
 }
 
+impl SensorReading {
+    /// What stands in for a missing reading (its presence flag says it is missing).
+    pub fn absent() -> Self {
+        Self { position: Vec3::zeros(), rotation: Mat3::identity() }
+    }
+}
+
 /// How one subject wears one sensor (Eq. 4): a translation t_off in the skin
 /// frame and a mounting rotation R_off.
 #[derive(Debug, Clone, Copy, PartialEq)]

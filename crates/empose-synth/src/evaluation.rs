@@ -32,16 +32,47 @@ pub struct EvalSequence {
     /// Score every n-th frame only (n > 1: the sequence was upsampled to the
     /// estimator's rate, and these are the recorded frames).
     pub score_every: usize,
+    /// The sensors worn, in the estimator's order (empty: all of them). A sensor
+    /// not worn is missing in every frame and does not count against a frame in
+    /// the paper's protocol (frames with every sensor present).
+    pub worn: Vec<bool>,
 }
 
 impl EvalSequence {
-    /// The sensors `names` of `rec` (each must be recorded), its calibrated
-    /// offsets and its ground truth on `model`, at `fps`.
-    pub fn from_recording(rec: &Recording, names: &[String], model: &BodyModel, fps: f64) -> Result<Self> {
+    /// The sensors `names` of `rec` (each must be recorded unless `any_subset`,
+    /// see [`sensor_inputs`]), its calibrated offsets and its ground truth on
+    /// `model`, at `fps`.
+    pub fn from_recording(
+        rec: &Recording,
+        names: &[String],
+        model: &BodyModel,
+        fps: f64,
+        any_subset: bool,
+    ) -> Result<Self> {
         let truth = rec.truth.as_ref().context("no ground truth to evaluate against")?;
         let truth = truth.poses_on(model)?;
-        let (readings, mask) = sensor_inputs(rec, names)?;
-        Ok(Self { readings, mask, offsets: calibrated_offsets(rec, names), truth, fps, score_every: 1 })
+        let SensorInputs { readings, mask, worn } = sensor_inputs(rec, names, any_subset)?;
+        let offsets = calibrated_offsets(rec, names);
+        Ok(Self { readings, mask, offsets, truth, fps, score_every: 1, worn })
+    }
+
+    /// The sequence with only the sensors `kept` worn (flags in the estimator's
+    /// order): the others missing in every frame.
+    pub fn wearing(mut self, mut kept: Vec<bool>) -> Self {
+        crate::subsets::wear(&kept, &mut self.readings, &mut self.mask);
+        // A sensor the recording lacks stays not worn.
+        kept.iter_mut().zip(&self.worn).for_each(|(k, w)| *k &= w);
+        self.worn = kept;
+        self
+    }
+
+    /// Presence as the paper's protocol counts it: a sensor not worn is not missing.
+    pub fn scoring_mask(&self) -> Cow<'_, [bool]> {
+        if self.worn.is_empty() {
+            return Cow::Borrowed(&self.mask);
+        }
+        let s = self.worn.len();
+        Cow::Owned(self.mask.iter().enumerate().map(|(k, &m)| m || !self.worn[k % s]).collect())
     }
 
     /// The sequence scored on every `n`-th frame only (its recorded frames, when
@@ -51,23 +82,58 @@ impl EvalSequence {
     }
 }
 
-/// The readings and presence of a recording's sensors `names`, in that order;
-/// each must be recorded.
-pub fn sensor_inputs(rec: &Recording, names: &[String]) -> Result<(Vec<SensorReading>, Vec<bool>)> {
-    let idx: Vec<usize> = names
-        .iter()
-        .map(|n| {
-            rec.sensor_names
-                .iter()
-                .position(|s| s == n)
-                .with_context(|| format!("no sensor '{n}' (has {:?})", rec.sensor_names))
-        })
-        .collect::<Result<_>>()?;
+/// A recording's readings in an estimator's sensor order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SensorInputs {
+    /// frames x sensors.
+    pub readings: Vec<SensorReading>,
+    /// Presence, frames x sensors.
+    pub mask: Vec<bool>,
+    /// Which sensors the recording has (empty: all of them).
+    pub worn: Vec<bool>,
+}
+
+/// The readings and presence of a recording's sensors `names`, in that order.
+/// Each must be recorded, unless `any_subset` (an estimator trained on sensor
+/// subsets): then a sensor the recording lacks is missing in every frame, and
+/// only the anchor (`back`) must be there.
+pub fn sensor_inputs(rec: &Recording, names: &[String], any_subset: bool) -> Result<SensorInputs> {
+    let idx: Vec<Option<usize>> = names.iter().map(|n| rec.sensor_names.iter().position(|s| s == n)).collect();
+    let lacking: Vec<&String> = names.iter().zip(&idx).filter(|(_, i)| i.is_none()).map(|(n, _)| n).collect();
+    if let Some(&n) = lacking.first() {
+        if !any_subset {
+            bail!(
+                "no sensor '{n}' (has {:?}); only a checkpoint trained with --subsets takes a recording that lacks some of its sensors",
+                rec.sensor_names
+            );
+        }
+        if lacking.iter().any(|&n| n == crate::subsets::ANCHOR) {
+            bail!(
+                "no sensor '{}', the anchor every estimate is made relative to (has {:?})",
+                crate::subsets::ANCHOR,
+                rec.sensor_names
+            );
+        }
+    }
     let s = rec.sensors();
-    let at = |f: usize| idx.iter().map(move |&i| f * s + i);
-    let readings = (0..rec.frames()).flat_map(at).map(|k| rec.readings[k]).collect();
-    let mask = (0..rec.frames()).flat_map(at).map(|k| rec.mask[k]).collect();
-    Ok((readings, mask))
+    let mut readings = Vec::with_capacity(rec.frames() * names.len());
+    let mut mask = Vec::with_capacity(rec.frames() * names.len());
+    for f in 0..rec.frames() {
+        for i in &idx {
+            match i {
+                Some(i) => {
+                    readings.push(rec.readings[f * s + i]);
+                    mask.push(rec.mask[f * s + i]);
+                }
+                None => {
+                    readings.push(SensorReading::absent());
+                    mask.push(false);
+                }
+            }
+        }
+    }
+    let worn = if lacking.is_empty() { Vec::new() } else { idx.iter().map(Option::is_some).collect() };
+    Ok(SensorInputs { readings, mask, worn })
 }
 
 /// `est` calibrated with `offsets`: a copy that holds them, or `est` itself
@@ -249,7 +315,7 @@ pub fn score_poses<M: PoseMethod + ?Sized>(method: &M, seqs: &[EvalSequence], pr
         .map(|(seq, p)| {
             let n = seq.score_every;
             (n > 1).then(|| {
-                let mask = seq.mask.chunks(s.max(1)).step_by(n).flatten().copied().collect();
+                let mask = seq.scoring_mask().chunks(s.max(1)).step_by(n).flatten().copied().collect();
                 (p.iter().step_by(n).cloned().collect(), seq.truth.iter().step_by(n).cloned().collect(), mask)
             })
         })
@@ -260,7 +326,7 @@ pub fn score_poses<M: PoseMethod + ?Sized>(method: &M, seqs: &[EvalSequence], pr
         .zip(&kept)
         .map(|((seq, p), kept)| match kept {
             Some((p, truth, mask)) => ScoredSequence::new(p, truth, mask, s, seq.fps / seq.score_every as f64),
-            None => ScoredSequence::new(p, &seq.truth, &seq.mask, s, seq.fps),
+            None => ScoredSequence::new(p, &seq.truth, &seq.scoring_mask(), s, seq.fps),
         })
         .collect();
     Ok(empose_eval::score(method.body_model(), &sets, &scored)?)

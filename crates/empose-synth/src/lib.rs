@@ -15,11 +15,12 @@ pub mod evaluation;
 pub mod rate;
 pub mod recording;
 pub mod skeleton;
+pub mod subsets;
 pub mod synthesis;
 
 pub use calibration::calibration_motion;
 pub use evaluation::{
-    calibrated_offsets, estimate, evaluate, sensor_inputs, EvalSequence, PoseMethod, Refined, Report,
+    calibrated_offsets, estimate, evaluate, sensor_inputs, EvalSequence, PoseMethod, Refined, Report, SensorInputs,
 };
 pub use rate::{at_rate, recorded_fps, AtRate, RateChange};
 pub use skeleton::target_skeleton;

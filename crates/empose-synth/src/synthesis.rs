@@ -166,6 +166,11 @@ pub struct Augment {
     /// deviations per axis, away from where calibration found it (paper Sec. 5.2).
     #[serde(default)]
     pub slip: (f64, f64),
+    /// Sensor subsets (issue 13, item 6): each sequence keeps a random subset of
+    /// at least this many of the sensors, the others missing throughout
+    /// (`subsets::training_subset`; 0: every sensor, the paper's training).
+    #[serde(default)]
+    pub subsets: usize,
 }
 
 impl Augment {
@@ -332,8 +337,14 @@ impl Synthesis {
         };
         let pose = |t: f64| pose_at(model, clip, start + t * speed, &draw.betas);
         let read = self.read_sensors(model, sensors, &draw, pose, frames, seed);
-        let readings = read.readings.iter().enumerate().map(|(i, r)| draw.calibrated[i % s].remove(r)).collect();
-        Ok(Sequence { readings, mask: read.mask, truth: read.truth })
+        let mut readings: Vec<SensorReading> =
+            read.readings.iter().enumerate().map(|(i, r)| draw.calibrated[i % s].remove(r)).collect();
+        let mut mask = read.mask;
+        if self.augment.subsets > 0 {
+            let kept = crate::subsets::training_subset(&sensors.rig.names, self.augment.subsets, &mut aug)?;
+            crate::subsets::wear(&kept, &mut readings, &mut mask);
+        }
+        Ok(Sequence { readings, mask, truth: read.truth })
     }
 
     /// What `sensors`, worn as `draw` says (offsets slipping by its drift over
@@ -373,7 +384,7 @@ impl Synthesis {
                     rig.read(model, &pose(t), worn, st);
                 });
                 // The tracker's last sample can fall short of the last frame: missing there.
-                let absent = SensorReading { position: Vec3::zeros(), rotation: Mat3::identity() };
+                let absent = SensorReading::absent();
                 sim.readings.resize(frames * s, absent);
                 sim.clean.resize(frames * s, absent);
                 sim.mask.resize(frames * s, false);
@@ -549,6 +560,35 @@ mod tests {
                 .fold(0.0, f64::max)
         };
         assert!(apart(0) < 1e-12 && apart(29) > 1e-2, "{} {}", apart(0), apart(29));
+    }
+
+    #[test]
+    fn sensor_subsets_drop_whole_sensors_for_the_sequence_and_leave_the_rest_as_they_were() {
+        let (model, sensors, clip) = setup();
+        let synth = Synthesis { augment: Augment { subsets: 3, ..Augment::default() }, ..Synthesis::default() };
+        let s = sensors.rig.len();
+        let mut sizes = std::collections::BTreeSet::new();
+        for seed in 0..24u64 {
+            let a = synth.sequence(&model, &sensors, &clip, 0.2, 20, seed).unwrap();
+            let b = Synthesis::default().sequence(&model, &sensors, &clip, 0.2, 20, seed).unwrap();
+            let kept: Vec<bool> = a.mask[..s].to_vec();
+            assert!(kept[0], "the anchor is always worn");
+            for f in 0..20 {
+                assert_eq!(&a.mask[f * s..(f + 1) * s], &kept[..], "one subset for the whole sequence");
+                for (i, &worn) in kept.iter().enumerate() {
+                    if worn {
+                        assert_eq!(
+                            a.readings[f * s + i],
+                            b.readings[f * s + i],
+                            "a worn sensor reads as without subsets"
+                        );
+                    }
+                }
+            }
+            assert_eq!(a.truth, b.truth);
+            sizes.insert(kept.iter().filter(|&&k| k).count());
+        }
+        assert!(sizes.len() >= 3 && sizes.iter().all(|&k| k >= 3), "subset sizes {sizes:?}");
     }
 
     #[test]

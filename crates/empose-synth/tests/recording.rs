@@ -29,7 +29,7 @@ fn a_recording_and_a_sequence_of_one_seed_draw_the_same_subject_and_sensors() {
         let synthesis = Synthesis { em, ..Synthesis::default() };
         let rec = synthesis.recording(&model, &sensors, &clip, 11).unwrap();
         let seq = synthesis.sequence(&model, &sensors, &clip, 0.0, rec.frames(), 11).unwrap();
-        let eval = EvalSequence::from_recording(&rec, &names, &model, synthesis.fps).unwrap();
+        let eval = EvalSequence::from_recording(&rec, &names, &model, synthesis.fps, false).unwrap();
         assert_eq!(eval.truth, seq.truth, "the same body and motion");
         assert_eq!(eval.mask, seq.mask, "the same drops");
         // The sequence has the calibration taken out already; the recording leaves it to the estimator.
@@ -73,8 +73,8 @@ fn a_recording_scores_the_same_read_back_from_disk() {
     let dir = tempfile::tempdir().unwrap();
     rec.write(&dir.path().join("r.npz")).unwrap();
     let back = Recording::open(&dir.path().join("r.npz")).unwrap();
-    let a = EvalSequence::from_recording(&rec, &names, &model, 60.0).unwrap();
-    let b = EvalSequence::from_recording(&back, &names, &model, 60.0).unwrap();
+    let a = EvalSequence::from_recording(&rec, &names, &model, 60.0, false).unwrap();
+    let b = EvalSequence::from_recording(&back, &names, &model, 60.0, false).unwrap();
     assert_eq!(a.offsets, b.offsets);
     assert_eq!(a.truth, b.truth);
     assert_eq!(a.mask, b.mask);
@@ -140,4 +140,41 @@ fn the_no_t_ablation_wears_and_calibrates_rotations_only_and_no_rt_the_skin() {
     let rec = no_rt.recording(&model, &sensors, &clip, 3).unwrap();
     let worn = rec.worn_offsets.as_ref().map(|w| w.means.iter().all(|t| t.norm() == 0.0)).unwrap_or(true);
     assert!(worn, "no [R|t] puts the sensors on the skin");
+}
+
+#[test]
+fn a_recording_lacking_sensors_is_refused_unless_the_estimator_serves_subsets() {
+    let (model, sensors, clip, names) = setup();
+    let rec = Synthesis::default().recording(&model, &sensors, &clip, 3).unwrap();
+    let mut twelve: Vec<String> = empose_sensors::PRESET_12.iter().map(|s| s.to_string()).collect();
+    let err = empose_synth::sensor_inputs(&rec, &twelve, false).unwrap_err().to_string();
+    assert!(err.contains("no sensor 'right_upper_arm'") && err.contains("--subsets"), "{err}");
+    let got = empose_synth::sensor_inputs(&rec, &twelve, true).unwrap();
+    let worn: Vec<bool> = twelve.iter().map(|n| names.contains(n)).collect();
+    assert_eq!(got.worn, worn);
+    let full = empose_synth::sensor_inputs(&rec, &names, false).unwrap();
+    assert!(full.worn.is_empty(), "nothing lacking: all worn");
+    let (s, k) = (twelve.len(), names.len());
+    for f in 0..rec.frames() {
+        for (i, n) in twelve.iter().enumerate() {
+            match names.iter().position(|m| m == n) {
+                Some(j) => {
+                    assert_eq!(got.readings[f * s + i], full.readings[f * k + j]);
+                    assert_eq!(got.mask[f * s + i], full.mask[f * k + j]);
+                }
+                None => {
+                    assert!(!got.mask[f * s + i] && got.readings[f * s + i] == empose_sensors::SensorReading::absent())
+                }
+            }
+        }
+    }
+    // Scored as worn: the paper's frames are those with the recorded sensors present.
+    let seq = EvalSequence::from_recording(&rec, &twelve, &model, 60.0, true).unwrap();
+    assert!(seq.scoring_mask().iter().all(|&m| m), "ideal sensors: nothing the recording has is missing");
+    // The anchor cannot be lacking.
+    twelve.retain(|n| n != "back");
+    let mut no_back = rec.clone();
+    no_back.sensor_names[0] = "spare".into();
+    let err = empose_synth::sensor_inputs(&no_back, &[&["back".to_string()][..], &twelve].concat(), true).unwrap_err();
+    assert!(err.to_string().contains("no sensor 'back', the anchor"), "{err}");
 }

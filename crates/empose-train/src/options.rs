@@ -85,6 +85,10 @@ pub struct TrainOptions {
     /// known subjects); empty: a new random subject for every sequence.
     #[serde(default)]
     pub subjects: Vec<Subject>,
+    /// The checkpoint whose weights the run started from (a fine-tune; none:
+    /// initialised from the seed), as given on the command line.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<String>,
 }
 
 fn unit() -> f64 {
@@ -121,6 +125,7 @@ impl TrainOptions {
             datasets: Vec::new(),
             offset_model: OffsetModel::Full,
             subjects: Vec::new(),
+            init_from: None,
         }
     }
 }

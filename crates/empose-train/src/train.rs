@@ -339,6 +339,36 @@ impl Trainer {
         Ok(())
     }
 
+    /// Starts from the weights of the inference checkpoint in `dir` (a fine-tune;
+    /// the optimiser's moments start at zero). Its network must be this run's:
+    /// every variable present with the same shape, none extra.
+    pub fn init_from(&mut self, dir: &Path) -> Result<()> {
+        let path = dir.join("weights.safetensors");
+        let stored: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(&path)
+            .with_context(|| format!("reading {}", path.display()))?
+            .into_iter()
+            .collect();
+        let vars = self.vs.variables();
+        if let Some(extra) = stored.keys().find(|k| !vars.contains_key(*k)) {
+            bail!("{}: '{extra}' is not a weight of this run's network (other architecture or sizes?)", path.display());
+        }
+        tch::no_grad(|| -> Result<()> {
+            for (name, mut var) in vars {
+                let w = stored.get(&name).with_context(|| {
+                    format!(
+                        "{}: no '{name}', a weight of this run's network (other architecture or sizes?)",
+                        path.display()
+                    )
+                })?;
+                if w.size() != var.size() {
+                    bail!("{}: '{name}' is {:?}, this run's network has {:?}", path.display(), w.size(), var.size());
+                }
+                var.copy_(&w.to_kind(Kind::Float));
+            }
+            Ok(())
+        })
+    }
+
     /// Restores the state written by [`Self::save_state`]; the options must match.
     pub fn load_state(&mut self, dir: &Path) -> Result<()> {
         let meta_path = dir.join("state.json");

@@ -192,3 +192,36 @@ fn temporal_gate_matches_tch_streams_like_offline_and_joins_a_trained_run() {
         }
     }
 }
+
+/// A fine-tune starts from a checkpoint's weights exactly (f16 storage rounded),
+/// and a checkpoint of another network is refused by the weight that differs.
+#[test]
+fn init_from_starts_at_a_checkpoint_and_refuses_another_network() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = trainer(small(Arch::LgdRnn, &PRESET_12));
+    for _ in 0..2 {
+        a.train_step();
+    }
+    a.export(dir.path()).unwrap();
+    let mut o = small(Arch::LgdRnn, &PRESET_12);
+    o.seed = 9;
+    o.augment.subsets = 6;
+    let mut b = trainer(o);
+    let other = tempfile::tempdir().unwrap();
+    b.export(other.path()).unwrap();
+    let weights = |d: &Path| std::fs::read(d.join("weights.safetensors")).unwrap();
+    assert_ne!(weights(dir.path()), weights(other.path()), "another seed, other weights");
+    b.init_from(dir.path()).unwrap();
+    b.export(other.path()).unwrap();
+    assert_eq!(weights(dir.path()), weights(other.path()), "the fine-tune starts at the checkpoint");
+    // It trains on from there, on subsets, and its checkpoint says it serves them.
+    assert!(b.data.config.any_subset() && !a.data.config.any_subset());
+    let l = b.train_step();
+    assert!(l.total.is_finite());
+    let mut wide = small(Arch::LgdRnn, &PRESET_12);
+    wide.sizes.mlp_hidden = 48;
+    let err = trainer(wide).init_from(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("weights.safetensors") && err.contains("this run's network has"), "{err}");
+    let err = trainer(small(Arch::Resnet, &PRESET_12)).init_from(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("not a weight of this run's network") || err.contains("no '"), "{err}");
+}
