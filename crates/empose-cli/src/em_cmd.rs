@@ -80,7 +80,7 @@ pub fn simulate(a: &SimulateArgs) -> Result<()> {
     let wearer = match a.subject.as_str() {
         "random" => Wearer::Random,
         "none" => Wearer::Skin,
-        path => Wearer::Subject(Subject::from_file(Path::new(path))?),
+        path => Wearer::OneOf(vec![Subject::from_file(Path::new(path))?]),
     };
     let em = em_config(a.em, a.profile.as_deref())?;
     let synthesis = Synthesis { fps: a.fps, em, wearer, ..Synthesis::default() };

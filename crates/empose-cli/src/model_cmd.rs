@@ -219,7 +219,7 @@ fn simulation(a: &EvalArgs) -> Result<Synthesis> {
     Ok(Synthesis {
         em: crate::em_cmd::em_config(a.em, a.profile.as_deref())?,
         calibration_sigma: (mm / 1000.0, deg.to_radians()),
-        wearer: subject(&a.subject)?.map_or(Wearer::Random, Wearer::Subject),
+        wearer: subject(&a.subject)?.map_or(Wearer::Random, |s| Wearer::OneOf(vec![s])),
         calibration: subject(&a.calibration)?,
         ..Synthesis::default()
     })

@@ -110,6 +110,10 @@ pub struct TrainArgs {
     /// 6-sensor preset): one model for any sensor set (0: off).
     #[arg(long, default_value_t = 0)]
     subsets: usize,
+    /// With --subsets: the share of the sequences that wear the 6-sensor preset
+    /// (a quarter wear all, the rest a random subset).
+    #[arg(long, default_value_t = 0.25)]
+    subsets_preset_share: f64,
     /// Start from this checkpoint's weights (a fine-tune of the same network;
     /// the optimiser starts afresh). Ignored when --resume continues a run.
     #[arg(long)]
@@ -204,7 +208,14 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
         time_warp: a.time_warp,
         slip: (a.slip_mm / 1000.0, a.slip_deg.to_radians()),
         subsets: a.subsets,
+        preset_share: a.subsets_preset_share,
     };
+    if !(0.0..=0.75).contains(&a.subsets_preset_share) {
+        bail!(
+            "--subsets-preset-share must be 0 to 0.75 (a quarter of the sequences wear every sensor), found {}",
+            a.subsets_preset_share
+        );
+    }
     if a.subsets > o.sensors.len() {
         bail!("--subsets {} asks for more sensors than the {} trained", a.subsets, o.sensors.len());
     }

@@ -44,9 +44,9 @@ pub fn named_subset(names: &[String], subset: &[String]) -> Result<Vec<bool>> {
 }
 
 /// The training draw of one sequence's sensors (`min` > 0): a quarter of the
-/// sequences keep every sensor, a quarter the paper's 6-sensor preset (when
+/// sequences keep every sensor, `preset_share` the paper's 6-sensor preset (when
 /// `names` hold it), the rest a random subset of `min` to all but one.
-pub fn training_subset(names: &[String], min: usize, rng: &mut impl Rng) -> Result<Vec<bool>> {
+pub fn training_subset(names: &[String], min: usize, preset_share: f64, rng: &mut impl Rng) -> Result<Vec<bool>> {
     let n = names.len();
     let preset: Vec<String> = PRESET_6.iter().map(|s| s.to_string()).collect();
     let has_preset = preset.iter().all(|p| names.contains(p));
@@ -54,7 +54,7 @@ pub fn training_subset(names: &[String], min: usize, rng: &mut impl Rng) -> Resu
     if u < 0.25 || min >= n {
         return Ok(vec![true; n]);
     }
-    if u < 0.5 && has_preset {
+    if u < 0.25 + preset_share && has_preset {
         return named_subset(names, &preset);
     }
     let k = rng.random_range(min.max(1)..n);
@@ -108,7 +108,7 @@ mod tests {
         let mut rng = rand::rngs::StdRng::seed_from_u64(5);
         let (mut all, mut six, mut sizes) = (0, 0, [0usize; 13]);
         for _ in 0..4000 {
-            let kept = training_subset(&names, 6, &mut rng).unwrap();
+            let kept = training_subset(&names, 6, 0.25, &mut rng).unwrap();
             let k = kept.iter().filter(|&&b| b).count();
             assert!((6..=12).contains(&k) && kept[0], "{kept:?}");
             all += usize::from(k == 12);
@@ -118,6 +118,9 @@ mod tests {
         assert!((900..1100).contains(&all), "{all} of 4000 keep every sensor");
         assert!((900..1150).contains(&six), "{six} of 4000 are the 6-sensor preset");
         assert!(sizes[7..12].iter().all(|&c| c > 250), "{sizes:?}");
+        // Half the sequences on the preset, when asked.
+        let six = (0..4000).filter(|_| training_subset(&names, 6, 0.5, &mut rng).unwrap() == preset).count();
+        assert!((1900..2150).contains(&six), "{six} of 4000 are the preset");
     }
 
     #[test]

@@ -72,10 +72,9 @@ pub enum Wearer {
     /// A new random subject ([`Subject::random`]) for every sequence.
     #[default]
     Random,
-    /// This subject, its offsets drawn for every sequence from its distribution.
-    Subject(Subject),
     /// One of these subjects, picked at random for every sequence (paper Sec. 5.3:
-    /// training on the offsets of a few known participants).
+    /// training on the offsets of a few known participants); with one, always it.
+    /// Its offsets are drawn for every sequence from the subject's distribution.
     OneOf(Vec<Subject>),
     /// Sensors on the skin: no offsets and nothing to calibrate.
     Skin,
@@ -152,7 +151,7 @@ impl Default for Synthesis {
 /// Augmentation for training on motion from other studios and real sensors
 /// (issue 11, item 6). Off by default, and drawn from its own random stream, so
 /// that sequences without it are exactly those of earlier versions.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Augment {
     /// Draw half the training windows from the left/right mirrored clip (the
     /// trainer picks the clip; see `MotionClip::mirrored`).
@@ -171,6 +170,20 @@ pub struct Augment {
     /// (`subsets::training_subset`; 0: every sensor, the paper's training).
     #[serde(default)]
     pub subsets: usize,
+    /// With `subsets`: the share of the sequences that wear the paper's 6-sensor
+    /// preset (a quarter wear every sensor, the rest a random subset).
+    #[serde(default = "quarter")]
+    pub preset_share: f64,
+}
+
+fn quarter() -> f64 {
+    0.25
+}
+
+impl Default for Augment {
+    fn default() -> Self {
+        Self { mirror: false, time_warp: 0.0, slip: (0.0, 0.0), subsets: 0, preset_share: quarter() }
+    }
 }
 
 impl Augment {
@@ -341,7 +354,8 @@ impl Synthesis {
             read.readings.iter().enumerate().map(|(i, r)| draw.calibrated[i % s].remove(r)).collect();
         let mut mask = read.mask;
         if self.augment.subsets > 0 {
-            let kept = crate::subsets::training_subset(&sensors.rig.names, self.augment.subsets, &mut aug)?;
+            let (min, share) = (self.augment.subsets, self.augment.preset_share);
+            let kept = crate::subsets::training_subset(&sensors.rig.names, min, share, &mut aug)?;
             crate::subsets::wear(&kept, &mut readings, &mut mask);
         }
         Ok(Sequence { readings, mask, truth: read.truth })
@@ -415,8 +429,9 @@ impl Synthesis {
             Wearer::Skin => return Ok(Draw::on_skin(betas, names.len())),
             _ if self.offset_model == OffsetModel::Raw => return Ok(Draw::on_skin(betas, names.len())),
             Wearer::Random => std::borrow::Cow::Owned(Subject::random(names, rng)),
-            Wearer::Subject(subject) => std::borrow::Cow::Borrowed(subject),
             Wearer::OneOf(subjects) if subjects.is_empty() => bail!("no subjects to pick a wearer from"),
+            // One subject draws nothing to pick it: its sequences are those it always gave.
+            Wearer::OneOf(subjects) if subjects.len() == 1 => std::borrow::Cow::Borrowed(&subjects[0]),
             Wearer::OneOf(subjects) => std::borrow::Cow::Borrowed(&subjects[rng.random_range(0..subjects.len())]),
         };
         // "no t": the subject's translations are zero, as worn and as calibrated

@@ -117,7 +117,8 @@ fn known_subjects_are_worn_one_per_sequence_and_a_given_calibration_is_taken_as_
     assert!(empty.recording(&model, &sensors, &clip, 0).unwrap_err().to_string().contains("no subjects"));
 
     // Worn by a, calibrated as b: the estimator is given b's mean offsets, exactly.
-    let given = Synthesis { wearer: Wearer::Subject(a.clone()), calibration: Some(b.clone()), ..Synthesis::default() };
+    let given =
+        Synthesis { wearer: Wearer::OneOf(vec![a.clone()]), calibration: Some(b.clone()), ..Synthesis::default() };
     let rec = given.recording(&model, &sensors, &clip, 4).unwrap();
     let b_mean = b.mean_offsets(&names).unwrap();
     let offsets = rec.offsets.as_ref().unwrap();
