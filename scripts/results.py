@@ -558,7 +558,8 @@ def subset_section(a, measured, results, checkpoints, missing):
     ]
     shipped = os.path.abspath(a.any_fine_tune) == os.path.abspath(SHIPPED_ANY)
     pairs = [("comparison runs", "lgd-rnn-any-12", "lgd-rnn-12", "lgd-rnn-6", f"{a.steps} steps each, as Table 2"),
-             ("shipped models", ANY_FINE_TUNE, "shipped lgd-rnn-12", "shipped lgd-rnn-6",
+             ("shipped models" if shipped else "fine-tune of the shipped lgd-rnn-12", ANY_FINE_TUNE,
+              "shipped lgd-rnn-12", "shipped lgd-rnn-6",
               "the any-subset model fine-tuned from the shipped lgd-rnn-12 with `--subsets 6`, "
               + ("shipped as assets/models/lgd-rnn-any-12, recipe in assets/models/README.md" if shipped
                  else "not shipped, recipe in docs/estimator.md"))]
@@ -584,9 +585,11 @@ def subset_section(a, measured, results, checkpoints, missing):
         ok = ratios["all"] <= 1.1 and ratios["preset-6"] <= 1.1
         verdicts.append((label, ratios["all"], ratios["preset-6"], ok))
         out.append("")
+    out.append("Within 10% of both dedicated models is the condition to ship it (issue 13, item 6):")
+    out.append("")
     for label, r12, r6, ok in verdicts:
-        out.append(f"{label}: {100 * (r12 - 1):+.0f}% against the dedicated 12-sensor model on all 12, "
-                   f"{100 * (r6 - 1):+.0f}% against the dedicated 6-sensor model on its preset: "
+        out.append(f"{label}: {100 * (r12 - 1):+.1f}% against the dedicated 12-sensor model on all 12, "
+                   f"{100 * (r6 - 1):+.1f}% against the dedicated 6-sensor model on its preset: "
                    + ("within 10% of both." if ok else "not within 10% of both."))
     out.append("")
     return out
