@@ -106,8 +106,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0.0)]
     slip_deg: f64,
     /// Augmentation: each sequence wears a random subset of at least this many of
-    /// the sensors (the anchor among them; a quarter keep all, a quarter the
-    /// 6-sensor preset): one model for any sensor set (0: off).
+    /// the sensors (the anchor among them; a quarter keep all, a share the
+    /// 6-sensor preset, see --subsets-preset-share): one model for any sensor set (0: off).
     #[arg(long, default_value_t = 0)]
     subsets: usize,
     /// With --subsets: the share of the sequences that wear the 6-sensor preset
@@ -115,7 +115,8 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 0.25)]
     subsets_preset_share: f64,
     /// Start from this checkpoint's weights (a fine-tune of the same network;
-    /// the optimiser starts afresh). Ignored when --resume continues a run.
+    /// the optimiser starts afresh). The run records it: a --resume gives it again,
+    /// and then the weights come from the run's own state.
     #[arg(long)]
     init_from: Option<PathBuf>,
     /// Train (and validate) on these datasets of the manifest only (repeatable;

@@ -99,9 +99,9 @@ fn mix(seed: u64, step: u64, k: u64) -> u64 {
 /// The checkpoint sidecar of a run: the options' network, sensors and
 /// normalisation on `model`, anchored at the back sensor.
 fn checkpoint_config(options: &TrainOptions, model: &BodyModel, layout: &ParamLayout) -> Result<ModelConfig> {
-    let anchor = "back".to_string();
+    let anchor = empose_synth::subsets::ANCHOR.to_string();
     if !options.sensors.contains(&anchor) {
-        bail!("the sensors must include 'back', the anchor of the normalisation");
+        bail!("the sensors must include '{anchor}', the anchor of the normalisation");
     }
     Ok(ModelConfig {
         format: FORMAT,
