@@ -63,6 +63,13 @@ RUNS = [
     ("lgd-rnn-12-bandai-only", 12, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
 ]
 FITS = [("pos-ori", 6), ("pos-only", 6), ("pos-ori", 12), ("pos-only", 12)]
+# Table 1's pose prior (issue 13, item 1): the shipped mixture against the VAE of assets/priors,
+# each at its prior weight (lambda_p), chosen on the validation clips below.
+PRIORS = [("mixture, 32 components (shipped)", "assets/priors/pose-gmm-32.safetensors", 0.1),
+          ("VAE, latent 32", "assets/priors/pose-vae-32.safetensors", 0.1),
+          ("VAE, latent 32", "assets/priors/pose-vae-32.safetensors", 0.03)]
+VAE_WEIGHT = 0.03
+PRIOR_CLIPS = 30
 # Table 4: trained on the offsets of subjects 1-4 (made by `empose sensors subject --seed k`), tested on subject 5.
 KNOWN_SUBJECTS, UNSEEN_SUBJECT = [1, 2, 3, 4], 5
 CROSS_SUBJECT = [("lgd-rnn-6-subjects-1-4", 6, ["--arch", "lgd-rnn"]), ("birnn-6-subjects-1-4", 6, ["--arch", "birnn"]),
@@ -348,6 +355,15 @@ def main():
         results[(name, "bandai-em")] = measured(
             f"{name}-{a.clips}-em", prior, base + ["--data", a.data, "--dataset", BANDAI, "--clips", str(a.clips)])
         results[(name, "cmu-test")] = measured(f"{name}-cmu-test-em", prior, base + ["--data", a.data, "--dataset", CMU])
+    vae = os.path.join(ROOT, PRIORS[-1][1])
+    for sensors in (6, 12):
+        name = f"pos-ori-{sensors}, VAE prior"
+        base = ["eval", "--method", "pos-ori", "--sensors", str(sensors), "--prior", vae, "--prior-weight",
+                str(VAE_WEIGHT), "--json", "--seed", "7", "--em"]
+        results[(name, "bandai-em")] = measured(
+            f"pos-ori-{sensors}-vae-{a.clips}-em", vae, base + ["--data", a.data, "--dataset", BANDAI, "--clips", str(a.clips)])
+        results[(name, "cmu-test")] = measured(f"pos-ori-{sensors}-vae-cmu-test-em", vae,
+                                               base + ["--data", a.data, "--dataset", CMU])
 
     # Table 4: subject 5, never seen in training, calibrated on a simulated calibration sequence.
     subjects_dir = os.path.join(a.runs, "subjects")
@@ -418,7 +434,8 @@ def main():
         "| method | sensors | Bandai MPJPE mm | PA-MPJPE mm | MPJAE ° | jitter (x truth) | CMU test MPJPE mm | frames/s |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for name in [f"{m}-{s}" for m, s in FITS] + ["shipped lgd-rnn-6", "shipped lgd-rnn-12"]:
+    for name in ([f"{m}-{s}" for m, s in FITS] + [f"pos-ori-{s}, VAE prior" for s in (6, 12)]
+                 + ["shipped lgd-rnn-6", "shipped lgd-rnn-12"]):
         em, ct = results[(name, "bandai-em")], results[(name, "cmu-test")]
         table1.append(f"| {name} | {em['sensors']} | {pm(em, 'mpjpe_mm')} | {pm(em, 'pa_mpjpe_mm')} | "
                      f"{pm(em, 'mpjae_deg')} | {em['jitter']:.0f} ({em['jitter'] / em['truth_jitter']:.1f}x) | "
@@ -444,7 +461,7 @@ def main():
         "docs/fit.md). Every figure x ± y is the mean and the standard deviation over the scored frames",
         "(the paper's ±).",
         "",
-    ] + table1 + [
+    ] + table1 + prior_section(a, measured) + [
         "",
         "## Table 2: architectures",
         "",
@@ -528,6 +545,37 @@ def main():
     with open(os.path.join(a.runs, "results.json"), "w") as f:
         json.dump({f"{k[0]} {k[1]}": v for k, v in results.items()}, f, indent=1)
     print(f"wrote {a.out}", file=sys.stderr)
+
+
+def prior_section(a, measured):
+    """Issue 13, item 1: Table 1's pose prior, the mixture against the VAE, on the validation clips
+    (where the choice is made, so that the test clips stay unseen by it)."""
+    out = [
+        "",
+        "### The pose prior: mixture or VAE",
+        "",
+        "`empose eval --method pos-ori --prior FILE --prior-weight W --split validation`, EM, seed 7,",
+        f"paper protocol: Bandai, the first {PRIOR_CLIPS} validation clips; CMU, its validation clips. MPJPE / PA-MPJPE mm /",
+        "MPJAE °, mean over frames. The mixture's weight was chosen for it (docs/fit.md); the VAE's energy",
+        "is sharper, so it was measured at that weight and at a lower one. The VAE row of the table above",
+        f"uses weight {VAE_WEIGHT}. Which one the fits use, and why: docs/fit.md.",
+        "",
+        "| prior | lambda_p | Bandai, 12 | Bandai, 6 | CMU, 12 | CMU, 6 |",
+        "|---|---|---|---|---|---|",
+    ]
+    for label, path, weight in PRIORS:
+        path = os.path.join(ROOT, path)
+        cells = []
+        for dataset, clips in ((BANDAI, PRIOR_CLIPS), (CMU, 0)):
+            for sensors in (12, 6):
+                tag = "gmm" if "mixture" in label else "vae"
+                args = ["eval", "--method", "pos-ori", "--sensors", str(sensors), "--prior", path, "--prior-weight",
+                        str(weight), "--data", a.data, "--dataset", dataset, "--split", "validation", "--clips",
+                        str(clips), "--json", "--seed", "7", "--em"]
+                r = measured(f"prior-{tag}-{weight}-{dataset}-validation-{clips or 'all'}-{sensors}", path, args)
+                cells.append(f"{r['mpjpe_mm']:.1f} / {r['pa_mpjpe_mm']:.1f} / {r['mpjae_deg']:.1f}")
+        out.append(f"| {label} | {weight} | " + " | ".join(cells) + " |")
+    return out
 
 
 def subset_section(a, measured, results, checkpoints, missing):

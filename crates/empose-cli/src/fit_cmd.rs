@@ -27,7 +27,7 @@ pub struct FitOptions {
     /// Sensors fitted: 6, 12 (the paper's presets) or a placement TOML file.
     #[arg(long, default_value = "12")]
     pub sensors: String,
-    /// Pose prior (.safetensors from `empose prior`); default: the shipped one.
+    /// Pose prior (.safetensors from `empose prior`: a mixture or a VAE); default: the shipped mixture.
     #[arg(long)]
     pub prior: Option<PathBuf>,
     /// Weight of the prior's energy (lambda_p).
@@ -265,12 +265,22 @@ pub struct PriorArgs {
     /// Output prior (.safetensors).
     #[arg(long)]
     out: PathBuf,
+    /// mixture (a Gaussian mixture fitted by EM) or vae (a VAE trained with libtorch;
+    /// needs a build with --features train).
+    #[arg(long, default_value = "mixture")]
+    kind: String,
     /// Mixture components.
     #[arg(long, default_value_t = PriorSettings::default().components)]
     components: usize,
     /// Frames drawn from the split (evenly spaced over all its frames).
     #[arg(long, default_value_t = 20_000)]
     frames: usize,
+    /// Frames drawn from the validation split: the prior's mean energy on them is
+    /// reported (a VAE keeps the weights for which it is lowest).
+    #[arg(long, default_value_t = 5_000)]
+    validation_frames: usize,
+    #[command(flatten)]
+    vae: VaeArgs,
     /// Clips of these datasets of the manifest only (repeatable; default: all).
     #[arg(long = "dataset")]
     datasets: Vec<String>,
@@ -285,27 +295,145 @@ pub struct PriorArgs {
     json: bool,
 }
 
+/// Sizes and budget of `prior --kind vae` (empose_train::vae::VaeSettings).
+#[derive(Args)]
+pub struct VaeArgs {
+    /// VAE: latent dimensions.
+    #[arg(long, default_value_t = 32)]
+    latent: usize,
+    /// VAE: units of each hidden layer.
+    #[arg(long, default_value_t = 256)]
+    width: usize,
+    /// VAE: hidden layers of the encoder and of the decoder.
+    #[arg(long, default_value_t = 2)]
+    hidden_layers: usize,
+    /// VAE: Adam steps (256 poses each).
+    #[arg(long, default_value_t = 20_000)]
+    steps: usize,
+    /// VAE: floor of the decoder's noise sigma, radians.
+    #[arg(long, default_value_t = 0.01)]
+    min_sigma: f64,
+    /// VAE: seed of the weights and the batches.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
 pub fn prior(a: &PriorArgs) -> Result<()> {
     empose_io::check_output(&a.out, a.force)?;
     if a.frames == 0 {
         bail!("--frames must be at least 1");
     }
+    if !matches!(a.kind.as_str(), "mixture" | "vae") {
+        bail!("--kind '{}': expected mixture or vae", a.kind);
+    }
     let model = BodyModel::load_or_default(a.model.as_deref())?;
     let clips = Clips::load(&a.data, Split::Train, None, &a.datasets)?;
     let poses = sample_poses(&model, &clips.clips, a.frames, &a.data)?;
+    let validation = Clips::load(&a.data, Split::Validation, None, &a.datasets)?;
+    let held_out = sample_poses(&model, &validation.clips, a.validation_frames.max(1), &a.data)?;
+    if a.kind == "vae" {
+        return vae_prior(a, &model, &poses, &held_out, clips.clips.len());
+    }
     let start = Instant::now();
     eprintln!("fitting {} components to {} poses from {} clips", a.components, poses.len(), clips.clips.len());
     let settings = PriorSettings { components: a.components, ..PriorSettings::default() };
-    let prior = PosePrior::learn(&model, &poses, settings)?;
+    let prior = PosePrior::learn(&model, &poses, settings)?.for_model(&model)?;
     let bytes = prior.to_bytes();
     empose_io::write_atomic(&a.out, |w| w.write_all(&bytes)).with_context(|| a.out.display().to_string())?;
     let seconds = start.elapsed().as_secs_f64();
+    let validation_energy = mean_energy(&prior, &model, &held_out);
     if a.json {
-        return crate::print_json(&json!({"out": a.out.display().to_string(), "poses": poses.len(),
-            "clips": clips.clips.len(), "components": a.components, "seconds": seconds}));
+        return crate::print_json(&json!({"out": a.out.display().to_string(), "kind": "mixture", "poses": poses.len(),
+            "validation_poses": held_out.len(), "clips": clips.clips.len(), "components": a.components,
+            "validation_energy": validation_energy, "seconds": seconds}));
     }
-    eprintln!("wrote {} ({:.0} s)", a.out.display(), seconds);
+    eprintln!("wrote {} ({seconds:.0} s): validation energy {validation_energy:.2}", a.out.display());
     Ok(())
+}
+
+/// `prior --kind vae`: trains the VAE on `poses`, validating on the validation split.
+#[cfg(feature = "train")]
+fn vae_prior(
+    a: &PriorArgs,
+    model: &BodyModel,
+    poses: &[Vec<Vec3>],
+    held_out: &[Vec<Vec3>],
+    clips: usize,
+) -> Result<()> {
+    use empose_fit::prior::{pose_features, prior_joints};
+    let indices = prior_joints(model);
+    let joints: Vec<String> = indices.iter().map(|&j| model.joint_names[j].clone()).collect();
+    let (train, val) = (pose_features(model, &indices, poses)?, pose_features(model, &indices, held_out)?);
+    let v = &a.vae;
+    let settings = empose_train::vae::VaeSettings {
+        width: v.width,
+        hidden_layers: v.hidden_layers,
+        latent: v.latent,
+        steps: v.steps,
+        min_sigma: v.min_sigma,
+        seed: v.seed,
+        ..Default::default()
+    };
+    eprintln!(
+        "training a VAE (latent {}, {} x {} hidden) on {} poses from {clips} clips, validating on {}",
+        v.latent,
+        v.hidden_layers,
+        v.width,
+        train.len(),
+        val.len()
+    );
+    let bar = if a.json { ProgressBar::hidden() } else { ProgressBar::new(v.steps as u64) };
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} {per_sec} {msg}")
+            .unwrap_or(ProgressStyle::default_bar()),
+    );
+    let start = Instant::now();
+    let mut last_val = f64::NAN;
+    let (prior, report) = empose_train::vae::train_vae(&joints, &train, &val, settings, |_, loss, val| {
+        last_val = val.unwrap_or(last_val);
+        bar.inc(1);
+        bar.set_message(format!("loss {loss:.2} validation {last_val:.2}"));
+    })?;
+    bar.finish_and_clear();
+    let bytes = PosePrior::Vae(prior).to_bytes();
+    empose_io::write_atomic(&a.out, |w| w.write_all(&bytes)).with_context(|| a.out.display().to_string())?;
+    let seconds = start.elapsed().as_secs_f64();
+    if a.json {
+        return crate::print_json(&json!({"out": a.out.display().to_string(), "kind": "vae", "poses": train.len(),
+            "validation_poses": val.len(), "clips": clips, "latent": v.latent, "width": v.width,
+            "hidden_layers": v.hidden_layers, "steps": v.steps, "report": report, "seconds": seconds}));
+    }
+    eprintln!(
+        "wrote {} ({seconds:.0} s): best at step {}, validation energy {:.2} (negative ELBO {:.2}), train {:.2}",
+        a.out.display(),
+        report.best_step,
+        report.validation_energy,
+        report.validation_neg_elbo,
+        report.train_energy
+    );
+    Ok(())
+}
+
+#[cfg(not(feature = "train"))]
+fn vae_prior(_: &PriorArgs, _: &BodyModel, _: &[Vec<Vec3>], _: &[Vec<Vec3>], _: usize) -> Result<()> {
+    bail!(
+        "--kind vae trains with libtorch, and this empose was built without training; build it with \
+         `source <(scripts/install-libtorch.sh --env) && cargo build --release -p empose-cli --features train`"
+    )
+}
+
+/// The mean prior energy of `poses` (one rotation per model joint each).
+fn mean_energy(prior: &PosePrior, model: &BodyModel, poses: &[Vec<Vec3>]) -> f64 {
+    let mut pose = Pose::rest(model);
+    let mut sink = vec![Vec3::zeros(); model.num_joints()];
+    let total: f64 = poses
+        .iter()
+        .map(|r| {
+            pose.rotations.copy_from_slice(r);
+            prior.energy(&pose, 0.0, &mut sink)
+        })
+        .sum();
+    total / poses.len().max(1) as f64
 }
 
 /// About `n` poses evenly spaced over all frames of `clips` (each on `model`'s joints).

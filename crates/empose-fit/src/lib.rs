@@ -2,16 +2,18 @@
 //! estimator, every frame's pose and shape are found by minimising the
 //! reconstruction loss L_r (Eq. 6) between measured and virtual sensors, plus a
 //! learned pose prior (a Gaussian mixture over the joint rotations, fitted to
-//! staged motion, as SMPLify's) and a shape regulariser, warm-started from the
+//! staged motion, as SMPLify's, or a VAE, as VPoser) and a shape regulariser, warm-started from the
 //! previous frame so that the fit is causal. `pos+ori` matches positions and
 //! orientations, `pos-only` positions alone (as MoSh fits markers). The
 //! gradients are the body and sensor crates' analytic ones; L-BFGS is argmin's.
 
 pub mod fitter;
+pub mod mixture;
 pub mod prior;
+pub mod vae;
 
 pub use fitter::{FitMethod, FitSettings, Fitter};
-pub use prior::{PosePrior, PriorSettings};
+pub use prior::{MixturePrior, PosePrior, PriorSettings, VaePrior};
 
 /// An error fitting or loading a prior, naming what was wrong.
 #[derive(Debug, thiserror::Error)]

@@ -1,231 +1,87 @@
-//! The learned pose prior: a Gaussian mixture over the body joints' axis-angle
-//! rotations (root excluded), as SMPLify's, fitted by EM on staged motion.
-//!
-//! The energy is the mixture's negative log density, `-log sum_k w_k N(theta;
-//! mu_k, Sigma_k)`, evaluated by log-sum-exp. SMPLify takes the minimum over the
-//! components instead; the full mixture is smooth everywhere, which L-BFGS needs.
+//! The learned pose prior `E_prior(theta)` of the fits: a Gaussian mixture
+//! (SMPLify's kind, [`MixturePrior`]) or a variational autoencoder (VPoser's
+//! kind, [`VaePrior`]) over the body joints' axis-angle rotations, root
+//! excluded. Both are read from one file type (safetensors, told apart by
+//! their metadata `format`), so `fit --prior FILE` takes either.
 
 use std::collections::HashMap;
 use std::path::Path;
 
 use empose_body::{BodyModel, Pose, Vec3};
-use linfa::prelude::*;
-use linfa_clustering::KMeans;
-use ndarray::Array2;
-use rand_xoshiro::rand_core::SeedableRng;
-use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 
+pub use crate::mixture::{MixturePrior, PriorSettings};
+pub use crate::vae::VaePrior;
 use crate::FitError;
 
-/// A Gaussian mixture over the rotations of `joints` (flattened axis-angle).
+/// A pose prior: its energy `-log p(theta)` (or a bound on it) and gradient.
 #[derive(Debug, Clone, PartialEq)]
-pub struct PosePrior {
-    /// Model joints the prior covers, by name, in the order of the feature vector.
-    pub joints: Vec<String>,
-    /// Their indices in the body model it was made for (set by [`Self::for_model`]).
-    indices: Vec<usize>,
-    /// Components.
-    components: Vec<Component>,
-}
-
-/// One mixture component in information form.
-#[derive(Debug, Clone, PartialEq)]
-struct Component {
-    /// w_k.
-    weight: f64,
-    /// log w_k + log N's normaliser (0.5 log det P_k - D/2 log 2 pi).
-    log_scale: f64,
-    mean: Vec<f64>,
-    /// Precision matrix P_k = Sigma_k^-1, row-major D x D.
-    precision: Vec<f64>,
-    /// Its Cholesky factor L (P = L L^T), row-major D x D, lower triangle.
-    chol: Vec<f64>,
-}
-
-/// Settings of [`PosePrior::learn`].
-#[derive(Debug, Clone, Copy)]
-pub struct PriorSettings {
-    /// Mixture components (SMPLify: 8).
-    pub components: usize,
-    /// Added to every covariance's diagonal (rad^2), so joints the data hardly
-    /// moves do not give a singular component.
-    pub regularisation: f64,
-    /// EM iterations at most.
-    pub max_iterations: u64,
-}
-
-impl Default for PriorSettings {
-    fn default() -> Self {
-        Self { components: 32, regularisation: 1e-4, max_iterations: 200 }
-    }
+pub enum PosePrior {
+    /// A Gaussian mixture, exact negative log density.
+    Mixture(MixturePrior),
+    /// A VAE, its negative evidence lower bound at the posterior mean.
+    Vae(VaePrior),
 }
 
 impl PosePrior {
-    /// Fits the mixture to `poses` (each one rotation per model joint) by EM
-    /// from a k-means start (linfa's, fixed seed: the same data gives the same prior).
+    /// A mixture fitted to `poses` by EM ([`MixturePrior::learn`]).
     pub fn learn(model: &BodyModel, poses: &[Vec<Vec3>], settings: PriorSettings) -> Result<Self, FitError> {
-        let indices = prior_joints(model);
-        let d = 3 * indices.len();
-        if poses.len() < 10 * settings.components.max(1) {
-            return Err(FitError::Prior(format!(
-                "{} poses are too few to fit {} components",
-                poses.len(),
-                settings.components
-            )));
+        MixturePrior::learn(model, poses, settings).map(Self::Mixture)
+    }
+
+    /// What kind of prior this is: `mixture` or `vae`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Mixture(_) => "mixture",
+            Self::Vae(_) => "vae",
         }
-        let mut data = Array2::<f64>::zeros((poses.len(), d));
-        for (mut row, pose) in data.rows_mut().into_iter().zip(poses) {
-            if pose.len() != model.num_joints() {
-                return Err(FitError::Prior(format!(
-                    "a pose has {} joints, the model {}",
-                    pose.len(),
-                    model.num_joints()
-                )));
-            }
-            for (v, x) in row.iter_mut().zip(indices.iter().flat_map(|&j| pose[j].iter())) {
-                *v = *x;
-            }
-            if row.iter().any(|v| !v.is_finite()) {
-                return Err(FitError::Prior("a pose holds a non-finite rotation".into()));
-            }
+    }
+
+    /// Model joints the prior covers, by name, in the order of its feature vector.
+    pub fn joints(&self) -> &[String] {
+        match self {
+            Self::Mixture(p) => &p.joints,
+            Self::Vae(p) => &p.joints,
         }
-        let components = em(&data, settings)?;
-        let joints = indices.iter().map(|&j| model.joint_names[j].clone()).collect();
-        Ok(Self { joints, indices, components })
     }
 
     /// The prior bound to `model`'s joints (by name); an error names a joint the model lacks.
-    pub fn for_model(mut self, model: &BodyModel) -> Result<Self, FitError> {
-        self.indices = self
-            .joints
-            .iter()
-            .map(|n| {
-                model.joint_names.iter().position(|m| m == n).ok_or_else(|| {
-                    FitError::Prior(format!("the prior's joint '{n}' is not in body model '{}'", model.id))
-                })
-            })
-            .collect::<Result<_, _>>()?;
-        Ok(self)
+    pub fn for_model(self, model: &BodyModel) -> Result<Self, FitError> {
+        Ok(match self {
+            Self::Mixture(p) => Self::Mixture(p.for_model(model)?),
+            Self::Vae(p) => Self::Vae(p.for_model(model)?),
+        })
     }
 
-    /// Mixture components.
-    pub fn components(&self) -> usize {
-        self.components.len()
-    }
-
-    /// Weight and mean of component `k`.
-    pub fn component(&self, k: usize) -> (f64, &[f64]) {
-        (self.components[k].weight, &self.components[k].mean)
-    }
-
-    /// The feature vector of `pose`: its covered joints' axis-angle rotations.
-    fn features(&self, pose: &Pose) -> Vec<f64> {
-        self.indices.iter().flat_map(|&j| pose.rotations[j].iter().copied()).collect()
-    }
-
-    /// The prior energy `-log p(theta)` of `pose`; adds `scale` times its
-    /// gradient w.r.t. each covered joint's axis-angle to `grad` (one per model joint).
+    /// The energy of `pose`; adds `scale` times its gradient w.r.t. each covered
+    /// joint's axis-angle to `grad` (one per model joint).
     pub fn energy(&self, pose: &Pose, scale: f64, grad: &mut [Vec3]) -> f64 {
-        let x = self.features(pose);
-        let d = x.len();
-        // Per component y = L^T (x - mu) with P = L L^T, so the Mahalanobis term is |y|^2
-        // at half the work of P (x - mu); P (x - mu) = L y is formed below only where it counts.
-        let mut ys = vec![0.0; self.components.len() * d];
-        let mut diff = vec![0.0; d];
-        let mut terms = Vec::with_capacity(self.components.len());
-        for (c, y) in self.components.iter().zip(ys.chunks_mut(d.max(1))) {
-            for ((v, a), m) in diff.iter_mut().zip(&x).zip(&c.mean) {
-                *v = a - m;
-            }
-            for (r, yr) in y.iter_mut().enumerate() {
-                *yr = (r..d).map(|k| c.chol[k * d + r] * diff[k]).sum();
-            }
-            terms.push(c.log_scale - 0.5 * y.iter().map(|v| v * v).sum::<f64>());
+        match self {
+            Self::Mixture(p) => p.energy(pose, scale, grad),
+            Self::Vae(p) => p.energy(pose, scale, grad),
         }
-        let top = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let sum: f64 = terms.iter().map(|t| (t - top).exp()).sum();
-        let log_density = top + sum.ln();
-        // d(-log p)/dx = sum_k gamma_k P_k (x - mu_k), gamma_k the responsibilities;
-        // components with a negligible share of the density add nothing measurable.
-        for ((t, c), y) in terms.iter().zip(&self.components).zip(ys.chunks(d.max(1))) {
-            let gamma = (t - log_density).exp() * scale;
-            if gamma.abs() < 1e-12 * scale.abs().max(f64::MIN_POSITIVE) {
-                continue;
-            }
-            for (slot, &j) in self.indices.iter().enumerate() {
-                for (a, g) in grad[j].iter_mut().enumerate() {
-                    let r = 3 * slot + a;
-                    let p_diff: f64 = (0..=r).map(|k| c.chol[r * d + k] * y[k]).sum();
-                    *g += gamma * p_diff;
-                }
-            }
-        }
-        -log_density
     }
 
-    /// The prior as safetensors bytes (f64 tensors `weights` [K], `means` [K, D],
-    /// `precisions` [K, D, D]; the joints in the metadata).
+    /// The prior as safetensors bytes.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let d = 3 * self.joints.len();
-        let k = self.components.len();
-        let weights: Vec<f64> = self.components.iter().map(|c| c.weight).collect();
-        let means: Vec<f64> = self.components.iter().flat_map(|c| c.mean.iter().copied()).collect();
-        let precisions: Vec<f64> = self.components.iter().flat_map(|c| c.precision.iter().copied()).collect();
-        let bytes = |v: &[f64]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
-        let (w, m, p) = (bytes(&weights), bytes(&means), bytes(&precisions));
-        let views = [
-            ("weights", TensorView::new(Dtype::F64, vec![k], &w)),
-            ("means", TensorView::new(Dtype::F64, vec![k, d], &m)),
-            ("precisions", TensorView::new(Dtype::F64, vec![k, d, d], &p)),
-        ];
-        let views: Vec<(&str, TensorView)> =
-            views.into_iter().map(|(n, v)| (n, v.expect("tensor sizes follow from the prior's own fields"))).collect();
-        let meta = HashMap::from([
-            ("format".to_string(), "empose-pose-prior-1".to_string()),
-            ("joints".to_string(), serde_json::to_string(&self.joints).unwrap_or_default()),
-        ]);
-        safetensors::serialize(views, Some(meta)).expect("in-memory serialisation of valid views")
+        match self {
+            Self::Mixture(p) => p.to_bytes(),
+            Self::Vae(p) => p.to_bytes(),
+        }
     }
 
-    /// Reads a prior written by [`Self::to_bytes`]; `name` stands for the file in errors.
+    /// Reads a prior of either kind; `name` stands for the file in errors.
     pub fn from_bytes(name: &str, bytes: &[u8]) -> Result<Self, FitError> {
-        let bad = |m: String| FitError::Prior(format!("{name}: {m}"));
-        let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| bad(e.to_string()))?;
-        let meta = meta.metadata().clone().unwrap_or_default();
-        if meta.get("format").map(String::as_str) != Some("empose-pose-prior-1") {
-            return Err(bad("not an empose pose prior (metadata 'format' is not 'empose-pose-prior-1')".into()));
+        let meta = metadata(name, bytes)?;
+        match meta.get("format").map(String::as_str) {
+            Some(crate::mixture::FORMAT) => MixturePrior::from_bytes(name, bytes).map(Self::Mixture),
+            Some(crate::vae::FORMAT) => VaePrior::from_bytes(name, bytes).map(Self::Vae),
+            other => Err(FitError::Prior(format!(
+                "{name}: not an empose pose prior (metadata 'format' is {other:?}, expected '{}' or '{}')",
+                crate::mixture::FORMAT,
+                crate::vae::FORMAT
+            ))),
         }
-        let joints: Vec<String> = serde_json::from_str(meta.get("joints").map(String::as_str).unwrap_or(""))
-            .map_err(|e| bad(format!("metadata 'joints': {e}")))?;
-        let st = SafeTensors::deserialize(bytes).map_err(|e| bad(e.to_string()))?;
-        let d = 3 * joints.len();
-        let tensor = |key: &str| -> Result<(Vec<usize>, Vec<f64>), FitError> {
-            let v = st.tensor(key).map_err(|_| bad(format!("missing tensor '{key}'")))?;
-            if v.dtype() != Dtype::F64 {
-                return Err(bad(format!("tensor '{key}' is {:?}, expected F64", v.dtype())));
-            }
-            let values: Vec<f64> =
-                v.data().chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect();
-            if values.iter().any(|x| !x.is_finite()) {
-                return Err(bad(format!("tensor '{key}' holds a non-finite value")));
-            }
-            Ok((v.shape().to_vec(), values))
-        };
-        let (ws, w) = tensor("weights")?;
-        let k = ws.first().copied().unwrap_or(0);
-        let (ms, m) = tensor("means")?;
-        let (ps, p) = tensor("precisions")?;
-        if ws.len() != 1 || k == 0 || ms != [k, d] || ps != [k, d, d] {
-            return Err(bad(format!(
-                "shapes weights {ws:?}, means {ms:?}, precisions {ps:?}; expected [K], [K, {d}], [K, {d}, {d}]"
-            )));
-        }
-        let components = (0..k)
-            .map(|i| Component::new(w[i], m[i * d..(i + 1) * d].to_vec(), p[i * d * d..(i + 1) * d * d].to_vec()))
-            .collect::<Result<_, _>>()
-            .map_err(|e| bad(e.to_string()))?;
-        Ok(Self { joints, indices: Vec::new(), components })
     }
 
     /// Reads a prior file.
@@ -235,127 +91,81 @@ impl PosePrior {
     }
 }
 
-impl Component {
-    fn new(weight: f64, mean: Vec<f64>, precision: Vec<f64>) -> Result<Self, FitError> {
-        let d = mean.len();
-        let scale = precision.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let asymmetric =
-            (0..d).any(|r| (0..r).any(|c| (precision[r * d + c] - precision[c * d + r]).abs() > 1e-9 * scale));
-        if precision.len() != d * d || asymmetric {
-            return Err(FitError::Prior("a component's precision matrix is not symmetric".into()));
-        }
-        let l = nalgebra::DMatrix::from_row_slice(d, d, &precision)
-            .cholesky()
-            .ok_or_else(|| FitError::Prior("a component's precision matrix is not positive definite".into()))?
-            .unpack();
-        let log_det_p = 2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
-        let chol: Vec<f64> = l.transpose().iter().copied().collect();
-        if weight <= 0.0 {
-            return Err(FitError::Prior(format!("a component has weight {weight}")));
-        }
-        let log_scale = weight.ln() + 0.5 * log_det_p - 0.5 * d as f64 * (2.0 * std::f64::consts::PI).ln();
-        Ok(Self { weight, log_scale, mean, precision, chol })
-    }
-}
-
-/// Expectation maximisation of a full-covariance mixture on the rows of `x`,
-/// from linfa's k-means clustering. linfa's own mixture EM (0.8.1) stopped on
-/// a NaN ("Undefined ordering between a tested pair of values") from each of
-/// 5 seeds on 20,000 staged poses, so EM is done here, in log space with the
-/// weights floored: the textbook algorithm (Bishop 2006, Sec. 9.2.2).
-fn em(x: &Array2<f64>, settings: PriorSettings) -> Result<Vec<Component>, FitError> {
-    let (n, d) = x.dim();
-    let k = settings.components.max(1);
-    let rng = rand_xoshiro::Xoshiro256Plus::seed_from_u64(0);
-    let dataset = DatasetBase::from(x.clone());
-    let kmeans = KMeans::params_with_rng(k, rng)
-        .max_n_iterations(100)
-        .tolerance(1e-5)
-        .fit(&dataset)
-        .map_err(|e| FitError::Prior(format!("k-means: {e}")))?;
-    let labels = kmeans.predict(&dataset);
-    let xm = nalgebra::DMatrix::from_row_iterator(n, d, x.iter().copied());
-    let mut resp = nalgebra::DMatrix::<f64>::zeros(n, k);
-    for (i, &l) in labels.iter().enumerate() {
-        resp[(i, l)] = 1.0;
-    }
-    let mut previous = f64::NEG_INFINITY;
-    let mut params = m_step(&xm, &resp, settings.regularisation)?;
-    for _ in 0..settings.max_iterations {
-        let bound = e_step(&xm, &params, &mut resp)?;
-        params = m_step(&xm, &resp, settings.regularisation)?;
-        if (bound - previous).abs() < 1e-6 * bound.abs().max(1.0) {
-            break;
-        }
-        previous = bound;
-    }
-    params
-        .into_iter()
-        .map(|(w, mean, cov)| {
-            let precision = cov
-                .cholesky()
-                .ok_or_else(|| FitError::Prior("a covariance is not positive definite".into()))?
-                .inverse();
-            Component::new(w, mean.iter().copied().collect(), precision.transpose().iter().copied().collect())
-        })
-        .collect()
-}
-
-/// Weight, mean and covariance of one component.
-type Gaussian = (f64, nalgebra::DVector<f64>, nalgebra::DMatrix<f64>);
-
-/// The M-step: each component's weight, mean and covariance (+ `reg` I) from the responsibilities.
-fn m_step(x: &nalgebra::DMatrix<f64>, resp: &nalgebra::DMatrix<f64>, reg: f64) -> Result<Vec<Gaussian>, FitError> {
-    let (n, d) = x.shape();
-    (0..resp.ncols())
-        .map(|c| {
-            let r = resp.column(c);
-            let nk = r.sum().max(1e-9);
-            let mean = x.transpose() * r / nk;
-            let mut centred = x.clone();
-            for (i, mut row) in centred.row_iter_mut().enumerate() {
-                let s = r[i].sqrt();
-                for (v, m) in row.iter_mut().zip(mean.iter()) {
-                    *v = (*v - m) * s;
-                }
-            }
-            let cov = centred.transpose() * &centred / nk + nalgebra::DMatrix::identity(d, d) * reg;
-            Ok(((nk / n as f64).max(1e-12), mean, cov))
-        })
-        .collect()
-}
-
-/// The E-step: responsibilities in place; returns the mean log likelihood.
-fn e_step(x: &nalgebra::DMatrix<f64>, params: &[Gaussian], resp: &mut nalgebra::DMatrix<f64>) -> Result<f64, FitError> {
-    let (n, d) = x.shape();
-    let half_log_2pi = 0.5 * d as f64 * (2.0 * std::f64::consts::PI).ln();
-    for (c, (w, mean, cov)) in params.iter().enumerate() {
-        let chol =
-            cov.clone().cholesky().ok_or_else(|| FitError::Prior("a covariance is not positive definite".into()))?;
-        let l = chol.l();
-        let half_log_det: f64 = l.diagonal().iter().map(|v| v.ln()).sum();
-        let mut centred = x.transpose();
-        for mut col in centred.column_iter_mut() {
-            col -= mean;
-        }
-        let y = l.solve_lower_triangular(&centred).ok_or_else(|| FitError::Prior("singular covariance".into()))?;
-        for i in 0..n {
-            resp[(i, c)] = w.ln() - half_log_2pi - half_log_det - 0.5 * y.column(i).norm_squared();
-        }
-    }
-    let mut total = 0.0;
-    for mut row in resp.row_iter_mut() {
-        let top = row.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let lse = top + row.iter().map(|v| (v - top).exp()).sum::<f64>().ln();
-        total += lse;
-        for v in row.iter_mut() {
-            *v = (*v - lse).exp();
-        }
-    }
-    Ok(total / n as f64)
-}
-
 /// The joints a prior covers on `model`: the articulated ones but the root (its rotation is the heading).
 pub fn prior_joints(model: &BodyModel) -> Vec<usize> {
     (0..model.num_joints()).filter(|&j| model.articulated[j] && model.parents[j].is_some()).collect()
+}
+
+/// The feature vector of `pose`: the axis-angle rotations of the joints `indices`.
+pub(crate) fn features(indices: &[usize], pose: &Pose) -> Vec<f64> {
+    indices.iter().flat_map(|&j| pose.rotations[j].iter().copied()).collect()
+}
+
+/// The feature vectors of `poses` (one rotation per model joint each), checked
+/// for their joint count and finiteness: what the priors learn from.
+pub fn pose_features(model: &BodyModel, indices: &[usize], poses: &[Vec<Vec3>]) -> Result<Vec<Vec<f64>>, FitError> {
+    poses
+        .iter()
+        .map(|pose| {
+            if pose.len() != model.num_joints() {
+                return Err(FitError::Prior(format!(
+                    "a pose has {} joints, the model {}",
+                    pose.len(),
+                    model.num_joints()
+                )));
+            }
+            let row: Vec<f64> = indices.iter().flat_map(|&j| pose[j].iter().copied()).collect();
+            if row.iter().any(|v| !v.is_finite()) {
+                return Err(FitError::Prior("a pose holds a non-finite rotation".into()));
+            }
+            Ok(row)
+        })
+        .collect()
+}
+
+/// The indices in `model` of the joints named `joints`.
+pub(crate) fn bind_joints(joints: &[String], model: &BodyModel) -> Result<Vec<usize>, FitError> {
+    joints
+        .iter()
+        .map(|n| {
+            model
+                .joint_names
+                .iter()
+                .position(|m| m == n)
+                .ok_or_else(|| FitError::Prior(format!("the prior's joint '{n}' is not in body model '{}'", model.id)))
+        })
+        .collect()
+}
+
+/// A safetensors file's metadata; `name` stands for the file in errors.
+pub(crate) fn metadata(name: &str, bytes: &[u8]) -> Result<HashMap<String, String>, FitError> {
+    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| FitError::Prior(format!("{name}: {e}")))?;
+    Ok(meta.metadata().clone().unwrap_or_default())
+}
+
+/// The joint names in a prior file's metadata.
+pub(crate) fn metadata_joints(name: &str, meta: &HashMap<String, String>) -> Result<Vec<String>, FitError> {
+    serde_json::from_str(meta.get("joints").map(String::as_str).unwrap_or(""))
+        .map_err(|e| FitError::Prior(format!("{name}: metadata 'joints': {e}")))
+}
+
+/// Tensor `key` of a prior file as f64 (stored as F32 or F64), with its shape;
+/// a missing, mistyped or non-finite tensor is an error made by `bad`.
+pub(crate) fn read_tensor(
+    st: &SafeTensors,
+    key: &str,
+    bad: &dyn Fn(String) -> FitError,
+) -> Result<(Vec<usize>, Vec<f64>), FitError> {
+    let v = st.tensor(key).map_err(|_| bad(format!("missing tensor '{key}'")))?;
+    let values: Vec<f64> = match v.dtype() {
+        Dtype::F64 => v.data().chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8]))).collect(),
+        Dtype::F32 => {
+            v.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap_or([0; 4])) as f64).collect()
+        }
+        other => return Err(bad(format!("tensor '{key}' is {other:?}, expected F32 or F64"))),
+    };
+    if values.iter().any(|x| !x.is_finite()) {
+        return Err(bad(format!("tensor '{key}' holds a non-finite value")));
+    }
+    Ok((v.shape().to_vec(), values))
 }

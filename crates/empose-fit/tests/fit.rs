@@ -74,7 +74,7 @@ fn prior_energy_gradient_matches_finite_differences() {
 #[test]
 fn em_finds_the_two_stances_the_poses_scatter_around() {
     let m = model();
-    let pr = prior(&m);
+    let PosePrior::Mixture(pr) = prior(&m) else { panic!("learn makes a mixture") };
     let d = 3 * prior_joints(&m).len();
     let mut found: Vec<(f64, f64)> = (0..pr.components()).map(|k| (pr.component(k).1[0], pr.component(k).0)).collect();
     found.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -110,10 +110,10 @@ fn prior_file_round_trips_and_bad_files_are_named() {
     let (mut g1, mut g2) = (vec![Vec3::zeros(); m.num_joints()], vec![Vec3::zeros(); m.num_joints()]);
     let (e1, e2) = (pr.energy(&pose, 1.0, &mut g1), back.energy(&pose, 1.0, &mut g2));
     assert!((e1 - e2).abs() < 1e-9 * e1.abs().max(1.0), "{e1} vs {e2}");
-    assert_eq!(back.joints, pr.joints);
+    assert_eq!(back.joints(), pr.joints());
     let err = PosePrior::from_bytes("p.safetensors", b"not a file").unwrap_err().to_string();
     assert!(err.contains("p.safetensors"), "{err}");
-    let mut renamed = back.clone();
+    let PosePrior::Mixture(mut renamed) = back.clone() else { panic!("a mixture") };
     renamed.joints[0] = "Tail".into();
     let err = renamed.for_model(&m).unwrap_err().to_string();
     assert!(err.contains("'Tail'"), "{err}");

@@ -17,6 +17,7 @@ pub mod adam;
 pub mod nets;
 pub mod options;
 pub mod train;
+pub mod vae;
 
 pub use options::{LossWeights, Resume, TrainOptions};
 pub use train::{StepLosses, Trainer, Validation};
