@@ -12,6 +12,7 @@ mod model_cmd;
 mod motion_cmd;
 mod render_cmd;
 mod sensors_cmd;
+mod stream_cmd;
 #[cfg(feature = "train")]
 mod train_cmd;
 
@@ -82,6 +83,10 @@ enum Command {
     Eval(model_cmd::EvalArgs),
     /// Estimate poses from a sensor recording; writes a motion clip.
     Infer(model_cmd::InferArgs),
+    /// Run the estimator live: sensor packets in over UDP or TCP, poses out on a WebSocket (docs/stream.md).
+    Stream(stream_cmd::StreamArgs),
+    /// Send a recording as a tracker would, with network faults on demand (loss, outages, reordering, jitter).
+    Replay(stream_cmd::ReplayArgs),
     /// Fit the body to a recording frame by frame (optimisation baseline, paper Table 1: pos-ori or pos-only).
     Fit(fit_cmd::FitArgs),
     /// Learn the pose prior of `fit` (a Gaussian mixture over joint rotations) from a motion directory's train split.
@@ -251,6 +256,8 @@ fn main() {
         )),
         Command::Eval(args) => model_cmd::eval(&args),
         Command::Infer(args) => model_cmd::infer(&args),
+        Command::Stream(args) => stream_cmd::stream(&args),
+        Command::Replay(args) => stream_cmd::replay(&args),
         Command::Fit(args) => fit_cmd::fit(&args),
         Command::Prior(args) => fit_cmd::prior(&args),
         Command::Bench { command: None, json } => bench_model::all(json),

@@ -36,6 +36,7 @@ pub const TARGETS: &[(&str, Target)] = &[
     ("checkpoint_config", checkpoint_config),
     ("checkpoint_weights", checkpoint_weights),
     ("prior", prior),
+    ("stream_packet", stream_packet),
 ];
 
 const ORIGIN: &str = "<fuzz input>";
@@ -304,6 +305,41 @@ fn demo_bvh() -> &'static Bvh {
         let target = open_target();
         bvh_from_clip(&clip, &target.parents, &target.rest_joints)
     })
+}
+
+/// Sensor packets (`empose stream`): the bytes cut into packets as a TCP reader
+/// frames them (the declared length, else one byte skipped), each parsed; every
+/// parsed packet encodes back to its bytes and goes through frame assembly,
+/// whose frames must leave in order with finite readings.
+pub fn stream_packet(data: &[u8]) -> bool {
+    use empose_stream::{Assembler, AssemblerSettings, Frame, Packet};
+    use std::time::Duration;
+    let settings = AssemblerSettings { sensors: 12, window: 1, max_wait: Duration::from_millis(5) };
+    let mut assembler = Assembler::new(settings);
+    let (mut rest, mut accepted, mut t) = (data, false, Duration::ZERO);
+    let mut frames: Vec<Frame> = Vec::new();
+    while !rest.is_empty() {
+        let len = Packet::declared_len(rest).unwrap_or(1).clamp(1, rest.len());
+        let (bytes, tail) = rest.split_at(len);
+        rest = tail;
+        if let Ok(packet) = Packet::decode(bytes) {
+            assert_eq!(packet.encode(), bytes, "a parsed packet encodes back to its bytes");
+            accepted = true;
+            t += Duration::from_millis(1);
+            frames.extend(assembler.push(&packet, t));
+        }
+    }
+    frames.extend(assembler.finish());
+    let resynced = assembler.counts.resyncs > 0;
+    for (i, f) in frames.iter().enumerate() {
+        assert_eq!((f.readings.len(), f.mask.len()), (12, 12));
+        assert!(f.readings.iter().zip(&f.mask).all(|(r, &m)| !m || r.position.iter().all(|v| v.is_finite())));
+        if i > 0 && !resynced {
+            let step = f.sequence.wrapping_sub(frames[i - 1].sequence) as i32;
+            assert!(step > 0, "frames leave in order");
+        }
+    }
+    accepted
 }
 
 #[cfg(test)]

@@ -1,0 +1,221 @@
+//! `empose stream` (sensor packets in, poses out on a WebSocket) and `empose
+//! replay` (a recording sent as a tracker would, with network faults): docs/stream.md.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context, Result};
+use clap::Args;
+use serde_json::json;
+
+use empose_body::BodyModel;
+use empose_model::Estimator;
+use empose_sensors::{Recording, Subject};
+use empose_stream::replay::{schedule, send};
+use empose_stream::{AssemblerSettings, Endpoint, Faults, SensorSample, ServerSettings};
+
+#[derive(Args)]
+pub struct StreamArgs {
+    /// Checkpoint directory (its sensor list gives the packets' sensor ids: id i is its i-th sensor).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Calibrated subject (TOML from `empose calibrate`); default: no offsets.
+    #[arg(long)]
+    subject: Option<PathBuf>,
+    /// Body-model .npz the checkpoint was trained on; default: the embedded open model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Where sensor packets come in: udp://HOST:PORT or tcp://HOST:PORT.
+    #[arg(long)]
+    listen: String,
+    /// WebSocket endpoint for the poses, HOST:PORT (JSON; `?format=binary` in the URL for binary).
+    #[arg(long)]
+    ws: Option<String>,
+    /// Frames a newer complete frame may be ahead before an incomplete one is sent on masked
+    /// (0: at once, the least latency; more puts reordered packets back in order).
+    #[arg(long, default_value_t = 0)]
+    reorder_window: u32,
+    /// The longest a frame waits for its missing packets, milliseconds.
+    #[arg(long, default_value_t = 20.0)]
+    max_wait_ms: f64,
+    /// Poses a WebSocket client may fall behind before it loses frames (counted and reported to it).
+    #[arg(long, default_value_t = 256)]
+    client_queue: usize,
+    /// Stop after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Print the final figures as one JSON object on stdout (logs go to stderr).
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn stream(a: &StreamArgs) -> Result<()> {
+    let listen = Endpoint::parse(&a.listen).map_err(|e| anyhow!("--listen {e}"))?;
+    let ws =
+        a.ws.as_deref().map(|s| s.parse().map_err(|e| anyhow!("--ws '{s}': expected HOST:PORT ({e})"))).transpose()?;
+    if !(a.max_wait_ms >= 0.0 && a.max_wait_ms.is_finite()) || a.seconds.is_some_and(|s| s.is_nan() || s <= 0.0) {
+        bail!("--max-wait-ms must be >= 0 and --seconds > 0");
+    }
+    let mut est = Estimator::load(&a.checkpoint, BodyModel::load_or_default(a.model.as_deref())?)?;
+    if let Some(p) = &a.subject {
+        let offsets = Subject::from_file(p)?.mean_offsets(&est.config.sensors)?;
+        est = est.with_offsets(offsets)?;
+    }
+    let sensors = est.config.sensors.len();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let settings = ServerSettings {
+        listen,
+        ws,
+        assembler: AssemblerSettings {
+            sensors,
+            window: a.reorder_window,
+            max_wait: Duration::from_secs_f64(a.max_wait_ms / 1000.0),
+        },
+        client_queue: a.client_queue,
+        duration: a.seconds.map(Duration::from_secs_f64),
+        ready: Some(ready_tx),
+    };
+    let names = est.config.sensors.clone();
+    let announce = std::thread::spawn(move || {
+        if let Ok(bound) = ready_rx.recv() {
+            let packets = match bound.packets {
+                Endpoint::Udp(a) => format!("udp://{a}"),
+                Endpoint::Tcp(a) => format!("tcp://{a}"),
+            };
+            eprintln!("sensor packets on {packets} (ids 0-{}: {})", names.len() - 1, names.join(", "));
+            if let Some(w) = bound.ws {
+                eprintln!("poses on ws://{w} (JSON; ws://{w}/?format=binary for binary)");
+            }
+        }
+    });
+    let stats = empose_stream::serve(est, settings).map_err(|e| anyhow!(e))?;
+    let _ = announce.join();
+    if a.json {
+        return crate::print_json(&serde_json::to_value(&stats)?);
+    }
+    eprintln!(
+        "{} packets ({} malformed), {} frames ({} incomplete, {} lost, {} late packets), {} poses; latency median {} us, p99 {} us",
+        stats.packets_in,
+        stats.malformed,
+        stats.assembly.frames,
+        stats.assembly.incomplete,
+        stats.assembly.lost,
+        stats.assembly.late,
+        stats.poses,
+        stats.latency_us_median.map_or("-".into(), |v| format!("{v:.0}")),
+        stats.latency_us_p99.map_or("-".into(), |v| format!("{v:.0}"))
+    );
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct ReplayArgs {
+    /// Sensor recording (.npz, empose or EM-POSE layout).
+    recording: PathBuf,
+    /// Where to send: udp://HOST:PORT or tcp://HOST:PORT.
+    #[arg(long)]
+    to: String,
+    /// The receiver's sensor order, which the packets' ids follow: a checkpoint directory
+    /// (its sensor list) or comma-separated names; default: the shipped 12-sensor model's.
+    #[arg(long)]
+    sensors: Option<String>,
+    /// Frames per second (default: the recording's).
+    #[arg(long)]
+    rate: Option<f64>,
+    /// Probability that a packet is lost.
+    #[arg(long, default_value_t = 0.0)]
+    loss: f64,
+    /// Outages of this many milliseconds, one a second on average (0: none).
+    #[arg(long, default_value_t = 0.0)]
+    burst: f64,
+    /// Probability that a packet is sent after the one behind it.
+    #[arg(long, default_value_t = 0.0)]
+    reorder: f64,
+    /// Each packet is delayed by up to this many milliseconds (uniformly).
+    #[arg(long, default_value_t = 0.0)]
+    jitter: f64,
+    /// Sensor samples per packet (a frame of more is split across packets).
+    #[arg(long, default_value_t = 12)]
+    per_packet: usize,
+    /// Seed of the faults.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print what was sent as one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The shipped 12-sensor model's sensor order: what `replay` sends by default.
+const SHIPPED_12: &str = include_str!("../../../assets/models/lgd-rnn-12/config.json");
+
+fn sensor_order(spec: Option<&str>) -> Result<Vec<String>> {
+    let config = |text: &str, origin: &str| -> Result<Vec<String>> {
+        let v: serde_json::Value = serde_json::from_str(text).with_context(|| origin.to_string())?;
+        serde_json::from_value(v["sensors"].clone()).with_context(|| format!("{origin}: field 'sensors'"))
+    };
+    match spec {
+        None => config(SHIPPED_12, "the shipped lgd-rnn-12 config.json"),
+        Some(s) if std::path::Path::new(s).is_dir() => {
+            let path = std::path::Path::new(s).join("config.json");
+            config(
+                &std::fs::read_to_string(&path).with_context(|| path.display().to_string())?,
+                &path.display().to_string(),
+            )
+        }
+        Some(s) => Ok(s.split(',').map(|n| n.trim().to_string()).filter(|n| !n.is_empty()).collect()),
+    }
+}
+
+pub fn replay(a: &ReplayArgs) -> Result<()> {
+    let to = Endpoint::parse(&a.to).map_err(|e| anyhow!("--to {e}"))?;
+    for (flag, p) in [("--loss", a.loss), ("--reorder", a.reorder)] {
+        if !(0.0..=1.0).contains(&p) {
+            bail!("{flag} {p}: expected a probability in [0, 1]");
+        }
+    }
+    if !(a.burst >= 0.0 && a.jitter >= 0.0) || a.per_packet == 0 {
+        bail!("--burst and --jitter must be >= 0 and --per-packet at least 1");
+    }
+    let names = sensor_order(a.sensors.as_deref())?;
+    if names.is_empty() || names.len() > 255 {
+        bail!("--sensors: {} sensors; expected 1 to 255", names.len());
+    }
+    let rec = Recording::open(&a.recording)?;
+    let inputs = empose_synth::sensor_inputs(&rec, &names, true).with_context(|| a.recording.display().to_string())?;
+    let rate = match a.rate {
+        Some(r) if r > 0.0 && r.is_finite() => r,
+        Some(r) => bail!("--rate {r}: expected frames per second > 0"),
+        None => empose_synth::recorded_fps(&rec)
+            .with_context(|| a.recording.display().to_string())?
+            .unwrap_or(empose_sensors::recording::EMPOSE_FPS),
+    };
+    let s = names.len();
+    let frames: Vec<Vec<SensorSample>> = inputs
+        .readings
+        .chunks(s)
+        .zip(inputs.mask.chunks(s))
+        .map(|(r, m)| {
+            (0..s)
+                .map(|i| if m[i] { SensorSample::from_reading(i as u8, &r[i]) } else { SensorSample::missing(i as u8) })
+                .collect()
+        })
+        .collect();
+    let faults = Faults { loss: a.loss, burst_ms: a.burst, reorder: a.reorder, jitter_ms: a.jitter, seed: a.seed };
+    let (plan, counts) = schedule(&frames, rate, a.per_packet, &faults);
+    eprintln!(
+        "sending {} frames at {rate} frames/s to {} ({} packets, {} lost)",
+        frames.len(),
+        a.to,
+        counts.sent,
+        counts.lost + counts.burst_lost
+    );
+    send(&plan, to).with_context(|| format!("sending to {}", a.to))?;
+    if a.json {
+        return crate::print_json(&json!({"to": a.to, "rate": rate, "sensors": names, "counts": counts}));
+    }
+    eprintln!(
+        "sent {} of {} packets ({} lost at random, {} in outages, {} reordered)",
+        counts.sent, counts.packets, counts.lost, counts.burst_lost, counts.reordered
+    );
+    Ok(())
+}

@@ -1,0 +1,16 @@
+//! Live EM-POSE: sensors in over the network, poses out to apps. The packet
+//! format a tracker sends (`packet`, docs/stream.md), the assembly of frames
+//! from packets that arrive late, twice, out of order, split or not at all
+//! (`assembler`), and the server that runs the causal estimator on them.
+//! The packet parser and the assembler take any bytes without panicking
+//! (fuzzed: `fuzz/fuzz_targets/stream_packet.rs`).
+
+pub mod assembler;
+pub mod packet;
+pub mod replay;
+pub mod server;
+
+pub use assembler::{Assembler, AssemblerSettings, Counts, Frame};
+pub use packet::{Packet, PacketError, SensorSample, Status};
+pub use replay::{Faults, ReplayCounts};
+pub use server::{serve, Bound, Endpoint, ServerSettings, StreamStats};

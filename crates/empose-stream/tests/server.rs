@@ -1,0 +1,159 @@
+//! The server end to end on loopback: the demo walk's sensors replayed with 20%
+//! loss (UDP) and whole (TCP) reach the shipped 12-sensor model, and every frame
+//! that arrived comes back on the WebSocket as the pose the same estimator
+//! gives offline for the same frames; binary clients get the same poses.
+
+use std::path::Path;
+use std::sync::mpsc;
+use std::time::Duration;
+
+use empose_body::{BodyModel, Kinematics, Pose};
+use empose_model::Estimator;
+use empose_motion::MotionClip;
+use empose_sensors::RigState;
+use empose_stream::replay::{schedule, send};
+use empose_stream::server::{BINARY_DROPPED_AT, POSE_MAGIC};
+use empose_stream::{serve, AssemblerSettings, Endpoint, Faults, Packet, SensorSample, ServerSettings};
+
+fn root() -> &'static Path {
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."))
+}
+
+fn estimator() -> Estimator {
+    Estimator::load(&root().join("assets/models/lgd-rnn-12"), BodyModel::open_default()).unwrap()
+}
+
+/// The demo walk's ideal sensor samples, in the checkpoint's sensor order, `n` frames.
+fn frames(est: &Estimator, n: usize) -> Vec<Vec<SensorSample>> {
+    let clip = MotionClip::read(&root().join("assets/motion/demo-walk.npz")).unwrap();
+    let model = &est.model;
+    let rig = empose_model::estimator::rig_for(model, &est.config.sensors).unwrap();
+    let j = model.num_joints();
+    let mut state = RigState::default();
+    (0..n.min(clip.frames()))
+        .map(|f| {
+            let pose = Pose::from_parts(model, &clip.poses[f * j..(f + 1) * j], clip.trans[f], &clip.betas);
+            rig.read(model, &pose, &[], &mut state);
+            state.readings.iter().enumerate().map(|(i, r)| SensorSample::from_reading(i as u8, r)).collect()
+        })
+        .collect()
+}
+
+/// Starts a server for `seconds` on free loopback ports; its packet and WebSocket addresses.
+fn start(listen: Endpoint, seconds: f64) -> (std::thread::JoinHandle<empose_stream::StreamStats>, Endpoint, String) {
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let settings = ServerSettings {
+        listen,
+        ws: Some("127.0.0.1:0".parse().unwrap()),
+        assembler: AssemblerSettings { sensors: 12, window: 0, max_wait: Duration::from_millis(20) },
+        client_queue: 1024,
+        duration: Some(Duration::from_secs_f64(seconds)),
+        ready: Some(ready_tx),
+    };
+    let server = std::thread::spawn(move || serve(estimator(), settings).unwrap());
+    let bound = ready_rx.recv_timeout(Duration::from_secs(20)).unwrap();
+    (server, bound.packets, format!("ws://{}", bound.ws.unwrap()))
+}
+
+/// The joint positions the estimator gives, streaming, for the frames that were sent.
+fn offline(est: &Estimator, frames: &[Vec<SensorSample>], sent: &[u32]) -> Vec<Vec<[f64; 3]>> {
+    let mut stream = est.stream().unwrap();
+    let mut kin = Kinematics::default();
+    sent.iter()
+        .map(|&k| {
+            let samples = &frames[k as usize];
+            let readings: Vec<_> = samples.iter().map(|s| s.reading().unwrap()).collect();
+            let pose = stream.push(&readings, &vec![true; readings.len()]).unwrap();
+            kin.update(&est.model, &pose);
+            kin.positions.iter().map(|p| [p.x, p.y, p.z]).collect()
+        })
+        .collect()
+}
+
+fn read_json(
+    ws: &mut tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>>,
+) -> Vec<serde_json::Value> {
+    let mut out = Vec::new();
+    while let Ok(msg) = ws.read() {
+        match msg {
+            tungstenite::Message::Text(t) => out.push(serde_json::from_str(&t).unwrap()),
+            tungstenite::Message::Close(_) => break,
+            _ => {}
+        }
+    }
+    out
+}
+
+#[test]
+fn poses_of_every_frame_that_arrived_come_back_over_udp_with_loss() {
+    let est = estimator();
+    let frames = frames(&est, 240);
+    let (server, packets, ws_url) = start(Endpoint::Udp("127.0.0.1:0".parse().unwrap()), 4.0);
+    let (mut ws, _) = tungstenite::connect(&ws_url).unwrap();
+    let faults = Faults { loss: 0.2, seed: 3, ..Default::default() };
+    let (plan, counts) = schedule(&frames, 120.0, 12, &faults);
+    assert!(counts.lost > 20 && counts.sent == plan.len() as u64, "{counts:?}");
+    let sent: Vec<u32> = plan.iter().map(|p| Packet::decode(&p.bytes).unwrap().sequence).collect();
+    send(&plan, packets).unwrap();
+    let messages = read_json(&mut ws);
+    let stats = server.join().unwrap();
+    assert_eq!(messages[0]["type"], "hello");
+    assert_eq!(messages[0]["sensors"].as_array().unwrap().len(), 12);
+    let poses: Vec<&serde_json::Value> = messages.iter().filter(|m| m["type"] == "pose").collect();
+    // Loopback loses nothing: one pose per frame sent, in order, none dropped for this client.
+    assert_eq!(poses.len(), sent.len(), "{stats:?}");
+    assert_eq!(stats.poses as usize, sent.len());
+    assert_eq!((stats.malformed, stats.assembly.late, stats.client_dropped), (0, 0, 0));
+    assert_eq!(stats.assembly.lost, (sent.last().unwrap() - sent[0] + 1) as u64 - sent.len() as u64);
+    let expected = offline(&est, &frames, &sent);
+    for ((msg, want), &seq) in poses.iter().zip(&expected).zip(&sent) {
+        assert_eq!(msg["seq"], seq);
+        assert_eq!(msg["dropped"], 0);
+        let joints = msg["joints"].as_array().unwrap();
+        assert_eq!(joints.len(), est.model.num_joints());
+        for (got, want) in joints.iter().zip(want) {
+            for (a, wa) in want.iter().enumerate() {
+                let g = got[a].as_f64().unwrap();
+                assert!((g - wa).abs() < 1e-5, "frame {seq}: {g} vs {wa}");
+            }
+        }
+    }
+    assert!(stats.latency_us_p99.unwrap() < 1e6);
+}
+
+#[test]
+fn tcp_packets_and_binary_clients() {
+    let est = estimator();
+    let frames = frames(&est, 60);
+    let (server, packets, ws_url) = start(Endpoint::Tcp("127.0.0.1:0".parse().unwrap()), 3.0);
+    let (mut ws, _) = tungstenite::connect(format!("{ws_url}/?format=binary")).unwrap();
+    // Frames split 5 samples a packet, and a garbage byte run between two packets.
+    let (mut plan, _) = schedule(&frames, 120.0, 5, &Faults::default());
+    plan[7].bytes.splice(0..0, [0xff, 0x00, 0x13]);
+    send(&plan, packets).unwrap();
+    let mut poses = Vec::new();
+    while let Ok(msg) = ws.read() {
+        match msg {
+            tungstenite::Message::Binary(b) => poses.push(b.to_vec()),
+            tungstenite::Message::Close(_) => break,
+            _ => {}
+        }
+    }
+    let stats = server.join().unwrap();
+    assert_eq!(poses.len(), 60, "{stats:?}");
+    assert_eq!(stats.malformed, 3, "one per skipped byte");
+    let expected = offline(&est, &frames, &(0..60).collect::<Vec<u32>>());
+    let nj = est.model.num_joints();
+    for (k, (b, want)) in poses.iter().zip(&expected).enumerate() {
+        assert_eq!(b[..4], POSE_MAGIC);
+        assert_eq!(u32::from_le_bytes(b[4..8].try_into().unwrap()), k as u32);
+        assert_eq!(u32::from_le_bytes(b[BINARY_DROPPED_AT..BINARY_DROPPED_AT + 4].try_into().unwrap()), 0);
+        assert_eq!(u16::from_le_bytes(b[28..30].try_into().unwrap()) as usize, nj);
+        let f = |i: usize| f32::from_le_bytes(b[32 + 4 * i..36 + 4 * i].try_into().unwrap()) as f64;
+        for (jn, w) in want.iter().enumerate() {
+            for (a, wa) in w.iter().enumerate() {
+                assert!((f(3 * jn + a) - wa).abs() < 1e-5);
+            }
+        }
+    }
+}

@@ -1,0 +1,7 @@
+//! The sensor packet parser and frame assembly of `empose stream` must take any bytes without a
+//! panic (the body is shared with the corpus replay test: `empose_fuzz_targets::stream_packet`).
+#![no_main]
+
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    empose_fuzz_targets::stream_packet(data);
+});
