@@ -14,7 +14,7 @@
 # With debug assertions and overflow checks (-a), as the replay test runs.
 set -euo pipefail
 cd "$(dirname "$0")"
-all=(npz_recording checkpoint_weights npz_body_model npz_clip npz_amass json_manifest checkpoint_config toml_placement toml_map toml_limits toml_subject toml_profile bvh prior stream_packet)
+all=(npz_recording checkpoint_weights npz_body_model npz_clip npz_amass json_manifest checkpoint_config toml_placement toml_map toml_limits toml_subject toml_profile bvh prior stream_packet stream_record)
 log="${FUZZ_LOG:-/tmp/empose-fuzz}"
 mkdir -p "$log"
 cargo +nightly fuzz build -O -a -s none

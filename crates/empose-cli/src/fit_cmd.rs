@@ -14,7 +14,7 @@ use empose_fit::{FitMethod, FitSettings, Fitter, PosePrior, PriorSettings};
 use empose_model::Estimator;
 use empose_motion::split::Split;
 use empose_motion::MotionClip;
-use empose_sensors::{Placement, Recording, SensorRig, Subject};
+use empose_sensors::{Placement, SensorRig, Subject};
 use empose_synth::{Clips, PoseMethod, Refined};
 
 /// The pose prior shipped with empose: learned by `empose prior` from the train
@@ -177,7 +177,7 @@ pub fn fit(a: &FitArgs) -> Result<()> {
     }
     let parts = FitParts::new(&a.method, &a.options, BodyModel::load_or_default(a.model.as_deref())?)?;
     let fitter = parts.fitter();
-    let rec = Recording::open(&a.input)?;
+    let rec = crate::open_recording(&a.input)?;
     let names = parts.rig.names.clone();
     let empose_synth::SensorInputs { readings, mask, .. } =
         empose_synth::sensor_inputs(&rec, &names, false).with_context(|| a.input.display().to_string())?;

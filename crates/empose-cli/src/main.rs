@@ -278,6 +278,27 @@ fn main() {
     }
 }
 
+/// Whether `path` is a stream recording (`stream --record`) rather than an `.npz`.
+pub(crate) fn is_stream_record(path: &std::path::Path) -> bool {
+    use std::io::Read;
+    let mut head = vec![0u8; empose_stream::record::MAGIC.len()];
+    std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut head)).is_ok()
+        && empose_stream::record::is_stream_record(&head)
+}
+
+/// A sensor recording: an `.npz` (empose or EM-POSE layout) or a stream recording
+/// (`stream --record`), whose cut-short end, if any, is reported on stderr.
+pub(crate) fn open_recording(path: &std::path::Path) -> anyhow::Result<empose_sensors::Recording> {
+    if !is_stream_record(path) {
+        return Ok(empose_sensors::Recording::open(path)?);
+    }
+    let read = empose_stream::record::read(path)?;
+    if let Some(why) = &read.stopped {
+        eprintln!("{}: read {} packets; stopped at {why} (the end a crash cut short)", path.display(), read.packets);
+    }
+    Ok(read.recording)
+}
+
 /// Prints a serialisable value as one JSON object on stdout.
 pub(crate) fn print_json(value: &serde_json::Value) -> anyhow::Result<()> {
     use std::io::Write;

@@ -189,6 +189,12 @@ pub fn sequences(
             }
             continue;
         }
+        if crate::is_stream_record(path) {
+            bail!(
+                "{}: a stream recording has no ground truth to score against (`empose infer` takes it)",
+                path.display()
+            );
+        }
         let reader = empose_npz::NpzReader::open(path)?;
         if reader.has("sensor_pos") {
             let rec = Recording::open(path)?;
@@ -392,7 +398,7 @@ pub fn estimate_recording(
 ) -> Result<(Estimator, Vec<Pose>, Recording, f64)> {
     let est = Estimator::load(checkpoint, model)?;
     let names = est.config.sensors.clone();
-    let recorded = Recording::open(input)?;
+    let recorded = crate::open_recording(input)?;
     let rate = checkpoint_rate(&recorded, &est, input)?;
     let run = rate.apply(&recorded);
     let empose_synth::SensorInputs { readings, mask, .. } =

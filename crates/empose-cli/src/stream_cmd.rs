@@ -10,7 +10,7 @@ use serde_json::json;
 
 use empose_body::BodyModel;
 use empose_model::Estimator;
-use empose_sensors::{Recording, Subject};
+use empose_sensors::Subject;
 use empose_stream::replay::{schedule, send};
 use empose_stream::{AssemblerSettings, Endpoint, Faults, SensorSample, ServerSettings};
 
@@ -41,6 +41,10 @@ pub struct StreamArgs {
     /// Poses a WebSocket client may fall behind before it loses frames (counted and reported to it).
     #[arg(long, default_value_t = 256)]
     client_queue: usize,
+    /// Append every packet that arrives to this new file, as it arrives (a crash loses at most
+    /// half a second); `infer`, `fit` and `replay` read it.
+    #[arg(long)]
+    record: Option<PathBuf>,
     /// Stop after this many seconds (default: run until Ctrl-C).
     #[arg(long)]
     seconds: Option<f64>,
@@ -74,6 +78,7 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
         client_queue: a.client_queue,
         duration: a.seconds.map(Duration::from_secs_f64),
         ready: Some(ready_tx),
+        record: a.record.clone(),
     };
     let names = est.config.sensors.clone();
     let announce = std::thread::spawn(move || {
@@ -110,7 +115,7 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
 
 #[derive(Args)]
 pub struct ReplayArgs {
-    /// Sensor recording (.npz, empose or EM-POSE layout).
+    /// Sensor recording (.npz, empose or EM-POSE layout, or a `stream --record` file).
     recording: PathBuf,
     /// Where to send: udp://HOST:PORT or tcp://HOST:PORT.
     #[arg(long)]
@@ -180,7 +185,7 @@ pub fn replay(a: &ReplayArgs) -> Result<()> {
     if names.is_empty() || names.len() > 255 {
         bail!("--sensors: {} sensors; expected 1 to 255", names.len());
     }
-    let rec = Recording::open(&a.recording)?;
+    let rec = crate::open_recording(&a.recording)?;
     let inputs = empose_synth::sensor_inputs(&rec, &names, true).with_context(|| a.recording.display().to_string())?;
     let rate = match a.rate {
         Some(r) if r > 0.0 && r.is_finite() => r,

@@ -37,6 +37,7 @@ pub const TARGETS: &[(&str, Target)] = &[
     ("checkpoint_weights", checkpoint_weights),
     ("prior", prior),
     ("stream_packet", stream_packet),
+    ("stream_record", stream_record),
 ];
 
 const ORIGIN: &str = "<fuzz input>";
@@ -340,6 +341,18 @@ pub fn stream_packet(data: &[u8]) -> bool {
         }
     }
     accepted
+}
+
+/// A stream recording (`stream --record`, read by `infer`): read whole; what it
+/// reads is one reading and one mask entry per sensor and frame, with a
+/// timestamp per frame that never goes back.
+pub fn stream_record(data: &[u8]) -> bool {
+    let Ok(read) = empose_stream::record::from_bytes(ORIGIN, data) else { return false };
+    let rec = &read.recording;
+    let s = rec.sensor_names.len();
+    assert_eq!(rec.readings.len(), rec.timestamps.len() * s);
+    assert_eq!(rec.mask.len(), rec.readings.len());
+    true
 }
 
 #[cfg(test)]

@@ -1,12 +1,14 @@
 //! Live EM-POSE: sensors in over the network, poses out to apps. The packet
 //! format a tracker sends (`packet`, docs/stream.md), the assembly of frames
 //! from packets that arrive late, twice, out of order, split or not at all
-//! (`assembler`), and the server that runs the causal estimator on them.
+//! (`assembler`), the server that runs the causal estimator on them, the
+//! crash-safe recording of what arrives (`record`), and `replay`.
 //! The packet parser and the assembler take any bytes without panicking
 //! (fuzzed: `fuzz/fuzz_targets/stream_packet.rs`).
 
 pub mod assembler;
 pub mod packet;
+pub mod record;
 pub mod replay;
 pub mod server;
 

@@ -21,6 +21,7 @@ use tokio_tungstenite::tungstenite::Message;
 
 use crate::assembler::{Assembler, AssemblerSettings, Counts, Frame};
 use crate::packet::{Packet, HEADER_LEN};
+use crate::record::Recorder;
 
 /// A network endpoint for sensor packets: where a server listens, where `replay` sends.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,6 +61,8 @@ pub struct ServerSettings {
     pub duration: Option<Duration>,
     /// Told the bound addresses once the server listens (port 0 picks a free one).
     pub ready: Option<mpsc::Sender<Bound>>,
+    /// Every packet that arrives is appended to this new file (`record`).
+    pub record: Option<std::path::PathBuf>,
 }
 
 /// The addresses a server listens on.
@@ -86,6 +89,8 @@ pub struct StreamStats {
     pub poses: u64,
     /// Frames the estimator refused (reported on stderr).
     pub estimator_errors: u64,
+    /// Packets written to the recording.
+    pub recorded: u64,
     /// WebSocket clients served.
     pub clients: u64,
     /// Poses not delivered to a slow client, summed over clients.
@@ -127,6 +132,9 @@ struct PoseJson<'a> {
     root_translation: [f32; 3],
     betas: &'a [f64],
 }
+
+/// Bytes the kernel may hold for a WebSocket client (SO_SNDBUF).
+pub const CLIENT_SEND_BUFFER: usize = 64 * 1024;
 
 /// The magic of a binary pose message.
 pub const POSE_MAGIC: [u8; 4] = *b"EMPO";
@@ -210,11 +218,15 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
     })
     .unwrap_or_default();
     let assembly: AssemblyReport = Arc::new(Mutex::new(Report::default()));
+    let recorder = match &settings.record {
+        Some(path) => Some(Recorder::create(path, &estimator.config.sensors).map_err(|e| e.to_string())?),
+        None => None,
+    };
     let worker = {
         let (poses, assembly, asm) = (poses.clone(), assembly.clone(), settings.assembler);
         std::thread::Builder::new()
             .name("empose-estimator".into())
-            .spawn(move || estimate_loop(&estimator, asm, rx, &poses, epoch, &assembly))
+            .spawn(move || estimate_loop(&estimator, asm, rx, &poses, epoch, &assembly, recorder))
             .map_err(|e| format!("starting the estimator thread: {e}"))?
     };
     let result: Result<(), String> = runtime.block_on(async {
@@ -264,7 +276,7 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
     let _ = worker.join();
     result?;
     let report = assembly.lock().map(|g| g.clone()).unwrap_or_default();
-    let (counts, poses_done, errors) = (report.counts, report.poses, report.errors);
+    let (counts, poses_done, errors, recorded) = (report.counts, report.poses, report.errors, report.recorded);
     let pick = |q: f64| report.latency.quantile(q);
     Ok(StreamStats {
         packets_in: shared.packets_in.load(Ordering::Relaxed),
@@ -273,6 +285,7 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
         assembly: counts,
         poses: poses_done,
         estimator_errors: errors,
+        recorded,
         clients: shared.clients.load(Ordering::Relaxed),
         client_dropped: shared.client_dropped.load(Ordering::Relaxed),
         latency_us_median: pick(0.5),
@@ -323,6 +336,7 @@ struct Report {
     counts: Counts,
     poses: u64,
     errors: u64,
+    recorded: u64,
     latency: Histogram,
 }
 
@@ -336,6 +350,7 @@ fn estimate_loop(
     poses: &broadcast::Sender<PoseMessage>,
     epoch: Instant,
     report: &AssemblyReport,
+    mut recorder: Option<Recorder>,
 ) {
     let mut assembler = Assembler::new(settings);
     let Ok(mut stream) = estimator.stream() else { return };
@@ -344,7 +359,16 @@ fn estimate_loop(
     let mut published = Instant::now();
     loop {
         let (frames, last) = match rx.recv_timeout(Duration::from_millis(1)) {
-            Ok(Input::Packet(p, at)) => (assembler.push(&p, at), false),
+            Ok(Input::Packet(p, at)) => {
+                if let Some(r) = &mut recorder {
+                    // Written before it is estimated: what arrived is kept even if the estimate fails.
+                    if let Err(e) = r.append(at, &p.encode()) {
+                        eprintln!("recording stopped: {e}");
+                        recorder = None;
+                    }
+                }
+                (assembler.push(&p, at), false)
+            }
             Err(mpsc::RecvTimeoutError::Timeout) => (assembler.tick(epoch.elapsed()), false),
             Err(mpsc::RecvTimeoutError::Disconnected) => (assembler.finish(), true),
         };
@@ -364,6 +388,14 @@ fn estimate_loop(
                     }
                 }
             }
+        }
+        if let Some(r) = &mut recorder {
+            let flushed = if last { r.flush() } else { r.flush_if_due() };
+            if let Err(e) = flushed {
+                eprintln!("recording stopped: {e}");
+                recorder = None;
+            }
+            report_here.recorded = recorder.as_ref().map_or(report_here.recorded, |r| r.packets);
         }
         // The shared copy is for the final report and progress: a tenth of a second old at most.
         if last || published.elapsed() >= Duration::from_millis(100) {
@@ -446,6 +478,9 @@ async fn ws_accept_loop(
 /// One WebSocket client: `?format=binary` in the request path asks for binary poses.
 async fn ws_client(conn: TcpStream, mut rx: broadcast::Receiver<PoseMessage>, hello: Arc<str>, shared: Arc<Shared>) {
     let _ = conn.set_nodelay(true);
+    // A small send buffer: a client that stops reading is noticed within a few
+    // dozen poses, instead of after megabytes of them queued in the kernel.
+    let _ = socket2::SockRef::from(&conn).set_send_buffer_size(CLIENT_SEND_BUFFER);
     let binary = Arc::new(std::sync::atomic::AtomicBool::new(false));
     let flag = binary.clone();
     let callback = move |req: &tokio_tungstenite::tungstenite::handshake::server::Request,

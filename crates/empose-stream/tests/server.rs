@@ -49,6 +49,7 @@ fn start(listen: Endpoint, seconds: f64) -> (std::thread::JoinHandle<empose_stre
         client_queue: 1024,
         duration: Some(Duration::from_secs_f64(seconds)),
         ready: Some(ready_tx),
+        record: None,
     };
     let server = std::thread::spawn(move || serve(estimator(), settings).unwrap());
     let bound = ready_rx.recv_timeout(Duration::from_secs(20)).unwrap();
@@ -70,9 +71,7 @@ fn offline(est: &Estimator, frames: &[Vec<SensorSample>], sent: &[u32]) -> Vec<V
         .collect()
 }
 
-fn read_json(
-    ws: &mut tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>>,
-) -> Vec<serde_json::Value> {
+fn read_json<S: std::io::Read + std::io::Write>(ws: &mut tungstenite::WebSocket<S>) -> Vec<serde_json::Value> {
     let mut out = Vec::new();
     while let Ok(msg) = ws.read() {
         match msg {
@@ -156,4 +155,57 @@ fn tcp_packets_and_binary_clients() {
             }
         }
     }
+}
+
+/// A client on a socket with a 16 kB receive buffer: a slow reader's backlog stays at the server.
+fn small_client(url: &str) -> tungstenite::WebSocket<std::net::TcpStream> {
+    let addr: std::net::SocketAddr = url.trim_start_matches("ws://").parse().unwrap();
+    let socket = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::STREAM, None).unwrap();
+    socket.set_recv_buffer_size(16 * 1024).unwrap();
+    socket.connect(&addr.into()).unwrap();
+    tungstenite::client(url, std::net::TcpStream::from(socket)).unwrap().0
+}
+
+#[test]
+fn a_slow_client_loses_frames_and_stalls_nothing() {
+    let est = estimator();
+    let walk = frames(&est, 500);
+    let many: Vec<Vec<SensorSample>> = walk.iter().cycle().take(2_400).cloned().collect();
+    let (server, packets, ws_url) = start(Endpoint::Udp("127.0.0.1:0".parse().unwrap()), 7.0);
+    let slow = {
+        let mut ws = small_client(&ws_url);
+        std::thread::spawn(move || {
+            let mut dropped = Vec::new();
+            while let Ok(msg) = ws.read() {
+                if let tungstenite::Message::Text(t) = msg {
+                    let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+                    dropped.push(v["dropped"].as_u64().unwrap_or(0));
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            dropped
+        })
+    };
+    let fast = {
+        let mut ws = small_client(&ws_url);
+        std::thread::spawn(move || read_json(&mut ws))
+    };
+    std::thread::sleep(Duration::from_millis(200));
+    // 2,400 frames at 600 a second; the slow client reads 50 poses a second.
+    let (plan, _) = schedule(&many, 600.0, 12, &Faults::default());
+    send(&plan, packets).unwrap();
+    let (fast, slow) = (fast.join().unwrap(), slow.join().unwrap());
+    let stats = server.join().unwrap();
+    let poses: Vec<&serde_json::Value> = fast.iter().filter(|m| m["type"] == "pose").collect();
+    // The estimator kept up and the fast client got every pose; the slow one lost most, and was told.
+    assert_eq!((stats.poses, stats.overloaded), (2_400, 0), "{stats:?}");
+    assert_eq!(poses.len(), 2_400, "{stats:?}");
+    assert!(poses.iter().all(|p| p["dropped"] == 0));
+    let told = slow.last().copied().unwrap_or(0);
+    assert!(
+        slow.len() < 1_200 && told > 500 && slow.len() as u64 + told <= 2_400,
+        "{} read, {told} dropped",
+        slow.len()
+    );
+    assert!(stats.client_dropped >= told, "{stats:?}");
 }
