@@ -4,6 +4,7 @@
 
 mod bench;
 mod bench_model;
+mod bench_stream;
 mod body_cmd;
 mod demo;
 mod em_cmd;
@@ -195,6 +196,16 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// The live path: 12 sensors at 120 Hz over loopback to the shipped model, poses timed on a
+    /// WebSocket client (end to end, median and p99), clean and with 20% loss and outages.
+    Stream {
+        /// Seconds of each run.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Print one JSON object on stdout (progress and logs go to stderr).
+        #[arg(long)]
+        json: bool,
+    },
     /// Training frames/s of LGD-RNN, 12 sensors, authors' size and shipped size.
     #[cfg(feature = "train")]
     Train {
@@ -266,6 +277,9 @@ fn main() {
         Command::Bench { command: Some(BenchCommand::Em { json }), .. } => bench::em(json),
         Command::Bench { command: Some(BenchCommand::Infer { checkpoint, frames, json }), .. } => {
             bench_model::infer(checkpoint.as_deref(), frames, json)
+        }
+        Command::Bench { command: Some(BenchCommand::Stream { seconds, json }), .. } => {
+            bench_stream::stream(seconds, json)
         }
         #[cfg(feature = "train")]
         Command::Bench { command: Some(BenchCommand::Train { steps, threads, json }), .. } => {

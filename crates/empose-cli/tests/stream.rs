@@ -86,3 +86,16 @@ fn bad_endpoints_and_faults_are_refused_by_flag() {
         assert!(!ok && err.contains(needle), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn bench_stream_poses_every_frame_that_arrived() {
+    let v = json(&["bench", "stream", "--seconds", "1", "--json"]);
+    for run in ["clean", "lossy"] {
+        let r = &v[run];
+        assert_eq!(r["every_arrived_frame_posed"], true, "{run}: {r}");
+        assert_eq!(r["server"]["poses"], r["server"]["assembly"]["frames"], "{run}: {r}");
+        assert!(r["end_to_end_ms"]["p99"].as_f64().is_some_and(|p| p > 0.0), "{run}: {r}");
+    }
+    assert_eq!(v["clean"]["poses_received"], 120);
+    assert!(v["lossy"]["server"]["assembly"]["lost"].as_u64().unwrap() > 5);
+}
