@@ -197,6 +197,10 @@ impl Packet {
         if bytes[5] != 0 {
             return Err(field("flags", bytes[5] as u64, "0"));
         }
+        // Reserved bytes must be zero, so that a later version can give them a meaning.
+        if bytes[23] != 0 {
+            return Err(field("reserved", bytes[23] as u64, "0"));
+        }
         let u32_at = |i: usize| u32::from_le_bytes([bytes[i], bytes[i + 1], bytes[i + 2], bytes[i + 3]]);
         let sequence = u32_at(8);
         let timestamp_us = u32_at(12) as u64 | ((u32_at(16) as u64) << 32);
@@ -214,6 +218,9 @@ impl Packet {
         let samples = (0..count)
             .map(|k| {
                 let r = HEADER_LEN + k * RECORD_LEN;
+                if bytes[r + 2] != 0 || bytes[r + 3] != 0 {
+                    return Err(field("record reserved", u16::from_le_bytes([bytes[r + 2], bytes[r + 3]]) as u64, "0"));
+                }
                 let status = match bytes[r + 1] {
                     0 => Status::Ok,
                     1 => Status::Missing,

@@ -70,6 +70,8 @@ fn bad_packets_are_refused_by_field() {
     assert!(matches!(with(21, 0), PacketError::Field { field: "parts", .. }));
     assert!(matches!(with(22, 2), PacketError::Field { field: "count", .. }));
     assert!(matches!(with(HEADER_LEN + 1, 9), PacketError::Field { field: "status", .. }));
+    assert!(matches!(with(23, 1), PacketError::Field { field: "reserved", .. }));
+    assert!(matches!(with(HEADER_LEN + 3, 12), PacketError::Field { field: "record reserved", .. }));
     let text = with(HEADER_LEN + 1, 9).to_string();
     assert!(text.contains("'status' is 9"), "{text}");
     let mut long = good.clone();
