@@ -2,7 +2,8 @@
 //! 12 sensors at 120 Hz replayed to it over loopback UDP, and a WebSocket client
 //! (binary poses) timing each pose: packet sent to pose received, in one clock.
 //! Run once clean and once with 20% loss and 50 ms outages; packets in, poses
-//! out, drops by cause, and the process's resident memory before and after.
+//! out, drops by cause, and the process's resident memory once the server runs
+//! and again after the last frame (the benchmark's own buffers allocated before).
 
 use std::net::UdpSocket;
 use std::sync::mpsc;
@@ -53,7 +54,11 @@ fn setup(n: usize) -> Result<(empose_model::Estimator, Vec<Vec<SensorSample>>)> 
 fn run(seconds: f64, faults: Faults) -> Result<serde_json::Value> {
     let n = (seconds * 120.0).round().max(1.0) as usize;
     let (est, frames) = setup(n)?;
-    let rss_start = rss_kb();
+    // Everything the benchmark itself keeps is allocated before the first memory reading,
+    // so that the two readings differ by what the server grows.
+    let (plan, counts) = schedule(&frames, 120.0, 12, &faults);
+    drop(frames);
+    let mut sent_at: Vec<Option<Duration>> = vec![None; n];
     let (ready_tx, ready_rx) = mpsc::channel();
     let settings = ServerSettings {
         listen: Endpoint::Udp("127.0.0.1:0".parse()?),
@@ -71,8 +76,8 @@ fn run(seconds: f64, faults: Faults) -> Result<serde_json::Value> {
     };
     let epoch = Instant::now();
     let client = std::thread::spawn(move || -> Vec<(u32, Duration)> {
-        let Ok((mut socket, _)) = tungstenite::connect(format!("ws://{ws}/?format=binary")) else { return Vec::new() };
-        let mut got = Vec::new();
+        let mut got = Vec::with_capacity(n);
+        let Ok((mut socket, _)) = tungstenite::connect(format!("ws://{ws}/?format=binary")) else { return got };
         while let Ok(msg) = socket.read() {
             if let tungstenite::Message::Binary(b) = msg {
                 if b.len() >= 8 {
@@ -83,9 +88,8 @@ fn run(seconds: f64, faults: Faults) -> Result<serde_json::Value> {
         got
     });
     std::thread::sleep(Duration::from_millis(300));
-    let (plan, counts) = schedule(&frames, 120.0, 12, &faults);
     let socket = UdpSocket::bind("127.0.0.1:0")?;
-    let mut sent_at = vec![None; n];
+    let rss_start = rss_kb();
     let start = epoch.elapsed();
     for p in &plan {
         let due = start + p.at;
@@ -98,9 +102,10 @@ fn run(seconds: f64, faults: Faults) -> Result<serde_json::Value> {
             sent_at[packet.sequence as usize].get_or_insert(epoch.elapsed());
         }
     }
+    // Read while the server still runs (it stops 2 s after the last frame was due).
+    let rss_end = rss_kb();
     let stats = server.join().map_err(|_| anyhow!("the server panicked"))?.map_err(|e| anyhow!(e))?;
     let received = client.join().map_err(|_| anyhow!("the client panicked"))?;
-    let rss_end = rss_kb();
     let mut latency_ms: Vec<f64> = received
         .iter()
         .filter_map(|&(seq, at)| {
