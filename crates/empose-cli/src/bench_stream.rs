@@ -13,7 +13,7 @@ use anyhow::{anyhow, Result};
 use serde_json::json;
 
 use empose_body::BodyModel;
-use empose_stream::replay::schedule;
+use empose_stream::replay::{frames_of, schedule};
 use empose_stream::{AssemblerSettings, Endpoint, Faults, Packet, SensorSample, ServerSettings};
 use empose_synth::{EvalSequence, Sensors, Synthesis};
 
@@ -38,16 +38,7 @@ fn setup(n: usize) -> Result<(empose_model::Estimator, Vec<Vec<SensorSample>>)> 
     let seq = EvalSequence::from_recording(&rec, &est.config.sensors, &model, 120.0, false)?;
     let est = est.with_offsets(seq.offsets.clone())?;
     let s = est.rig.len();
-    let walk: Vec<Vec<SensorSample>> = seq
-        .readings
-        .chunks(s)
-        .zip(seq.mask.chunks(s))
-        .map(|(r, m)| {
-            (0..s)
-                .map(|i| if m[i] { SensorSample::from_reading(i as u8, &r[i]) } else { SensorSample::missing(i as u8) })
-                .collect()
-        })
-        .collect();
+    let walk: Vec<Vec<SensorSample>> = frames_of(&seq.readings, &seq.mask, s);
     Ok((est, walk.iter().cycle().take(n).cloned().collect()))
 }
 

@@ -11,7 +11,7 @@ use serde_json::json;
 use empose_body::BodyModel;
 use empose_model::Estimator;
 use empose_sensors::Subject;
-use empose_stream::replay::{schedule, send};
+use empose_stream::replay::{frames_of, schedule, send};
 use empose_stream::{AssemblerSettings, Endpoint, Faults, SensorSample, ServerSettings};
 
 #[derive(Args)]
@@ -195,16 +195,7 @@ pub fn replay(a: &ReplayArgs) -> Result<()> {
             .unwrap_or(empose_sensors::recording::EMPOSE_FPS),
     };
     let s = names.len();
-    let frames: Vec<Vec<SensorSample>> = inputs
-        .readings
-        .chunks(s)
-        .zip(inputs.mask.chunks(s))
-        .map(|(r, m)| {
-            (0..s)
-                .map(|i| if m[i] { SensorSample::from_reading(i as u8, &r[i]) } else { SensorSample::missing(i as u8) })
-                .collect()
-        })
-        .collect();
+    let frames: Vec<Vec<SensorSample>> = frames_of(&inputs.readings, &inputs.mask, s);
     let faults = Faults { loss: a.loss, burst_ms: a.burst, reorder: a.reorder, jitter_ms: a.jitter, seed: a.seed };
     let (plan, counts) = schedule(&frames, rate, a.per_packet, &faults);
     eprintln!(

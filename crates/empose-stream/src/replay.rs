@@ -54,6 +54,20 @@ pub struct ReplayCounts {
     pub sent: u64,
 }
 
+/// Frames of samples from readings and presence (`frames x sensors`, ids in
+/// that sensor order): a missing reading becomes a `Missing` sample.
+pub fn frames_of(readings: &[empose_sensors::SensorReading], mask: &[bool], sensors: usize) -> Vec<Vec<SensorSample>> {
+    readings
+        .chunks(sensors.max(1))
+        .zip(mask.chunks(sensors.max(1)))
+        .map(|(r, m)| {
+            (0..r.len())
+                .map(|i| if m[i] { SensorSample::from_reading(i as u8, &r[i]) } else { SensorSample::missing(i as u8) })
+                .collect()
+        })
+        .collect()
+}
+
 /// The packets of `frames` (each a frame's samples) at `rate` frames/s, at
 /// most `per_packet` samples a packet, with `faults`: in send order.
 pub fn schedule(

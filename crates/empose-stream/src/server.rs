@@ -127,8 +127,8 @@ struct PoseJson<'a> {
     latency_us: u64,
     complete: bool,
     sensors_present: usize,
-    joints: Vec<[f32; 3]>,
-    rotations: Vec<[f32; 4]>,
+    joints: &'a [[f32; 3]],
+    rotations: &'a [[f32; 4]],
     root_translation: [f32; 3],
     betas: &'a [f64],
 }
@@ -142,11 +142,12 @@ pub const POSE_MAGIC: [u8; 4] = *b"EMPO";
 pub const BINARY_DROPPED_AT: usize = 24;
 
 fn messages(model: &BodyModel, frame: &Frame, pose: &Pose, kin: &Kinematics, latency_us: u64) -> PoseMessage {
-    let quats: Vec<[f32; 4]> = kin
-        .local
+    // Straight from the axis-angle the estimator gave (no iterative matrix-to-quaternion per joint).
+    let quats: Vec<[f32; 4]> = pose
+        .rotations
         .iter()
-        .map(|m| {
-            let q = nalgebra::UnitQuaternion::from_matrix(m);
+        .map(|r| {
+            let q = nalgebra::UnitQuaternion::from_scaled_axis(*r);
             [q.w as f32, q.i as f32, q.j as f32, q.k as f32]
         })
         .collect();
@@ -159,8 +160,8 @@ fn messages(model: &BodyModel, frame: &Frame, pose: &Pose, kin: &Kinematics, lat
         latency_us,
         complete: frame.complete,
         sensors_present: frame.mask.iter().filter(|&&m| m).count(),
-        joints: joints.clone(),
-        rotations: quats.clone(),
+        joints: &joints,
+        rotations: &quats,
         root_translation: t,
         betas: &pose.betas,
     })
