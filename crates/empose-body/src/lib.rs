@@ -2,10 +2,12 @@
 //! open default model, forward kinematics over a generic kinematic tree, linear
 //! blend skinning of the whole mesh or of only the vertices a caller needs, and
 //! the reverse-mode derivatives of those vertices with respect to root
-//! orientation, every joint rotation, translation and shape. It knows nothing
+//! orientation, every joint rotation, translation and shape; and the model as
+//! a skinned glTF (`gltf`) for viewers and Blender. It knows nothing
 //! about sensors: the sensor crate asks it for a few vertices and hands back
 //! dL/dv, and this crate turns that into dL/dOmega.
 
+pub mod gltf;
 pub mod kinematics;
 mod load;
 pub mod mesh;

@@ -59,6 +59,8 @@ fn run(seconds: f64, faults: Faults) -> Result<serde_json::Value> {
         duration: Some(Duration::from_secs_f64(seconds + 2.0)),
         ready: Some(ready_tx),
         record: None,
+        view: None,
+        vmc: None,
     };
     let server = std::thread::spawn(move || empose_stream::serve(est, settings));
     let bound = ready_rx.recv_timeout(Duration::from_secs(30)).map_err(|_| anyhow!("the server did not start"))?;

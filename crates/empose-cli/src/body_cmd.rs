@@ -53,9 +53,13 @@ pub fn info(model: Option<&Path>, json_out: bool) -> Result<()> {
 
 #[derive(Args)]
 pub struct ExportArgs {
-    /// Output .obj file.
+    /// Output .obj file (a .glb with --gltf).
     #[arg(long)]
     out: PathBuf,
+    /// Write a glTF binary instead: the skinned mesh at this shape over its
+    /// skeleton, the skeleton posed (no sensors; Khronos-validated, opens in Blender).
+    #[arg(long)]
+    gltf: bool,
     /// Comma-separated shape coefficients beta (missing ones are 0).
     #[arg(long, allow_hyphen_values = true)]
     shape: Option<String>,
@@ -130,6 +134,12 @@ pub fn export(a: &ExportArgs) -> Result<()> {
     empose_io::check_output(&a.out, a.force)?;
     let m = BodyModel::load_or_default(a.model.as_deref())?;
     let pose = pose_from_args(&m, a.shape.as_deref(), &a.pose, a.tpose)?;
+    if a.gltf {
+        let glb = empose_body::gltf::skinned_glb(&m, &pose.betas, Some(&pose), None);
+        empose_io::write_bytes(&a.out, &glb).with_context(|| format!("writing {}", a.out.display()))?;
+        eprintln!("wrote {} (skinned mesh, {} vertices, {} joints)", a.out.display(), m.num_vertices(), m.num_joints());
+        return Ok(());
+    }
     let placement = if a.sensors == "none" {
         Placement { model: None, emitter: None, sensors: Vec::new() }
     } else {

@@ -83,16 +83,29 @@ struct Demo {
     rows: Vec<Row>,
 }
 
+/// The demo's recording: the demo walk worn by a random subject (`seed`) with
+/// the 12 preset sensors, through the EM tracker simulation.
+fn demo_synthesis(model: &BodyModel, clip: &MotionClip, seed: u64) -> Result<(Sensors, Synthesis, Recording)> {
+    let names: Vec<String> = PRESET_12.iter().map(|s| s.to_string()).collect();
+    let sensors = Sensors::new(model, &names)?;
+    let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), ..Synthesis::default() };
+    let recording = synthesis.recording(model, &sensors, clip, seed)?;
+    Ok((sensors, synthesis, recording))
+}
+
+/// The recording `empose demo --seed SEED` estimates, and its frames per second.
+pub fn demo_recording(seed: u64) -> Result<(Recording, f64)> {
+    let (_, synthesis, recording) = demo_synthesis(&BodyModel::open_default(), &demo_clip(), seed)?;
+    Ok((recording, synthesis.fps))
+}
+
 /// The demo protocol: one simulated recording of all 12 sensors, read by each
 /// shipped model (its sensors of it), estimated causally and scored, also
 /// through the One-Euro filter.
 fn measure(seed: u64) -> Result<Demo> {
     let model = BodyModel::open_default();
     let clip = demo_clip();
-    let names: Vec<String> = PRESET_12.iter().map(|s| s.to_string()).collect();
-    let sensors = Sensors::new(&model, &names)?;
-    let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), ..Synthesis::default() };
-    let recording = synthesis.recording(&model, &sensors, &clip, seed)?;
+    let (sensors, synthesis, recording) = demo_synthesis(&model, &clip, seed)?;
     let mut rows = Vec::new();
     let mut truth = Vec::new();
     for (name, _, _) in MODELS {

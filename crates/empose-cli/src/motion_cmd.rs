@@ -666,9 +666,12 @@ pub fn info(path: &Path, json_out: bool) -> Result<()> {
 pub struct ExportArgs {
     /// Motion clip .npz.
     file: PathBuf,
-    /// Output: a .bvh file, or a folder for OBJ frames (with --obj-every).
+    /// Output: a .bvh file, a .glb file (with --gltf), or a folder for OBJ frames (with --obj-every).
     #[arg(long)]
     out: PathBuf,
+    /// Write a glTF binary instead: the skinned mesh at the clip's shape, the clip as its animation.
+    #[arg(long, conflicts_with = "obj_every")]
+    gltf: bool,
     /// Write every Nth frame as an OBJ (body + sensor boxes) into the --out folder instead of BVH.
     #[arg(long)]
     obj_every: Option<usize>,
@@ -717,6 +720,18 @@ pub fn export(a: &ExportArgs) -> Result<()> {
         return Ok(());
     }
     empose_io::check_output(&a.out, a.force)?;
+    if a.gltf {
+        if clip.frames() == 0 {
+            bail!("{}: the clip has no frames to animate", a.file.display());
+        }
+        let poses: Vec<_> = (0..clip.frames()).map(|f| clip_pose(&m, &clip, f)).collect();
+        let name = a.file.file_stem().map_or_else(|| "clip".into(), |s| s.to_string_lossy());
+        let anim = empose_body::gltf::Animation { name: &name, poses: &poses, fps: clip.fps };
+        let glb = empose_body::gltf::skinned_glb(&m, &poses[0].betas, poses.first(), Some(&anim));
+        empose_io::write_bytes(&a.out, &glb).with_context(|| format!("writing {}", a.out.display()))?;
+        eprintln!("wrote {} ({} frames at {} fps as a glTF animation)", a.out.display(), clip.frames(), clip.fps);
+        return Ok(());
+    }
     let target = target_skeleton(&m);
     let bvh = empose_motion::bvh_from_clip(&clip, &target.parents, &target.rest_joints);
     empose_io::write_bytes(&a.out, bvh.to_text().as_bytes())?;

@@ -16,12 +16,17 @@ use empose_stream::{AssemblerSettings, Endpoint, Faults, SensorSample, ServerSet
 
 #[derive(Args)]
 pub struct StreamArgs {
-    /// Checkpoint directory (its sensor list gives the packets' sensor ids: id i is its i-th sensor).
+    /// Checkpoint directory (its sensor list gives the packets' sensor ids: id i is its i-th
+    /// sensor); default: the shipped 12-sensor LGD-RNN (embedded).
     #[arg(long)]
-    checkpoint: PathBuf,
+    checkpoint: Option<PathBuf>,
     /// Calibrated subject (TOML from `empose calibrate`); default: no offsets.
     #[arg(long)]
     subject: Option<PathBuf>,
+    /// Use the calibration of the demo recording's subject instead (the one `replay --demo
+    /// --seed SEED` sends; SEED defaults to 0).
+    #[arg(long, value_name = "SEED", num_args = 0..=1, default_missing_value = "0", conflicts_with = "subject")]
+    demo_subject: Option<u64>,
     /// Body-model .npz the checkpoint was trained on; default: the embedded open model.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -31,6 +36,13 @@ pub struct StreamArgs {
     /// WebSocket endpoint for the poses, HOST:PORT (JSON; `?format=binary` in the URL for binary).
     #[arg(long)]
     ws: Option<String>,
+    /// Serve the browser viewer on HOST:PORT (http://HOST:PORT/): the body, the sensors,
+    /// frames/s and latency (opens a WebSocket on a free port when --ws is not given).
+    #[arg(long)]
+    view: Option<String>,
+    /// Send every pose as VMC over OSC (Unity humanoid bones) to udp://HOST:PORT.
+    #[arg(long)]
+    vmc: Option<String>,
     /// Frames a newer complete frame may be ahead before an incomplete one is sent on masked
     /// (0: at once, the least latency; more puts reordered packets back in order).
     #[arg(long, default_value_t = 0)]
@@ -60,9 +72,31 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
     if !(a.max_wait_ms >= 0.0 && a.max_wait_ms.is_finite()) || a.seconds.is_some_and(|s| s.is_nan() || s <= 0.0) {
         bail!("--max-wait-ms must be >= 0 and --seconds > 0");
     }
-    let mut est = Estimator::load(&a.checkpoint, BodyModel::load_or_default(a.model.as_deref())?)?;
+    let view = a
+        .view
+        .as_deref()
+        .map(|s| s.parse().map_err(|e| anyhow!("--view '{s}': expected HOST:PORT ({e})")))
+        .transpose()?;
+    let vmc = match a.vmc.as_deref().map(Endpoint::parse).transpose().map_err(|e| anyhow!("--vmc {e}"))? {
+        Some(Endpoint::Udp(addr)) => Some(addr),
+        Some(Endpoint::Tcp(_)) => bail!("--vmc: VMC is OSC over UDP; expected udp://HOST:PORT"),
+        None => None,
+    };
+    let model = BodyModel::load_or_default(a.model.as_deref())?;
+    let mut est = match &a.checkpoint {
+        Some(dir) => Estimator::load(dir, model)?,
+        None => crate::demo::shipped("lgd-rnn-12", model)?,
+    };
+    if let Some(addr) = vmc {
+        eprintln!("VMC (OSC) to udp://{addr}");
+    }
     if let Some(p) = &a.subject {
         let offsets = Subject::from_file(p)?.mean_offsets(&est.config.sensors)?;
+        est = est.with_offsets(offsets)?;
+    }
+    if let Some(seed) = a.demo_subject {
+        let (rec, _) = crate::demo::demo_recording(seed)?;
+        let offsets = empose_synth::calibrated_offsets(&rec, &est.config.sensors);
         est = est.with_offsets(offsets)?;
     }
     let sensors = est.config.sensors.len();
@@ -79,6 +113,8 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
         duration: a.seconds.map(Duration::from_secs_f64),
         ready: Some(ready_tx),
         record: a.record.clone(),
+        view: view.map(|addr| empose_stream::View { addr, betas: vec![0.0; est.model.shape_dims] }),
+        vmc,
     };
     let names = est.config.sensors.clone();
     let announce = std::thread::spawn(move || {
@@ -90,6 +126,9 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
             eprintln!("sensor packets on {packets} (ids 0-{}: {})", names.len() - 1, names.join(", "));
             if let Some(w) = bound.ws {
                 eprintln!("poses on ws://{w} (JSON; ws://{w}/?format=binary for binary)");
+            }
+            if let Some(v) = bound.view {
+                eprintln!("viewer on http://{v}/");
             }
         }
     });
@@ -116,7 +155,14 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
 #[derive(Args)]
 pub struct ReplayArgs {
     /// Sensor recording (.npz, empose or EM-POSE layout, or a `stream --record` file).
-    recording: PathBuf,
+    #[arg(required_unless_present = "demo")]
+    recording: Option<PathBuf>,
+    /// Send the demo's recording instead (the demo walk, 12 simulated EM sensors, as `empose demo --seed`).
+    #[arg(long, conflicts_with = "recording")]
+    demo: bool,
+    /// Send the recording this many times back to back (frame numbers go on counting).
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
     /// Where to send: udp://HOST:PORT or tcp://HOST:PORT.
     #[arg(long)]
     to: String,
@@ -142,7 +188,7 @@ pub struct ReplayArgs {
     /// Sensor samples per packet (a frame of more is split across packets).
     #[arg(long, default_value_t = 12)]
     per_packet: usize,
-    /// Seed of the faults.
+    /// Seed of the faults (and of the demo recording's subject, with --demo).
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Print what was sent as one JSON object on stdout.
@@ -185,17 +231,29 @@ pub fn replay(a: &ReplayArgs) -> Result<()> {
     if names.is_empty() || names.len() > 255 {
         bail!("--sensors: {} sensors; expected 1 to 255", names.len());
     }
-    let rec = crate::open_recording(&a.recording)?;
-    let inputs = empose_synth::sensor_inputs(&rec, &names, true).with_context(|| a.recording.display().to_string())?;
+    if a.repeat == 0 {
+        bail!("--repeat must be at least 1");
+    }
+    let (rec, origin, fps) = match &a.recording {
+        Some(path) => {
+            let rec = crate::open_recording(path)?;
+            let fps = empose_synth::recorded_fps(&rec).with_context(|| path.display().to_string())?;
+            (rec, path.display().to_string(), fps)
+        }
+        None => {
+            let (rec, fps) = crate::demo::demo_recording(a.seed)?;
+            (rec, "the demo recording".to_string(), Some(fps))
+        }
+    };
+    let inputs = empose_synth::sensor_inputs(&rec, &names, true).with_context(|| origin.clone())?;
     let rate = match a.rate {
         Some(r) if r > 0.0 && r.is_finite() => r,
         Some(r) => bail!("--rate {r}: expected frames per second > 0"),
-        None => empose_synth::recorded_fps(&rec)
-            .with_context(|| a.recording.display().to_string())?
-            .unwrap_or(empose_sensors::recording::EMPOSE_FPS),
+        None => fps.unwrap_or(empose_sensors::recording::EMPOSE_FPS),
     };
     let s = names.len();
-    let frames: Vec<Vec<SensorSample>> = frames_of(&inputs.readings, &inputs.mask, s);
+    let once: Vec<Vec<SensorSample>> = frames_of(&inputs.readings, &inputs.mask, s);
+    let frames: Vec<Vec<SensorSample>> = (0..a.repeat).flat_map(|_| once.iter().cloned()).collect();
     let faults = Faults { loss: a.loss, burst_ms: a.burst, reorder: a.reorder, jitter_ms: a.jitter, seed: a.seed };
     let (plan, counts) = schedule(&frames, rate, a.per_packet, &faults);
     eprintln!(

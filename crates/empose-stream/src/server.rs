@@ -63,6 +63,19 @@ pub struct ServerSettings {
     pub ready: Option<mpsc::Sender<Bound>>,
     /// Every packet that arrives is appended to this new file (`record`).
     pub record: Option<std::path::PathBuf>,
+    /// The browser viewer, if any (it needs the WebSocket: one is opened when `ws` is `None`).
+    pub view: Option<View>,
+    /// VMC over OSC to this address, if any (`vmc`).
+    pub vmc: Option<SocketAddr>,
+}
+
+/// Where the browser viewer is served and the shape its body is drawn in.
+#[derive(Debug, Clone)]
+pub struct View {
+    /// HTTP address of the page.
+    pub addr: SocketAddr,
+    /// Shape coefficients of the viewer's first mesh (the page then asks for the estimated shape).
+    pub betas: Vec<f64>,
 }
 
 /// The addresses a server listens on.
@@ -72,6 +85,8 @@ pub struct Bound {
     pub packets: Endpoint,
     /// The WebSocket endpoint.
     pub ws: Option<SocketAddr>,
+    /// The viewer's page.
+    pub view: Option<SocketAddr>,
 }
 
 /// What a server did, by cause.
@@ -93,6 +108,10 @@ pub struct StreamStats {
     pub recorded: u64,
     /// WebSocket clients served.
     pub clients: u64,
+    /// VMC bundles sent (`--vmc`).
+    pub vmc_sent: u64,
+    /// VMC bundles the socket refused.
+    pub vmc_dropped: u64,
     /// Poses not delivered to a slow client, summed over clients.
     pub client_dropped: u64,
     /// Packet in to pose ready, microseconds: median and 99th percentile.
@@ -117,6 +136,7 @@ struct Hello<'a> {
     parents: Vec<i64>,
     sensors: &'a [String],
     shape_dims: usize,
+    up_axis: &'static str,
 }
 
 #[derive(Debug, Serialize)]
@@ -131,6 +151,8 @@ struct PoseJson<'a> {
     rotations: &'a [[f32; 4]],
     root_translation: [f32; 3],
     betas: &'a [f64],
+    sensor_positions: &'a [Option<[f32; 3]>],
+    sensor_rotations: &'a [Option<[f32; 4]>],
 }
 
 /// Bytes the kernel may hold for a WebSocket client (SO_SNDBUF).
@@ -153,6 +175,21 @@ fn messages(model: &BodyModel, frame: &Frame, pose: &Pose, kin: &Kinematics, lat
         .collect();
     let joints: Vec<[f32; 3]> = kin.positions.iter().map(|p| [p.x as f32, p.y as f32, p.z as f32]).collect();
     let t = [pose.trans.x as f32, pose.trans.y as f32, pose.trans.z as f32];
+    // The readings as measured (before any subject offsets): where the sensors are, for viewers.
+    let (sensor_positions, sensor_rotations): (Vec<_>, Vec<_>) = frame
+        .readings
+        .iter()
+        .zip(&frame.mask)
+        .map(|(r, &present)| {
+            if !present {
+                return (None, None);
+            }
+            let q =
+                nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(r.rotation));
+            let p = r.position;
+            (Some([p.x as f32, p.y as f32, p.z as f32]), Some([q.w as f32, q.i as f32, q.j as f32, q.k as f32]))
+        })
+        .unzip();
     let json = serde_json::to_string(&PoseJson {
         r#type: "pose",
         seq: frame.sequence,
@@ -164,16 +201,20 @@ fn messages(model: &BodyModel, frame: &Frame, pose: &Pose, kin: &Kinematics, lat
         rotations: &quats,
         root_translation: t,
         betas: &pose.betas,
+        sensor_positions: &sensor_positions,
+        sensor_rotations: &sensor_rotations,
     })
     .unwrap_or_default();
     let json_head: Arc<str> = Arc::from(json.strip_suffix('}').unwrap_or(&json));
     let (nj, nb) = (model.num_joints(), pose.betas.len());
-    let mut b = Vec::with_capacity(32 + 4 * (7 * nj + 3 + nb));
+    let ns = sensor_positions.len();
+    let mut b = Vec::with_capacity(32 + 4 * (7 * nj + 3 + nb + 7 * ns));
     b.extend_from_slice(&POSE_MAGIC);
     b.extend_from_slice(&frame.sequence.to_le_bytes());
     b.extend_from_slice(&frame.timestamp_us.to_le_bytes());
     b.extend_from_slice(&(latency_us.min(u32::MAX as u64) as u32).to_le_bytes());
-    b.extend_from_slice(&[u8::from(frame.complete), frame.mask.iter().filter(|&&m| m).count() as u8, 0, 0]);
+    b.extend_from_slice(&[u8::from(frame.complete), frame.mask.iter().filter(|&&m| m).count() as u8]);
+    b.extend_from_slice(&(ns as u16).to_le_bytes());
     b.extend_from_slice(&0u32.to_le_bytes()); // dropped, set per client
     b.extend_from_slice(&(nj as u16).to_le_bytes());
     b.extend_from_slice(&(nb as u16).to_le_bytes());
@@ -182,6 +223,12 @@ fn messages(model: &BodyModel, frame: &Frame, pose: &Pose, kin: &Kinematics, lat
     }
     for v in &pose.betas {
         b.extend_from_slice(&(*v as f32).to_le_bytes());
+    }
+    for (p, q) in sensor_positions.iter().zip(&sensor_rotations) {
+        let values = p.unwrap_or([f32::NAN; 3]).into_iter().chain(q.unwrap_or([f32::NAN; 4]));
+        for v in values {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
     }
     PoseMessage { json_head, binary: Arc::from(b) }
 }
@@ -216,18 +263,27 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
         parents: estimator.model.parents.iter().map(|p| p.map_or(-1, |v| v as i64)).collect(),
         sensors: &estimator.config.sensors,
         shape_dims: estimator.model.shape_dims,
+        up_axis: estimator.model.up_axis.name(),
     })
     .unwrap_or_default();
+    let site_model = settings.view.as_ref().map(|_| Arc::new(estimator.model.clone()));
     let assembly: AssemblyReport = Arc::new(Mutex::new(Report::default()));
     let recorder = match &settings.record {
         Some(path) => Some(Recorder::create(path, &estimator.config.sensors).map_err(|e| e.to_string())?),
+        None => None,
+    };
+    let vmc = match settings.vmc {
+        Some(to) => {
+            let rig = crate::vmc::VmcRig::new(&estimator.model, settings.view.as_ref().map_or(&[][..], |v| &v.betas))?;
+            Some(crate::vmc::VmcSender::new(rig, to)?)
+        }
         None => None,
     };
     let worker = {
         let (poses, assembly, asm) = (poses.clone(), assembly.clone(), settings.assembler);
         std::thread::Builder::new()
             .name("empose-estimator".into())
-            .spawn(move || estimate_loop(&estimator, asm, rx, &poses, epoch, &assembly, recorder))
+            .spawn(move || estimate_loop(&estimator, asm, rx, &poses, epoch, &assembly, Sinks { recorder, vmc }))
             .map_err(|e| format!("starting the estimator thread: {e}"))?
     };
     let result: Result<(), String> = runtime.block_on(async {
@@ -246,7 +302,9 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
                 }
             }
         };
-        let (ws, ws_addr) = match settings.ws {
+        // The viewer needs a WebSocket: on its own host, a free port, when none was asked for.
+        let ws_wanted = settings.ws.or(settings.view.as_ref().map(|v| SocketAddr::new(v.addr.ip(), 0)));
+        let (ws, ws_addr) = match ws_wanted {
             Some(addr) => {
                 let listener = TcpListener::bind(addr).await.map_err(|e| format!("ws {addr}: {e}"))?;
                 let bound = listener.local_addr().map_err(|e| e.to_string())?;
@@ -255,8 +313,17 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
             }
             None => (None, None),
         };
+        let (view, view_addr) = match (&settings.view, &site_model, ws_addr) {
+            (Some(v), Some(model), Some(ws)) => {
+                let listener = TcpListener::bind(v.addr).await.map_err(|e| format!("view {}: {e}", v.addr))?;
+                let bound = listener.local_addr().map_err(|e| e.to_string())?;
+                let site = crate::view::Site { model: model.clone(), betas: v.betas.clone(), ws_port: ws.port() };
+                (Some(tokio::spawn(crate::view::serve_view(listener, site))), Some(bound))
+            }
+            _ => (None, None),
+        };
         if let Some(ready) = &settings.ready {
-            let _ = ready.send(Bound { packets, ws: ws_addr });
+            let _ = ready.send(Bound { packets, ws: ws_addr, view: view_addr });
         }
         match settings.duration {
             Some(d) => tokio::time::sleep(d).await,
@@ -265,8 +332,8 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
             }
         }
         ingest.abort();
-        if let Some(w) = ws {
-            w.abort();
+        for task in [ws, view].into_iter().flatten() {
+            task.abort();
         }
         Ok(())
     });
@@ -288,6 +355,8 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
         estimator_errors: errors,
         recorded,
         clients: shared.clients.load(Ordering::Relaxed),
+        vmc_sent: report.vmc_sent,
+        vmc_dropped: report.vmc_dropped,
         client_dropped: shared.client_dropped.load(Ordering::Relaxed),
         latency_us_median: pick(0.5),
         latency_us_p99: pick(0.99),
@@ -338,10 +407,18 @@ struct Report {
     poses: u64,
     errors: u64,
     recorded: u64,
+    vmc_sent: u64,
+    vmc_dropped: u64,
     latency: Histogram,
 }
 
 type AssemblyReport = Arc<Mutex<Report>>;
+
+/// Where the estimator thread writes besides the WebSocket clients.
+struct Sinks {
+    recorder: Option<Recorder>,
+    vmc: Option<crate::vmc::VmcSender>,
+}
 
 /// The estimator thread: frames from packets, a pose per frame, out to the clients.
 fn estimate_loop(
@@ -351,8 +428,9 @@ fn estimate_loop(
     poses: &broadcast::Sender<PoseMessage>,
     epoch: Instant,
     report: &AssemblyReport,
-    mut recorder: Option<Recorder>,
+    sinks: Sinks,
 ) {
+    let Sinks { mut recorder, mut vmc } = sinks;
     let mut assembler = Assembler::new(settings);
     let Ok(mut stream) = estimator.stream() else { return };
     let mut kin = Kinematics::default();
@@ -379,6 +457,9 @@ fn estimate_loop(
                     kin.update(&estimator.model, &pose);
                     let latency = epoch.elapsed().saturating_sub(frame.arrived).as_micros() as u64;
                     let _ = poses.send(messages(&estimator.model, &frame, &pose, &kin, latency));
+                    if let Some(v) = &mut vmc {
+                        v.send(&kin, epoch.elapsed().as_secs_f32());
+                    }
                     report_here.latency.add(latency);
                     report_here.poses += 1;
                 }
@@ -401,6 +482,9 @@ fn estimate_loop(
         // The shared copy is for the final report and progress: a tenth of a second old at most.
         if last || published.elapsed() >= Duration::from_millis(100) {
             report_here.counts = assembler.counts;
+            if let Some(v) = &vmc {
+                (report_here.vmc_sent, report_here.vmc_dropped) = (v.sent, v.dropped);
+            }
             if let Ok(mut r) = report.lock() {
                 r.clone_from(&report_here);
             }

@@ -54,6 +54,8 @@ fn start(
         duration: Some(Duration::from_secs_f64(seconds)),
         ready: Some(ready_tx),
         record: None,
+        view: None,
+        vmc: None,
     };
     let server = std::thread::spawn(move || serve(estimator(), settings).unwrap());
     let bound = ready_rx.recv_timeout(Duration::from_secs(20)).unwrap();
@@ -152,11 +154,23 @@ fn tcp_packets_and_binary_clients() {
         assert_eq!(u32::from_le_bytes(b[4..8].try_into().unwrap()), k as u32);
         assert_eq!(u32::from_le_bytes(b[BINARY_DROPPED_AT..BINARY_DROPPED_AT + 4].try_into().unwrap()), 0);
         assert_eq!(u16::from_le_bytes(b[28..30].try_into().unwrap()) as usize, nj);
+        let (nb, ns) = (u16::from_le_bytes(b[30..32].try_into().unwrap()) as usize, est.config.sensors.len());
+        assert_eq!(u16::from_le_bytes(b[22..24].try_into().unwrap()) as usize, ns);
+        assert_eq!(b.len(), 32 + 4 * (7 * nj + 3 + nb + 7 * ns));
         let f = |i: usize| f32::from_le_bytes(b[32 + 4 * i..36 + 4 * i].try_into().unwrap()) as f64;
         for (jn, w) in want.iter().enumerate() {
             for (a, wa) in w.iter().enumerate() {
                 assert!((f(3 * jn + a) - wa).abs() < 1e-5);
             }
+        }
+        // The sensors as sent: positions, then unit quaternions.
+        let at = 7 * nj + 3 + nb;
+        for (s, sample) in frames[k].iter().enumerate() {
+            let got = [f(at + 7 * s), f(at + 7 * s + 1), f(at + 7 * s + 2)];
+            let want = sample.position.map(f64::from);
+            assert!((0..3).all(|a| (got[a] - want[a]).abs() < 1e-5), "sensor {s}: {got:?} against {want:?}");
+            let dot: f64 = (0..4).map(|i| f(at + 7 * s + 3 + i) * sample.rotation[i] as f64).sum();
+            assert!((dot.abs() - 1.0).abs() < 1e-4, "sensor {s}: rotation off ({dot})");
         }
     }
 }
@@ -226,4 +240,75 @@ fn a_slow_client_loses_frames_and_stalls_nothing() {
     assert!(slow.len() < 700 && told > 400 && slow.len() as u64 + told <= 1_200, "{} read, {told} dropped", slow.len());
     assert!(told > 4 * fast_dropped, "slow {told}, fast {fast_dropped}");
     assert!(stats.client_dropped >= told, "{stats:?}");
+}
+
+/// A raw HTTP/1.0 GET: status line and body.
+fn http_get(addr: std::net::SocketAddr, path: &str) -> (String, Vec<u8>) {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    write!(s, "GET {path} HTTP/1.0\r\nHost: localhost\r\n\r\n").unwrap();
+    let mut out = Vec::new();
+    s.read_to_end(&mut out).unwrap();
+    let split = out.windows(4).position(|w| w == b"\r\n\r\n").expect("a header");
+    let head = String::from_utf8_lossy(&out[..split]).to_string();
+    (head.lines().next().unwrap_or("").to_string(), out[split + 4..].to_vec())
+}
+
+#[test]
+fn the_viewer_and_vmc_ride_along() {
+    let est = estimator();
+    let frames = frames(&est, 40);
+    let vmc_in = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    vmc_in.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let settings = ServerSettings {
+        listen: Endpoint::Udp("127.0.0.1:0".parse().unwrap()),
+        ws: None,
+        assembler: AssemblerSettings { sensors: 12, window: 0, max_wait: Duration::from_millis(20) },
+        client_queue: 256,
+        duration: Some(Duration::from_secs(3)),
+        ready: Some(ready_tx),
+        record: None,
+        view: Some(empose_stream::View { addr: "127.0.0.1:0".parse().unwrap(), betas: vec![0.0; 10] }),
+        vmc: Some(vmc_in.local_addr().unwrap()),
+    };
+    let server = std::thread::spawn(move || serve(estimator(), settings).unwrap());
+    let bound = ready_rx.recv_timeout(Duration::from_secs(20)).unwrap();
+    let view = bound.view.expect("a viewer address");
+    let ws = bound.ws.expect("a WebSocket opened for the viewer");
+    let (status, page) = http_get(view, "/");
+    assert!(status.contains("200"), "{status}");
+    assert!(String::from_utf8_lossy(&page).contains("/viewer.js"));
+    let (status, config) = http_get(view, "/config.json");
+    assert!(status.contains("200"));
+    let config: serde_json::Value = serde_json::from_slice(&config).unwrap();
+    assert_eq!(config["ws_port"], ws.port());
+    let (status, glb) = http_get(view, "/body.glb");
+    assert!(status.contains("200") && glb.starts_with(b"glTF"), "{status}");
+    let (status, three) = http_get(view, "/three/build/three.module.js");
+    assert!(status.contains("200") && String::from_utf8_lossy(&three).contains("three.core.js"));
+    assert!(http_get(view, "/nothing").0.contains("404"));
+    let (status, shaped) = http_get(view, "/body.glb?betas=2.0,-1.5");
+    assert!(status.contains("200") && shaped.len() == glb.len() && shaped != glb, "{status}");
+    let (status, why) = http_get(view, "/body.glb?betas=1,x");
+    assert!(status.contains("400") && String::from_utf8_lossy(&why).contains("'x'"), "{status}");
+
+    let (mut client, _) = tungstenite::connect(format!("ws://{ws}/")).unwrap();
+    let hello: serde_json::Value = serde_json::from_str(client.read().unwrap().to_text().unwrap()).unwrap();
+    assert_eq!(hello["up_axis"], "y");
+    let (plan, _) = schedule(&frames, 120.0, 12, &Faults::default());
+    send(&plan, bound.packets).unwrap();
+    let mut bundles = 0;
+    let mut buf = vec![0u8; 65_536];
+    while bundles < 40 {
+        let Ok(n) = vmc_in.recv(&mut buf) else { break };
+        let (_, packet) = rosc::decoder::decode_udp(&buf[..n]).unwrap();
+        assert!(matches!(packet, rosc::OscPacket::Bundle(_)));
+        bundles += 1;
+    }
+    let pose: serde_json::Value = serde_json::from_str(client.read().unwrap().to_text().unwrap()).unwrap();
+    assert_eq!(pose["sensor_positions"].as_array().map(Vec::len), Some(12));
+    let stats = server.join().unwrap();
+    assert_eq!(bundles, 40, "{stats:?}");
+    assert_eq!((stats.vmc_sent, stats.vmc_dropped), (40, 0));
 }
