@@ -201,6 +201,22 @@ fn the_viewer_shows_the_body_in_a_browser() {
     let angle = state["angle"].as_f64().expect("a bone direction check");
     assert!(off < 0.03 && angle < 3.0, "the page's bones are {off} m and {angle} deg from the server's joints");
 
+    // Pause: poses still arrive and are counted, none is drawn; Resume draws again.
+    let counts = |cdp: &mut Cdp| {
+        let v = cdp.eval("JSON.stringify([empose.poses, empose.applied])");
+        let v: Vec<u64> = serde_json::from_str(v.as_str().unwrap()).unwrap();
+        (v[0], v[1])
+    };
+    cdp.eval("document.getElementById('pause').click()");
+    let (p0, a0) = counts(&mut cdp);
+    std::thread::sleep(Duration::from_millis(600));
+    let (p1, a1) = counts(&mut cdp);
+    assert!(p1 > p0 + 10 && a1 == a0, "paused: poses {p0} -> {p1}, drawn {a0} -> {a1}");
+    assert_eq!(cdp.eval("document.getElementById('pause').textContent"), "Resume");
+    cdp.eval("document.getElementById('pause').click()");
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(counts(&mut cdp).1 > a1 + 5, "resumed, but nothing drawn");
+
     let shot = cdp.call("Page.captureScreenshot", json!({"format": "png"}));
     let png = base64::engine::general_purpose::STANDARD.decode(shot["data"].as_str().unwrap()).unwrap();
     let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("viewer-screenshot.png");

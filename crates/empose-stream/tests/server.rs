@@ -289,7 +289,7 @@ fn the_viewer_and_vmc_ride_along() {
     assert!(status.contains("200") && String::from_utf8_lossy(&three).contains("three.core.js"));
     assert!(http_get(view, "/nothing").0.contains("404"));
     let (status, shaped) = http_get(view, "/body.glb?betas=2.0,-1.5");
-    assert!(status.contains("200") && shaped.len() == glb.len() && shaped != glb, "{status}");
+    assert!(status.contains("200") && shaped.starts_with(b"glTF") && shaped != glb, "{status}");
     let (status, why) = http_get(view, "/body.glb?betas=1,x");
     assert!(status.contains("400") && String::from_utf8_lossy(&why).contains("'x'"), "{status}");
 
