@@ -69,7 +69,10 @@ fn run(seconds: f64, faults: Faults) -> Result<serde_json::Value> {
     };
     let epoch = Instant::now();
     let client = std::thread::spawn(move || -> Vec<(u32, Duration)> {
-        let mut got = Vec::with_capacity(n);
+        // Written once before the first memory reading: a reserved but untouched buffer
+        // would join the resident set page by page as poses arrive, and read as growth.
+        let mut got = vec![(0u32, Duration::ZERO); n];
+        got.clear();
         let Ok((mut socket, _)) = tungstenite::connect(format!("ws://{ws}/?format=binary")) else { return got };
         while let Ok(msg) = socket.read() {
             if let tungstenite::Message::Binary(b) = msg {
@@ -84,7 +87,12 @@ fn run(seconds: f64, faults: Faults) -> Result<serde_json::Value> {
     let socket = UdpSocket::bind("127.0.0.1:0")?;
     let rss_start = rss_kb();
     let start = epoch.elapsed();
-    for p in &plan {
+    // A reading a tenth of the way in tells warm-up (lazily grown buffers) from growth.
+    let mut rss_warm = None;
+    for (i, p) in plan.iter().enumerate() {
+        if i == plan.len() / 10 {
+            rss_warm = rss_kb();
+        }
         let due = start + p.at;
         let now = epoch.elapsed();
         if due > now {
@@ -115,7 +123,7 @@ fn run(seconds: f64, faults: Faults) -> Result<serde_json::Value> {
         "every_arrived_frame_posed": stats.poses == stats.assembly.frames && received.len() as u64 == stats.poses,
         "end_to_end_ms": {"median": quantile(&latency_ms, 0.5), "p99": quantile(&latency_ms, 0.99),
                           "max": latency_ms.last()},
-        "rss_kb": {"start": rss_start, "end": rss_end},
+        "rss_kb": {"start": rss_start, "after_a_tenth": rss_warm, "end": rss_end},
     }))
 }
 
@@ -133,7 +141,7 @@ pub fn stream(seconds: f64, json_out: bool) -> Result<()> {
         let e = &v["end_to_end_ms"];
         println!(
             "{name}: {} packets in, {} poses out ({} received), lost {} frames; end to end median {:.2} ms, p99 {:.2} ms; \
-             memory {} -> {} kB",
+             memory {} -> {} (a tenth in) -> {} kB",
             v["server"]["packets_in"],
             v["server"]["poses"],
             v["poses_received"],
@@ -141,6 +149,7 @@ pub fn stream(seconds: f64, json_out: bool) -> Result<()> {
             e["median"].as_f64().unwrap_or(f64::NAN),
             e["p99"].as_f64().unwrap_or(f64::NAN),
             v["rss_kb"]["start"],
+            v["rss_kb"]["after_a_tenth"],
             v["rss_kb"]["end"]
         );
     }
