@@ -99,6 +99,45 @@ impl Cdp {
     }
 }
 
+/// The mesh on screen against the model's own skinning of the pose and shape on
+/// screen (with glTF's four weights per vertex): every 97th vertex within 1 mm.
+/// Vertices off the bones' axes see a wrong twist, which joint positions and
+/// bone directions do not.
+fn drawn_mesh_is_the_models(cdp: &mut Cdp) {
+    use empose_body::gltf::{top_influences, MAX_INFLUENCES};
+    use empose_body::{BodyModel, Kinematics, Pose, Vec3};
+    let m = BodyModel::open_default();
+    let ids: Vec<usize> = (0..m.num_vertices()).step_by(97).collect();
+    let v = cdp.eval(&format!("JSON.stringify(empose.view.drawn({ids:?}))"));
+    let d: Value = serde_json::from_str(v.as_str().expect("a drawn pose")).unwrap();
+    let f = |v: &Value| v.as_f64().unwrap();
+    let rotations: Vec<Vec3> = d["rotations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|q| {
+            let q = nalgebra::Quaternion::new(f(&q[0]), f(&q[1]), f(&q[2]), f(&q[3]));
+            nalgebra::UnitQuaternion::from_quaternion(q).scaled_axis()
+        })
+        .collect();
+    let t = &d["root_translation"];
+    let betas: Vec<f64> = d["betas"].as_array().map_or_else(Vec::new, |b| b.iter().map(f).collect());
+    let pose = Pose::from_parts(&m, &rotations, Vec3::new(f(&t[0]), f(&t[1]), f(&t[2])), &betas);
+    let kin = Kinematics::new(&m, &pose);
+    let mut worst: f64 = 0.0;
+    for (k, &i) in ids.iter().enumerate() {
+        let (js, ws) = top_influences(&m.weights[i]);
+        let rest = m.shaped_vertex(i, &pose.betas);
+        let want: Vec3 = (0..MAX_INFLUENCES)
+            .map(|n| (kin.global[js[n] as usize] * rest + kin.offsets[js[n] as usize]) * ws[n] as f64)
+            .sum();
+        let got = &d["vertices"][k];
+        worst = worst.max((Vec3::new(f(&got[0]), f(&got[1]), f(&got[2])) - want).norm());
+    }
+    assert!(worst < 1e-3, "the drawn mesh is {worst} m from the model's skinning of the drawn pose");
+    eprintln!("drawn mesh: {} vertices within {:.2} mm of the model's skinning", ids.len(), worst * 1e3);
+}
+
 #[test]
 fn the_viewer_shows_the_body_in_a_browser() {
     let Some(chrome) = chromium() else {
@@ -213,6 +252,7 @@ fn the_viewer_shows_the_body_in_a_browser() {
     let (p1, a1) = counts(&mut cdp);
     assert!(p1 > p0 + 10 && a1 == a0, "paused: poses {p0} -> {p1}, drawn {a0} -> {a1}");
     assert_eq!(cdp.eval("document.getElementById('pause').textContent"), "Resume");
+    drawn_mesh_is_the_models(&mut cdp);
     cdp.eval("document.getElementById('pause').click()");
     std::thread::sleep(Duration::from_millis(300));
     assert!(counts(&mut cdp).1 > a1 + 5, "resumed, but nothing drawn");

@@ -107,11 +107,8 @@ impl VmcRig {
         if unity(root) != Some("Hips") {
             return Err(format!("VMC: the model's root joint '{}' has no Unity bone", model.joint_names[root]));
         }
-        let mut pose = Pose::rest(model);
-        if let Some(t) = &model.tpose {
-            pose.rotations.copy_from_slice(t);
-        }
-        pose.betas[..betas.len().min(model.shape_dims)].copy_from_slice(&betas[..betas.len().min(model.shape_dims)]);
+        let rest = Pose::rest(model).rotations;
+        let pose = Pose::from_parts(model, model.tpose.as_deref().unwrap_or(&rest), Vec3::zeros(), betas);
         let t = Kinematics::new(model, &pose);
         let to_upright = upright(model, &t);
         let mut bones: Vec<VmcBone> = Vec::new();

@@ -101,13 +101,15 @@ function loadBody(betas) {
     });
     const lowestJoint = Math.min(...Object.values(byName).map((b) => b.getWorldPosition(new THREE.Vector3()).y));
     soleBelowLowestJoint = lowestVertex - lowestJoint;
-    bodyBetas = betas;
+    // The shape as the server read it from the query (three decimals).
+    bodyBetas = betas ? betas.map((b) => Number(b.toFixed(3))) : null;
     state.bodyLoaded = true;
     state.bodyLoads = (state.bodyLoads || 0) + 1;
     state.byName = byName;
     bodyLoading = false;
     bindBones();
-    if (lastPose && !state.paused) apply(lastPose);
+    // The new bones start at rest: put the pose on screen back on them.
+    if (drawnPose) pose(drawnPose);
   }, undefined, (e) => { bodyLoading = false; state.errors.push('body.glb: ' + e); });
 }
 loadBody(null);
@@ -152,8 +154,31 @@ const toScene = (p) => {
 };
 
 let lastPose = null;
-function apply(pose) {
+let drawnPose = null;
+
+// What is on screen, for tests: the pose drawn, the shape drawn, and the skinned
+// positions (scene coordinates) of vertices `ids`, as three.js's skinning puts them.
+state.view.drawn = (ids) => {
+  if (!body || !drawnPose) return null;
+  let mesh = null;
+  body.traverse((o) => { if (o.isSkinnedMesh) mesh = o; });
+  body.updateMatrixWorld(true);
+  mesh.skeleton.update();
+  const vertices = ids.map((i) => {
+    const v = mesh.getVertexPosition(i, new THREE.Vector3()).applyMatrix4(mesh.matrixWorld);
+    return [v.x, v.y, v.z];
+  });
+  return { rotations: drawnPose.rotations, root_translation: drawnPose.root_translation, betas: bodyBetas, vertices };
+};
+
+function apply(m) {
   if (!bones) return;
+  pose(m);
+  state.applied += 1;
+}
+
+function pose(pose) {
+  drawnPose = pose;
   pose.rotations.forEach((q, j) => { if (bones[j]) bones[j].quaternion.set(q[1], q[2], q[3], q[0]); });
   const t = pose.root_translation;
   const root = bones[state.root];
@@ -187,7 +212,6 @@ function apply(pose) {
       camera.position.y = pelvis.y + 0.6;
     }
   }
-  state.applied += 1;
   // How far the drawn skeleton is from the server's joints (metres; the drawn
   // shape is a mean, the server's each pose's) and how far each bone's direction
   // (degrees, bones over 5 cm): a check that the page poses the mesh right.
