@@ -9,15 +9,17 @@ use serde_json::json;
 
 use empose_body::BodyModel;
 use empose_model::Estimator;
+use empose_sensors::SensorReading;
 use empose_synth::{EvalSequence, Sensors, Synthesis};
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-/// Offline frames/s on one thread and causal per-frame latency (median, p99).
-pub fn infer(checkpoint: Option<&Path>, frames: usize, json_out: bool) -> Result<()> {
-    let v = measure_infer(checkpoint, frames)?;
+/// Offline frames/s (blocked and bit-exact on one thread, blocked on all),
+/// causal per-frame latency (median, p99), and `streams` causal streams at once.
+pub fn infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], int8: bool, json_out: bool) -> Result<()> {
+    let v = measure_infer(checkpoint, frames, streams, int8)?;
     if json_out {
         return crate::print_json(&v);
     }
@@ -26,16 +28,52 @@ pub fn infer(checkpoint: Option<&Path>, frames: usize, json_out: bool) -> Result
 }
 
 fn print_infer(v: &serde_json::Value) {
-    println!("{} ({} sensors), {} frames, one thread:", v["arch"].as_str().unwrap_or("?"), v["sensors"], v["frames"]);
-    println!("  offline (batched): {:.0} frames/s", v["offline_frames_per_s"].as_f64().unwrap_or(f64::NAN));
+    let sizes = &v["sizes"];
+    println!(
+        "{} ({} sensors, LSTM {}, MLP {}, N = {}, {} weights), demo clip {} frames (offline: {}):",
+        v["arch"].as_str().unwrap_or("?"),
+        v["sensors"],
+        sizes["rnn_hidden"],
+        sizes["mlp_hidden"],
+        sizes["iterations"],
+        v["weights"].as_str().unwrap_or("?"),
+        v["frames"],
+        v["offline_frames"]
+    );
+    print_rows(v);
+    if v["int8"].is_object() {
+        println!("  the same with int8 weights (timed in turn with the above):");
+        print_rows(&v["int8"]);
+    }
+}
+
+fn print_rows(v: &serde_json::Value) {
+    let f = |x: &serde_json::Value| x.as_f64().unwrap_or(f64::NAN);
+    println!(
+        "  offline: {:.0} frames/s on one thread ({:.0} bit-exact), {:.0} on {} threads",
+        f(&v["offline_frames_per_s"]),
+        f(&v["offline_bit_exact_frames_per_s"]),
+        f(&v["offline_all_threads"]["frames_per_s"]),
+        v["offline_all_threads"]["threads"]
+    );
     if let (Some(m), Some(p)) = (v["causal_latency_ms"]["median"].as_f64(), v["causal_latency_ms"]["p99"].as_f64()) {
         println!("  causal, one frame in, one pose out: median {m:.3} ms, p99 {p:.3} ms ({:.0} frames/s)", 1e3 / m);
+    }
+    for r in v["streams"].as_array().into_iter().flatten() {
+        println!(
+            "  {} streams at once on {} threads: {:.0} frames/s in all, a step (one frame of each) median {:.3} ms, p99 {:.3} ms",
+            r["count"],
+            r["threads"],
+            f(&r["frames_per_s"]),
+            f(&r["step_ms"]["median"]),
+            f(&r["step_ms"]["p99"])
+        );
     }
 }
 
 /// `empose bench`: the estimator benchmark and, in a training build, the training one.
 pub fn all(json_out: bool) -> Result<()> {
-    let infer = measure_infer(None, 600)?;
+    let infer = measure_infer(None, 600, &[1, 4, 16, 64], false)?;
     #[cfg(feature = "train")]
     let train = Some(measure_train(5, 2)?);
     #[cfg(not(feature = "train"))]
@@ -57,7 +95,27 @@ pub fn all(json_out: bool) -> Result<()> {
 /// Frames `bench infer` needs: ten to warm up, then enough for a median and a 99th percentile.
 const MIN_BENCH_FRAMES: usize = 20;
 
-fn measure_infer(checkpoint: Option<&Path>, frames: usize) -> Result<serde_json::Value> {
+/// Frames of the offline passes (the clip repeated): blocks enough for both cores.
+const OFFLINE_FRAMES: usize = 2048;
+
+/// Best of `passes` timings of `run` in seconds (the VM is shared; the
+/// minimum is the least disturbed).
+fn best_of(passes: usize, mut run: impl FnMut() -> Result<()>) -> Result<f64> {
+    let mut best = f64::INFINITY;
+    for _ in 0..passes {
+        let start = Instant::now();
+        run()?;
+        best = best.min(start.elapsed().as_secs_f64());
+    }
+    Ok(best)
+}
+
+fn latency(mut ms: Vec<f64>) -> serde_json::Value {
+    ms.sort_by(f64::total_cmp);
+    json!({"median": percentile(&ms, 0.5), "p99": percentile(&ms, 0.99)})
+}
+
+fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], int8: bool) -> Result<serde_json::Value> {
     let model = BodyModel::open_default();
     let est = match checkpoint {
         Some(dir) => Estimator::load(dir, model.clone())?,
@@ -74,40 +132,118 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize) -> Result<serde_json:
     let rec = synthesis.recording(&model, &sensors, &clip, 1)?;
     let seq = EvalSequence::from_recording(&rec, &est.config.sensors, &model, synthesis.fps, false)?;
     let est = est.with_offsets(seq.offsets.clone())?;
+    // The weights as stored and, with --int8, their int8 copy: their timings
+    // alternate, so a ratio between them holds on a shared machine.
+    let mut variants = vec![est.clone()];
+    if int8 {
+        variants.push(est.clone().int8());
+    }
     let s = est.rig.len();
     let (readings, mask) = (&seq.readings[..n * s], &seq.mask[..n * s]);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    // Warm up, then time the batched mode on one thread.
-    pool.install(|| est.estimate(&readings[..10 * s], &mask[..10 * s]))?;
-    // Best of three passes (the VM is shared; the minimum is the least disturbed).
-    let mut best = f64::INFINITY;
-    for _ in 0..3 {
-        let start = Instant::now();
-        pool.install(|| est.estimate(readings, mask))?;
-        best = best.min(start.elapsed().as_secs_f64());
-    }
-    let offline_fps = n as f64 / best;
-    let mut latencies = Vec::with_capacity(n);
-    let causal = est.config.arch.causal();
-    if causal {
-        let mut stream = est.stream()?;
-        for (r, m) in readings.chunks(s).zip(mask.chunks(s)) {
-            let t = Instant::now();
-            stream.push(r, m)?;
-            latencies.push(t.elapsed().as_secs_f64() * 1e3);
+    let repeats = OFFLINE_FRAMES.div_ceil(n);
+    let (long_r, long_m) = (readings.repeat(repeats), mask.repeat(repeats));
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let all = rayon::ThreadPoolBuilder::new().build()?;
+    // Frames/s of each variant, best of three interleaved passes.
+    let offline = |pool: &rayon::ThreadPool, bit_exact: bool| -> Result<Vec<f64>> {
+        let ests: Vec<Estimator> = variants.iter().map(|e| e.clone().bit_exact(bit_exact)).collect();
+        let mut best = vec![f64::INFINITY; ests.len()];
+        for e in &ests {
+            pool.install(|| e.estimate(&long_r[..10 * s], &long_m[..10 * s]))?;
         }
-        latencies.sort_by(f64::total_cmp);
+        for _ in 0..3 {
+            for (b, e) in best.iter_mut().zip(&ests) {
+                *b = b.min(best_of(1, || Ok(pool.install(|| e.estimate(&long_r, &long_m)).map(drop)?))?);
+            }
+        }
+        Ok(best.iter().map(|sec| (n * repeats) as f64 / sec).collect())
+    };
+    let (blocked, bit_exact, threaded) = (offline(&one, false)?, offline(&one, true)?, offline(&all, false)?);
+    let causal = est.config.arch.causal();
+    // Whole passes in turn, two rounds, the round with the lower median kept:
+    // alternating the variants frame by frame would make each evict the other's
+    // weights from the cache, which no stream does.
+    let mut latencies: Vec<Vec<f64>> = vec![Vec::new(); variants.len()];
+    for _ in 0..if causal { 2 } else { 0 } {
+        for (e, kept) in variants.iter().zip(&mut latencies) {
+            let mut stream = e.stream()?;
+            let mut ms = Vec::with_capacity(n);
+            for (r, m) in readings.chunks(s).zip(mask.chunks(s)) {
+                let t = Instant::now();
+                stream.push(r, m)?;
+                ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            ms.sort_by(f64::total_cmp);
+            if kept.is_empty() || percentile(&ms, 0.5) < percentile(kept, 0.5) {
+                *kept = ms;
+            }
+        }
     }
-    let latency = causal.then(|| {
-        let (median, p99) = (percentile(&latencies, 0.5), percentile(&latencies, 0.99));
-        json!({"median": median, "p99": p99})
+    let mut rows = Vec::new();
+    for (k, (e, ms)) in variants.iter().zip(latencies).enumerate() {
+        let latency = causal.then(|| latency(ms));
+        let mut stream_rows = Vec::new();
+        for &count in streams.iter().filter(|_| causal) {
+            stream_rows.push(all.install(|| measure_streams(e, readings, mask, count))?);
+        }
+        rows.push(json!({
+            "offline_frames_per_s": blocked[k],
+            "offline_bit_exact_frames_per_s": bit_exact[k],
+            "offline_all_threads": {"threads": all.current_num_threads(), "frames_per_s": threaded[k]},
+            "causal_latency_ms": latency,
+            "causal_frames_per_s": latency.as_ref().and_then(|l| l["median"].as_f64()).map(|m| 1e3 / m),
+            "streams": stream_rows,
+        }));
+    }
+    let mut v = json!({
+        "arch": est.config.arch.name(), "sensors": s, "frames": n, "sizes": est.config.sizes,
+        "weights": est.storage(),
+        "offline_frames": n * repeats,
     });
+    for (key, value) in rows[0].as_object().into_iter().flatten() {
+        v[key] = value.clone();
+    }
+    if let Some(q) = rows.get(1) {
+        v["int8"] = q.clone();
+    }
+    Ok(v)
+}
+
+/// `count` causal streams at once on the current pool, each playing the clip
+/// from its own start frame: frames/s in all, and the time of one step (a frame
+/// of every stream: each stream's latency).
+fn measure_streams(
+    est: &Estimator,
+    readings: &[SensorReading],
+    mask: &[bool],
+    count: usize,
+) -> Result<serde_json::Value> {
+    if count == 0 {
+        bail!("--streams 0: give at least one stream");
+    }
+    let (s, n) = (est.rig.len(), mask.len() / est.rig.len());
+    let mut streams = est.streams(count, 0)?;
+    // Enough steps for a 99th percentile, at least about 4,000 frames in all.
+    let steps = (4000 / count).clamp(120, 600);
+    let mut ms = Vec::with_capacity(steps);
+    for t in 0..steps + 10 {
+        let frames: Vec<_> = (0..count)
+            .map(|k| {
+                let f = (t + 37 * k) % n;
+                (&readings[f * s..(f + 1) * s], &mask[f * s..(f + 1) * s])
+            })
+            .collect();
+        let start = Instant::now();
+        streams.push(&frames)?;
+        if t >= 10 {
+            ms.push(start.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let total: f64 = ms.iter().sum();
     Ok(json!({
-        "arch": est.config.arch.name(), "sensors": s, "frames": n, "threads": 1,
-        "offline_frames_per_s": offline_fps,
-        "causal_latency_ms": latency,
-        "causal_frames_per_s": latency.as_ref().and_then(|l| l["median"].as_f64()).map(|m| 1e3 / m),
-        "sizes": est.config.sizes,
+        "count": count, "threads": rayon::current_num_threads(),
+        "frames_per_s": (count * steps) as f64 / (total / 1e3),
+        "step_ms": latency(ms),
     }))
 }
 

@@ -28,10 +28,14 @@ fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
     (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * q).round() as usize])
 }
 
-/// The shipped model and `n` frames of the EM demo walk at 120 Hz (cycled), calibrated.
-fn setup(n: usize) -> Result<(empose_model::Estimator, Vec<Vec<SensorSample>>)> {
+/// The shipped model (its weights in int8 if asked) and `n` frames of the EM
+/// demo walk at 120 Hz (cycled), calibrated.
+fn setup(n: usize, int8: bool) -> Result<(empose_model::Estimator, Vec<Vec<SensorSample>>)> {
     let model = BodyModel::open_default();
-    let est = crate::demo::shipped("lgd-rnn-12", model.clone())?;
+    let mut est = crate::demo::shipped("lgd-rnn-12", model.clone())?;
+    if int8 {
+        est = est.int8();
+    }
     let sensors = Sensors::new(&model, &est.config.sensors)?;
     let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), fps: 120.0, ..Synthesis::default() };
     let rec = synthesis.recording(&model, &sensors, &crate::demo::demo_clip(), 1)?;
@@ -42,9 +46,9 @@ fn setup(n: usize) -> Result<(empose_model::Estimator, Vec<Vec<SensorSample>>)> 
     Ok((est, walk.iter().cycle().take(n).cloned().collect()))
 }
 
-fn run(seconds: f64, faults: Faults) -> Result<serde_json::Value> {
+fn run(seconds: f64, faults: Faults, int8: bool) -> Result<serde_json::Value> {
     let n = (seconds * 120.0).round().max(1.0) as usize;
-    let (est, frames) = setup(n)?;
+    let (est, frames) = setup(n, int8)?;
     // Everything the benchmark itself keeps is allocated before the first memory reading,
     // so that the two readings differ by what the server grows.
     let (plan, counts) = schedule(&frames, 120.0, 12, &faults);
@@ -128,14 +132,14 @@ fn run(seconds: f64, faults: Faults) -> Result<serde_json::Value> {
 }
 
 /// `empose bench stream`: a clean run and a lossy one, `seconds` each.
-pub fn stream(seconds: f64, json_out: bool) -> Result<()> {
+pub fn stream(seconds: f64, int8: bool, json_out: bool) -> Result<()> {
     if !(seconds > 0.0 && seconds.is_finite()) {
         return Err(anyhow!("--seconds {seconds}: expected a positive number"));
     }
-    let clean = run(seconds, Faults::default())?;
-    let lossy = run(seconds, Faults { loss: 0.2, burst_ms: 50.0, seed: 1, ..Faults::default() })?;
+    let clean = run(seconds, Faults::default(), int8)?;
+    let lossy = run(seconds, Faults { loss: 0.2, burst_ms: 50.0, seed: 1, ..Faults::default() }, int8)?;
     if json_out {
-        return crate::print_json(&json!({"clean": clean, "lossy": lossy}));
+        return crate::print_json(&json!({"clean": clean, "lossy": lossy, "int8": int8}));
     }
     for (name, v) in [("clean", &clean), ("20% loss + 50 ms outages", &lossy)] {
         let e = &v["end_to_end_ms"];

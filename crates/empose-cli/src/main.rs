@@ -184,7 +184,8 @@ enum SensorsCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
-    /// Estimator speed on one thread: offline frames/s and causal per-frame latency (median, p99).
+    /// Estimator speed: offline frames/s (one thread and all), causal per-frame latency (median,
+    /// p99), and with --streams many causal streams at once.
     Infer {
         /// Checkpoint directory; default: the shipped lgd-rnn for 12 sensors.
         #[arg(long)]
@@ -192,6 +193,14 @@ enum BenchCommand {
         /// Frames (at most the demo clip's).
         #[arg(long, default_value_t = 600)]
         frames: usize,
+        /// Also run this many causal streams at once on all cores (repeatable or
+        /// comma-separated, e.g. `--streams 1,4,16,64`): frames/s in all and each
+        /// stream's latency.
+        #[arg(long, value_delimiter = ',')]
+        streams: Vec<usize>,
+        /// Hold the weights in int8 with a scale per row.
+        #[arg(long)]
+        int8: bool,
         /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
@@ -202,6 +211,9 @@ enum BenchCommand {
         /// Seconds of each run.
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
+        /// The model's weights in int8 (`stream --int8`).
+        #[arg(long)]
+        int8: bool,
         /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
@@ -275,11 +287,11 @@ fn main() {
         Command::Demo { json, obj_dir, seed, force } => demo::run(json, obj_dir.map(|d| (d, force)), seed),
         Command::Bench { command: Some(BenchCommand::Body { frames, json }), .. } => bench::body(frames, json),
         Command::Bench { command: Some(BenchCommand::Em { json }), .. } => bench::em(json),
-        Command::Bench { command: Some(BenchCommand::Infer { checkpoint, frames, json }), .. } => {
-            bench_model::infer(checkpoint.as_deref(), frames, json)
+        Command::Bench { command: Some(BenchCommand::Infer { checkpoint, frames, streams, int8, json }), .. } => {
+            bench_model::infer(checkpoint.as_deref(), frames, &streams, int8, json)
         }
-        Command::Bench { command: Some(BenchCommand::Stream { seconds, json }), .. } => {
-            bench_stream::stream(seconds, json)
+        Command::Bench { command: Some(BenchCommand::Stream { seconds, int8, json }), .. } => {
+            bench_stream::stream(seconds, int8, json)
         }
         #[cfg(feature = "train")]
         Command::Bench { command: Some(BenchCommand::Train { steps, threads, json }), .. } => {

@@ -66,6 +66,15 @@ pub struct EvalArgs {
     /// Run frame by frame with the state carried (causal checkpoints only).
     #[arg(long)]
     causal: bool,
+    /// Offline: the streaming arithmetic frame by frame, bit-identical to
+    /// --causal (slower); default: blocks of frames through matrix products,
+    /// equal to it up to rounding.
+    #[arg(long, conflicts_with = "causal")]
+    bit_exact: bool,
+    /// Hold the weights in int8 with a scale per row (half the bytes of f16 per
+    /// frame; its cost in accuracy: docs/performance.md).
+    #[arg(long)]
+    int8: bool,
     /// Clips of a motion directory to use (0: all of the split).
     #[arg(long, default_value_t = 0)]
     clips: usize,
@@ -249,7 +258,10 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             if let Some(flag) = a.fit.first_set() {
                 bail!("{flag} sets up an optimisation baseline: give it with --method, not --checkpoint");
             }
-            let est = Estimator::load(path, model)?;
+            let mut est = Estimator::load(path, model)?.bit_exact(a.bit_exact);
+            if a.int8 {
+                est = est.int8();
+            }
             if a.causal && !est.config.arch.causal() {
                 bail!("--causal: '{}' is not a causal architecture", est.config.arch.name());
             }
@@ -375,6 +387,15 @@ pub struct InferArgs {
     /// Run frame by frame with the state carried.
     #[arg(long)]
     causal: bool,
+    /// Offline: the streaming arithmetic frame by frame, bit-identical to
+    /// --causal (slower); default: blocks of frames through matrix products,
+    /// equal to it up to rounding.
+    #[arg(long, conflicts_with = "causal")]
+    bit_exact: bool,
+    /// Hold the weights in int8 with a scale per row (half the bytes of f16 per
+    /// frame; its cost in accuracy: docs/performance.md).
+    #[arg(long)]
+    int8: bool,
     /// Smooth the poses causally (One-Euro filter, default parameters).
     #[arg(long)]
     smooth: bool,
@@ -395,8 +416,12 @@ pub fn estimate_recording(
     subject: Option<&Path>,
     causal: bool,
     smooth: bool,
+    (bit_exact, int8): (bool, bool),
 ) -> Result<(Estimator, Vec<Pose>, Recording, f64)> {
-    let est = Estimator::load(checkpoint, model)?;
+    let mut est = Estimator::load(checkpoint, model)?.bit_exact(bit_exact);
+    if int8 {
+        est = est.int8();
+    }
     let names = est.config.sensors.clone();
     let recorded = crate::open_recording(input)?;
     let rate = checkpoint_rate(&recorded, &est, input)?;
@@ -455,6 +480,7 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         a.subject.as_deref(),
         a.causal,
         a.smooth,
+        (a.bit_exact, a.int8),
     )?;
     let seconds = start.elapsed().as_secs_f64();
     let source =

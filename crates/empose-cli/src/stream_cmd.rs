@@ -27,6 +27,10 @@ pub struct StreamArgs {
     /// --seed SEED` sends; SEED defaults to 0).
     #[arg(long, value_name = "SEED", num_args = 0..=1, default_missing_value = "0", conflicts_with = "subject")]
     demo_subject: Option<u64>,
+    /// Hold the weights in int8 with a scale per row (half the bytes of f16 per
+    /// frame; its cost in accuracy: docs/performance.md).
+    #[arg(long)]
+    int8: bool,
     /// Body-model .npz the checkpoint was trained on; default: the embedded open model.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -87,6 +91,9 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
         Some(dir) => Estimator::load(dir, model)?,
         None => crate::demo::shipped("lgd-rnn-12", model)?,
     };
+    if a.int8 {
+        est = est.int8();
+    }
     if let Some(addr) = vmc {
         eprintln!("VMC (OSC) to udp://{addr}");
     }

@@ -38,9 +38,15 @@ fn eval_and_infer_contract() {
     assert_eq!(v["causal"], true);
     assert!(v["frames"].as_u64().unwrap() > 0);
     assert!(v["all_frames"]["frames"].as_u64().unwrap() >= v["frames"].as_u64().unwrap());
-    // Causal streaming scores the same as the offline pass.
+    // Causal streaming scores as the offline pass: exactly with --bit-exact, up
+    // to rounding in blocks of frames (on this untrained checkpoint rounding
+    // grows with each LGD step; tests/offline.rs of empose-synth bounds it on
+    // the shipped models).
     let c = json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--causal", "--json"]);
-    assert!((c["mpjpe_mm"].as_f64().unwrap() - v["mpjpe_mm"].as_f64().unwrap()).abs() < 1e-6);
+    let b = json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--bit-exact", "--json"]);
+    let mpjpe = |x: &serde_json::Value| x["mpjpe_mm"].as_f64().unwrap();
+    assert_eq!(mpjpe(&b), mpjpe(&c));
+    assert!((mpjpe(&c) - mpjpe(&v)).abs() < 0.5, "causal {} against offline {}", mpjpe(&c), mpjpe(&v));
     // A motion clip is simulated on the fly.
     let m = json(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--em", "--json"]);
     assert!(m["frames"].as_u64().unwrap() > 100);
@@ -132,6 +138,23 @@ fn bench_infer_json() {
     assert!(v["offline_frames_per_s"].as_f64().unwrap() > 0.0);
     let l = &v["causal_latency_ms"];
     assert!(l["median"].as_f64().unwrap() > 0.0 && l["p99"].as_f64().unwrap() >= l["median"].as_f64().unwrap());
+    assert!(v["offline_bit_exact_frames_per_s"].as_f64().unwrap() > 0.0);
+    assert!(v["offline_all_threads"]["frames_per_s"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["weights"], "f32");
+    assert!(v.get("int8").is_none() && v["streams"].as_array().unwrap().is_empty());
+    // Many streams at once, and the int8 copy beside the weights as stored.
+    let v = json(&["bench", "infer", "--checkpoint", TINY, "--frames", "100", "--streams", "1,3", "--int8", "--json"]);
+    for rows in [&v, &v["int8"]] {
+        let streams = rows["streams"].as_array().unwrap();
+        assert_eq!(streams.iter().map(|r| r["count"].as_u64().unwrap()).collect::<Vec<_>>(), vec![1, 3]);
+        for r in streams {
+            assert!(r["frames_per_s"].as_f64().unwrap() > 0.0, "{r}");
+            assert!(r["step_ms"]["p99"].as_f64().unwrap() >= r["step_ms"]["median"].as_f64().unwrap(), "{r}");
+        }
+        assert!(rows["causal_latency_ms"]["median"].as_f64().unwrap() > 0.0);
+    }
+    let (ok, _, err) = empose(&["bench", "infer", "--checkpoint", TINY, "--frames", "100", "--streams", "0"]);
+    assert!(!ok && err.contains("--streams 0") && !err.contains("panicked"), "{err}");
     for few in ["0", "9"] {
         let (ok, _, err) = empose(&["bench", "infer", "--checkpoint", TINY, "--frames", few]);
         assert!(!ok && err.contains(&format!("--frames {few}")) && !err.contains("panicked"), "{err}");

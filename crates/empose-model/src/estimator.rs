@@ -13,7 +13,7 @@ use crate::config::ModelConfig;
 use crate::gradient::{LgdGradient, Scratch};
 use crate::input::{Normalised, Normaliser};
 use crate::layout::ParamLayout;
-use crate::nets::{frame_head, Initialiser, Network};
+use crate::nets::{frame_head, frame_head_rows, BlockActivations, Initialiser, Network};
 use crate::ModelError;
 
 /// A trained estimator ready to run.
@@ -27,10 +27,30 @@ pub struct Estimator {
     pub rig: SensorRig,
     /// Omega's layout.
     pub layout: ParamLayout,
-    net: Network,
+    pub(crate) net: Network,
     normaliser: Normaliser,
     offsets: Vec<SensorOffset>,
+    /// Whether a whole recording runs the streaming arithmetic frame by frame
+    /// (bit-identical to a stream) instead of matrix products over blocks.
+    bit_exact: bool,
 }
+
+/// Reusable buffers of a block of frames through the networks: one frame's
+/// (the gradient input), the MLPs' rows, the LGD steps' inputs and updates.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct BlockScratch {
+    pub(crate) frame: Scratch,
+    act: BlockActivations,
+    input: Vec<f32>,
+    delta: Vec<f32>,
+}
+
+/// The recurrent features of a recording: frames x width, and the width.
+type Features = (Vec<f32>, usize);
+
+/// Frames per block of the batched estimate: enough rows for the matrix products
+/// to run near the cores' speed, few enough for blocks to share the cores.
+const BLOCK: usize = 128;
 
 /// The built-in placement's sensors `names`, in that order, on `model`.
 pub fn rig_for(model: &BodyModel, names: &[String]) -> Result<SensorRig, ModelError> {
@@ -67,7 +87,7 @@ impl Estimator {
         let net = Network::load(&config, weights)?;
         let anchor = config.anchor_index();
         let normaliser = Normaliser::for_rig(&model, &rig, anchor, config.reference, config.inputs, config.fps);
-        Ok(Self { config, model, rig, layout, net, normaliser, offsets: Vec::new() })
+        Ok(Self { config, model, rig, layout, net, normaliser, offsets: Vec::new(), bit_exact: false })
     }
 
     /// Takes a subject's calibrated (mean) offsets out of every reading before
@@ -87,6 +107,26 @@ impl Estimator {
         Ok(self)
     }
 
+    /// Whole recordings frame by frame with the streaming arithmetic (`true`:
+    /// bit-identical to [`Stream`], and slower), or in blocks of frames through
+    /// matrix products (`false`, the default: equal to a stream up to rounding).
+    pub fn bit_exact(mut self, on: bool) -> Self {
+        self.bit_exact = on;
+        self
+    }
+
+    /// How the weights are held: "f32", "f16" (as the file stored them) or "int8".
+    pub fn storage(&self) -> &'static str {
+        self.net.storage()
+    }
+
+    /// Every weight matrix in int8 with a scale per row (half the bytes of f16
+    /// per streamed frame; its cost in accuracy is in docs/performance.md).
+    pub fn int8(mut self) -> Self {
+        self.net.quantize_int8();
+        self
+    }
+
     /// The gradient input of this estimator (on skin-frame readings).
     pub fn gradient(&self) -> LgdGradient<'_> {
         LgdGradient::new(&self.model, &self.rig, loss_config(&self.config), &self.layout)
@@ -101,7 +141,11 @@ impl Estimator {
 
     /// Readings with the subject's offsets removed (Eq. 4 inverted), in `buffer`
     /// when there are offsets to remove.
-    fn skin<'r>(&self, readings: &'r [SensorReading], buffer: &'r mut Vec<SensorReading>) -> &'r [SensorReading] {
+    pub(crate) fn skin<'r>(
+        &self,
+        readings: &'r [SensorReading],
+        buffer: &'r mut Vec<SensorReading>,
+    ) -> &'r [SensorReading] {
         if self.offsets.is_empty() {
             return readings;
         }
@@ -145,7 +189,7 @@ impl Estimator {
 
     /// The world pose of a frame's final Omega: root orientation and translation
     /// taken back out of the normalised frame.
-    fn world_pose(&self, frame: &Normalised, params: &[f32], scratch: &mut Scratch) -> Pose {
+    pub(crate) fn world_pose(&self, frame: &Normalised, params: &[f32], scratch: &mut Scratch) -> Pose {
         let t = self.gradient().translation(params, &frame.measured, &frame.mask, scratch);
         let mut pose = self.layout.to_pose(&self.model, params);
         let root = self.model.order[0];
@@ -172,7 +216,8 @@ impl Estimator {
 
     /// Poses for a whole recording (`frames x sensors` readings in the checkpoint's
     /// sensor order, with presence mask), all frames at once. For causal
-    /// architectures this equals streaming the frames one by one.
+    /// architectures this equals streaming the frames one by one: up to rounding,
+    /// or bit for bit with [`Self::bit_exact`].
     pub fn estimate(&self, readings: &[SensorReading], mask: &[bool]) -> Result<Vec<Pose>, ModelError> {
         let (frames, params) = self.estimate_params(readings, mask)?;
         Ok(frames
@@ -196,9 +241,23 @@ impl Estimator {
         let mut norm = self.normaliser();
         let normalised: Vec<Normalised> =
             (0..frames).map(|f| norm.push(&readings[f * s..(f + 1) * s], &mask[f * s..(f + 1) * s])).collect();
-        let features = self.hidden(&normalised);
+        let (params, features) = if self.bit_exact {
+            let features = self.hidden(&normalised);
+            (self.framewise(&normalised, &features), features)
+        } else {
+            self.blockwise(&normalised)
+        };
+        let params = match (&self.net.gate, &features) {
+            (Some(_), Some((h, w))) => self.gated(&normalised, h, *w, params),
+            _ => params,
+        };
+        Ok((normalised, params))
+    }
+
+    /// Omega^(N) of every frame, one frame at a time (the streaming arithmetic).
+    fn framewise(&self, normalised: &[Normalised], features: &Option<Features>) -> Vec<Vec<f32>> {
         let n = self.layout.len();
-        let params = (0..frames)
+        (0..normalised.len())
             .into_par_iter()
             .map_init(Scratch::default, |scratch, f| {
                 let frame = &normalised[f];
@@ -210,12 +269,83 @@ impl Estimator {
                 self.refine(frame, &mut params, scratch);
                 params
             })
-            .collect();
-        let params = match (&self.net.gate, &features) {
-            (Some(_), Some((h, w))) => self.gated(&normalised, h, *w, params),
-            _ => params,
+            .collect()
+    }
+
+    /// Omega^(N) of every frame and the recurrent features, in blocks of
+    /// [`BLOCK`] frames: each layer of the heads and of the LGD MLPs is one matrix
+    /// product per block, and blocks run on all threads. The LSTM's recurrence is
+    /// serial, so it runs on this thread block after block while the blocks it
+    /// has finished are refined beside it.
+    fn blockwise(&self, normalised: &[Normalised]) -> (Vec<Vec<f32>>, Option<Features>) {
+        let (n, d) = (self.layout.len(), self.config.input_len());
+        let xs: Vec<f32> = normalised.iter().flat_map(|f| f.x.iter().copied()).collect();
+        let mut params = vec![0.0f32; normalised.len() * n];
+        let features = match &self.net.init {
+            Initialiser::Rnn { rnn, .. } => {
+                let w = rnn.hidden;
+                let mut hidden = vec![0.0f32; normalised.len() * w];
+                rayon::scope(|s| {
+                    let (mut state, mut gemm) = (rnn.zero_state(), empose_nn::GemmScratch::default());
+                    let blocks = hidden.chunks_mut(BLOCK * w).zip(params.chunks_mut(BLOCK * n));
+                    for (b, (h, p)) in blocks.enumerate() {
+                        let frames = &normalised[b * BLOCK..b * BLOCK + p.len() / n];
+                        let x = &xs[b * BLOCK * d..][..frames.len() * d];
+                        h.copy_from_slice(&rnn.forward_block(&mut state, x, &mut gemm));
+                        let h = &*h;
+                        s.spawn(move |_| self.block_params(frames, (h, w), p, &mut BlockScratch::default()));
+                    }
+                });
+                Some((hidden, w))
+            }
+            Initialiser::BiRnn { rnn, .. } => Some((rnn.forward(&xs), 2 * rnn.hidden)),
+            Initialiser::Mlp(_) | Initialiser::ResNet(_) => None,
         };
-        Ok((normalised, params))
+        if !matches!(self.net.init, Initialiser::Rnn { .. }) {
+            let (feats, w) = features.as_ref().map_or((xs.as_slice(), d), |(h, w)| (h.as_slice(), *w));
+            params.par_chunks_mut(BLOCK * n).enumerate().for_each(|(b, p)| {
+                let frames = &normalised[b * BLOCK..b * BLOCK + p.len() / n];
+                let feats = (&feats[b * BLOCK * w..][..frames.len() * w], w);
+                self.block_params(frames, feats, p, &mut BlockScratch::default());
+            });
+        }
+        (params.chunks_exact(n).map(<[f32]>::to_vec).collect(), features)
+    }
+
+    /// Omega^(N) of a block of frames (`params`: rows x |Omega|) from their
+    /// features (rows x width): the initial heads, then the N learned gradient
+    /// steps of Eq. 5, each frame's input `[x, Omega, dL_r/dOmega]` built in
+    /// turn and the pose and shape MLPs run over all rows at once.
+    pub(crate) fn block_params(
+        &self,
+        frames: &[Normalised],
+        features: (&[f32], usize),
+        params: &mut [f32],
+        buffers: &mut BlockScratch,
+    ) {
+        let BlockScratch { frame: scratch, act, input, delta } = buffers;
+        let rows = frames.len();
+        frame_head_rows(&self.net.init, features, rows, params, act, &mut scratch.net);
+        let Some(step) = &self.net.step else { return };
+        let (n, pl, d) = (self.layout.len(), self.layout.pose_len(), self.config.input_len());
+        let stride = d + 2 * n;
+        input.resize(rows * stride, 0.0);
+        delta.resize(rows * n, 0.0);
+        let gradient = self.gradient();
+        for _ in 0..self.config.sizes.iterations {
+            for (r, frame) in frames.iter().enumerate() {
+                let (row, omega) = (&mut input[r * stride..(r + 1) * stride], &params[r * n..(r + 1) * n]);
+                row[..d].copy_from_slice(&frame.x);
+                row[d..d + n].copy_from_slice(omega);
+                gradient.evaluate(omega, &frame.measured, &frame.mask, scratch, &mut row[d + n..]);
+            }
+            step.pose.forward_rows((input, stride), rows, (delta, n), act);
+            step.shape.forward_rows((input, stride), rows, (&mut delta[pl..], n), act);
+            let alpha = self.config.sizes.alpha;
+            for (p, delta) in params.iter_mut().zip(delta.iter()) {
+                *p += alpha * delta;
+            }
+        }
     }
 
     /// The temporal gate over a whole recording (`gate`), frame after frame: the
@@ -241,6 +371,7 @@ impl Estimator {
         let d = self.config.input_len();
         let xs = || frames.iter().flat_map(|n| n.x.iter().copied()).collect::<Vec<f32>>();
         match &self.net.init {
+            Initialiser::Rnn { rnn, .. } if self.bit_exact => Some((rnn.forward_stepwise(&xs(), d), rnn.hidden)),
             Initialiser::Rnn { rnn, .. } => Some((rnn.forward(&xs(), d), rnn.hidden)),
             Initialiser::BiRnn { rnn, .. } => Some((rnn.forward(&xs()), 2 * rnn.hidden)),
             _ => None,

@@ -49,6 +49,11 @@ impl TemporalGate {
         Ok(Self { lin })
     }
 
+    /// Holds the layer's weights in int8 with a scale per row.
+    pub fn quantize_int8(&mut self) {
+        self.lin.quantize_int8();
+    }
+
     /// One frame: `params` (the refined estimate, normalised frame `frame`)
     /// becomes the gated output, given the recurrent features `hidden`; `state`
     /// (none at the start of a recording) moves on to this frame.

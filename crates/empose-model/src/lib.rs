@@ -2,8 +2,9 @@
 //! checkpoint (safetensors weights + JSON sidecar) loads into one of four
 //! architectures — `lgd-rnn` (an LSTM initial estimate refined by learned gradient
 //! descent, Eq. 5), `lgd` (the same without the RNN), `birnn` and `resnet` — that
-//! run in plain Rust, batched over a whole recording or causally one frame at a
-//! time. The LGD gradient input dL_r/dOmega comes from the analytic sensor code
+//! run in plain Rust, over a whole recording in blocks of frames through matrix
+//! products, causally one frame at a time, or as many causal streams stepped
+//! together. The LGD gradient input dL_r/dOmega comes from the analytic sensor code
 //! (empose-sensors), not from a framework. Input normalisation and the parameter
 //! layout live here too, so that training (empose-train) builds its inputs with
 //! exactly the code inference uses.
@@ -17,6 +18,7 @@ pub mod input;
 pub mod layout;
 pub mod nets;
 pub mod smooth;
+pub mod streams;
 
 pub use config::{Arch, Inputs, ModelConfig, OffsetModel, Reference, Sizes};
 pub use estimator::{loss_config, rig_for, Estimator, Stream};
@@ -24,6 +26,7 @@ pub use gradient::{joint_loss, LgdGradient};
 pub use input::{Normalised, Normaliser};
 pub use layout::ParamLayout;
 pub use smooth::{OneEuro, PoseSmoother};
+pub use streams::Streams;
 
 /// An error loading or running a checkpoint, naming the file and what was wrong.
 #[derive(Debug, thiserror::Error)]

@@ -1,7 +1,7 @@
 //! The networks, assembled from empose-nn layers under the parameter names the
 //! training code (empose-train) gives them; BatchNorm is folded at load.
 
-use empose_nn::{BiLstm, Linear, Lstm, PRelu, Weights, WeightsError};
+use empose_nn::{prelu_rows, BiLstm, GemmScratch, Linear, Lstm, PRelu, Weights, WeightsError};
 
 use crate::config::{Arch, ModelConfig};
 
@@ -27,6 +27,17 @@ impl Activations {
     }
 }
 
+/// Reusable activations of a block of frames through an MLP (one set per
+/// thread): the hidden buffers, rows x width each, and the matrix products' own.
+#[derive(Debug, Clone, Default)]
+pub struct BlockActivations {
+    h: Vec<f32>,
+    a: Vec<f32>,
+    b: Vec<f32>,
+    /// The batched layers' buffers.
+    pub gemm: GemmScratch,
+}
+
 /// `Linear -> BatchNorm -> PReLU`, BatchNorm folded.
 #[derive(Debug, Clone)]
 struct Unit {
@@ -45,6 +56,13 @@ impl Unit {
     fn forward(&self, x: &[f32], out: &mut [f32]) {
         self.lin.forward(x, out);
         self.act.apply(out);
+    }
+
+    /// `rows` inputs at row stride `x_stride` to `out` (rows x outputs, contiguous).
+    fn forward_rows(&self, x: (&[f32], usize), rows: usize, out: &mut [f32], gemm: &mut GemmScratch) {
+        let n = self.lin.outputs();
+        self.lin.forward_rows(x, rows, (out, n), gemm);
+        prelu_rows(&mut out[..rows * n], n, &self.act.weight);
     }
 }
 
@@ -98,6 +116,25 @@ impl Mlp {
             }
         }
         self.output.forward(h, out);
+    }
+
+    /// [`Self::forward`] for `rows` inputs at once, one matrix product per layer:
+    /// row `r` of `x` at `r * x_stride`, its output at `r * out_stride` of `out`.
+    pub fn forward_rows(&self, x: (&[f32], usize), rows: usize, out: (&mut [f32], usize), act: &mut BlockActivations) {
+        let w = self.input.lin.outputs();
+        let BlockActivations { h, a, b, gemm } = act;
+        for v in [&mut *h, &mut *a, &mut *b] {
+            v.resize(rows * w, 0.0);
+        }
+        self.input.forward_rows(x, rows, h, gemm);
+        for [u0, u1] in &self.blocks {
+            u0.forward_rows((h, w), rows, a, gemm);
+            u1.forward_rows((a, w), rows, b, gemm);
+            for (hv, bv) in h.iter_mut().zip(b.iter()) {
+                *hv += bv;
+            }
+        }
+        self.output.forward_rows((h, w), rows, out, gemm);
     }
 }
 
@@ -231,6 +268,68 @@ impl Network {
     }
 }
 
+impl Unit {
+    fn quantize_int8(&mut self) {
+        self.lin.quantize_int8();
+    }
+}
+
+impl Mlp {
+    /// Holds every layer's weights in int8 with a scale per row.
+    pub fn quantize_int8(&mut self) {
+        self.input.quantize_int8();
+        for [u0, u1] in &mut self.blocks {
+            u0.quantize_int8();
+            u1.quantize_int8();
+        }
+        self.output.quantize_int8();
+    }
+}
+
+impl Network {
+    /// How the weights are held ("f32", "f16" or "int8"; all layers alike).
+    pub fn storage(&self) -> &'static str {
+        match &self.init {
+            Initialiser::Rnn { pose, .. } | Initialiser::BiRnn { pose, .. } => pose.storage(),
+            Initialiser::Mlp(m) => m.output.storage(),
+            Initialiser::ResNet(r) => r.pose.storage(),
+        }
+    }
+
+    /// Holds every weight matrix in int8 with a scale per row (empose-nn's
+    /// int8): half the bytes of f16 for a streamed frame, at a cost in accuracy
+    /// measured in docs/performance.md.
+    pub fn quantize_int8(&mut self) {
+        match &mut self.init {
+            Initialiser::Rnn { rnn, pose, shape } => {
+                rnn.quantize_int8();
+                pose.quantize_int8();
+                shape.quantize_int8();
+            }
+            Initialiser::BiRnn { rnn, pose, shape } => {
+                rnn.quantize_int8();
+                pose.quantize_int8();
+                shape.quantize_int8();
+            }
+            Initialiser::Mlp(m) => m.quantize_int8(),
+            Initialiser::ResNet(r) => {
+                for l in std::iter::once(&mut r.input).chain(r.blocks.iter_mut().flatten()) {
+                    l.quantize_int8();
+                }
+                r.pose.quantize_int8();
+                r.shape.quantize_int8();
+            }
+        }
+        if let Some(step) = &mut self.step {
+            step.pose.quantize_int8();
+            step.shape.quantize_int8();
+        }
+        if let Some(gate) = &mut self.gate {
+            gate.quantize_int8();
+        }
+    }
+}
+
 /// The frame-wise part of an initialiser: Omega^(0) from one frame's features
 /// (the RNN's hidden output, or the input itself), through the buffers `act`.
 pub fn frame_head(init: &Initialiser, features: &[f32], out: &mut [f32], act: &mut Activations) {
@@ -242,5 +341,32 @@ pub fn frame_head(init: &Initialiser, features: &[f32], out: &mut [f32], act: &m
         }
         Initialiser::Mlp(m) => m.forward(features, out, act),
         Initialiser::ResNet(r) => r.forward(features, out, act),
+    }
+}
+
+/// [`frame_head`] for `rows` frames at once (features at row stride `stride`,
+/// outputs Omega^(0) rows x |Omega|): one matrix product per layer; the ResNet
+/// baseline goes frame by frame.
+pub fn frame_head_rows(
+    init: &Initialiser,
+    (features, stride): (&[f32], usize),
+    rows: usize,
+    out: &mut [f32],
+    act: &mut BlockActivations,
+    frame_act: &mut Activations,
+) {
+    let n = out.len() / rows.max(1);
+    match init {
+        Initialiser::Rnn { pose, shape, .. } | Initialiser::BiRnn { pose, shape, .. } => {
+            let p = pose.outputs();
+            pose.forward_rows((features, stride), rows, (out, n), &mut act.gemm);
+            shape.forward_rows((features, stride), rows, (&mut out[p..], n), &mut act.gemm);
+        }
+        Initialiser::Mlp(m) => m.forward_rows((features, stride), rows, (out, n), act),
+        Initialiser::ResNet(_) => {
+            for (r, o) in out.chunks_exact_mut(n).enumerate() {
+                frame_head(init, &features[r * stride..], o, frame_act);
+            }
+        }
     }
 }

@@ -58,18 +58,26 @@ fn a_streamed_frame_allocates_only_its_pose() {
         })
         .collect();
     let mask = vec![true; rig.len()];
+    // As stored (f16) and in int8, whose kernels quantise their inputs in
+    // buffers on the stack.
+    for est in [est.clone(), est.int8()] {
+        per_frame_allocations(&est, &frames, &mask);
+    }
+}
+
+fn per_frame_allocations(est: &Estimator, frames: &[Vec<empose_sensors::SensorReading>], mask: &[bool]) {
     let mut stream = est.stream().unwrap();
     let mut poses = Vec::with_capacity(frames.len());
     // Buffers grow on the first frames; count the rest.
     for f in &frames[..5] {
-        poses.push(stream.push(f, &mask).unwrap());
+        poses.push(stream.push(f, mask).unwrap());
     }
     let before = allocations();
     for f in &frames[5..] {
-        poses.push(stream.push(f, &mask).unwrap());
+        poses.push(stream.push(f, mask).unwrap());
     }
     let per_frame = (allocations() - before) as f64 / (frames.len() - 5) as f64;
     assert!(poses.iter().all(|p| p.rotations.iter().all(|r| r.iter().all(|v| v.is_finite()))));
     // A Pose is two vectors (joint rotations, shape).
-    assert!(per_frame <= 2.0, "{per_frame} allocations per streamed frame");
+    assert!(per_frame <= 2.0, "{}: {per_frame} allocations per streamed frame", est.storage());
 }

@@ -1,5 +1,6 @@
 //! The layers.
 
+use crate::cell::cell;
 use crate::weights::{Weights, WeightsError};
 
 /// Dot product: AVX2 + FMA where the CPU has them (checked once at run time),
@@ -137,12 +138,23 @@ unsafe fn matvec_half_f16c(w: &[half::f16], x: &[f32], out: &mut [f32]) {
         _mm256_storeu_ps(lanes.as_mut_ptr(), v);
         lanes.iter().sum::<f32>()
     };
-    let body = cols - cols % 8;
+    // Four rows, sixteen columns a pass: eight independent accumulators, enough
+    // to keep both FMA pipes busy through the FMA latency (four were not).
+    let (body16, body) = (cols - cols % 16, cols - cols % 8);
     let mut r = 0;
     while r + 4 <= rows {
         let p = [0, 1, 2, 3].map(|k| w.as_ptr().add((r + k) * cols));
         let mut s = [_mm256_setzero_ps(); 4];
+        let mut t = [_mm256_setzero_ps(); 4];
         let mut i = 0;
+        while i < body16 {
+            let (x0, x1) = (_mm256_loadu_ps(px.add(i)), _mm256_loadu_ps(px.add(i + 8)));
+            for k in 0..4 {
+                s[k] = _mm256_fmadd_ps(load(p[k].add(i)), x0, s[k]);
+                t[k] = _mm256_fmadd_ps(load(p[k].add(i + 8)), x1, t[k]);
+            }
+            i += 16;
+        }
         while i < body {
             let xv = _mm256_loadu_ps(px.add(i));
             for k in 0..4 {
@@ -151,11 +163,11 @@ unsafe fn matvec_half_f16c(w: &[half::f16], x: &[f32], out: &mut [f32]) {
             i += 8;
         }
         for k in 0..4 {
-            let mut t = hsum(s[k]);
+            let mut total = hsum(_mm256_add_ps(s[k], t[k]));
             for (j, xj) in x.iter().enumerate().skip(body) {
-                t += (*p[k].add(j)).to_f32() * xj;
+                total += (*p[k].add(j)).to_f32() * xj;
             }
-            out[r + k] += t;
+            out[r + k] += total;
         }
         r += 4;
     }
@@ -167,13 +179,15 @@ unsafe fn matvec_half_f16c(w: &[half::f16], x: &[f32], out: &mut [f32]) {
 
 /// A row-major matrix in f32, or in f16 when its file stored it so.
 #[derive(Debug, Clone, PartialEq)]
-enum Rows {
+pub(crate) enum Rows {
     F32(Vec<f32>),
     F16(Vec<half::f16>),
+    /// int8 with a scale per row ([`Rows::quantize_int8`]).
+    I8(crate::int8::Int8Rows),
 }
 
 impl Rows {
-    fn new(values: Vec<f32>, half: bool) -> Self {
+    pub(crate) fn new(values: Vec<f32>, half: bool) -> Self {
         if half {
             Self::F16(values.into_iter().map(half::f16::from_f32).collect())
         } else {
@@ -181,9 +195,20 @@ impl Rows {
         }
     }
 
+    /// The matrix (of `cols` columns) in int8 with a scale per row.
+    pub(crate) fn quantize_int8(&mut self, cols: usize) {
+        let values: Vec<f32> = match self {
+            Self::F32(v) => v.clone(),
+            Self::F16(v) => v.iter().map(|h| h.to_f32()).collect(),
+            Self::I8(_) => return,
+        };
+        *self = Self::I8(crate::int8::Int8Rows::quantize(&values, cols));
+    }
+
     /// Multiplies row `r` (of `cols` values) by `s`; f16 storage rounds the product once.
     fn scale_row(&mut self, r: usize, cols: usize, s: f32) {
         match self {
+            Self::I8(q) => q.scale_row(r, s),
             Self::F32(v) => v[r * cols..(r + 1) * cols].iter_mut().for_each(|x| *x *= s),
             Self::F16(v) => {
                 v[r * cols..(r + 1) * cols].iter_mut().for_each(|x| *x = half::f16::from_f32(x.to_f32() * s))
@@ -192,7 +217,7 @@ impl Rows {
     }
 
     /// `out[r] += row_r . x` for every row (rows of `x.len()` values).
-    fn matvec_add(&self, x: &[f32], out: &mut [f32]) {
+    pub(crate) fn matvec_add(&self, x: &[f32], out: &mut [f32]) {
         let w = x.len();
         match self {
             Self::F32(v) => {
@@ -201,6 +226,7 @@ impl Rows {
                 }
             }
             Self::F16(v) => matvec_half_add(v, x, out),
+            Self::I8(q) => q.matvec_add(x, out),
         }
     }
 }
@@ -232,7 +258,7 @@ mod tests {
 pub struct Linear {
     /// Weights, out x in: f16 when the file stored f16 (half the memory traffic,
     /// and no precision the file had is lost), else f32. One copy only.
-    weight: Rows,
+    pub(crate) weight: Rows,
     /// Bias, out.
     pub bias: Vec<f32>,
     /// Input size.
@@ -253,6 +279,21 @@ impl Linear {
     /// Output size.
     pub fn outputs(&self) -> usize {
         self.bias.len()
+    }
+
+    /// How the weights are held: "f32", "f16" or "int8".
+    pub fn storage(&self) -> &'static str {
+        match self.weight {
+            Rows::F32(_) => "f32",
+            Rows::F16(_) => "f16",
+            Rows::I8(_) => "int8",
+        }
+    }
+
+    /// Holds the weights in int8 with a scale per output row (src/int8.rs); the
+    /// bias stays f32.
+    pub fn quantize_int8(&mut self) {
+        self.weight.quantize_int8(self.inputs);
     }
 
     /// Folds an eval-mode BatchNorm1d that follows this layer into it:
@@ -316,11 +357,11 @@ pub fn prelu(x: &mut [f32], slopes: &[f32]) {
 
 /// One LSTM layer, torch gate order (input, forget, cell, output).
 #[derive(Debug, Clone, PartialEq)]
-struct LstmLayer {
-    w_ih: Rows,
-    w_hh: Rows,
-    bias: Vec<f32>,
-    inputs: usize,
+pub(crate) struct LstmLayer {
+    pub(crate) w_ih: Rows,
+    pub(crate) w_hh: Rows,
+    pub(crate) bias: Vec<f32>,
+    pub(crate) inputs: usize,
 }
 
 impl LstmLayer {
@@ -349,25 +390,28 @@ impl LstmLayer {
         })
     }
 
+    fn quantize_int8(&mut self, hidden: usize) {
+        self.w_ih.quantize_int8(self.inputs);
+        self.w_hh.quantize_int8(hidden);
+    }
+
     /// One step of one layer: `h`, `c` updated in place from input `x`.
     fn step(&self, x: &[f32], h: &mut [f32], c: &mut [f32], gates: &mut [f32]) {
-        let hsz = h.len();
         gates.copy_from_slice(&self.bias);
         self.w_ih.matvec_add(&x[..self.inputs], gates);
+        self.recur(h, c, gates);
+    }
+
+    /// The recurrent half of a step: `gates` holds `b + W_ih x` (from [`Self::step`]
+    /// or a block's matrix product) and gets `W_hh h`, then `h`, `c` move on.
+    pub(crate) fn recur(&self, h: &mut [f32], c: &mut [f32], gates: &mut [f32]) {
         self.w_hh.matvec_add(h, gates);
-        for j in 0..hsz {
-            let i = sigmoid(gates[j]);
-            let f = sigmoid(gates[hsz + j]);
-            let g = gates[2 * hsz + j].tanh();
-            let o = sigmoid(gates[3 * hsz + j]);
-            c[j] = f * c[j] + i * g;
-            h[j] = o * c[j].tanh();
-        }
+        cell(h, c, gates);
     }
 
     /// A whole sequence (frames x inputs) from the zero state, forwards or backwards
     /// in time; outputs frames x hidden in time order.
-    fn sequence(&self, xs: &[f32], hidden: usize, reverse: bool) -> Vec<f32> {
+    pub(crate) fn sequence(&self, xs: &[f32], hidden: usize, reverse: bool) -> Vec<f32> {
         let frames = xs.len() / self.inputs;
         let mut out = vec![0.0; frames * hidden];
         let (mut h, mut c, mut gates) = (vec![0.0; hidden], vec![0.0; hidden], vec![0.0; 4 * hidden]);
@@ -383,7 +427,7 @@ impl LstmLayer {
 /// A multi-layer unidirectional LSTM (torch.nn.LSTM, batch_first irrelevant here).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Lstm {
-    layers: Vec<LstmLayer>,
+    pub(crate) layers: Vec<LstmLayer>,
     /// Hidden size H.
     pub hidden: usize,
 }
@@ -391,13 +435,9 @@ pub struct Lstm {
 /// The carried state: h and c per layer.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LstmState {
-    h: Vec<Vec<f32>>,
-    c: Vec<Vec<f32>>,
+    pub(crate) h: Vec<Vec<f32>>,
+    pub(crate) c: Vec<Vec<f32>>,
     gates: Vec<f32>,
-}
-
-fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
 }
 
 impl Lstm {
@@ -407,6 +447,13 @@ impl Lstm {
             .map(|k| LstmLayer::load(w, prefix, k, "", if k == 0 { inputs } else { hidden }, hidden))
             .collect::<Result<_, _>>()?;
         Ok(Self { layers, hidden })
+    }
+
+    /// Holds every layer's weights in int8 with a scale per row (src/int8.rs).
+    pub fn quantize_int8(&mut self) {
+        for layer in &mut self.layers {
+            layer.quantize_int8(self.hidden);
+        }
     }
 
     /// The zero initial state.
@@ -430,8 +477,18 @@ impl Lstm {
     }
 
     /// A whole sequence (frames x inputs, row-major) from the zero state; returns
-    /// frames x hidden. Equal to stepping frame by frame.
+    /// frames x hidden. Each layer's input projections run as matrix products over
+    /// blocks of frames (crate::batch), so this equals stepping frame by frame up
+    /// to rounding; [`Self::forward_stepwise`] is the bit-identical form.
     pub fn forward(&self, xs: &[f32], inputs: usize) -> Vec<f32> {
+        debug_assert_eq!(inputs, self.layers[0].inputs);
+        let (mut state, mut scratch) = (self.zero_state(), crate::GemmScratch::default());
+        let block = crate::batch::LSTM_BLOCK * inputs;
+        xs.chunks(block).flat_map(|x| self.forward_block(&mut state, x, &mut scratch)).collect()
+    }
+
+    /// [`Self::forward`] as `step` computes it, frame by frame: bit-identical to streaming.
+    pub fn forward_stepwise(&self, xs: &[f32], inputs: usize) -> Vec<f32> {
         debug_assert_eq!(inputs, self.layers[0].inputs);
         let mut seq = xs.to_vec();
         for layer in &self.layers {
@@ -445,7 +502,7 @@ impl Lstm {
 /// layer's input is the previous layer's forward and backward outputs side by side.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BiLstm {
-    layers: Vec<(LstmLayer, LstmLayer)>,
+    pub(crate) layers: Vec<(LstmLayer, LstmLayer)>,
     /// Hidden size H per direction (outputs are 2H wide).
     pub hidden: usize,
 }
@@ -465,12 +522,23 @@ impl BiLstm {
         Ok(Self { layers, hidden })
     }
 
-    /// A whole sequence (frames x inputs); returns frames x 2H (forward, backward).
+    /// Holds every layer's weights in int8 with a scale per row (src/int8.rs).
+    pub fn quantize_int8(&mut self) {
+        for (f, b) in &mut self.layers {
+            f.quantize_int8(self.hidden);
+            b.quantize_int8(self.hidden);
+        }
+    }
+
+    /// A whole sequence (frames x inputs); returns frames x 2H (forward, backward),
+    /// input projections as matrix products over blocks of frames.
     pub fn forward(&self, xs: &[f32]) -> Vec<f32> {
         let hsz = self.hidden;
+        let mut scratch = crate::GemmScratch::default();
         let mut seq = xs.to_vec();
         for (fwd, bwd) in &self.layers {
-            let (a, b) = (fwd.sequence(&seq, hsz, false), bwd.sequence(&seq, hsz, true));
+            let a = fwd.sequence_blocked(&seq, hsz, false, &mut scratch);
+            let b = bwd.sequence_blocked(&seq, hsz, true, &mut scratch);
             seq = a.chunks_exact(hsz).zip(b.chunks_exact(hsz)).flat_map(|(x, y)| x.iter().chain(y).copied()).collect();
         }
         seq

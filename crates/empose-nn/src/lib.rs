@@ -6,8 +6,12 @@
 //! causal streaming mode). Weights are held in f32, or in f16 when the file stores
 //! them so (half the memory traffic); inputs, activations and sums are f32.
 
+mod batch;
+mod cell;
+mod int8;
 mod layers;
 mod weights;
 
+pub use batch::{prelu_rows, widen_half, GemmScratch, LstmRows};
 pub use layers::{dot, prelu, BiLstm, Linear, Lstm, LstmState, PRelu};
 pub use weights::{Weights, WeightsError};

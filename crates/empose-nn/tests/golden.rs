@@ -27,11 +27,16 @@ fn matches_torch() {
             let expected = lstm_out.data[b * frames * 5 + k];
             assert!((*v as f64 - expected).abs() < 1e-5, "lstm {b} {k}: {v} vs {expected}");
         }
-        // Causal stepping gives the same outputs.
+        // Causal stepping gives the same outputs: bit for bit as the stepwise
+        // sequence, to rounding as the blocked one (its sums in another order).
+        let stepwise = lstm.forward_stepwise(&xs, inputs);
         let mut st = lstm.zero_state();
         for f in 0..frames {
             let out = lstm.step(&mut st, &xs[f * inputs..(f + 1) * inputs]).to_vec();
-            assert_eq!(out, h[f * 5..(f + 1) * 5].to_vec());
+            assert_eq!(out, stepwise[f * 5..(f + 1) * 5].to_vec());
+            for (a, b) in out.iter().zip(&h[f * 5..(f + 1) * 5]) {
+                assert!((a - b).abs() < 1e-6, "blocked against stepped, frame {f}: {b} vs {a}");
+            }
             let mut o = vec![0.0; 6];
             lin.forward(&out, &mut o);
             prelu.apply(&mut o);

@@ -29,15 +29,12 @@ fn causal_stream_equals_offline_estimate() {
     let est = Estimator::load(&data("tiny-lgd-rnn"), BodyModel::open_default()).unwrap();
     assert!(est.config.arch.causal());
     let seq = sequence(&est, 90, true);
-    let offline = est.estimate(&seq.readings, &seq.mask).unwrap();
+    // Bit for bit with the streaming arithmetic; the default blocked path rounds
+    // differently (tests/offline.rs bounds it on the shipped models: on this
+    // untrained checkpoint rounding grows with every LGD step).
+    let offline = est.clone().bit_exact(true).estimate(&seq.readings, &seq.mask).unwrap();
     let streamed = empose_synth::estimate(&est, &seq.readings, &seq.mask, &[], true).unwrap();
-    assert_eq!(streamed.len(), offline.len());
-    for (f, p) in streamed.iter().enumerate() {
-        for (a, b) in p.rotations.iter().zip(&offline[f].rotations) {
-            assert!((a - b).norm() < 1e-6, "frame {f}: {a} vs {b}");
-        }
-        assert!((p.trans - offline[f].trans).norm() < 1e-6);
-    }
+    assert_eq!(streamed, offline);
     // A reset stream starts over exactly.
     let s = est.rig.len();
     let mut stream = est.stream().unwrap();

@@ -182,8 +182,10 @@ fn temporal_gate_matches_tch_streams_like_offline_and_joins_a_trained_run() {
     let moved = gated.iter().flatten().zip(refined.iter().flatten()).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
     assert!(moved > 1e-4, "the gate changes the estimate ({moved})");
     assert_eq!(gated[0], refined[0], "the first frame has nothing to blend with");
-    // Streaming carries the gate's state as the whole-recording pass does.
-    let offline = est.estimate(&seq.readings, &seq.mask).unwrap();
+    // Streaming carries the gate's state as the whole-recording pass does (its
+    // frame-by-frame arithmetic: the blocked one rounds differently, and on these
+    // barely trained weights rounding grows with every LGD step).
+    let offline = est.clone().bit_exact(true).estimate(&seq.readings, &seq.mask).unwrap();
     let streamed = empose_synth::estimate(&est, &seq.readings, &seq.mask, &[], true).unwrap();
     assert_eq!(streamed.len(), offline.len());
     for (f, p) in streamed.iter().enumerate() {

@@ -1,0 +1,154 @@
+//! Many causal streams at once: a server tracking several people, or a batch job
+//! over many recordings. Each stream keeps its own state (normaliser, LSTM, gate),
+//! but a frame of all of them goes through every layer together: the streams are
+//! the rows of one matrix product, so the weights are read once per step rather
+//! than once per stream. Streams are split into groups stepped on separate threads.
+
+use rayon::prelude::*;
+
+use empose_body::Pose;
+use empose_nn::{GemmScratch, LstmRows};
+use empose_sensors::SensorReading;
+
+use crate::estimator::{BlockScratch, Estimator};
+use crate::gate::GateState;
+use crate::input::{Normalised, Normaliser};
+use crate::nets::Initialiser;
+use crate::ModelError;
+
+/// `count` causal streams stepped together; equal to as many [`crate::Stream`]s
+/// up to rounding (the sums of a matrix product are taken in another order).
+#[derive(Debug, Clone)]
+pub struct Streams<'a> {
+    est: &'a Estimator,
+    groups: Vec<Group>,
+}
+
+/// The streams one thread steps, as the rows of its matrices.
+#[derive(Debug, Clone)]
+struct Group {
+    /// Index of its first stream.
+    first: usize,
+    norms: Vec<Normaliser>,
+    lstm: Option<LstmRows>,
+    gates: Vec<Option<GateState>>,
+    /// This step's normalised frames, network inputs (rows x input) and Omega (rows x |Omega|).
+    frames: Vec<Normalised>,
+    xs: Vec<f32>,
+    params: Vec<f32>,
+    gemm: GemmScratch,
+    skin: Vec<SensorReading>,
+    block: BlockScratch,
+}
+
+impl Estimator {
+    /// `count` causal streams estimated together, in `groups` groups stepped on
+    /// separate threads (0: one per thread of the current pool, at most one per
+    /// stream). Refused for the bidirectional baseline, which needs the future.
+    pub fn streams(&self, count: usize, groups: usize) -> Result<Streams<'_>, ModelError> {
+        if !self.config.arch.causal() {
+            return Err(ModelError::Input(format!("'{}' is not causal and cannot stream", self.config.arch.name())));
+        }
+        let groups = if groups == 0 { rayon::current_num_threads() } else { groups }.clamp(1, count.max(1));
+        let groups = (0..groups)
+            .map(|g| {
+                let (first, end) = (g * count / groups, (g + 1) * count / groups);
+                let rows = end - first;
+                Group {
+                    first,
+                    norms: (0..rows).map(|_| self.normaliser()).collect(),
+                    lstm: match &self.net.init {
+                        Initialiser::Rnn { rnn, .. } => Some(rnn.zero_rows(rows)),
+                        _ => None,
+                    },
+                    gates: vec![None; rows],
+                    frames: vec![Normalised::default(); rows],
+                    xs: Vec::new(),
+                    params: Vec::new(),
+                    gemm: GemmScratch::default(),
+                    skin: Vec::new(),
+                    block: BlockScratch::default(),
+                }
+            })
+            .filter(|g| !g.norms.is_empty())
+            .collect();
+        Ok(Streams { est: self, groups })
+    }
+}
+
+impl Streams<'_> {
+    /// The number of streams.
+    pub fn len(&self) -> usize {
+        self.groups.iter().map(|g| g.norms.len()).sum()
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// One new frame of every stream (`frames[i]`: readings and mask of stream
+    /// `i`, in the checkpoint's sensor order; missing sensors masked or NaN):
+    /// the pose of each.
+    pub fn push(&mut self, frames: &[(&[SensorReading], &[bool])]) -> Result<Vec<Pose>, ModelError> {
+        let (est, s) = (self.est, self.est.rig.len());
+        if frames.len() != self.len() {
+            return Err(ModelError::Input(format!("{} frames given for {} streams", frames.len(), self.len())));
+        }
+        if let Some((i, (r, m))) = frames.iter().enumerate().find(|(_, (r, m))| r.len() != s || m.len() != r.len()) {
+            return Err(ModelError::Input(format!(
+                "stream {i}: a frame has {} readings and {} mask entries, expected {s}",
+                r.len(),
+                m.len()
+            )));
+        }
+        let poses: Vec<Vec<Pose>> =
+            self.groups.par_iter_mut().map(|g| g.push(est, &frames[g.first..g.first + g.norms.len()])).collect();
+        Ok(poses.into_iter().flatten().collect())
+    }
+
+    /// Starts stream `i` over (a new recording or a new person).
+    pub fn reset(&mut self, i: usize) {
+        let Some(g) = self.groups.iter_mut().find(|g| (g.first..g.first + g.norms.len()).contains(&i)) else {
+            return;
+        };
+        let r = i - g.first;
+        g.norms[r].reset();
+        g.gates[r] = None;
+        if let Some(lstm) = &mut g.lstm {
+            lstm.reset(r);
+        }
+    }
+}
+
+impl Group {
+    fn push(&mut self, est: &Estimator, frames: &[(&[SensorReading], &[bool])]) -> Vec<Pose> {
+        let (n, d) = (est.layout.len(), est.config.input_len());
+        let rows = frames.len();
+        let Group { norms, lstm, gates, frames: normalised, xs, params, gemm, skin, block, .. } = self;
+        xs.clear();
+        for ((norm, frame), (readings, mask)) in norms.iter_mut().zip(normalised.iter_mut()).zip(frames) {
+            norm.push_into(est.skin(readings, skin), mask, frame);
+            xs.extend_from_slice(&frame.x);
+        }
+        params.clear();
+        params.resize(rows * n, 0.0);
+        let features = match (&est.net.init, lstm) {
+            (Initialiser::Rnn { rnn, .. }, Some(state)) => (rnn.step_rows(state, xs, gemm), rnn.hidden),
+            _ => (&xs[..], d),
+        };
+        est.block_params(normalised, features, params, block);
+        if let Some(gate) = &est.net.gate {
+            let (hidden, w) = features;
+            for (r, state) in gates.iter_mut().enumerate() {
+                let p = &mut params[r * n..(r + 1) * n];
+                gate.apply(&hidden[r * w..(r + 1) * w], &normalised[r].rotation, state, p);
+            }
+        }
+        normalised
+            .iter()
+            .enumerate()
+            .map(|(r, f)| est.world_pose(f, &params[r * n..(r + 1) * n], &mut block.frame))
+            .collect()
+    }
+}
