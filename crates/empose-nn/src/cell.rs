@@ -53,12 +53,15 @@ unsafe fn cell_avx2(h: &mut [f32], c: &mut [f32], gates: &[f32]) -> usize {
     j
 }
 
-/// e^x per lane (Cephes expf; inputs clamped to +-88.38, where f32 e^x ends).
+/// e^x per lane (Cephes expf), for x clamped to [-87, 88]: there 2^n stays a
+/// normal f32 (n within -126..127), so the exponent-bit trick below cannot
+/// wrap into infinity; the clamped ends are ~1.6e-38 and ~1.7e38, which the
+/// sigmoid and tanh take to their limits exactly.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn exp8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
     use std::arch::x86_64::*;
-    let x = _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-88.376_26)), _mm256_set1_ps(88.376_26));
+    let x = _mm256_min_ps(_mm256_max_ps(x, _mm256_set1_ps(-87.0)), _mm256_set1_ps(88.0));
     // x = n ln 2 + r, |r| <= ln 2 / 2, with ln 2 in two parts for an exact n ln 2.
     let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_ps(
         x,
@@ -99,10 +102,11 @@ mod tests {
 
     #[test]
     fn the_vector_cell_matches_the_scalar_one() {
-        // Pre-activations from -30 to 30 (saturated gates included), 3 units
-        // beyond a multiple of eight for the scalar tail.
+        // Pre-activations from -300 to 300 (saturated gates, and arguments of
+        // the exponential beyond f32's range), 3 units beyond a multiple of
+        // eight for the scalar tail.
         let hsz = 43;
-        let gates: Vec<f32> = (0..4 * hsz).map(|k| ((k as f32 * 0.618).fract() - 0.5) * 60.0).collect();
+        let gates: Vec<f32> = (0..4 * hsz).map(|k| ((k as f32 * 0.618).fract() - 0.5) * 600.0).collect();
         let c0: Vec<f32> = (0..hsz).map(|k| ((k as f32 * 0.37).sin()) * 3.0).collect();
         let (mut h, mut c) = (vec![0.0; hsz], c0.clone());
         cell(&mut h, &mut c, &gates);
@@ -114,6 +118,15 @@ mod tests {
             let cj = f * c0[j] + i * g;
             assert!((c[j] - cj).abs() < 1e-6, "c[{j}]: {} vs {cj}", c[j]);
             assert!((h[j] - o * cj.tanh()).abs() < 1e-6, "h[{j}]: {} vs {}", h[j], o * cj.tanh());
+        }
+        // The limits: gates shut and open, cell state at +-infinity's edge.
+        for v in [-1e30f32, -200.0, -88.5, -87.5, 87.5, 88.5, 200.0, 1e30] {
+            let (mut h, mut c) = (vec![0.0; 8], vec![0.5; 8]);
+            cell(&mut h, &mut c, &[v; 32]);
+            let (i, g) = (sigmoid(v), v.tanh());
+            let cj = i * 0.5 + i * g;
+            assert!(c.iter().all(|x| (x - cj).abs() < 1e-6), "gates {v}: c {c:?} against {cj}");
+            assert!(h.iter().all(|x| (x - i * cj.tanh()).abs() < 1e-6), "gates {v}: h {h:?}");
         }
         // Small arguments, where tanh's cancellation would show.
         let small: Vec<f32> = (0..4 * 8).map(|k| (k as f32 - 16.0) * 1e-3).collect();
