@@ -95,6 +95,13 @@ impl Estimator {
     /// them the sensors are taken to sit on the skin. Only the part the checkpoint
     /// models ([`crate::OffsetModel`]) is taken out.
     pub fn with_offsets(mut self, offsets: Vec<SensorOffset>) -> Result<Self, ModelError> {
+        self.offsets = self.modelled_offsets(&offsets)?;
+        Ok(self)
+    }
+
+    /// A subject's offsets checked against the sensors, cut to the part the
+    /// checkpoint models.
+    pub(crate) fn modelled_offsets(&self, offsets: &[SensorOffset]) -> Result<Vec<SensorOffset>, ModelError> {
         if !offsets.is_empty() && offsets.len() != self.rig.len() {
             return Err(ModelError::Input(format!(
                 "{} offsets given for {} sensors {:?}",
@@ -103,8 +110,7 @@ impl Estimator {
                 self.config.sensors
             )));
         }
-        self.offsets = self.config.offsets.modelled(&offsets);
-        Ok(self)
+        Ok(self.config.offsets.modelled(offsets))
     }
 
     /// Whole recordings frame by frame with the streaming arithmetic (`true`:
@@ -146,13 +152,7 @@ impl Estimator {
         readings: &'r [SensorReading],
         buffer: &'r mut Vec<SensorReading>,
     ) -> &'r [SensorReading] {
-        if self.offsets.is_empty() {
-            return readings;
-        }
-        let s = self.rig.len();
-        buffer.clear();
-        buffer.extend(readings.iter().enumerate().map(|(i, r)| self.offsets[i % s].remove(r)));
-        buffer
+        skin_with(&self.offsets, readings, buffer)
     }
 
     /// The N learned gradient steps of Eq. 5 on one frame, in place.
@@ -400,6 +400,21 @@ impl Estimator {
             skin: Vec::new(),
         })
     }
+}
+
+/// `readings` with `offsets` (one per sensor, repeating per frame) removed
+/// (Eq. 4 inverted), in `buffer`; as they are when there are none.
+pub(crate) fn skin_with<'r>(
+    offsets: &[SensorOffset],
+    readings: &'r [SensorReading],
+    buffer: &'r mut Vec<SensorReading>,
+) -> &'r [SensorReading] {
+    if offsets.is_empty() {
+        return readings;
+    }
+    buffer.clear();
+    buffer.extend(readings.iter().enumerate().map(|(i, r)| offsets[i % offsets.len()].remove(r)));
+    buffer
 }
 
 /// Causal, frame-by-frame estimation with the recurrent state carried.

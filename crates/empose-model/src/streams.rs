@@ -2,15 +2,16 @@
 //! over many recordings. Each stream keeps its own state (normaliser, LSTM, gate),
 //! but a frame of all of them goes through every layer together: the streams are
 //! the rows of one matrix product, so the weights are read once per step rather
-//! than once per stream. Streams are split into groups stepped on separate threads.
+//! than once per stream. Streams are split into groups stepped on separate
+//! threads. Each stream may wear its own subject's offsets (several people).
 
 use rayon::prelude::*;
 
 use empose_body::Pose;
 use empose_nn::{GemmScratch, LstmRows};
-use empose_sensors::SensorReading;
+use empose_sensors::{SensorOffset, SensorReading};
 
-use crate::estimator::{BlockScratch, Estimator};
+use crate::estimator::{skin_with, BlockScratch, Estimator};
 use crate::gate::GateState;
 use crate::input::{Normalised, Normaliser};
 use crate::nets::Initialiser;
@@ -30,6 +31,8 @@ struct Group {
     /// Index of its first stream.
     first: usize,
     norms: Vec<Normaliser>,
+    /// Each stream's own calibrated offsets, where it was given some (else the estimator's).
+    offsets: Vec<Option<Vec<SensorOffset>>>,
     lstm: Option<LstmRows>,
     gates: Vec<Option<GateState>>,
     /// This step's normalised frames, network inputs (rows x input) and Omega (rows x |Omega|).
@@ -57,6 +60,7 @@ impl Estimator {
                 Group {
                     first,
                     norms: (0..rows).map(|_| self.normaliser()).collect(),
+                    offsets: vec![None; rows],
                     lstm: match &self.net.init {
                         Initialiser::Rnn { rnn, .. } => Some(rnn.zero_rows(rows)),
                         _ => None,
@@ -107,12 +111,30 @@ impl Streams<'_> {
         Ok(poses.into_iter().flatten().collect())
     }
 
-    /// Starts stream `i` over (a new recording or a new person).
+    /// Stream `i` from now on takes `offsets` (a subject's calibration, one per
+    /// sensor in the checkpoint's order) out of its readings instead of the
+    /// estimator's own: one person per stream.
+    pub fn set_offsets(&mut self, i: usize, offsets: &[SensorOffset]) -> Result<(), ModelError> {
+        let offsets = self.est.modelled_offsets(offsets)?;
+        let (g, r) = self.locate(i)?;
+        self.groups[g].offsets[r] = Some(offsets);
+        Ok(())
+    }
+
+    /// The group of stream `i` and its row there.
+    fn locate(&self, i: usize) -> Result<(usize, usize), ModelError> {
+        self.groups
+            .iter()
+            .enumerate()
+            .find(|(_, g)| (g.first..g.first + g.norms.len()).contains(&i))
+            .map(|(k, g)| (k, i - g.first))
+            .ok_or_else(|| ModelError::Input(format!("stream {i}: there are {} streams", self.len())))
+    }
+
+    /// Starts stream `i` over (a new recording or a new person); its offsets stay.
     pub fn reset(&mut self, i: usize) {
-        let Some(g) = self.groups.iter_mut().find(|g| (g.first..g.first + g.norms.len()).contains(&i)) else {
-            return;
-        };
-        let r = i - g.first;
+        let Ok((k, r)) = self.locate(i) else { return };
+        let g = &mut self.groups[k];
         g.norms[r].reset();
         g.gates[r] = None;
         if let Some(lstm) = &mut g.lstm {
@@ -125,10 +147,15 @@ impl Group {
     fn push(&mut self, est: &Estimator, frames: &[(&[SensorReading], &[bool])]) -> Vec<Pose> {
         let (n, d) = (est.layout.len(), est.config.input_len());
         let rows = frames.len();
-        let Group { norms, lstm, gates, frames: normalised, xs, params, gemm, skin, block, .. } = self;
+        let Group { norms, offsets, lstm, gates, frames: normalised, xs, params, gemm, skin, block, .. } = self;
         xs.clear();
-        for ((norm, frame), (readings, mask)) in norms.iter_mut().zip(normalised.iter_mut()).zip(frames) {
-            norm.push_into(est.skin(readings, skin), mask, frame);
+        let inputs = norms.iter_mut().zip(offsets.iter()).zip(normalised.iter_mut()).zip(frames);
+        for (((norm, own), frame), (readings, mask)) in inputs {
+            let readings = match own {
+                Some(o) => skin_with(o, readings, skin),
+                None => est.skin(readings, skin),
+            };
+            norm.push_into(readings, mask, frame);
             xs.extend_from_slice(&frame.x);
         }
         params.clear();

@@ -143,3 +143,39 @@ fn int8_weights_stay_near_f16_and_stream_as_they_run_offline() {
     eprintln!("int8 offline against int8 stream: {gap:.4} mm");
     assert!(gap < 0.1, "int8 offline and streamed differ by {gap} mm on average");
 }
+
+#[test]
+fn each_stream_wears_its_own_subjects_offsets() {
+    let model = BodyModel::open_default();
+    // Two people: the estimator calibrated for the first, the second's
+    // calibration given to stream 1 alone.
+    let (est, first) = demo_input(&model, "lgd-rnn-12", 6);
+    let (second_est, second) = demo_input(&model, "lgd-rnn-12", 7);
+    assert_ne!(first.offsets, second.offsets);
+    let s = est.rig.len();
+    let mut together = est.streams(2, 1).unwrap();
+    together.set_offsets(1, &second.offsets).unwrap();
+    let (mut a, mut b) = (est.stream().unwrap(), second_est.stream().unwrap());
+    let mut uncalibrated = est.stream().unwrap();
+    let (mut worst, mut wrong) = (0.0f64, 0.0f64);
+    for f in 0..80 {
+        let one = (&first.readings[f * s..(f + 1) * s], &first.mask[f * s..(f + 1) * s]);
+        let two = (&second.readings[f * s..(f + 1) * s], &second.mask[f * s..(f + 1) * s]);
+        let poses = together.push(&[one, two]).unwrap();
+        let want = [a.push(one.0, one.1).unwrap(), b.push(two.0, two.1).unwrap()];
+        let other = uncalibrated.push(two.0, two.1).unwrap();
+        for (p, q) in poses.iter().zip(&want) {
+            let (x, y) = (Kinematics::new(&model, p).positions, Kinematics::new(&model, q).positions);
+            worst = x.iter().zip(&y).map(|(u, v)| (u - v).norm()).fold(worst, f64::max);
+        }
+        let (x, y) = (Kinematics::new(&model, &poses[1]).positions, Kinematics::new(&model, &other).positions);
+        wrong = x.iter().zip(&y).map(|(u, v)| (u - v).norm()).fold(wrong, f64::max);
+    }
+    assert!(worst < 1e-4, "a stream differs from its own subject's stream by {worst} m");
+    // The second subject's offsets matter: with the first's, its poses move.
+    assert!(wrong > 5e-3, "the second subject's calibration changed nothing ({wrong} m)");
+    let e = together.set_offsets(2, &second.offsets).unwrap_err().to_string();
+    assert!(e.contains("stream 2") && e.contains("2 streams"), "{e}");
+    let e = together.set_offsets(0, &second.offsets[..3]).unwrap_err().to_string();
+    assert!(e.contains("3 offsets given for 12 sensors"), "{e}");
+}
