@@ -98,16 +98,11 @@ const MIN_BENCH_FRAMES: usize = 20;
 /// Frames of the offline passes (the clip repeated): blocks enough for both cores.
 const OFFLINE_FRAMES: usize = 2048;
 
-/// Best of `passes` timings of `run` in seconds (the VM is shared; the
-/// minimum is the least disturbed).
-fn best_of(passes: usize, mut run: impl FnMut() -> Result<()>) -> Result<f64> {
-    let mut best = f64::INFINITY;
-    for _ in 0..passes {
-        let start = Instant::now();
-        run()?;
-        best = best.min(start.elapsed().as_secs_f64());
-    }
-    Ok(best)
+/// Seconds `run` takes.
+fn seconds(run: impl FnOnce() -> Result<()>) -> Result<f64> {
+    let start = Instant::now();
+    run()?;
+    Ok(start.elapsed().as_secs_f64())
 }
 
 fn latency(mut ms: Vec<f64>) -> serde_json::Value {
@@ -153,7 +148,7 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
         }
         for _ in 0..3 {
             for (b, e) in best.iter_mut().zip(&ests) {
-                *b = b.min(best_of(1, || Ok(pool.install(|| e.estimate(&long_r, &long_m)).map(drop)?))?);
+                *b = b.min(seconds(|| Ok(pool.install(|| e.estimate(&long_r, &long_m)).map(drop)?))?);
             }
         }
         Ok(best.iter().map(|sec| (n * repeats) as f64 / sec).collect())

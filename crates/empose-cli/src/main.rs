@@ -198,7 +198,7 @@ enum BenchCommand {
         /// stream's latency.
         #[arg(long, value_delimiter = ',')]
         streams: Vec<usize>,
-        /// Hold the weights in int8 with a scale per row.
+        /// Hold the weights in int8 with a scale per row and 64 columns.
         #[arg(long)]
         int8: bool,
         /// Print one JSON object on stdout (progress and logs go to stderr).

@@ -71,7 +71,7 @@ pub struct EvalArgs {
     /// equal to it up to rounding.
     #[arg(long, conflicts_with = "causal")]
     bit_exact: bool,
-    /// Hold the weights in int8 with a scale per row (half the bytes of f16 per
+    /// Hold the weights in int8 with a scale per row and 64 columns (half the bytes of f16 per
     /// frame; its cost in accuracy: docs/performance.md).
     #[arg(long)]
     int8: bool,
@@ -392,7 +392,7 @@ pub struct InferArgs {
     /// equal to it up to rounding.
     #[arg(long, conflicts_with = "causal")]
     bit_exact: bool,
-    /// Hold the weights in int8 with a scale per row (half the bytes of f16 per
+    /// Hold the weights in int8 with a scale per row and 64 columns (half the bytes of f16 per
     /// frame; its cost in accuracy: docs/performance.md).
     #[arg(long)]
     int8: bool,

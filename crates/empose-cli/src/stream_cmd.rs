@@ -27,7 +27,7 @@ pub struct StreamArgs {
     /// --seed SEED` sends; SEED defaults to 0).
     #[arg(long, value_name = "SEED", num_args = 0..=1, default_missing_value = "0", conflicts_with = "subject")]
     demo_subject: Option<u64>,
-    /// Hold the weights in int8 with a scale per row (half the bytes of f16 per
+    /// Hold the weights in int8 with a scale per row and 64 columns (half the bytes of f16 per
     /// frame; its cost in accuracy: docs/performance.md).
     #[arg(long)]
     int8: bool,

@@ -126,7 +126,7 @@ impl Estimator {
         self.net.storage()
     }
 
-    /// Every weight matrix in int8 with a scale per row (half the bytes of f16
+    /// Every weight matrix in int8 with a scale per row and 64 columns (half the bytes of f16
     /// per streamed frame; its cost in accuracy is in docs/performance.md).
     pub fn int8(mut self) -> Self {
         self.net.quantize_int8();

@@ -49,7 +49,7 @@ impl TemporalGate {
         Ok(Self { lin })
     }
 
-    /// Holds the layer's weights in int8 with a scale per row.
+    /// Holds the layer's weights in int8 with a scale per row and 64 columns.
     pub fn quantize_int8(&mut self) {
         self.lin.quantize_int8();
     }

@@ -275,7 +275,7 @@ impl Unit {
 }
 
 impl Mlp {
-    /// Holds every layer's weights in int8 with a scale per row.
+    /// Holds every layer's weights in int8 with a scale per row and 64 columns.
     pub fn quantize_int8(&mut self) {
         self.input.quantize_int8();
         for [u0, u1] in &mut self.blocks {
@@ -296,7 +296,7 @@ impl Network {
         }
     }
 
-    /// Holds every weight matrix in int8 with a scale per row (empose-nn's
+    /// Holds every weight matrix in int8 with a scale per row and 64 columns (empose-nn's
     /// int8): half the bytes of f16 for a streamed frame, at a cost in accuracy
     /// measured in docs/performance.md.
     pub fn quantize_int8(&mut self) {

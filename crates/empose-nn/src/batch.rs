@@ -22,7 +22,7 @@ pub struct GemmScratch {
 }
 
 /// f16 to f32 over a slice (F16C where the CPU has it).
-pub fn widen_half(src: &[half::f16], dst: &mut [f32]) {
+fn widen_half(src: &[half::f16], dst: &mut [f32]) {
     let n = src.len().min(dst.len());
     #[cfg(target_arch = "x86_64")]
     {
@@ -160,6 +160,12 @@ impl Rows {
         }
         assert!(x_stride >= k && xs.len() >= (rows - 1) * x_stride + k, "input smaller than rows x columns");
         assert!(out_stride >= n && out.len() >= (rows - 1) * out_stride + n, "output smaller than rows x outputs");
+        if rows == 1 {
+            // One row is a matrix-vector product: the streaming kernel, with its
+            // arithmetic (a single stream of `Streams` computes as a `Stream`).
+            self.matvec_add(&xs[..k], &mut out[..n]);
+            return;
+        }
         if rows < WIDEN_FROM_ROWS {
             if let Self::F16(w) = self {
                 assert!(w.len() >= n * k, "matrix smaller than outputs x inputs");

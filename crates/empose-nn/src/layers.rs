@@ -182,7 +182,7 @@ unsafe fn matvec_half_f16c(w: &[half::f16], x: &[f32], out: &mut [f32]) {
 pub(crate) enum Rows {
     F32(Vec<f32>),
     F16(Vec<half::f16>),
-    /// int8 with a scale per row ([`Rows::quantize_int8`]).
+    /// int8 with a scale per row and 64 columns ([`Rows::quantize_int8`]).
     I8(crate::int8::Int8Rows),
 }
 
@@ -195,7 +195,7 @@ impl Rows {
         }
     }
 
-    /// The matrix (of `cols` columns) in int8 with a scale per row.
+    /// The matrix (of `cols` columns) in int8 with a scale per row and 64 columns.
     pub(crate) fn quantize_int8(&mut self, cols: usize) {
         let values: Vec<f32> = match self {
             Self::F32(v) => v.clone(),
@@ -290,7 +290,7 @@ impl Linear {
         }
     }
 
-    /// Holds the weights in int8 with a scale per output row (src/int8.rs); the
+    /// Holds the weights in int8 with a scale per row and 64 columns (src/int8.rs); the
     /// bias stays f32.
     pub fn quantize_int8(&mut self) {
         self.weight.quantize_int8(self.inputs);
@@ -449,7 +449,7 @@ impl Lstm {
         Ok(Self { layers, hidden })
     }
 
-    /// Holds every layer's weights in int8 with a scale per row (src/int8.rs).
+    /// Holds every layer's weights in int8 with a scale per row and 64 columns (src/int8.rs).
     pub fn quantize_int8(&mut self) {
         for layer in &mut self.layers {
             layer.quantize_int8(self.hidden);
@@ -522,7 +522,7 @@ impl BiLstm {
         Ok(Self { layers, hidden })
     }
 
-    /// Holds every layer's weights in int8 with a scale per row (src/int8.rs).
+    /// Holds every layer's weights in int8 with a scale per row and 64 columns (src/int8.rs).
     pub fn quantize_int8(&mut self) {
         for (f, b) in &mut self.layers {
             f.quantize_int8(self.hidden);

@@ -3,8 +3,11 @@
 //! parameter names, a Linear layer with an eval-mode BatchNorm folded into it,
 //! PReLU, and a multi-layer unidirectional LSTM with PyTorch's gate order that
 //! runs a whole sequence or one step at a time with its state carried (the
-//! causal streaming mode). Weights are held in f32, or in f16 when the file stores
-//! them so (half the memory traffic); inputs, activations and sums are f32.
+//! causal streaming mode). Weights are held in f32, in f16 when the file stores
+//! them so (half the memory traffic), or in int8 when asked (src/int8.rs);
+//! inputs, activations and sums are f32. Each layer also runs over many rows
+//! at once (frames of a recording, or streams) as matrix-matrix products
+//! (src/batch.rs).
 
 mod batch;
 mod cell;
@@ -12,6 +15,6 @@ mod int8;
 mod layers;
 mod weights;
 
-pub use batch::{prelu_rows, widen_half, GemmScratch, LstmRows};
+pub use batch::{prelu_rows, GemmScratch, LstmRows};
 pub use layers::{dot, prelu, BiLstm, Linear, Lstm, LstmState, PRelu};
 pub use weights::{Weights, WeightsError};

@@ -113,6 +113,12 @@ fn streams_stepped_together_equal_separate_streams_up_to_rounding() {
         eprintln!("{count} streams in {groups} groups: worst joint {worst:.2e} m");
         assert!(worst < 1e-4, "{count} streams: a joint differs by {worst} m");
     }
+    // One stream alone runs matrix-vector products, as a `Stream` does: bit for bit.
+    let (mut one, mut alone) = (est.streams(1, 0).unwrap(), est.stream().unwrap());
+    for t in 0..30 {
+        let (r, m) = frame(0, t);
+        assert_eq!(one.push(&[(r, m)]).unwrap()[0], alone.push(r, m).unwrap(), "frame {t}");
+    }
     let e = est.streams(2, 1).unwrap().push(&[frame(0, 0)]).unwrap_err().to_string();
     assert!(e.contains("1 frames given for 2 streams"), "{e}");
     let e = est.streams(2, 1).unwrap().push(&[frame(0, 0), (&seq.readings[..3], &seq.mask[..3])]).unwrap_err();
