@@ -75,7 +75,7 @@ fn print_rows(v: &serde_json::Value) {
 pub fn all(json_out: bool) -> Result<()> {
     let infer = measure_infer(None, 600, &[1, 4, 16, 64], false)?;
     #[cfg(feature = "train")]
-    let train = Some(measure_train(5, 2)?);
+    let train = Some(measure_train(4, 2, tch::Device::Cpu)?);
     #[cfg(not(feature = "train"))]
     let train: Option<serde_json::Value> = None;
     if json_out {
@@ -245,8 +245,8 @@ fn measure_streams(
 /// Training frames/s of the authors' full-size model and of the shipped size, on
 /// the demo clip (no data needed).
 #[cfg(feature = "train")]
-pub fn train(steps: usize, threads: usize, json_out: bool) -> Result<()> {
-    let v = measure_train(steps, threads)?;
+pub fn train(steps: usize, threads: usize, device: &str, json_out: bool) -> Result<()> {
+    let v = measure_train(steps, threads, empose_train::parse_device(device)?)?;
     if json_out {
         return crate::print_json(&v);
     }
@@ -256,7 +256,11 @@ pub fn train(steps: usize, threads: usize, json_out: bool) -> Result<()> {
 
 #[cfg(feature = "train")]
 fn print_train(v: &serde_json::Value) {
-    println!("LGD-RNN training, 12 sensors, batch 16 x 32 frames, EM simulation, {} threads:", v["threads"]);
+    println!(
+        "LGD-RNN training, 12 sensors, batch 16 x 32 frames, EM simulation, {} threads, tch on {}:",
+        v["threads"],
+        v["device"].as_str().unwrap_or("?")
+    );
     for r in v["results"].as_array().into_iter().flatten() {
         println!(
             "  {}: {} parameters, {:.2} steps/s, {:.0} frames/s",
@@ -265,11 +269,22 @@ fn print_train(v: &serde_json::Value) {
             r["steps_per_s"].as_f64().unwrap_or(f64::NAN),
             r["frames_per_s"].as_f64().unwrap_or(f64::NAN)
         );
+        println!(
+            "    without synthesising ahead (timed in turn): {:.2} steps/s",
+            r["steps_per_s_without_prefetch"].as_f64().unwrap_or(f64::NAN)
+        );
+        if let Some(phases) = r["step_ms_by_phase"].as_object() {
+            let parts: Vec<String> = phases
+                .iter()
+                .map(|(k, v)| format!("{} {:.1}", k.trim_end_matches("_ms"), v.as_f64().unwrap_or(f64::NAN)))
+                .collect();
+            println!("    ms per step: {}", parts.join(", "));
+        }
     }
 }
 
 #[cfg(feature = "train")]
-fn measure_train(steps: usize, threads: usize) -> Result<serde_json::Value> {
+fn measure_train(steps: usize, threads: usize, device: tch::Device) -> Result<serde_json::Value> {
     use empose_model::Arch;
     use empose_sensors::PRESET_12;
     use empose_synth::Clips;
@@ -286,19 +301,49 @@ fn measure_train(steps: usize, threads: usize) -> Result<serde_json::Value> {
         o.em = true;
         let per_step = (o.batch * o.window) as f64;
         let mut t = Trainer::with_clips(o, clips(), None, BodyModel::open_default())?;
-        pool.install(|| t.train_step());
-        let start = Instant::now();
-        pool.install(|| {
-            for _ in 0..steps {
-                t.train_step();
+        t.set_device(device)?;
+        // Interleaved rounds, with and without synthesising ahead, each after one
+        // untimed step in its mode (so that a prefetched round starts with a batch
+        // ready). The phase profile is of the rounds without, where synthesis is
+        // on the clock rather than hidden.
+        let (rounds, per_round) = (4, steps.div_ceil(4).max(1));
+        let mut seconds = [0.0f64; 2];
+        let mut profile = empose_train::StepProfile::default();
+        for round in 0..rounds {
+            for k in 0..2 {
+                let ahead = (k + round) % 2 == 0;
+                t.set_prefetch(ahead);
+                pool.install(|| t.train_step());
+                t.profile = Default::default();
+                let start = Instant::now();
+                pool.install(|| {
+                    (0..per_round).for_each(|_| {
+                        t.train_step();
+                    })
+                });
+                seconds[usize::from(ahead)] += start.elapsed().as_secs_f64();
+                if !ahead {
+                    profile.add(&t.profile);
+                }
             }
+        }
+        t.profile = profile;
+        let timed = (rounds * per_round) as f64;
+        let (sec, serial_sec) = (seconds[1], seconds[0]);
+        let p = t.profile;
+        let ms = |s: f64| 1e3 * s / p.steps as f64;
+        let profile = json!({
+            "synthesis_ms": ms(p.synthesis_s), "forward_ms": ms(p.forward_s), "analytic_ms": ms(p.analytic_s),
+            "backward_ms": ms(p.backward_s), "optimiser_ms": ms(p.optimiser_s),
         });
-        let sec = start.elapsed().as_secs_f64();
-        rows.push((label, t.parameter_count(), steps as f64 / sec, steps as f64 * per_step / sec));
+        rows.push(json!({
+            "model": label, "parameters": t.parameter_count(), "steps_per_s": timed / sec,
+            "frames_per_s": timed * per_step / sec, "steps_per_s_without_prefetch": timed / serial_sec,
+            "step_ms_by_phase": profile,
+        }));
     }
-    let r: Vec<_> = rows
-        .iter()
-        .map(|(l, p, s, f)| json!({"model": l, "parameters": p, "steps_per_s": s, "frames_per_s": f}))
-        .collect();
-    Ok(json!({"threads": threads, "batch": "16 x 32 frames, EM simulation on", "results": r}))
+    let r = rows;
+    Ok(json!({
+        "threads": threads, "device": format!("{device:?}"), "batch": "16 x 32 frames, EM simulation on", "results": r,
+    }))
 }

@@ -225,6 +225,9 @@ enum BenchCommand {
         steps: usize,
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// cpu, cuda or cuda:N: where tch runs the networks.
+        #[arg(long, default_value = "cpu")]
+        device: String,
         /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
@@ -294,8 +297,8 @@ fn main() {
             bench_stream::stream(seconds, int8, json)
         }
         #[cfg(feature = "train")]
-        Command::Bench { command: Some(BenchCommand::Train { steps, threads, json }), .. } => {
-            bench_model::train(steps, threads, json)
+        Command::Bench { command: Some(BenchCommand::Train { steps, threads, device, json }), .. } => {
+            bench_model::train(steps, threads, &device, json)
         }
     };
     if let Err(e) = result {

@@ -129,6 +129,10 @@ pub struct TrainArgs {
     /// Threads (torch and rayon); default: all cores.
     #[arg(long)]
     threads: Option<usize>,
+    /// Where tch runs the networks: cpu, cuda or cuda:N (CUDA needs
+    /// `scripts/install-libtorch.sh --cuda`); the data and the analytic terms stay on the CPU.
+    #[arg(long, default_value = "cpu")]
+    device: String,
     /// Overwrite an existing run in --out.
     #[arg(long)]
     force: bool,
@@ -230,6 +234,8 @@ pub fn train(a: &TrainArgs) -> Result<()> {
     let model = empose_body::BodyModel::load_or_default(a.model.as_deref())?;
     let o = options(a, &model)?;
     let arch = o.arch;
+    let device = empose_train::parse_device(&a.device)?;
+    empose_train::device::ensure_available(device)?;
     if let Some(t) = a.threads {
         tch::set_num_threads(t as i32);
         let _ = rayon::ThreadPoolBuilder::new().num_threads(t).build_global();
@@ -260,6 +266,7 @@ pub fn train(a: &TrainArgs) -> Result<()> {
         trainer.load_state(&a.out)?;
         eprintln!("resuming at step {}", trainer.step);
     }
+    trainer.set_device(device)?;
     eprintln!(
         "{} for {} sensors: {} parameters, {} training frames, {} steps of {} x {} frames",
         arch.name(),

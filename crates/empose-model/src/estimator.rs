@@ -13,7 +13,7 @@ use crate::config::ModelConfig;
 use crate::gradient::{LgdGradient, Scratch};
 use crate::input::{Normalised, Normaliser};
 use crate::layout::ParamLayout;
-use crate::nets::{frame_head, frame_head_rows, BlockActivations, Initialiser, Network};
+use crate::nets::{frame_head, Activations, Initialiser, Network};
 use crate::ModelError;
 
 /// A trained estimator ready to run.
@@ -35,12 +35,12 @@ pub struct Estimator {
     bit_exact: bool,
 }
 
-/// Reusable buffers of a block of frames through the networks: one frame's
-/// (the gradient input), the MLPs' rows, the LGD steps' inputs and updates.
+/// Reusable buffers of rows of frames through the networks: the heads' and the
+/// MLPs' activations, the LGD steps' inputs `[x, Omega, dL_r/dOmega]` (rows x
+/// (|x| + 2 |Omega|)) and updates (rows x |Omega|).
 #[derive(Debug, Clone, Default)]
-pub(crate) struct BlockScratch {
-    pub(crate) frame: Scratch,
-    act: BlockActivations,
+pub(crate) struct StepBuffers {
+    act: Activations,
     input: Vec<f32>,
     delta: Vec<f32>,
 }
@@ -155,36 +155,40 @@ impl Estimator {
         skin_with(&self.offsets, readings, buffer)
     }
 
-    /// The N learned gradient steps of Eq. 5 on one frame, in place.
-    fn refine(&self, frame: &Normalised, params: &mut [f32], scratch: &mut Scratch) {
-        if self.net.step.is_some() {
-            for _ in 0..self.config.sizes.iterations {
-                self.lgd_step(frame, params, scratch);
-            }
-        }
+    /// One learned gradient step (Eq. 5), `Omega + alpha N(x, Omega, dL_r/dOmega)`,
+    /// on one frame, in place; nothing for architectures without LGD.
+    pub fn lgd_step(&self, frame: &Normalised, params: &mut [f32], scratch: &mut Scratch) {
+        self.lgd_steps(std::slice::from_ref(frame), params, 1, scratch);
     }
 
-    /// One learned gradient step (Eq. 5), `Omega + alpha N(x, Omega, dL_r/dOmega)`,
-    /// in place; nothing for architectures without LGD.
-    pub fn lgd_step(&self, frame: &Normalised, params: &mut [f32], scratch: &mut Scratch) {
+    /// `steps` learned gradient steps (Eq. 5) on rows of frames (`params`: rows x
+    /// |Omega|, in place): each frame's input `[x, Omega, dL_r/dOmega]` built in
+    /// turn, the pose and shape MLPs run over all rows at once. With one row it
+    /// is a stream's arithmetic.
+    fn lgd_steps(&self, frames: &[Normalised], params: &mut [f32], steps: usize, scratch: &mut Scratch) {
         let Some(step) = &self.net.step else { return };
-        let (n, pl, d) = (params.len(), self.layout.pose_len(), frame.x.len());
+        let rows = frames.len();
+        let (n, pl, d) = (self.layout.len(), self.layout.pose_len(), self.config.input_len());
+        let stride = d + 2 * n;
         // Taken out of the scratch while the gradient input uses the rest of it.
-        let mut input = std::mem::take(&mut scratch.step_input);
-        input.clear();
-        input.extend_from_slice(&frame.x);
-        input.extend_from_slice(params);
-        input.resize(d + 2 * n, 0.0);
-        self.gradient().evaluate(params, &frame.measured, &frame.mask, scratch, &mut input[d + n..]);
-        let delta = &mut scratch.delta;
-        delta.resize(n, 0.0);
-        step.pose.forward(&input, &mut delta[..pl], &mut scratch.net);
-        step.shape.forward(&input, &mut delta[pl..], &mut scratch.net);
-        scratch.step_input = input;
-        let alpha = self.config.sizes.alpha;
-        for (p, delta) in params.iter_mut().zip(scratch.delta.iter()) {
-            *p += alpha * delta;
+        let StepBuffers { mut act, mut input, mut delta } = std::mem::take(&mut scratch.step);
+        input.resize(rows * stride, 0.0);
+        delta.resize(rows * n, 0.0);
+        let (gradient, alpha) = (self.gradient(), self.config.sizes.alpha);
+        for _ in 0..steps {
+            for (r, frame) in frames.iter().enumerate() {
+                let (row, omega) = (&mut input[r * stride..(r + 1) * stride], &params[r * n..(r + 1) * n]);
+                row[..d].copy_from_slice(&frame.x);
+                row[d..d + n].copy_from_slice(omega);
+                gradient.evaluate(omega, &frame.measured, &frame.mask, scratch, &mut row[d + n..]);
+            }
+            step.pose.forward_rows((&input, stride), rows, (&mut delta, n), &mut act);
+            step.shape.forward_rows((&input, stride), rows, (&mut delta[pl..], n), &mut act);
+            for (p, delta) in params.iter_mut().zip(delta.iter()) {
+                *p += alpha * delta;
+            }
         }
+        scratch.step = StepBuffers { act, input, delta };
     }
 
     /// The world pose of a frame's final Omega: root orientation and translation
@@ -256,17 +260,17 @@ impl Estimator {
 
     /// Omega^(N) of every frame, one frame at a time (the streaming arithmetic).
     fn framewise(&self, normalised: &[Normalised], features: &Option<Features>) -> Vec<Vec<f32>> {
-        let n = self.layout.len();
+        let (n, d) = (self.layout.len(), self.config.input_len());
         (0..normalised.len())
             .into_par_iter()
             .map_init(Scratch::default, |scratch, f| {
                 let frame = &normalised[f];
+                let features = match &features {
+                    Some((h, w)) => (&h[f * w..(f + 1) * w], *w),
+                    None => (&frame.x[..], d),
+                };
                 let mut params = vec![0.0f32; n];
-                match &features {
-                    Some((h, w)) => frame_head(&self.net.init, &h[f * w..(f + 1) * w], &mut params, &mut scratch.net),
-                    None => frame_head(&self.net.init, &frame.x, &mut params, &mut scratch.net),
-                }
-                self.refine(frame, &mut params, scratch);
+                self.block_params(std::slice::from_ref(frame), features, &mut params, scratch);
                 params
             })
             .collect()
@@ -293,7 +297,7 @@ impl Estimator {
                         let x = &xs[b * BLOCK * d..][..frames.len() * d];
                         h.copy_from_slice(&rnn.forward_block(&mut state, x, &mut gemm));
                         let h = &*h;
-                        s.spawn(move |_| self.block_params(frames, (h, w), p, &mut BlockScratch::default()));
+                        s.spawn(move |_| self.block_params(frames, (h, w), p, &mut Scratch::default()));
                     }
                 });
                 Some((hidden, w))
@@ -306,46 +310,24 @@ impl Estimator {
             params.par_chunks_mut(BLOCK * n).enumerate().for_each(|(b, p)| {
                 let frames = &normalised[b * BLOCK..b * BLOCK + p.len() / n];
                 let feats = (&feats[b * BLOCK * w..][..frames.len() * w], w);
-                self.block_params(frames, feats, p, &mut BlockScratch::default());
+                self.block_params(frames, feats, p, &mut Scratch::default());
             });
         }
         (params.chunks_exact(n).map(<[f32]>::to_vec).collect(), features)
     }
 
-    /// Omega^(N) of a block of frames (`params`: rows x |Omega|) from their
+    /// Omega^(N) of rows of frames (`params`: rows x |Omega|) from their
     /// features (rows x width): the initial heads, then the N learned gradient
-    /// steps of Eq. 5, each frame's input `[x, Omega, dL_r/dOmega]` built in
-    /// turn and the pose and shape MLPs run over all rows at once.
+    /// steps of Eq. 5.
     pub(crate) fn block_params(
         &self,
         frames: &[Normalised],
         features: (&[f32], usize),
         params: &mut [f32],
-        buffers: &mut BlockScratch,
+        scratch: &mut Scratch,
     ) {
-        let BlockScratch { frame: scratch, act, input, delta } = buffers;
-        let rows = frames.len();
-        frame_head_rows(&self.net.init, features, rows, params, act, &mut scratch.net);
-        let Some(step) = &self.net.step else { return };
-        let (n, pl, d) = (self.layout.len(), self.layout.pose_len(), self.config.input_len());
-        let stride = d + 2 * n;
-        input.resize(rows * stride, 0.0);
-        delta.resize(rows * n, 0.0);
-        let gradient = self.gradient();
-        for _ in 0..self.config.sizes.iterations {
-            for (r, frame) in frames.iter().enumerate() {
-                let (row, omega) = (&mut input[r * stride..(r + 1) * stride], &params[r * n..(r + 1) * n]);
-                row[..d].copy_from_slice(&frame.x);
-                row[d..d + n].copy_from_slice(omega);
-                gradient.evaluate(omega, &frame.measured, &frame.mask, scratch, &mut row[d + n..]);
-            }
-            step.pose.forward_rows((input, stride), rows, (delta, n), act);
-            step.shape.forward_rows((input, stride), rows, (&mut delta[pl..], n), act);
-            let alpha = self.config.sizes.alpha;
-            for (p, delta) in params.iter_mut().zip(delta.iter()) {
-                *p += alpha * delta;
-            }
-        }
+        frame_head(&self.net.init, features, frames.len(), params, &mut scratch.step.act);
+        self.lgd_steps(frames, params, self.config.sizes.iterations, scratch);
     }
 
     /// The temporal gate over a whole recording (`gate`), frame after frame: the
@@ -453,14 +435,14 @@ impl Stream<'_> {
         params.clear();
         params.resize(est.layout.len(), 0.0);
         hidden.clear();
-        match (&est.net.init, &mut self.lstm) {
+        let features = match (&est.net.init, &mut self.lstm) {
             (Initialiser::Rnn { rnn, .. }, Some(state)) => {
                 hidden.extend_from_slice(rnn.step(state, &frame.x));
-                frame_head(&est.net.init, hidden, params, &mut self.scratch.net);
+                (&hidden[..], hidden.len())
             }
-            (init, _) => frame_head(init, &frame.x, params, &mut self.scratch.net),
-        }
-        est.refine(frame, params, &mut self.scratch);
+            _ => (&frame.x[..], frame.x.len()),
+        };
+        est.block_params(std::slice::from_ref(frame), features, params, &mut self.scratch);
         if let Some(gate) = &est.net.gate {
             gate.apply(hidden, &frame.rotation, &mut self.gate, params);
         }

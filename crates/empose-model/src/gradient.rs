@@ -18,11 +18,9 @@ use crate::layout::ParamLayout;
 /// and LGD step vectors, so that a streamed frame allocates only its pose.
 #[derive(Debug, Clone, Default)]
 pub struct Scratch {
-    /// Activations of the MLPs.
-    pub(crate) net: crate::nets::Activations,
-    /// The LGD step's input `[x, Omega, dL_r/dOmega]` and its update.
-    pub(crate) step_input: Vec<f32>,
-    pub(crate) delta: Vec<f32>,
+    /// The networks' buffers: the heads' and MLPs' activations, the LGD steps'
+    /// inputs and updates.
+    pub(crate) step: crate::estimator::StepBuffers,
     pose: Option<Pose>,
     rig: RigState,
     grad: Option<PoseGradient>,

@@ -8,34 +8,26 @@ use crate::config::{Arch, ModelConfig};
 /// BatchNorm1d epsilon (torch's default).
 const BN_EPS: f32 = 1e-5;
 
-/// Reusable activations of one MLP or ResNet pass (one set per thread), so
-/// that a frame allocates nothing.
+/// Reusable activations of rows of frames through an MLP or ResNet (one set
+/// per thread, so that a frame allocates nothing): the hidden buffers, rows x
+/// width each, and the matrix products' own.
 #[derive(Debug, Clone, Default)]
 pub struct Activations {
     h: Vec<f32>,
     a: Vec<f32>,
     b: Vec<f32>,
+    /// The batched layers' buffers.
+    pub gemm: GemmScratch,
 }
 
 impl Activations {
-    /// The three hidden buffers, each `width` long.
-    fn sized(&mut self, width: usize) -> (&mut [f32], &mut [f32], &mut [f32]) {
+    /// The three hidden buffers, each `len` long.
+    fn sized(&mut self, len: usize) -> (&mut [f32], &mut [f32], &mut [f32], &mut GemmScratch) {
         for v in [&mut self.h, &mut self.a, &mut self.b] {
-            v.resize(width, 0.0);
+            v.resize(len, 0.0);
         }
-        (&mut self.h, &mut self.a, &mut self.b)
+        (&mut self.h, &mut self.a, &mut self.b, &mut self.gemm)
     }
-}
-
-/// Reusable activations of a block of frames through an MLP (one set per
-/// thread): the hidden buffers, rows x width each, and the matrix products' own.
-#[derive(Debug, Clone, Default)]
-pub struct BlockActivations {
-    h: Vec<f32>,
-    a: Vec<f32>,
-    b: Vec<f32>,
-    /// The batched layers' buffers.
-    pub gemm: GemmScratch,
 }
 
 /// `Linear -> BatchNorm -> PReLU`, BatchNorm folded.
@@ -51,11 +43,6 @@ impl Unit {
         lin.fold_batch_norm(w, &format!("{prefix}.bn"), BN_EPS)?;
         let act = PRelu::load(w, &format!("{prefix}.act"), lin.outputs())?;
         Ok(Self { lin, act })
-    }
-
-    fn forward(&self, x: &[f32], out: &mut [f32]) {
-        self.lin.forward(x, out);
-        self.act.apply(out);
     }
 
     /// `rows` inputs at row stride `x_stride` to `out` (rows x outputs, contiguous).
@@ -104,28 +91,12 @@ impl Mlp {
         self.output.outputs()
     }
 
-    /// One input vector to `out`, through the buffers `act`.
-    pub fn forward(&self, x: &[f32], out: &mut [f32], act: &mut Activations) {
-        let (h, a, b) = act.sized(self.input.lin.outputs());
-        self.input.forward(x, h);
-        for [u0, u1] in &self.blocks {
-            u0.forward(h, a);
-            u1.forward(a, b);
-            for (hv, bv) in h.iter_mut().zip(b.iter()) {
-                *hv += bv;
-            }
-        }
-        self.output.forward(h, out);
-    }
-
-    /// [`Self::forward`] for `rows` inputs at once, one matrix product per layer:
-    /// row `r` of `x` at `r * x_stride`, its output at `r * out_stride` of `out`.
-    pub fn forward_rows(&self, x: (&[f32], usize), rows: usize, out: (&mut [f32], usize), act: &mut BlockActivations) {
+    /// `rows` inputs at once, one matrix product per layer (with one row, the
+    /// matrix-vector kernel a stream runs): row `r` of `x` at `r * x_stride`, its
+    /// output at `r * out_stride` of `out`.
+    pub fn forward_rows(&self, x: (&[f32], usize), rows: usize, out: (&mut [f32], usize), act: &mut Activations) {
         let w = self.input.lin.outputs();
-        let BlockActivations { h, a, b, gemm } = act;
-        for v in [&mut *h, &mut *a, &mut *b] {
-            v.resize(rows * w, 0.0);
-        }
+        let (h, a, b, gemm) = act.sized(rows * w);
         self.input.forward_rows(x, rows, h, gemm);
         for [u0, u1] in &self.blocks {
             u0.forward_rows((h, w), rows, a, gemm);
@@ -179,7 +150,7 @@ impl ResNet {
     }
 
     fn forward(&self, x: &[f32], out: &mut [f32], act: &mut Activations) {
-        let (h, a, b) = act.sized(self.input.outputs());
+        let (h, a, b, _) = act.sized(self.input.outputs());
         self.input.forward(x, h);
         relu(h);
         for [l0, l1] in &self.blocks {
@@ -330,30 +301,16 @@ impl Network {
     }
 }
 
-/// The frame-wise part of an initialiser: Omega^(0) from one frame's features
-/// (the RNN's hidden output, or the input itself), through the buffers `act`.
-pub fn frame_head(init: &Initialiser, features: &[f32], out: &mut [f32], act: &mut Activations) {
-    match init {
-        Initialiser::Rnn { pose, shape, .. } | Initialiser::BiRnn { pose, shape, .. } => {
-            let p = pose.outputs();
-            pose.forward(features, &mut out[..p]);
-            shape.forward(features, &mut out[p..]);
-        }
-        Initialiser::Mlp(m) => m.forward(features, out, act),
-        Initialiser::ResNet(r) => r.forward(features, out, act),
-    }
-}
-
-/// [`frame_head`] for `rows` frames at once (features at row stride `stride`,
-/// outputs Omega^(0) rows x |Omega|): one matrix product per layer; the ResNet
+/// The frame-wise part of an initialiser for `rows` frames: Omega^(0) (rows x
+/// |Omega|) from each frame's features (the RNN's hidden output, or the input
+/// itself) at row stride `stride`, one matrix product per layer; the ResNet
 /// baseline goes frame by frame.
-pub fn frame_head_rows(
+pub fn frame_head(
     init: &Initialiser,
     (features, stride): (&[f32], usize),
     rows: usize,
     out: &mut [f32],
-    act: &mut BlockActivations,
-    frame_act: &mut Activations,
+    act: &mut Activations,
 ) {
     let n = out.len() / rows.max(1);
     match init {
@@ -363,9 +320,9 @@ pub fn frame_head_rows(
             shape.forward_rows((features, stride), rows, (&mut out[p..], n), &mut act.gemm);
         }
         Initialiser::Mlp(m) => m.forward_rows((features, stride), rows, (out, n), act),
-        Initialiser::ResNet(_) => {
+        Initialiser::ResNet(resnet) => {
             for (r, o) in out.chunks_exact_mut(n).enumerate() {
-                frame_head(init, &features[r * stride..], o, frame_act);
+                resnet.forward(&features[r * stride..], o, act);
             }
         }
     }

@@ -11,8 +11,9 @@ use empose_body::Pose;
 use empose_nn::{GemmScratch, LstmRows};
 use empose_sensors::{SensorOffset, SensorReading};
 
-use crate::estimator::{skin_with, BlockScratch, Estimator};
+use crate::estimator::{skin_with, Estimator};
 use crate::gate::GateState;
+use crate::gradient::Scratch;
 use crate::input::{Normalised, Normaliser};
 use crate::nets::Initialiser;
 use crate::ModelError;
@@ -41,7 +42,7 @@ struct Group {
     params: Vec<f32>,
     gemm: GemmScratch,
     skin: Vec<SensorReading>,
-    block: BlockScratch,
+    scratch: Scratch,
 }
 
 impl Estimator {
@@ -71,7 +72,7 @@ impl Estimator {
                     params: Vec::new(),
                     gemm: GemmScratch::default(),
                     skin: Vec::new(),
-                    block: BlockScratch::default(),
+                    scratch: Scratch::default(),
                 }
             })
             .filter(|g| !g.norms.is_empty())
@@ -147,7 +148,7 @@ impl Group {
     fn push(&mut self, est: &Estimator, frames: &[(&[SensorReading], &[bool])]) -> Vec<Pose> {
         let (n, d) = (est.layout.len(), est.config.input_len());
         let rows = frames.len();
-        let Group { norms, offsets, lstm, gates, frames: normalised, xs, params, gemm, skin, block, .. } = self;
+        let Group { norms, offsets, lstm, gates, frames: normalised, xs, params, gemm, skin, scratch, .. } = self;
         xs.clear();
         let inputs = norms.iter_mut().zip(offsets.iter()).zip(normalised.iter_mut()).zip(frames);
         for (((norm, own), frame), (readings, mask)) in inputs {
@@ -164,7 +165,7 @@ impl Group {
             (Initialiser::Rnn { rnn, .. }, Some(state)) => (rnn.step_rows(state, xs, gemm), rnn.hidden),
             _ => (&xs[..], d),
         };
-        est.block_params(normalised, features, params, block);
+        est.block_params(normalised, features, params, scratch);
         if let Some(gate) = &est.net.gate {
             let (hidden, w) = features;
             for (r, state) in gates.iter_mut().enumerate() {
@@ -172,10 +173,6 @@ impl Group {
                 gate.apply(&hidden[r * w..(r + 1) * w], &normalised[r].rotation, state, p);
             }
         }
-        normalised
-            .iter()
-            .enumerate()
-            .map(|(r, f)| est.world_pose(f, &params[r * n..(r + 1) * n], &mut block.frame))
-            .collect()
+        normalised.iter().enumerate().map(|(r, f)| est.world_pose(f, &params[r * n..(r + 1) * n], scratch)).collect()
     }
 }

@@ -11,13 +11,16 @@
 //! finite differences in empose-body and empose-sensors) enter the graph through
 //! the surrogate `sum(omega * dL/domega)`, whose parameter gradient is exactly
 //! the chain rule's. One implementation of the body math, and no autograd cost.
-#![forbid(unsafe_code)]
+// One `unsafe` block: loading libtorch's CUDA library (device.rs).
+#![deny(unsafe_code)]
 
 pub mod adam;
+pub mod device;
 pub mod nets;
 pub mod options;
 pub mod train;
 pub mod vae;
 
+pub use device::parse_device;
 pub use options::{LossWeights, Resume, TrainOptions};
-pub use train::{StepLosses, Trainer, Validation};
+pub use train::{StepLosses, StepProfile, Trainer, Validation};

@@ -6,6 +6,7 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use rand::{Rng, SeedableRng};
@@ -52,6 +53,36 @@ pub struct Validation {
     pub mpjae_deg: f64,
 }
 
+/// Where training time went, in seconds summed over steps (`empose bench train`).
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct StepProfile {
+    /// Steps measured.
+    pub steps: usize,
+    /// Drawing and synthesising the batch (body, sensors, EM simulation).
+    pub synthesis_s: f64,
+    /// tch forward passes: the initial estimate, the N LGD updates, the gate, the losses.
+    pub forward_s: f64,
+    /// The Rust analytic terms: the L_r gradient (LGD input) and the fk, r and
+    /// acceleration loss gradients.
+    pub analytic_s: f64,
+    /// tch backward pass.
+    pub backward_s: f64,
+    /// Adam update.
+    pub optimiser_s: f64,
+}
+
+impl StepProfile {
+    /// Adds another profile's steps and times to this one.
+    pub fn add(&mut self, other: &StepProfile) {
+        self.steps += other.steps;
+        self.synthesis_s += other.synthesis_s;
+        self.forward_s += other.forward_s;
+        self.analytic_s += other.analytic_s;
+        self.backward_s += other.backward_s;
+        self.optimiser_s += other.optimiser_s;
+    }
+}
+
 /// The plain-Rust half of a run (data, sensors, body math), shared by threads.
 pub struct Data {
     /// Options.
@@ -83,6 +114,18 @@ pub struct Trainer {
     adam: Adam,
     /// Steps done.
     pub step: usize,
+    /// Time per phase since the trainer was made.
+    pub profile: StepProfile,
+    /// Synthesise the next step's batch on a thread of its own while tch runs
+    /// this one (the batches are the same either way).
+    prefetch: bool,
+    /// The next step's batch, when it was synthesised ahead.
+    ahead: Option<(usize, Vec<Prepared>)>,
+    /// The one thread that synthesises ahead, so that it never takes the
+    /// analytic terms' threads.
+    ahead_pool: Option<rayon::ThreadPool>,
+    /// Where tch's networks, moments and steps run (the Rust half is on the CPU).
+    device: Device,
 }
 
 /// Serialises weight initialisation (see [`Trainer::with_clips`]).
@@ -234,7 +277,19 @@ impl Trainer {
             cumulative,
             validation,
         };
-        Ok(Self { data, vs, net, adam, step: 0 })
+        let ahead_pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().ok();
+        Ok(Self {
+            data,
+            vs,
+            net,
+            adam,
+            step: 0,
+            profile: StepProfile::default(),
+            prefetch: true,
+            ahead: None,
+            ahead_pool,
+            device: Device::Cpu,
+        })
     }
 
     /// Trainable parameters.
@@ -242,62 +297,118 @@ impl Trainer {
         self.adam.params.iter().map(|(_, p, _, _)| p.numel() as i64).sum()
     }
 
+    /// Whether the next step's batch is synthesised while tch runs this one
+    /// (on by default; the batches, and so the run, are the same either way).
+    pub fn set_prefetch(&mut self, on: bool) {
+        self.prefetch = on;
+        if !on {
+            self.ahead = None;
+        }
+    }
+
+    /// Moves the networks and the optimiser's moments to `device` (`--device`);
+    /// the batches and the analytic terms stay on the CPU. Weights start on the
+    /// CPU, so a run begins from the same weights on every device.
+    pub fn set_device(&mut self, device: Device) -> Result<()> {
+        crate::device::ensure_available(device)?;
+        self.vs.set_device(device);
+        for (_, _, m, v) in &mut self.adam.params {
+            m.set_data(&m.to_device(device));
+            v.set_data(&v.to_device(device));
+        }
+        self.device = device;
+        Ok(())
+    }
+
     /// One optimiser step on the batch of the current step.
     pub fn train_step(&mut self) -> StepLosses {
-        let batch = self.data.batch(self.step);
-        let losses = self.learn(&batch);
+        let start = Instant::now();
+        let batch = match self.ahead.take() {
+            Some((step, batch)) if step == self.step => batch,
+            _ => self.data.batch(self.step),
+        };
+        self.profile.synthesis_s += start.elapsed().as_secs_f64();
+        let next = self.step + 1;
+        let losses = match (&self.ahead_pool, self.prefetch) {
+            (Some(pool), true) => std::thread::scope(|scope| {
+                let data = &self.data;
+                let ahead = scope.spawn(move || pool.install(|| data.batch(next)));
+                let losses = Self::learn(&self.data, &self.net, &mut self.adam, &mut self.profile, self.device, &batch);
+                self.ahead = ahead.join().ok().map(|b| (next, b));
+                losses
+            }),
+            _ => Self::learn(&self.data, &self.net, &mut self.adam, &mut self.profile, self.device, &batch),
+        };
+        self.profile.steps += 1;
         self.step += 1;
         losses
     }
 
     /// Forward, backward and one Adam update on a batch.
-    fn learn(&mut self, batch: &[Prepared]) -> StepLosses {
-        let (b, t) = (batch.len() as i64, self.data.options.window as i64);
-        let (d, n) = (self.data.config.input_len() as i64, self.data.layout.len() as i64);
-        let pl = self.data.layout.pose_len() as i64;
-        let x =
-            Tensor::from_slice(&batch.iter().flat_map(|p| p.x.iter().copied()).collect::<Vec<_>>()).reshape([b, t, d]);
+    fn learn(
+        data: &Data,
+        net: &Network,
+        adam: &mut Adam,
+        profile: &mut StepProfile,
+        device: Device,
+        batch: &[Prepared],
+    ) -> StepLosses {
+        let forward_start = Instant::now();
+        let mut analytic_s = 0.0;
+        let (b, t) = (batch.len() as i64, data.options.window as i64);
+        let (d, n) = (data.config.input_len() as i64, data.layout.len() as i64);
+        let pl = data.layout.pose_len() as i64;
+        let x = inputs(batch, [b, t, d], device);
         let target = Tensor::from_slice(&batch.iter().flat_map(|p| p.targets.iter().copied()).collect::<Vec<_>>())
-            .reshape([b, t, n]);
+            .reshape([b, t, n])
+            .to_device(device);
         let (tp, ts) = (target.narrow(2, 0, pl), target.narrow(2, pl, n - pl));
-        let w = self.data.options.weights;
-        let (mut omega, hidden) = self.net.initial(&x, true);
-        let refined = if self.data.config.arch.uses_lgd() { self.data.config.sizes.iterations + 1 } else { 1 };
+        let w = data.options.weights;
+        let (mut omega, hidden) = net.initial(&x, true);
+        let refined = if data.config.arch.uses_lgd() { data.config.sizes.iterations + 1 } else { 1 };
         // The gated output is one more estimate, with the same loss terms.
-        let estimates = refined + usize::from(self.net.has_gate());
-        let mut total = Tensor::zeros([], (Kind::Float, Device::Cpu));
+        let estimates = refined + usize::from(net.has_gate());
+        let mut total = Tensor::zeros([], (Kind::Float, device));
         let mut out = StepLosses::default();
         for k in 0..estimates {
-            let values: Vec<f32> = Vec::<f32>::try_from(omega.detach().reshape([-1])).expect("f32 omega");
+            let values = host_values(&omega);
             // With the gate, smoothness is the gate's job: the acceleration term
             // applies to the gated output only, and the refinement stays per frame.
-            let smooth = !self.net.has_gate() || k + 1 == estimates;
-            let (g_r, g_loss, (fk, r, acc)) = self.data.analytic_terms(batch, &values, smooth);
+            let smooth = !net.has_gate() || k + 1 == estimates;
+            let analytic_start = Instant::now();
+            let (g_r, g_loss, (fk, r, acc)) = data.analytic_terms(batch, &values, smooth);
+            analytic_s += analytic_start.elapsed().as_secs_f64();
             let (op, os) = (omega.narrow(2, 0, pl), omega.narrow(2, pl, n - pl));
             let (lp, ls) = (l1(&op, &tp), l1(&os, &ts));
-            let g_loss = Tensor::from_slice(&g_loss).reshape([b, t, n]);
+            let g_loss = Tensor::from_slice(&g_loss).reshape([b, t, n]).to_device(device);
             // Surrogate whose gradient is the analytic one: d/dθ sum(omega * g) = g dω/dθ.
             let analytic = (&omega * &g_loss).sum(Kind::Float);
             total = total + &lp * w.pose + &ls * w.shape + analytic;
             let (lpv, lsv) = (lp.double_value(&[]), ls.double_value(&[]));
             out.pose += lpv;
             out.shape += lsv;
-            out.joint_m += fk / self.data.layout.joints.len() as f64;
+            out.joint_m += fk / data.layout.joints.len() as f64;
             out.r += r;
             out.total += w.pose * lpv + w.shape * lsv + w.fk * fk + w.r * r + acc;
             if k + 1 < refined {
-                let g = Tensor::from_slice(&g_r).reshape([b, t, n]);
-                omega = self.net.update(&x, &omega, &g, self.data.config.sizes.alpha as f64, true);
+                let g = Tensor::from_slice(&g_r).reshape([b, t, n]).to_device(device);
+                omega = net.update(&x, &omega, &g, data.config.sizes.alpha as f64, true);
             } else if k + 1 < estimates {
                 let h = hidden.as_ref().expect("the gate follows an RNN");
-                omega = self.net.gate(&omega, h, &turns(batch));
+                omega = net.gate(&omega, h, &turns(batch).to_device(device));
             }
         }
         let e = estimates as f64;
         let loss = total / e;
-        self.adam.zero_grad();
+        adam.zero_grad();
+        let backward_start = Instant::now();
+        profile.forward_s += (backward_start - forward_start).as_secs_f64() - analytic_s;
+        profile.analytic_s += analytic_s;
         loss.backward();
-        self.adam.step();
+        let optimiser_start = Instant::now();
+        profile.backward_s += (optimiser_start - backward_start).as_secs_f64();
+        adam.step();
+        profile.optimiser_s += optimiser_start.elapsed().as_secs_f64();
         StepLosses {
             total: out.total / e,
             pose: out.pose / e,
@@ -313,7 +424,8 @@ impl Trainer {
         let mut vars: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         let kind = if self.data.options.f16 { Kind::Half } else { Kind::Float };
-        let vars: Vec<(String, Tensor)> = vars.into_iter().map(|(k, t)| (k, t.detach().to_kind(kind))).collect();
+        let vars: Vec<(String, Tensor)> =
+            vars.into_iter().map(|(k, t)| (k, t.detach().to_device(Device::Cpu).to_kind(kind))).collect();
         empose_io::write_atomic_path(&dir.join("weights.safetensors"), |tmp| {
             Tensor::write_safetensors(&vars, tmp).map_err(std::io::Error::other)
         })?;
@@ -325,10 +437,12 @@ impl Trainer {
 
     /// Writes the resumable state (weights, running stats, Adam moments, step).
     pub fn save_state(&self, dir: &Path) -> Result<()> {
-        let mut tensors: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
+        let host = |t: &Tensor| t.detach().to_device(Device::Cpu);
+        let mut tensors: Vec<(String, Tensor)> =
+            self.vs.variables().iter().map(|(k, t)| (k.clone(), host(t))).collect();
         for (name, _, m, v) in &self.adam.params {
-            tensors.push((format!("adam.m.{name}"), m.shallow_clone()));
-            tensors.push((format!("adam.v.{name}"), v.shallow_clone()));
+            tensors.push((format!("adam.m.{name}"), host(m)));
+            tensors.push((format!("adam.v.{name}"), host(v)));
         }
         tensors.sort_by(|a, b| a.0.cmp(&b.0));
         empose_io::write_atomic_path(&dir.join("state.safetensors"), |tmp| {
@@ -521,14 +635,13 @@ impl Trainer {
     pub fn forward_eval(&mut self, batch: &[Prepared]) -> Vec<Tensor> {
         let (b, t) = (batch.len() as i64, batch[0].frames.len() as i64);
         let (d, n) = (self.data.config.input_len() as i64, self.data.layout.len() as i64);
-        let x =
-            Tensor::from_slice(&batch.iter().flat_map(|p| p.x.iter().copied()).collect::<Vec<_>>()).reshape([b, t, d]);
+        let x = inputs(batch, [b, t, d], self.device);
         let (mut omega, hidden) = self.net.initial(&x, false);
         let mut all = vec![omega.shallow_clone()];
         if self.data.config.arch.uses_lgd() {
             let grad_input = self.data.gradient_input();
             for _ in 0..self.data.config.sizes.iterations {
-                let values: Vec<f32> = Vec::<f32>::try_from(omega.detach().reshape([-1])).expect("f32 omega");
+                let values = host_values(&omega);
                 let mut g = vec![0.0f32; values.len()];
                 let mut scratch = Scratch::default();
                 for (i, chunk) in g.chunks_mut(n as usize).enumerate() {
@@ -536,13 +649,13 @@ impl Trainer {
                     let p = &values[i * n as usize..(i + 1) * n as usize];
                     grad_input.evaluate(p, &frame.measured, &frame.mask, &mut scratch, chunk);
                 }
-                let g = Tensor::from_slice(&g).reshape([b, t, n]);
+                let g = Tensor::from_slice(&g).reshape([b, t, n]).to_device(self.device);
                 omega = self.net.update(&x, &omega, &g, self.data.config.sizes.alpha as f64, false);
                 all.push(omega.shallow_clone());
             }
         }
         if let (true, Some(h)) = (self.net.has_gate(), &hidden) {
-            all.push(self.net.gate(&omega, h, &turns(batch)));
+            all.push(self.net.gate(&omega, h, &turns(batch).to_device(self.device)));
         }
         all
     }
@@ -709,6 +822,18 @@ fn turns(batch: &[Prepared]) -> Tensor {
         }
     }
     Tensor::from_slice(&q).reshape([batch.len() as i64, batch[0].frames.len() as i64, 4])
+}
+
+/// The network inputs of a batch, (B, T, D), on `device`.
+fn inputs(batch: &[Prepared], shape: [i64; 3], device: Device) -> Tensor {
+    Tensor::from_slice(&batch.iter().flat_map(|p| p.x.iter().copied()).collect::<Vec<_>>())
+        .reshape(shape)
+        .to_device(device)
+}
+
+/// An estimate's values on the host, flattened, for the Rust analytic terms.
+fn host_values(omega: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(omega.detach().to_device(Device::Cpu).reshape([-1])).expect("f32 omega")
 }
 
 /// Validation MPJPE of the checkpoint in `out/best`, if any.

@@ -133,6 +133,26 @@ fn resume_continues_bit_identically() {
     assert_eq!(run(false), run(true), "a resumed run must give the same weights");
 }
 
+/// Synthesising the next batch while tch runs must not change a run: the same
+/// weights with it and without it (a batch of the wrong step, or one used twice,
+/// would change them).
+#[test]
+fn synthesising_ahead_leaves_the_run_unchanged() {
+    let run = |ahead: bool| -> (Vec<u8>, usize) {
+        let dir = tempfile::tempdir().unwrap();
+        let mut t = trainer(small(Arch::LgdRnn, &PRESET_12));
+        t.set_prefetch(ahead);
+        for _ in 0..4 {
+            t.train_step();
+        }
+        t.export(dir.path()).unwrap();
+        (std::fs::read(dir.path().join("weights.safetensors")).unwrap(), t.profile.steps)
+    };
+    let (with, steps) = run(true);
+    assert_eq!(steps, 4);
+    assert_eq!(with, run(false).0, "synthesising ahead changed the weights");
+}
+
 #[test]
 fn resume_refuses_other_options() {
     let dir = tempfile::tempdir().unwrap();
