@@ -59,6 +59,10 @@ fn print_rows(v: &serde_json::Value) {
     if let (Some(m), Some(p)) = (v["causal_latency_ms"]["median"].as_f64(), v["causal_latency_ms"]["p99"].as_f64()) {
         println!("  causal, one frame in, one pose out: median {m:.3} ms, p99 {p:.3} ms ({:.0} frames/s)", 1e3 / m);
     }
+    let cold = &v["causal_cold_cache_latency_ms"];
+    if let (Some(m), Some(p)) = (cold["median"].as_f64(), cold["p99"].as_f64()) {
+        println!("  the same, each frame after the caches were emptied (as between live frames): median {m:.3} ms, p99 {p:.3} ms");
+    }
     for r in v["streams"].as_array().into_iter().flatten() {
         println!(
             "  {} streams at once on {} threads: {:.0} frames/s in all, a step (one frame of each) median {:.3} ms, p99 {:.3} ms",
@@ -97,6 +101,10 @@ const MIN_BENCH_FRAMES: usize = 20;
 
 /// Frames of the offline passes (the clip repeated): blocks enough for both cores.
 const OFFLINE_FRAMES: usize = 2048;
+/// Frames of the cold-cache causal figure, and the buffer read before each:
+/// twice the 32 MB last-level cache of this machine class.
+const COLD_FRAMES: usize = 200;
+const EVICT_BYTES: usize = 64 << 20;
 
 /// Seconds `run` takes.
 fn seconds(run: impl FnOnce() -> Result<()>) -> Result<f64> {
@@ -174,6 +182,27 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
             }
         }
     }
+    // A live tracker sends a frame every 8 ms (120 Hz), and in between this
+    // machine's shared cache loses the weights: each frame here starts after
+    // reading a buffer larger than every cache level.
+    let evict: Vec<u64> = if causal { (0..EVICT_BYTES as u64 / 8).collect() } else { Vec::new() };
+    let mut cold: Vec<Option<serde_json::Value>> = Vec::new();
+    for e in &variants {
+        cold.push(if causal {
+            let mut stream = e.stream()?;
+            let mut ms = Vec::with_capacity(COLD_FRAMES);
+            for (r, m) in readings.chunks(s).zip(mask.chunks(s)).take(COLD_FRAMES) {
+                std::hint::black_box(evict.iter().step_by(8).fold(0u64, |a, v| a.wrapping_add(*v)));
+                let t = Instant::now();
+                stream.push(r, m)?;
+                ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            ms.sort_by(f64::total_cmp);
+            Some(latency(ms))
+        } else {
+            None
+        });
+    }
     let mut rows = Vec::new();
     for (k, (e, ms)) in variants.iter().zip(latencies).enumerate() {
         let latency = causal.then(|| latency(ms));
@@ -186,6 +215,7 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
             "offline_bit_exact_frames_per_s": bit_exact[k],
             "offline_all_threads": {"threads": all.current_num_threads(), "frames_per_s": threaded[k]},
             "causal_latency_ms": latency,
+            "causal_cold_cache_latency_ms": cold[k],
             "causal_frames_per_s": latency.as_ref().and_then(|l| l["median"].as_f64()).map(|m| 1e3 / m),
             "streams": stream_rows,
         }));

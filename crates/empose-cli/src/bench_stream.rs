@@ -144,14 +144,16 @@ pub fn stream(seconds: f64, int8: bool, json_out: bool) -> Result<()> {
     for (name, v) in [("clean", &clean), ("20% loss + 50 ms outages", &lossy)] {
         let e = &v["end_to_end_ms"];
         println!(
-            "{name}: {} packets in, {} poses out ({} received), lost {} frames; end to end median {:.2} ms, p99 {:.2} ms; \
-             memory {} -> {} (a tenth in) -> {} kB",
+            "{name}: {} packets in, {} poses out ({} received), lost {} frames; end to end median {:.2} ms, p99 {:.2} ms \
+             (the estimate alone {:.0} / {:.0} us); memory {} -> {} (a tenth in) -> {} kB",
             v["server"]["packets_in"],
             v["server"]["poses"],
             v["poses_received"],
             v["server"]["assembly"]["lost"],
             e["median"].as_f64().unwrap_or(f64::NAN),
             e["p99"].as_f64().unwrap_or(f64::NAN),
+            v["server"]["estimate_us_median"].as_f64().unwrap_or(f64::NAN),
+            v["server"]["estimate_us_p99"].as_f64().unwrap_or(f64::NAN),
             v["rss_kb"]["start"],
             v["rss_kb"]["after_a_tenth"],
             v["rss_kb"]["end"]

@@ -145,7 +145,7 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
         return crate::print_json(&serde_json::to_value(&stats)?);
     }
     eprintln!(
-        "{} packets ({} malformed), {} frames ({} incomplete, {} lost, {} late packets), {} poses; latency median {} us, p99 {} us",
+        "{} packets ({} malformed), {} frames ({} incomplete, {} lost, {} late packets), {} poses; latency median {} us, p99 {} us (the estimate alone {} / {} us)",
         stats.packets_in,
         stats.malformed,
         stats.assembly.frames,
@@ -154,7 +154,9 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
         stats.assembly.late,
         stats.poses,
         stats.latency_us_median.map_or("-".into(), |v| format!("{v:.0}")),
-        stats.latency_us_p99.map_or("-".into(), |v| format!("{v:.0}"))
+        stats.latency_us_p99.map_or("-".into(), |v| format!("{v:.0}")),
+        stats.estimate_us_median.map_or("-".into(), |v| format!("{v:.0}")),
+        stats.estimate_us_p99.map_or("-".into(), |v| format!("{v:.0}"))
     );
     Ok(())
 }

@@ -118,6 +118,11 @@ pub struct StreamStats {
     pub latency_us_median: Option<f64>,
     /// See `latency_us_median`.
     pub latency_us_p99: Option<f64>,
+    /// The estimate alone (`Stream::push`), microseconds: median and 99th
+    /// percentile; the rest of the latency is queueing, assembly and threads waking.
+    pub estimate_us_median: Option<f64>,
+    /// See `estimate_us_median`.
+    pub estimate_us_p99: Option<f64>,
 }
 
 /// One pose as it goes to clients: the JSON (without its closing brace, so that
@@ -360,6 +365,8 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
         client_dropped: shared.client_dropped.load(Ordering::Relaxed),
         latency_us_median: pick(0.5),
         latency_us_p99: pick(0.99),
+        estimate_us_median: report.estimate.quantile(0.5),
+        estimate_us_p99: report.estimate.quantile(0.99),
     })
 }
 
@@ -410,6 +417,7 @@ struct Report {
     vmc_sent: u64,
     vmc_dropped: u64,
     latency: Histogram,
+    estimate: Histogram,
 }
 
 type AssemblyReport = Arc<Mutex<Report>>;
@@ -452,8 +460,10 @@ fn estimate_loop(
             Err(mpsc::RecvTimeoutError::Disconnected) => (assembler.finish(), true),
         };
         for frame in frames {
+            let started = Instant::now();
             match stream.push(&frame.readings, &frame.mask) {
                 Ok(pose) => {
+                    report_here.estimate.add(started.elapsed().as_micros() as u64);
                     kin.update(&estimator.model, &pose);
                     let latency = epoch.elapsed().saturating_sub(frame.arrived).as_micros() as u64;
                     let _ = poses.send(messages(&estimator.model, &frame, &pose, &kin, latency));

@@ -110,6 +110,10 @@ fn poses_of_every_frame_that_arrived_come_back_over_udp_with_loss() {
     assert_eq!(stats.poses as usize, sent.len());
     assert_eq!((stats.malformed, stats.assembly.late, stats.client_dropped), (0, 0, 0));
     assert_eq!(stats.assembly.lost, (sent.last().unwrap() - sent[0] + 1) as u64 - sent.len() as u64);
+    // The estimate is timed within each frame's latency, so its quantiles cannot exceed the latency's.
+    let (estimate, latency) = (stats.estimate_us_median.unwrap(), stats.latency_us_median.unwrap());
+    assert!(estimate > 0.0 && estimate <= latency, "{stats:?}");
+    assert!(stats.estimate_us_p99.unwrap() <= stats.latency_us_p99.unwrap(), "{stats:?}");
     let expected = offline(&est, &frames, &sent);
     for ((msg, want), &seq) in poses.iter().zip(&expected).zip(&sent) {
         assert_eq!(msg["seq"], seq);
