@@ -1,9 +1,12 @@
 //! `empose stream`: packets in over UDP or TCP, frames assembled, the causal
 //! estimator run on each, poses out on a WebSocket (JSON or binary,
-//! docs/stream.md). The network runs on one tokio thread, the estimator on its
-//! own; poses go out through a broadcast channel that never blocks it, so a
-//! viewer that does not read loses frames (counted, and reported to it) and
-//! never stalls the estimate. Malformed packets are counted and dropped.
+//! docs/stream.md). The network and the estimator share one thread (a tokio
+//! runtime of one thread): a packet is read, its frame estimated and the pose
+//! handed to the clients' tasks without waking another thread, which on a
+//! two-core machine halved the 99th percentile of the latency (docs/stream.md).
+//! Poses go out through a broadcast channel that never blocks the estimate, so
+//! a viewer that does not read loses frames (counted, and reported to it) and
+//! never stalls it. Malformed packets are counted and dropped.
 
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -260,7 +263,7 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
         .map_err(|e| format!("starting the network runtime: {e}"))?;
     let epoch = Instant::now();
     let shared = Arc::new(Shared::default());
-    let (tx, rx) = mpsc::sync_channel::<Input>(4096);
+    let (tx, rx) = tokio::sync::mpsc::channel::<Input>(4096);
     let (poses, _) = broadcast::channel::<PoseMessage>(settings.client_queue.max(1));
     let hello = serde_json::to_string(&Hello {
         r#type: "hello",
@@ -284,13 +287,7 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
         }
         None => None,
     };
-    let worker = {
-        let (poses, assembly, asm) = (poses.clone(), assembly.clone(), settings.assembler);
-        std::thread::Builder::new()
-            .name("empose-estimator".into())
-            .spawn(move || estimate_loop(&estimator, asm, rx, &poses, epoch, &assembly, Sinks { recorder, vmc }))
-            .map_err(|e| format!("starting the estimator thread: {e}"))?
-    };
+    let sinks = Sinks { recorder, vmc };
     let result: Result<(), String> = runtime.block_on(async {
         let (ingest, packets) = {
             let (tx, shared) = (tx.clone(), shared.clone());
@@ -330,23 +327,24 @@ pub fn serve(estimator: Estimator, settings: ServerSettings) -> Result<StreamSta
         if let Some(ready) = &settings.ready {
             let _ = ready.send(Bound { packets, ws: ws_addr, view: view_addr });
         }
-        match settings.duration {
-            Some(d) => tokio::time::sleep(d).await,
-            None => {
-                let _ = tokio::signal::ctrl_c().await;
+        // Only the ingest tasks hold senders: when they end, the estimate sees the channel close.
+        drop(tx);
+        let stop = async {
+            match settings.duration {
+                Some(d) => tokio::time::sleep(d).await,
+                None => {
+                    let _ = tokio::signal::ctrl_c().await;
+                }
             }
-        }
+        };
+        estimate_loop(&estimator, settings.assembler, rx, &poses, epoch, &assembly, sinks, stop).await;
         ingest.abort();
         for task in [ws, view].into_iter().flatten() {
             task.abort();
         }
         Ok(())
     });
-    // Dropping the runtime drops its tasks, and with them the ingest's senders and
-    // the clients' sockets; then the estimator thread sees the channel close.
     drop(runtime);
-    drop(tx);
-    let _ = worker.join();
     result?;
     let report = assembly.lock().map(|g| g.clone()).unwrap_or_default();
     let (counts, poses_done, errors, recorded) = (report.counts, report.poses, report.errors, report.recorded);
@@ -428,15 +426,18 @@ struct Sinks {
     vmc: Option<crate::vmc::VmcSender>,
 }
 
-/// The estimator thread: frames from packets, a pose per frame, out to the clients.
-fn estimate_loop(
+/// The estimate, on the network's thread until `stop` resolves: frames from
+/// packets, a pose per frame, out to the clients.
+#[allow(clippy::too_many_arguments)]
+async fn estimate_loop(
     estimator: &Estimator,
     settings: AssemblerSettings,
-    rx: mpsc::Receiver<Input>,
+    mut rx: tokio::sync::mpsc::Receiver<Input>,
     poses: &broadcast::Sender<PoseMessage>,
     epoch: Instant,
     report: &AssemblyReport,
     sinks: Sinks,
+    stop: impl std::future::Future<Output = ()>,
 ) {
     let Sinks { mut recorder, mut vmc } = sinks;
     let mut assembler = Assembler::new(settings);
@@ -444,9 +445,21 @@ fn estimate_loop(
     let mut kin = Kinematics::default();
     let mut report_here = Report::default();
     let mut published = Instant::now();
+    // Frames waiting for late packets are let go on time, whether or not packets come.
+    let mut tick = tokio::time::interval(Duration::from_millis(1));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    tokio::pin!(stop);
     loop {
-        let (frames, last) = match rx.recv_timeout(Duration::from_millis(1)) {
-            Ok(Input::Packet(p, at)) => {
+        // Stop first, so that a flood of packets cannot hold the server past it
+        // (a push lets stale frames go too, so ticks may wait).
+        let input = tokio::select! {
+            biased;
+            _ = &mut stop => Some(None),
+            input = rx.recv() => Some(input),
+            _ = tick.tick() => None,
+        };
+        let (frames, last) = match input {
+            Some(Some(Input::Packet(p, at))) => {
                 if let Some(r) = &mut recorder {
                     // Written before it is estimated: what arrived is kept even if the estimate fails.
                     if let Err(e) = r.append(at, &p.encode()) {
@@ -456,8 +469,8 @@ fn estimate_loop(
                 }
                 (assembler.push(&p, at), false)
             }
-            Err(mpsc::RecvTimeoutError::Timeout) => (assembler.tick(epoch.elapsed()), false),
-            Err(mpsc::RecvTimeoutError::Disconnected) => (assembler.finish(), true),
+            None => (assembler.tick(epoch.elapsed()), false),
+            Some(None) => (assembler.finish(), true),
         };
         for frame in frames {
             let started = Instant::now();
@@ -506,7 +519,7 @@ fn estimate_loop(
     }
 }
 
-fn offer(tx: &mpsc::SyncSender<Input>, shared: &Shared, bytes: &[u8], epoch: Instant) {
+fn offer(tx: &tokio::sync::mpsc::Sender<Input>, shared: &Shared, bytes: &[u8], epoch: Instant) {
     shared.packets_in.fetch_add(1, Ordering::Relaxed);
     match Packet::decode(bytes) {
         Ok(p) => {
@@ -520,21 +533,26 @@ fn offer(tx: &mpsc::SyncSender<Input>, shared: &Shared, bytes: &[u8], epoch: Ins
     }
 }
 
-async fn udp_loop(socket: UdpSocket, tx: mpsc::SyncSender<Input>, shared: Arc<Shared>, epoch: Instant) {
+async fn udp_loop(socket: UdpSocket, tx: tokio::sync::mpsc::Sender<Input>, shared: Arc<Shared>, epoch: Instant) {
     let mut buf = vec![0u8; 65_536];
     while let Ok((n, _)) = socket.recv_from(&mut buf).await {
         offer(&tx, &shared, &buf[..n], epoch);
     }
 }
 
-async fn tcp_accept_loop(listener: TcpListener, tx: mpsc::SyncSender<Input>, shared: Arc<Shared>, epoch: Instant) {
+async fn tcp_accept_loop(
+    listener: TcpListener,
+    tx: tokio::sync::mpsc::Sender<Input>,
+    shared: Arc<Shared>,
+    epoch: Instant,
+) {
     while let Ok((conn, _)) = listener.accept().await {
         tokio::spawn(tcp_loop(conn, tx.clone(), shared.clone(), epoch));
     }
 }
 
 /// Packets back to back on one connection: a bad header costs one byte, then the reader looks again.
-async fn tcp_loop(mut conn: TcpStream, tx: mpsc::SyncSender<Input>, shared: Arc<Shared>, epoch: Instant) {
+async fn tcp_loop(mut conn: TcpStream, tx: tokio::sync::mpsc::Sender<Input>, shared: Arc<Shared>, epoch: Instant) {
     let mut buf: Vec<u8> = Vec::with_capacity(8192);
     let mut chunk = vec![0u8; 8192];
     loop {
