@@ -3,7 +3,8 @@
 //! docs/stream.md). The network and the estimator share one thread (a tokio
 //! runtime of one thread): a packet is read, its frame estimated and the pose
 //! handed to the clients' tasks without waking another thread, which on a
-//! two-core machine halved the 99th percentile of the latency (docs/stream.md).
+//! two-core machine took the 99th percentile of the latency from 2.0-2.9 ms to
+//! 1.5-1.8 ms (docs/stream.md).
 //! Poses go out through a broadcast channel that never blocks the estimate, so
 //! a viewer that does not read loses frames (counted, and reported to it) and
 //! never stalls it. Malformed packets are counted and dropped.
@@ -245,6 +246,14 @@ enum Input {
     Packet(Packet, Duration),
 }
 
+/// What wakes the estimate: a packet, the clock, or the end (time is up, or
+/// every ingest task has ended).
+enum Event {
+    Packet(Packet, Duration),
+    Tick,
+    End,
+}
+
 #[derive(Default)]
 struct Shared {
     packets_in: AtomicU64,
@@ -452,14 +461,14 @@ async fn estimate_loop(
     loop {
         // Stop first, so that a flood of packets cannot hold the server past it
         // (a push lets stale frames go too, so ticks may wait).
-        let input = tokio::select! {
+        let event = tokio::select! {
             biased;
-            _ = &mut stop => Some(None),
-            input = rx.recv() => Some(input),
-            _ = tick.tick() => None,
+            _ = &mut stop => Event::End,
+            input = rx.recv() => input.map_or(Event::End, |Input::Packet(p, at)| Event::Packet(p, at)),
+            _ = tick.tick() => Event::Tick,
         };
-        let (frames, last) = match input {
-            Some(Some(Input::Packet(p, at))) => {
+        let (frames, last) = match event {
+            Event::Packet(p, at) => {
                 if let Some(r) = &mut recorder {
                     // Written before it is estimated: what arrived is kept even if the estimate fails.
                     if let Err(e) = r.append(at, &p.encode()) {
@@ -469,8 +478,8 @@ async fn estimate_loop(
                 }
                 (assembler.push(&p, at), false)
             }
-            None => (assembler.tick(epoch.elapsed()), false),
-            Some(None) => (assembler.finish(), true),
+            Event::Tick => (assembler.tick(epoch.elapsed()), false),
+            Event::End => (assembler.finish(), true),
         };
         for frame in frames {
             let started = Instant::now();
