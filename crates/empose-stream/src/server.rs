@@ -4,7 +4,8 @@
 //! runtime of one thread): a packet is read, its frame estimated and the pose
 //! handed to the clients' tasks without waking another thread, which on a
 //! two-core machine took the 99th percentile of the latency from 2.0-2.9 ms to
-//! 1.5-1.8 ms (docs/stream.md).
+//! 1.5-1.8 ms in 15-second runs on a quiet host (over ten minutes it was 3.0-3.5
+//! ms; docs/stream.md).
 //! Poses go out through a broadcast channel that never blocks the estimate, so
 //! a viewer that does not read loses frames (counted, and reported to it) and
 //! never stalls it. Malformed packets are counted and dropped.
