@@ -42,7 +42,10 @@ fn print_infer(v: &serde_json::Value) {
     );
     print_rows(v);
     if v["int8"].is_object() {
-        println!("  the same with int8 weights (timed in turn with the above):");
+        println!(
+            "  the same with int8 weights ({} kernel; timed in turn with the above):",
+            v["int8"]["kernel"].as_str().unwrap_or("?")
+        );
         print_rows(&v["int8"]);
     }
 }
@@ -230,6 +233,7 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
     }
     if let Some(q) = rows.get(1) {
         v["int8"] = q.clone();
+        v["int8"]["kernel"] = empose_nn::int8_kernel().into();
     }
     Ok(v)
 }

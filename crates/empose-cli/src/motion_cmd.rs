@@ -196,6 +196,7 @@ fn import_as_is(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup, clip: M
     let out = output_path(a, input);
     let limits = cx.limits.map(|l| l.report_poses(&clip.poses, clip.joints()));
     let written = clip.resample(a.fps);
+    let written_outside = outside_frames(cx, &written);
     if !(a.resume && MotionClip::read(&out).is_ok()) {
         write_outputs(a, &written, &out)?;
     }
@@ -213,6 +214,7 @@ fn import_as_is(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup, clip: M
         reference: ReferenceCheck::default(),
         limits,
         repaired: None,
+        written_outside,
     })
 }
 
@@ -248,6 +250,9 @@ struct Imported {
     limits: Option<LimitsReport>,
     /// What the twist repair changed, and the frames outside the limits after it.
     repaired: Option<(RepairReport, LimitsReport)>,
+    /// The frames outside the limits in the clip as written (at its own rate;
+    /// the two checks above read the source's frames).
+    written_outside: Option<Vec<[usize; 2]>>,
 }
 
 impl Imported {
@@ -371,7 +376,15 @@ fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result
         reference: quality.reference,
         limits: quality.limits,
         repaired,
+        written_outside: outside_frames(cx, &clip),
     })
+}
+
+/// The frames of `clip` outside the limits, as `[start, end)` ranges: what
+/// training leaves out (read on the clip as written, so that the frames are
+/// the clip's own at its rate).
+fn outside_frames(cx: &Setup, clip: &MotionClip) -> Option<Vec<[usize; 2]>> {
+    cx.limits.map(|l| l.report_poses(&clip.poses, clip.joints()).outside_frames)
 }
 
 /// The limits table for the model: `--limits`, or the built-in one when the model is the open model.
@@ -625,6 +638,7 @@ fn write_manifest(
             twist_repair_frac: c.repaired.as_ref().map(|r| r.0.changed_frac()),
             outside_limits_frac_repaired: c.repaired.as_ref().map(|r| r.1.outside_frac),
             quarantined: c.quarantined(quarantine),
+            outside_frames: c.written_outside.clone(),
         })
         .collect();
     let failed = failed.iter().map(|(i, e)| FailedInput { input: i.clone(), error: e.clone() }).collect();

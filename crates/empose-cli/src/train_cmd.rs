@@ -126,6 +126,12 @@ pub struct TrainArgs {
     /// Standard deviation of the random body shapes (1: the shape space's own).
     #[arg(long, default_value_t = 1.0)]
     shape_sigma: f64,
+    /// What training leaves out of the motion outside the anatomical limits:
+    /// `frames` (every window that holds such a frame, from every clip) or
+    /// `clips` (the import's quarantined clips whole, the others whole: the
+    /// rule before imports recorded the frames).
+    #[arg(long, default_value = "frames")]
+    quarantine: String,
     /// Threads (torch and rayon); default: all cores.
     #[arg(long)]
     threads: Option<usize>,
@@ -208,6 +214,11 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
     }
     o.shape_sigma = a.shape_sigma;
     o.datasets = a.datasets.clone();
+    o.quarantine = match a.quarantine.as_str() {
+        "frames" => empose_motion::manifest::Quarantine::Frames,
+        "clips" => empose_motion::manifest::Quarantine::Clips,
+        other => bail!("--quarantine must be 'frames' or 'clips', found '{other}'"),
+    };
     o.augment = empose_synth::Augment {
         mirror: a.mirror,
         time_warp: a.time_warp,

@@ -665,3 +665,40 @@ fn z_up_sources_in_other_units_land_upright() {
         }
     }
 }
+
+#[test]
+fn the_manifest_names_the_frames_outside_the_limits_that_training_leaves_out() {
+    // The converted ballet take keeps feet outside the limits after the twist
+    // repair: the manifest lists exactly those frames, as the limits read the
+    // clip as written, at its own rate (here twice the source's).
+    let Some(src) = shared("cmu-iclone/bvh/005_11.bvh.gz") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("motion");
+    let args = ["motion", "import", src.to_str().unwrap(), "--out", out.to_str().unwrap(), "--fps", "120", "--json"];
+    let report = json(&args);
+    let manifest = empose_motion::Manifest::read(&out).unwrap();
+    let entry = &manifest.clips[0];
+    let ranges = entry.outside_frames.clone().expect("the import records the frames");
+    let clip = empose_motion::MotionClip::read(&out.join(&entry.file)).unwrap();
+    let (_, t) = open_target();
+    let limits = JointLimits::open_model(&t).unwrap();
+    let n = clip.joint_names.len();
+    let outside: Vec<bool> = clip
+        .poses
+        .chunks_exact(n)
+        .map(|f| !limits.violations(&f.iter().map(rotation::exp).collect::<Vec<_>>()).is_empty())
+        .collect();
+    let listed: Vec<bool> = (0..clip.frames()).map(|f| ranges.iter().any(|&[a, b]| a <= f && f < b)).collect();
+    assert_eq!(listed, outside, "{ranges:?}");
+    let item = &report["imported"][0];
+    assert_eq!(item["frames_out"].as_u64().unwrap() as usize, clip.frames());
+    assert!(clip.frames() > 2 * item["frames_in"].as_u64().unwrap() as usize - 3, "written at twice the rate");
+    // The source's frames outside give about the same share.
+    let frac = item["outside_limits_frac_repaired"].as_f64().unwrap();
+    let count = outside.iter().filter(|o| **o).count();
+    assert!(count > 0 && (count as f64 / clip.frames() as f64 - frac).abs() < 0.03, "{count} vs {frac}");
+    // Quarantined (over 5%) and still trained on, but for those frames.
+    assert!(entry.quarantined);
+    let rule = empose_motion::manifest::Quarantine::Frames;
+    assert_eq!(entry.left_out(rule), Some(&ranges[..]));
+}

@@ -323,6 +323,8 @@ pub struct LimitsReport {
     pub outside_frac: f64,
     /// The joint outside its limits in the most frames, and that fraction of frames.
     pub worst: Option<(String, f64)>,
+    /// The frames outside, as half-open ranges `[start, end)` in order.
+    pub outside_frames: Vec<[usize; 2]>,
 }
 
 /// Counts frames outside the limits.
@@ -331,12 +333,19 @@ pub struct LimitsTally {
     frames: usize,
     outside: usize,
     per_joint: BTreeMap<usize, usize>,
+    ranges: Vec<[usize; 2]>,
 }
 
 impl LimitsTally {
     /// Adds one frame's local rotations.
     pub fn add(&mut self, limits: &JointLimits, local: &[Mat3]) {
         let bad = limits.violations(local);
+        if !bad.is_empty() {
+            match self.ranges.last_mut() {
+                Some(last) if last[1] == self.frames => last[1] += 1,
+                _ => self.ranges.push([self.frames, self.frames + 1]),
+            }
+        }
         self.frames += 1;
         self.outside += usize::from(!bad.is_empty());
         for j in bad {
@@ -352,7 +361,7 @@ impl LimitsTally {
             .iter()
             .max_by_key(|(j, c)| (**c, std::cmp::Reverse(**j)))
             .map(|(j, c)| (limits.joint_name(*j).to_string(), *c as f64 / n));
-        LimitsReport { outside_frac: self.outside as f64 / n, worst }
+        LimitsReport { outside_frac: self.outside as f64 / n, worst, outside_frames: self.ranges.clone() }
     }
 }
 

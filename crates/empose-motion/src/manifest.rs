@@ -103,9 +103,53 @@ pub struct ManifestClip {
     /// Frames outside the limits after the twist repair.
     #[serde(default)]
     pub outside_limits_frac_repaired: Option<f64>,
-    /// Left out of training.
+    /// More than the import's threshold of its frames outside the limits (as
+    /// written); what training leaves out of it: [`Quarantine`].
     #[serde(default)]
     pub quarantined: bool,
+    /// The frames outside the limits in the clip as written (after the twist
+    /// repair), as half-open ranges `[start, end)`; absent in manifests made
+    /// before imports recorded them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outside_frames: Option<Vec<[usize; 2]>>,
+}
+
+/// What training leaves out of the motion outside the anatomical limits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Quarantine {
+    /// Every window that holds a frame outside the limits, in every clip; a
+    /// quarantined clip without its frames recorded, whole.
+    #[default]
+    Frames,
+    /// The quarantined clips whole, the others kept whole (the rule before the
+    /// frames were recorded).
+    Clips,
+}
+
+impl Quarantine {
+    /// The rule of runs whose options do not name one (made before the frames were recorded).
+    pub fn before_frames() -> Self {
+        Self::Clips
+    }
+}
+
+impl ManifestClip {
+    /// The frames training leaves out of this clip under `rule` (empty: none),
+    /// or `None` when it leaves out the whole clip.
+    pub fn left_out(&self, rule: Quarantine) -> Option<&[[usize; 2]]> {
+        match (rule, &self.outside_frames) {
+            (Quarantine::Frames, Some(ranges)) => Some(ranges),
+            _ if self.quarantined => None,
+            _ => Some(&[]),
+        }
+    }
+
+    /// Frames training may draw from under `rule`.
+    fn trainable_frames(&self, rule: Quarantine) -> usize {
+        let outside = |r: &[[usize; 2]]| r.iter().map(|[a, b]| b.saturating_sub(*a)).sum::<usize>();
+        self.left_out(rule).map_or(0, |r| self.frames.saturating_sub(outside(r)))
+    }
 }
 
 fn one() -> f64 {
@@ -146,7 +190,7 @@ pub struct Totals {
 pub struct DatasetShare {
     /// Weight per frame.
     pub weight: f64,
-    /// Share of the training windows (frames times weight, quarantined clips left out).
+    /// Share of the training windows (frames times weight, the frames outside the limits left out).
     pub train_share: f64,
 }
 
@@ -192,8 +236,8 @@ impl Manifest {
             t
         };
         let train_mass = |d: &str| -> f64 {
-            let frames = clips.iter().filter(|c| c.split == Split::Train && c.dataset == d && !c.quarantined);
-            frames.map(|c| c.frames as f64).sum::<f64>() * weight_of(d)
+            let frames = clips.iter().filter(|c| c.split == Split::Train && c.dataset == d);
+            frames.map(|c| c.trainable_frames(Quarantine::default()) as f64).sum::<f64>() * weight_of(d)
         };
         let total: f64 = datasets.iter().map(|d| train_mass(d)).sum();
         Self {
@@ -239,11 +283,23 @@ impl Manifest {
     }
 
     /// The clips of `split` of `datasets` (empty: all), in manifest order, at
-    /// most `limit`; training leaves out quarantined clips.
+    /// most `limit`; training leaves out the quarantined clips whole.
     pub fn select(&self, split: Split, datasets: &[String], limit: Option<usize>) -> Vec<&ManifestClip> {
+        self.select_by(split, datasets, limit, Quarantine::Clips)
+    }
+
+    /// As [`Self::select`], with training leaving out what `rule` says (the
+    /// clips it would leave out whole are not listed).
+    pub fn select_by(
+        &self,
+        split: Split,
+        datasets: &[String],
+        limit: Option<usize>,
+        rule: Quarantine,
+    ) -> Vec<&ManifestClip> {
         self.clips
             .iter()
-            .filter(|c| c.split == split && !(split == Split::Train && c.quarantined))
+            .filter(|c| c.split == split && !(split == Split::Train && c.left_out(rule).is_none()))
             .filter(|c| datasets.is_empty() || datasets.contains(&c.dataset))
             .take(limit.unwrap_or(usize::MAX))
             .collect()
@@ -270,6 +326,7 @@ mod tests {
             file: "b.npz".into(),
             split: Split::Test,
             quarantined: true,
+            outside_frames: Some(vec![[2, 5], [8, 9]]),
             ..m.clips[0].clone()
         });
         full.splits.insert(Split::Test, SplitTotals { clips: 1, frames: 10, datasets: BTreeMap::new() });
@@ -302,7 +359,33 @@ mod tests {
             twist_repair_frac: None,
             outside_limits_frac_repaired: None,
             quarantined,
+            outside_frames: None,
         }
+    }
+
+    #[test]
+    fn training_leaves_out_the_frames_outside_the_limits_or_the_clips_whole() {
+        let mut m = Manifest::default();
+        // Quarantined with its frames recorded, quarantined without, and clean
+        // but for two frames.
+        m.clips.push(ManifestClip { outside_frames: Some(vec![[10, 60]]), ..clip("a", "q", 100, true) });
+        m.clips.push(clip("a", "old", 100, true));
+        m.clips.push(ManifestClip { outside_frames: Some(vec![[0, 1], [99, 100]]), ..clip("a", "c", 100, false) });
+        let files =
+            |rule| m.select_by(Split::Train, &[], None, rule).iter().map(|c| c.file.clone()).collect::<Vec<_>>();
+        assert_eq!(files(Quarantine::Frames), ["q.npz", "c.npz"]);
+        assert_eq!(files(Quarantine::Clips), ["c.npz"]);
+        assert_eq!(m.clips[0].left_out(Quarantine::Frames), Some(&[[10, 60]][..]));
+        assert_eq!(m.clips[0].left_out(Quarantine::Clips), None);
+        assert_eq!(m.clips[2].left_out(Quarantine::Clips), Some(&[][..]), "the clip rule keeps a clean clip whole");
+        assert_eq!(m.clips[1].left_out(Quarantine::Frames), None, "no frames recorded: the whole clip");
+        assert_eq!([0, 1, 2].map(|i| m.clips[i].trainable_frames(Quarantine::Frames)), [50, 0, 98]);
+        // Ranges past the clip (a hand-edited manifest) do not underflow.
+        let odd = ManifestClip { outside_frames: Some(vec![[90, 500], [7, 3]]), ..clip("a", "o", 100, false) };
+        assert_eq!(odd.trainable_frames(Quarantine::Frames), 0);
+        let m = Manifest::assemble(m.clips.clone(), Vec::new(), &[]);
+        let c = m.clips.iter().find(|c| c.file == "c.npz").unwrap();
+        assert_eq!(c.outside_frames, Some(vec![[0, 1], [99, 100]]), "the ranges survive assembly");
     }
 
     #[test]

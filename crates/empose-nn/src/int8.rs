@@ -9,6 +9,11 @@
 //! `out[r] += sum_g s_rg s_xg sum_(i in g) q_ri x_i`. The weights' rounding is
 //! what costs accuracy; it is measured on the models' MPJPE
 //! (docs/performance.md), not assumed.
+//!
+//! Where the CPU has AVX-512 VNNI, `vpdpwssd` does the same products 32
+//! columns a step, the pairs' sums added into the accumulator in the one
+//! instruction; the integer sums are the same, only the order in which they
+//! are rounded into floats differs.
 
 /// Columns per scale group (four 16-column steps of the kernel).
 pub(crate) const GROUP: usize = 64;
@@ -114,6 +119,13 @@ impl Int8Rows {
     fn chunk_add(&self, xq: &[i16], sx: &[f32], start: usize, out: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         {
+            if vnni() {
+                // SAFETY: features detected; the padded matrix holds every row
+                // of `stride` columns, the chunk lies within them, and the
+                // kernel's loads are masked to the chunk.
+                unsafe { chunk_add_vnni(self, xq, sx, start, out) };
+                return;
+            }
             if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
                 // SAFETY: features detected; the padded matrix holds every row
                 // of `stride` columns, and the chunk lies within them.
@@ -121,6 +133,11 @@ impl Int8Rows {
                 return;
             }
         }
+        self.chunk_add_portable(xq, sx, start, out);
+    }
+
+    /// [`Self::chunk_add`] without vector instructions.
+    fn chunk_add_portable(&self, xq: &[i16], sx: &[f32], start: usize, out: &mut [f32]) {
         let g = groups(self.cols);
         for (r, o) in out.iter_mut().enumerate() {
             let row = &self.values[r * self.stride + start..r * self.stride + start + xq.len()];
@@ -207,6 +224,68 @@ unsafe fn chunk_add_avx2(m: &Int8Rows, xq: &[i16], sx: &[f32], start: usize, out
     }
 }
 
+/// The int8 kernel this CPU runs: "avx512-vnni", "avx2" or "portable".
+pub fn kernel() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if vnni() {
+            return "avx512-vnni";
+        }
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            return "avx2";
+        }
+    }
+    "portable"
+}
+
+/// Whether the CPU has AVX-512 VNNI's `vpdpwssd` (and the AVX-512 the kernel uses).
+#[cfg(target_arch = "x86_64")]
+fn vnni() -> bool {
+    std::is_x86_feature_detected!("avx512f")
+        && std::is_x86_feature_detected!("avx512bw")
+        && std::is_x86_feature_detected!("avx512vl")
+        && std::is_x86_feature_detected!("avx512vnni")
+}
+
+/// [`Int8Rows::chunk_add`] with `vpdpwssd`: per row and group of 64 columns
+/// two widenings of 32 weights and two fused multiply-adds of pairs, where the
+/// AVX2 kernel takes four of each and four additions. The loads of a group
+/// that ends the chunk early are masked to it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
+unsafe fn chunk_add_vnni(m: &Int8Rows, xq: &[i16], sx: &[f32], start: usize, out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let (g, n, rows) = (groups(m.cols), xq.len(), out.len());
+    let lanes = |count: usize| -> __mmask32 {
+        if count >= 32 {
+            !0
+        } else {
+            (1u32 << count) - 1
+        }
+    };
+    for block in 0..rows.div_ceil(4) {
+        let p: [*const i8; 4] = std::array::from_fn(|k| m.values.as_ptr().add((4 * block + k) * m.stride + start));
+        let mut acc = [_mm512_setzero_ps(); 4];
+        for (k_group, group_start) in (0..n).step_by(GROUP).enumerate() {
+            let left = n - group_start;
+            let (m0, m1) = (lanes(left), lanes(left.saturating_sub(32)));
+            let x0 = _mm512_maskz_loadu_epi16(m0, xq.as_ptr().add(group_start));
+            let x1 = _mm512_maskz_loadu_epi16(m1, xq.as_ptr().add(group_start + 32));
+            let at = ((block * g) + start / GROUP + k_group) * 4;
+            for k in 0..4 {
+                let w0 = _mm512_cvtepi8_epi16(_mm256_maskz_loadu_epi8(m0, p[k].add(group_start)));
+                let w1 = _mm512_cvtepi8_epi16(_mm256_maskz_loadu_epi8(m1, p[k].add(group_start + 32)));
+                let sum = _mm512_dpwssd_epi32(_mm512_dpwssd_epi32(_mm512_setzero_si512(), w0, x0), w1, x1);
+                let scale = _mm512_set1_ps(*m.scales.get_unchecked(at + k) * sx[k_group]);
+                acc[k] = _mm512_fmadd_ps(_mm512_cvtepi32_ps(sum), scale, acc[k]);
+            }
+        }
+        for (k, o) in out[4 * block..].iter_mut().take(4).enumerate() {
+            *o += _mm512_reduce_add_ps(acc[k]);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -247,5 +326,79 @@ mod tests {
         assert_eq!(out, vec![0.0, 0.0]);
         q.matvec_add(&[f32::NAN, 0.0], &mut out);
         assert!(out.iter().all(|v| v.is_nan()));
+    }
+
+    /// The integer sums of every kernel are exact, so the kernels differ only in
+    /// how they round them into floats: each against the exact product, on
+    /// strides that end a group early (16, 32, 48 columns past a group), rows
+    /// past a multiple of four, a second chunk, and the largest inputs.
+    #[test]
+    fn every_kernel_gives_the_exact_products() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            type Kernel = unsafe fn(&Int8Rows, &[i16], &[f32], usize, &mut [f32]);
+            let mut kernels: Vec<(&str, Kernel)> = Vec::new();
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                kernels.push(("avx2", chunk_add_avx2));
+            }
+            if vnni() {
+                kernels.push(("avx512-vnni", chunk_add_vnni));
+            } else {
+                eprintln!("SKIPPED (in part): this CPU has no AVX-512 VNNI, its kernel is not tested here");
+            }
+            assert!(!kernels.is_empty() || !std::is_x86_feature_detected!("avx2"));
+            for (rows, cols) in [(7, 37), (5, 16), (9, 80), (4, 96), (6, 112), (13, 200), (3, CHUNK + 48)] {
+                // Weights of both signs up to 127 steps; inputs up to +-32767,
+                // the extremes included, so the high bytes reach 0 and 255.
+                let w: Vec<f32> = (0..rows * cols).map(|i| (i as f32 * 0.77).sin()).collect();
+                let q = Int8Rows::quantize(&w, cols);
+                let stride = cols.div_ceil(16) * 16;
+                let xq: Vec<i16> = (0..stride)
+                    .map(|i| match i % 11 {
+                        0 => 32767,
+                        1 => -32767,
+                        2 => 0,
+                        _ => ((i as f32 * 1.3).cos() * 32767.0) as i16,
+                    })
+                    .collect();
+                let sx: Vec<f32> = (0..stride.div_ceil(GROUP)).map(|k| 1e-3 * (k + 1) as f32).collect();
+                for start in (0..stride).step_by(CHUNK) {
+                    let width = (stride - start).min(CHUNK);
+                    let (x, s) = (&xq[start..start + width], &sx[start / GROUP..]);
+                    // The exact product of the integers, and its scale for the rounding.
+                    let g = groups(cols);
+                    let (mut exact, mut size) = (vec![0.5f64; rows], vec![0.0f64; rows]);
+                    for r in 0..rows {
+                        for (i, x) in x.iter().enumerate() {
+                            let f =
+                                q.scales[Int8Rows::scale_index(g, r, (start + i) / GROUP)] as f64 * s[i / GROUP] as f64;
+                            let v = q.values[r * stride + start + i] as f64 * *x as f64 * f;
+                            exact[r] += v;
+                            size[r] += v.abs();
+                        }
+                    }
+                    let mut want = vec![0.5f32; rows];
+                    q.chunk_add_portable(x, s, start, &mut want);
+                    let mut results = vec![("portable", want)];
+                    for (name, kernel) in &kernels {
+                        let mut got = vec![0.5f32; rows];
+                        // SAFETY: the kernels were detected above.
+                        unsafe { kernel(&q, x, s, start, &mut got) };
+                        results.push((name, got));
+                    }
+                    for (name, got) in &results {
+                        for r in 0..rows {
+                            let error = (got[r] as f64 - exact[r]).abs();
+                            assert!(
+                                error <= 1e-6 * size[r] + 1e-6,
+                                "{name} {rows}x{cols} row {r}: {} vs {}",
+                                got[r],
+                                exact[r]
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 }

@@ -16,5 +16,6 @@ mod layers;
 mod weights;
 
 pub use batch::{prelu_rows, GemmScratch, LstmRows};
+pub use int8::kernel as int8_kernel;
 pub use layers::{dot, prelu, BiLstm, Linear, Lstm, LstmState, PRelu};
 pub use weights::{Weights, WeightsError};

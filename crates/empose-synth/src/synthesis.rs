@@ -12,6 +12,7 @@ use empose_body::{rotation, BodyModel, Mat3, Pose, Vec3};
 use empose_em::EmConfig;
 use empose_model::gradient::{joint_positions, Scratch};
 use empose_model::{Normalised, Normaliser, OffsetModel, ParamLayout};
+use empose_motion::manifest::Quarantine;
 use empose_motion::split::Split;
 use empose_motion::MotionClip;
 use empose_sensors::{Placement, RigState, SensorOffset, SensorReading, SensorRig, SensorSpec, Subject};
@@ -24,6 +25,9 @@ pub struct Clips {
     pub names: Vec<String>,
     /// Training sampling weight per frame of each clip (the manifest's `weight`, default 1).
     pub weights: Vec<f64>,
+    /// Frames of each clip that training windows must not hold (outside the
+    /// anatomical limits), as `[start, end)` ranges; empty: none.
+    pub left_out: Vec<Vec<[usize; 2]>>,
 }
 
 impl Clips {
@@ -33,9 +37,22 @@ impl Clips {
     /// quarantined (motion outside the anatomical limits); validation and test
     /// keep every clip.
     pub fn load(dir: &Path, split: Split, limit: Option<usize>, datasets: &[String]) -> Result<Self> {
+        Self::load_by(dir, split, limit, datasets, Quarantine::Clips)
+    }
+
+    /// As [`Self::load`], training leaving out what `rule` says: with
+    /// [`Quarantine::Frames`], every clip, each with the frames its windows
+    /// must not hold.
+    pub fn load_by(
+        dir: &Path,
+        split: Split,
+        limit: Option<usize>,
+        datasets: &[String],
+        rule: Quarantine,
+    ) -> Result<Self> {
         let path = dir.join(empose_motion::manifest::FILE_NAME);
         let manifest = empose_motion::Manifest::read(dir)?;
-        let listed = manifest.select(split, datasets, limit);
+        let listed = manifest.select_by(split, datasets, limit, rule);
         if listed.is_empty() && !datasets.is_empty() {
             bail!(
                 "{}: no clips of datasets {datasets:?} in split '{split}' (the manifest has {:?})",
@@ -47,17 +64,22 @@ impl Clips {
             bail!("{}: no clips in split '{split}'", path.display());
         }
         let (files, weights): (Vec<String>, Vec<f64>) = listed.iter().map(|c| (c.file.clone(), c.weight)).unzip();
+        let left_out = listed
+            .iter()
+            .map(|c| if split == Split::Train { c.left_out(rule).unwrap_or_default().to_vec() } else { Vec::new() })
+            .collect();
         let clips = files
             .par_iter()
             .map(|f| MotionClip::read(&dir.join(f)).map_err(anyhow::Error::from))
             .collect::<Result<Vec<_>>>()?;
-        Ok(Self { clips, names: files, weights })
+        Ok(Self { clips, names: files, weights, left_out })
     }
 
     /// Clips of equal weight.
     pub fn new(clips: Vec<MotionClip>, names: Vec<String>) -> Self {
         let weights = vec![1.0; clips.len()];
-        Self { clips, names, weights }
+        let left_out = vec![Vec::new(); clips.len()];
+        Self { clips, names, weights, left_out }
     }
 
     /// Total frames.

@@ -4,6 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use empose_model::{Arch, Inputs, OffsetModel, Reference, Sizes};
+use empose_motion::manifest::Quarantine;
 use empose_sensors::Subject;
 use empose_synth::Augment;
 
@@ -85,6 +86,10 @@ pub struct TrainOptions {
     /// known subjects); empty: a new random subject for every sequence.
     #[serde(default)]
     pub subjects: Vec<Subject>,
+    /// What training leaves out of the motion outside the anatomical limits
+    /// (runs from before it was an option: the quarantined clips whole).
+    #[serde(default = "Quarantine::before_frames")]
+    pub quarantine: Quarantine,
     /// The checkpoint whose weights the run started from (a fine-tune; none:
     /// initialised from the seed), as given on the command line.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -125,6 +130,7 @@ impl TrainOptions {
             datasets: Vec::new(),
             offset_model: OffsetModel::Full,
             subjects: Vec::new(),
+            quarantine: Quarantine::default(),
             init_from: None,
         }
     }

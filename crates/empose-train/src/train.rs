@@ -167,19 +167,22 @@ fn checkpoint_config(options: &TrainOptions, model: &BodyModel, layout: &ParamLa
 type WindowStart = (u32, u32);
 
 /// Every window start (clip, frame) of the training clips and the cumulative
-/// sampling weight up to each (the clip's weight per window).
+/// sampling weight up to each (the clip's weight per window). A window holds
+/// no frame the clips leave out (outside the anatomical limits).
 fn window_starts(train: &Clips, window: usize) -> Result<(Vec<WindowStart>, Vec<f64>)> {
     let (mut starts, mut cumulative, mut total) = (Vec::new(), Vec::new(), 0.0);
     for (c, clip) in train.clips.iter().enumerate() {
         let w = train.weights.get(c).copied().unwrap_or(1.0);
-        for f in 0..clip.frames().saturating_sub(window - 1) {
+        let left_out = train.left_out.get(c).map_or(&[][..], |r| r.as_slice());
+        let holds_left_out = |f: usize| left_out.iter().any(|&[a, b]| a < f + window && f < b);
+        for f in (0..clip.frames().saturating_sub(window - 1)).filter(|&f| !holds_left_out(f)) {
             starts.push((c as u32, f as u32));
             total += w;
             cumulative.push(total);
         }
     }
     if starts.is_empty() {
-        bail!("no training clip is {window} frames long");
+        bail!("no training clip has {window} frames in a row inside the anatomical limits");
     }
     Ok((starts, cumulative))
 }
@@ -205,7 +208,7 @@ fn validation_sequences(
 impl Trainer {
     /// A fresh run (weights from `options.seed`) on the clips of `data`.
     pub fn new(options: TrainOptions, data: &Path, model: BodyModel) -> Result<Self> {
-        let train = Clips::load(data, Split::Train, None, &options.datasets)?;
+        let train = Clips::load_by(data, Split::Train, None, &options.datasets, options.quarantine)?;
         let validation_clips =
             Clips::load(data, Split::Validation, Some(options.validation_clips), &options.datasets).ok();
         Self::with_clips(options, train, validation_clips, model)
@@ -857,6 +860,29 @@ fn truncate_log(path: &Path, step: usize) -> Result<()> {
 mod tests {
     use super::*;
     use empose_model::{Arch, Sizes};
+
+    #[test]
+    fn no_window_holds_a_frame_left_out() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+        let walk = empose_motion::MotionClip::read(&path).unwrap();
+        let n = walk.frames();
+        let mut clips = Clips::new(vec![walk.clone(), walk], vec!["a".into(), "b".into()]);
+        let all = window_starts(&clips, 32).unwrap().0;
+        assert_eq!(all.len(), 2 * (n - 31));
+        // Frames 100-149 of the first clip and the last frame of the second.
+        clips.left_out = vec![vec![[100, 150]], vec![[n - 1, n]]];
+        let (starts, cumulative) = window_starts(&clips, 32).unwrap();
+        let holds = |&(c, f): &WindowStart, a: u32, b: u32| c == 0 && f < b && f + 32 > a;
+        assert!(starts.iter().all(|w| !(holds(w, 100, 150) || (w.0 == 1 && w.1 + 32 > n as u32 - 1))));
+        // Exactly those starts are gone: 69..=149 in the first, the last one in the second.
+        assert_eq!(starts.len(), all.len() - (150 - 69) - 1);
+        assert!(starts.contains(&(0, 68)) && starts.contains(&(0, 150)));
+        assert_eq!(cumulative.len(), starts.len());
+        // Nothing left: an error that says why.
+        clips.left_out = vec![vec![[0, n]], vec![[0, 16], [40, n]]];
+        let err = window_starts(&clips, 32).unwrap_err().to_string();
+        assert!(err.contains("inside the anatomical limits"), "{err}");
+    }
 
     #[test]
     fn mirroring_draws_about_half_the_windows_from_the_mirrored_clip() {
