@@ -128,8 +128,9 @@ pub struct Trainer {
     device: Device,
 }
 
-/// Serialises weight initialisation (see [`Trainer::with_clips`]).
-static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+/// libtorch's generator is global: held from seeding to the last draw a run
+/// needs to be reproducible (a trainer's initial weights, a whole VAE training).
+pub(crate) static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn mix(seed: u64, step: u64, k: u64) -> u64 {
     // SplitMix64 of the triple: independent streams per (seed, step, window).

@@ -203,6 +203,10 @@ pub fn train_vae(
     if settings.steps == 0 || settings.latent == 0 || settings.width == 0 {
         bail!("steps, latent and width must be at least 1");
     }
+    // libtorch's generator is global and the training draws from it every
+    // step (the posterior samples): hold the trainers' lock throughout, so
+    // that a run is the same whatever else seeds or draws on other threads.
+    let _guard = crate::train::INIT.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(settings.seed as i64);
     let vs = nn::VarStore::new(Device::Cpu);
     let net = Net::new(&vs.root(), d as i64, &settings);
@@ -246,6 +250,7 @@ pub fn train_vae(
 /// The tch energy (at the posterior mean) of a fresh, seeded VAE and the same
 /// weights exported to [`VaePrior`], for each row of `x`: a parity check.
 pub fn parity(joints: &[String], x: &[Vec<f64>], settings: VaeSettings) -> Result<(Vec<f64>, VaePrior)> {
+    let _guard = crate::train::INIT.lock().unwrap_or_else(|e| e.into_inner());
     tch::manual_seed(settings.seed as i64);
     let vs = nn::VarStore::new(Device::Cpu);
     let net = Net::new(&vs.root(), 3 * joints.len() as i64, &settings);
