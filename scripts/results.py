@@ -387,12 +387,14 @@ def main():
         if ckpt_or_method != "pos-ori" and not available(name, ckpt_or_method):
             continue
         cells = {}
+        # A run of an earlier session is gone but measured: still a checkpoint, not a method.
+        is_checkpoint = ckpt_or_method != "pos-ori"
         for how, (cal, _) in calibrations.items():
-            base = (["eval", "--checkpoint", ckpt_or_method] if os.path.isdir(ckpt_or_method)
+            base = (["eval", "--checkpoint", ckpt_or_method] if is_checkpoint
                     else ["eval", "--method", ckpt_or_method, "--sensors", str(sensors)])
             args = base + ["--data", a.data, "--dataset", BANDAI, "--clips", str(a.subject_clips), "--json", "--seed",
                            "7", "--em", "--subject", subject_file(a.runs, UNSEEN_SUBJECT), "--calibration", cal]
-            stamp = ckpt_or_method if os.path.isdir(ckpt_or_method) else prior
+            stamp = ckpt_or_method if is_checkpoint else prior
             cells[how] = measured(f"{name}-{a.subject_clips}-subject-{UNSEEN_SUBJECT}-{how}", stamp, args)
         cross_rows.append((name, sensors, cells))
 
@@ -454,7 +456,9 @@ def main():
         f"Jitter: mean third difference of the joints x fps³ (the truth's on these Bandai clips: {any_em['truth_jitter']:.0f}).",
         f"Comparison models: {a.steps} steps each (batch 16 x 32 frames, EM noise on, the authors' loss, no",
         f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1, same data and offsets. The shipped models",
-        "are trained longer with the recipe of assets/models/README.md. Speed: one thread of this 2-core VM,",
+        "are trained longer with the recipe of assets/models/README.md, and (since 2026-12-21) on windows",
+        "inside the anatomical limits from every clip (`train --quarantine frames`); the comparison models",
+        "were trained before that rule, with the quarantined clips left out whole. Speed: one thread of this 2-core VM,",
         "offline = a whole recording at once, causal = one frame in, one pose out (`bench infer`, run on a",
         "quiet machine). The fits' frames/s come from their evaluation runs, which in the 2026-12-20",
         "measurements ran beside training jobs: about 5x below what a fit does alone (220-270 frames/s,",
@@ -610,7 +614,8 @@ def subset_section(a, measured, results, checkpoints, missing):
               "shipped lgd-rnn-12", "shipped lgd-rnn-6",
               "the any-subset model fine-tuned from the shipped lgd-rnn-12 with `--subsets 6`, "
               + ("shipped as assets/models/lgd-rnn-any-12, recipe in assets/models/README.md" if shipped
-                 else "not shipped, recipe in docs/estimator.md"))]
+                 else "not shipped, recipe in docs/estimator.md; made from the lgd-rnn-12 shipped before "
+                 "2026-12-21, compared here with the models shipped since"))]
     verdicts = []
     for label, any_name, d12, d6, note in pairs:
         if any(n in missing or n not in checkpoints for n in (any_name, d12, d6)):
