@@ -132,15 +132,17 @@ impl Streams<'_> {
             .ok_or_else(|| ModelError::Input(format!("stream {i}: there are {} streams", self.len())))
     }
 
-    /// Starts stream `i` over (a new recording or a new person); its offsets stay.
-    pub fn reset(&mut self, i: usize) {
-        let Ok((k, r)) = self.locate(i) else { return };
+    /// Starts stream `i` over (a new recording or a new person); its offsets
+    /// stay. A stream number out of range is refused by number.
+    pub fn reset(&mut self, i: usize) -> Result<(), ModelError> {
+        let (k, r) = self.locate(i)?;
         let g = &mut self.groups[k];
         g.norms[r].reset();
         g.gates[r] = None;
         if let Some(lstm) = &mut g.lstm {
             lstm.reset(r);
         }
+        Ok(())
     }
 }
 

@@ -99,7 +99,7 @@ fn streams_stepped_together_equal_separate_streams_up_to_rounding() {
         for t in 0..60 {
             if t == 40 {
                 // Stream 3 starts over; the others carry on.
-                together.reset(3);
+                together.reset(3).unwrap();
                 alone[3].reset();
             }
             let frames: Vec<_> = (0..count).map(|k| frame(k, t)).collect();
@@ -180,6 +180,8 @@ fn each_stream_wears_its_own_subjects_offsets() {
     assert!(worst < 1e-4, "a stream differs from its own subject's stream by {worst} m");
     // The second subject's offsets matter: with the first's, its poses move.
     assert!(wrong > 5e-3, "the second subject's calibration changed nothing ({wrong} m)");
+    let e = together.reset(2).unwrap_err().to_string();
+    assert!(e.contains("stream 2") && e.contains("2 streams"), "{e}");
     let e = together.set_offsets(2, &second.offsets).unwrap_err().to_string();
     assert!(e.contains("stream 2") && e.contains("2 streams"), "{e}");
     let e = together.set_offsets(0, &second.offsets[..3]).unwrap_err().to_string();
