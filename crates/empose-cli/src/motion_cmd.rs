@@ -344,22 +344,30 @@ fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result
         let report = repair.repair_poses(&mut clip.poses, n);
         Some((report, limits.report_poses(&clip.poses, n)))
     };
-    let (clip, quality, repaired) = match done {
+    let (clip, quality, repaired, written_outside) = match done {
         // A kept clip is scored again: the checks are cheap next to reading the BVH.
         Some(done) => {
             let (mut fresh, quality) = retargeter.run(&bvh, "", cx.limits);
-            (done, quality, repair(&mut fresh))
+            let written_outside = outside_frames(cx, &done);
+            (done, quality, repair(&mut fresh), written_outside)
         }
         None => {
             let (mut clip, quality) = retargeter.run(&bvh, &format!("{name} (joint map {})", map.name), cx.limits);
             let repaired = repair(&mut clip);
-            let clip = if a.reference_pose {
+            let written = if a.reference_pose {
                 retargeter.reference_clip(&format!("{name}: reference pose of joint map {}", map.name))
             } else {
                 clip.resample(a.fps)
             };
-            write_outputs(a, &clip, &out)?;
-            (clip, quality, repaired)
+            write_outputs(a, &written, &out)?;
+            // At the source's rate the written frames are the ones the repair's
+            // check just read (the same poses through the same check).
+            let same_frames = !a.reference_pose && written.poses == clip.poses;
+            let written_outside = match &repaired {
+                Some((_, report)) if same_frames => Some(report.outside_frames.clone()),
+                _ => outside_frames(cx, &written),
+            };
+            (written, quality, repaired, written_outside)
         }
     };
     Ok(Imported {
@@ -376,7 +384,7 @@ fn import_one(a: &ImportArgs, input: &Path, dataset: &str, cx: &Setup) -> Result
         reference: quality.reference,
         limits: quality.limits,
         repaired,
-        written_outside: outside_frames(cx, &clip),
+        written_outside,
     })
 }
 

@@ -670,11 +670,17 @@ fn z_up_sources_in_other_units_land_upright() {
 fn the_manifest_names_the_frames_outside_the_limits_that_training_leaves_out() {
     // The converted ballet take keeps feet outside the limits after the twist
     // repair: the manifest lists exactly those frames, as the limits read the
-    // clip as written, at its own rate (here twice the source's).
+    // clip as written, at its own rate: the source's (60), and twice it.
     let Some(src) = shared("cmu-iclone/bvh/005_11.bvh.gz") else { return };
+    for fps in ["60", "120"] {
+        frames_outside_as_written(&src, fps);
+    }
+}
+
+fn frames_outside_as_written(src: &Path, fps: &str) {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("motion");
-    let args = ["motion", "import", src.to_str().unwrap(), "--out", out.to_str().unwrap(), "--fps", "120", "--json"];
+    let args = ["motion", "import", src.to_str().unwrap(), "--out", out.to_str().unwrap(), "--fps", fps, "--json"];
     let report = json(&args);
     let manifest = empose_motion::Manifest::read(&out).unwrap();
     let entry = &manifest.clips[0];
@@ -692,7 +698,8 @@ fn the_manifest_names_the_frames_outside_the_limits_that_training_leaves_out() {
     assert_eq!(listed, outside, "{ranges:?}");
     let item = &report["imported"][0];
     assert_eq!(item["frames_out"].as_u64().unwrap() as usize, clip.frames());
-    assert!(clip.frames() > 2 * item["frames_in"].as_u64().unwrap() as usize - 3, "written at twice the rate");
+    let factor = if fps == "120" { 2 } else { 1 };
+    assert!(clip.frames() > factor * item["frames_in"].as_u64().unwrap() as usize - 3, "written at {fps} fps");
     // The source's frames outside give about the same share.
     let frac = item["outside_limits_frac_repaired"].as_f64().unwrap();
     let count = outside.iter().filter(|o| **o).count();
