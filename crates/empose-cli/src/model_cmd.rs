@@ -63,6 +63,12 @@ pub struct EvalArgs {
     /// `seed * 7919 + 2 i`, its own stream.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Each motion clip simulated here is worn by this many subjects in turn
+    /// (each its own sequence, seeded as above): on a small test set the score
+    /// moves with who wears the sensors, and K draws average that out. The
+    /// JSON's `clips` gives each clip's score over its wearers.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=100))]
+    wearers: u64,
     /// Run frame by frame with the state carried (causal checkpoints only).
     #[arg(long)]
     causal: bool,
@@ -166,34 +172,39 @@ pub struct SequenceTarget<'a> {
 }
 
 /// Loads or simulates (by `synthesis`, at the target's rate) the evaluation
-/// sequences of `paths`.
+/// sequences of `paths`, each with the name of its clip or recording; every
+/// motion clip is simulated `wearers` times, each with its own subject.
+#[allow(clippy::too_many_arguments)]
 pub fn sequences(
     target: &SequenceTarget,
     paths: &[PathBuf],
     synthesis: &Synthesis,
     seed: u64,
+    wearers: usize,
     max_clips: usize,
     split: Split,
     datasets: &[String],
-) -> Result<Vec<EvalSequence>> {
-    let (model, names) = (target.model, target.names);
-    let sensors = Sensors::new(model, names)?;
+) -> Result<(Vec<String>, Vec<EvalSequence>)> {
+    let (model, sensor_names) = (target.model, target.names);
+    let sensors = Sensors::new(model, sensor_names)?;
     let synthesis = Synthesis { fps: target.fps, ..synthesis.clone() };
     // Motion is scored as the recording `simulate` would write of it.
     let simulate = |clip: &MotionClip, k: u64| -> Result<EvalSequence> {
         let rec = synthesis.recording(model, &sensors, clip, seed.wrapping_mul(7919).wrapping_add(k))?;
-        EvalSequence::from_recording(&rec, names, model, synthesis.fps, false)
+        EvalSequence::from_recording(&rec, sensor_names, model, synthesis.fps, false)
     };
-    let mut out = Vec::new();
+    let (mut out, mut names) = (Vec::new(), Vec::new());
     for path in paths {
         let context = || path.display().to_string();
+        let file_name = path.file_name().map_or_else(context, |n| n.to_string_lossy().into_owned());
         if path.is_dir() {
             let clips = Clips::load(path, split, (max_clips > 0).then_some(max_clips), datasets)?;
             for (clip, name) in clips.clips.iter().zip(&clips.names) {
-                if clip.frames() >= 2 {
+                for _ in 0..wearers.max(1) * usize::from(clip.frames() >= 2) {
                     let seq = simulate(clip, sequence_seed(out.len()))
                         .with_context(|| path.join(name).display().to_string())?;
                     out.push(seq);
+                    names.push(name.clone());
                 }
             }
             continue;
@@ -209,17 +220,46 @@ pub fn sequences(
             let rec = Recording::open(path)?;
             let Some(est) = target.checkpoint else {
                 let fps = empose_synth::recorded_fps(&rec).with_context(context)?.unwrap_or(target.fps);
-                out.push(EvalSequence::from_recording(&rec, names, model, fps, false).with_context(context)?);
+                out.push(EvalSequence::from_recording(&rec, sensor_names, model, fps, false).with_context(context)?);
+                names.push(file_name);
                 continue;
             };
             let rate = checkpoint_rate(&rec, est, path)?;
-            let seq = EvalSequence::from_recording(&rate.apply(&rec), names, model, rate.fps, est.config.any_subset())
-                .with_context(context)?;
+            let seq =
+                EvalSequence::from_recording(&rate.apply(&rec), sensor_names, model, rate.fps, est.config.any_subset())
+                    .with_context(context)?;
             out.push(seq.scored_every(rate.step()));
+            names.push(file_name);
         } else {
             let clip = MotionClip::from_reader(reader)?;
-            out.push(simulate(&clip, sequence_seed(out.len())).with_context(context)?);
+            for _ in 0..wearers.max(1) {
+                out.push(simulate(&clip, sequence_seed(out.len())).with_context(context)?);
+                names.push(file_name.clone());
+            }
         }
+    }
+    Ok((names, out))
+}
+
+/// The score of each clip over its sequences (its wearers), in order: `names`
+/// gives each sequence's clip, a clip's sequences one after another.
+fn clip_scores<M: empose_synth::PoseMethod + ?Sized>(
+    method: &M,
+    names: &[String],
+    seqs: &[EvalSequence],
+    poses: &[Vec<Pose>],
+) -> Result<Vec<serde_json::Value>> {
+    let mut out = Vec::new();
+    let mut start = 0;
+    while start < names.len() {
+        let end = start + names[start..].iter().take_while(|n| **n == names[start]).count();
+        let sc = empose_synth::score_poses(method, &seqs[start..end], &poses[start..end])?;
+        let e = sc.paper.as_ref().unwrap_or(&sc.all);
+        out.push(json!({
+            "name": names[start], "sequences": end - start, "frames": e.frames, "paper_protocol": sc.paper.is_some(),
+            "mpjpe_mm": e.mpjpe_mm, "pa_mpjpe_mm": e.pa_mpjpe_mm, "mpjae_deg": e.mpjae_deg,
+        }));
+        start = end;
     }
     Ok(out)
 }
@@ -245,15 +285,16 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     let filter = OneEuro { min_cutoff: a.smooth_min_cutoff, beta: a.smooth_beta, ..OneEuro::default() };
     let smooth = a.smooth.then_some(filter);
     let synthesis = simulation(a)?;
-    let seqs_for = |target: &SequenceTarget| -> Result<Vec<EvalSequence>> {
-        let seqs = sequences(target, &a.data, &synthesis, a.seed, a.clips, a.split, &a.datasets)?;
+    let seqs_for = |target: &SequenceTarget| -> Result<(Vec<String>, Vec<EvalSequence>)> {
+        let wearers = a.wearers as usize;
+        let (names, seqs) = sequences(target, &a.data, &synthesis, a.seed, wearers, a.clips, a.split, &a.datasets)?;
         let seqs = wear_subsets(a, target.names, seqs)?;
         if seqs.is_empty() {
             bail!("no sequences to evaluate");
         }
-        Ok(seqs)
+        Ok((names, seqs))
     };
-    let (name, sensors, causal, seqs, report) = match (&a.checkpoint, &a.method) {
+    let (name, sensors, causal, seqs, report, clips) = match (&a.checkpoint, &a.method) {
         (Some(path), _) => {
             if let Some(flag) = a.fit.first_set() {
                 bail!("{flag} sets up an optimisation baseline: give it with --method, not --checkpoint");
@@ -271,10 +312,11 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
                 fps: est.config.fps,
                 checkpoint: Some(&est),
             };
-            let seqs = seqs_for(&target)?;
+            let (names, seqs) = seqs_for(&target)?;
             let report = empose_synth::evaluate(&est, &seqs, a.causal, smooth)?;
+            let clips = if a.json { clip_scores(&est, &names, &seqs, &report.poses)? } else { Vec::new() };
             let causal = a.causal || est.config.arch.causal();
-            (est.config.arch.name().to_string(), est.config.sensors.len(), causal, seqs, report)
+            (est.config.arch.name().to_string(), est.config.sensors.len(), causal, seqs, report, clips)
         }
         (None, Some(method)) => {
             let parts = FitParts::new(method, &a.fit, model)?;
@@ -282,19 +324,24 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             // Motion is simulated at the rate the shipped checkpoints were trained at, so the rows compare.
             let target =
                 SequenceTarget { model: &parts.model, names: &names, fps: Synthesis::default().fps, checkpoint: None };
-            let seqs = seqs_for(&target)?;
+            let (clip_names, seqs) = seqs_for(&target)?;
             let fitter = parts.fitter();
-            let (name, report) = match parts.init(&a.fit)? {
+            let (name, report, clips) = match parts.init(&a.fit)? {
                 Some(est) => {
                     let refined = empose_synth::Refined { estimator: &est, fitter };
-                    (
-                        format!("{}+{}", est.config.arch.name(), parts.method.name()),
-                        empose_synth::evaluate(&refined, &seqs, true, smooth)?,
-                    )
+                    let report = empose_synth::evaluate(&refined, &seqs, true, smooth)?;
+                    let clips =
+                        if a.json { clip_scores(&refined, &clip_names, &seqs, &report.poses)? } else { Vec::new() };
+                    (format!("{}+{}", est.config.arch.name(), parts.method.name()), report, clips)
                 }
-                None => (parts.method.name().to_string(), empose_synth::evaluate(&fitter, &seqs, true, smooth)?),
+                None => {
+                    let report = empose_synth::evaluate(&fitter, &seqs, true, smooth)?;
+                    let clips =
+                        if a.json { clip_scores(&fitter, &clip_names, &seqs, &report.poses)? } else { Vec::new() };
+                    (parts.method.name().to_string(), report, clips)
+                }
             };
-            (name, names.len(), true, seqs, report)
+            (name, names.len(), true, seqs, report, clips)
         }
         (None, None) => bail!("give --checkpoint or --method"),
     };
@@ -323,7 +370,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             "mpjae_deg": paper.map(|p| p.mpjae_deg), "std": paper.map(spread), "jitter": paper.map(|p| p.jitter),
             "truth_jitter": sc.truth_jitter, "frames": paper.map_or(0, |p| p.frames),
             "causal": causal, "sensors": sensors, "sensors_worn": worn, "arch": name,
-            "sequences": seqs.len(), "frames_per_s": report.frames_per_s(),
+            "sequences": seqs.len(), "wearers": a.wearers, "clips": clips, "frames_per_s": report.frames_per_s(),
             "all_frames": {"mpjpe_mm": sc.all.mpjpe_mm, "pa_mpjpe_mm": sc.all.pa_mpjpe_mm, "mpjae_deg": sc.all.mpjae_deg, "std": spread(&sc.all), "frames": sc.all.frames},
             "per_joint_mm": paper.map(|p| p.per_joint.iter().map(|e| json!({"joint": e.joint, "smpl": e.smpl, "mpjpe_mm": e.mpjpe_mm})).collect::<Vec<_>>()),
             "smoothed": smoothed.map(|s| json!({"mpjpe_mm": s.mpjpe_mm, "pa_mpjpe_mm": s.pa_mpjpe_mm, "mpjae_deg": s.mpjae_deg, "std": spread(s), "jitter": s.jitter, "min_cutoff_hz": filter.min_cutoff, "beta": filter.beta})),

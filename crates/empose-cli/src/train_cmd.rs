@@ -132,6 +132,12 @@ pub struct TrainArgs {
     /// rule before imports recorded the frames).
     #[arg(long, default_value = "frames")]
     quarantine: String,
+    /// Joints moved into their anatomical limits on the frames that would be
+    /// left out, comma-separated (`feet`: both feet and toes, whose violations
+    /// in the CMU conversion are the source's and read by no sensor); a frame
+    /// is left out only if another joint stays outside.
+    #[arg(long, value_delimiter = ',')]
+    clamp_joints: Vec<String>,
     /// Threads (torch and rayon); default: all cores.
     #[arg(long)]
     threads: Option<usize>,
@@ -219,6 +225,14 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
         "clips" => empose_motion::manifest::Quarantine::Clips,
         other => bail!("--quarantine must be 'frames' or 'clips', found '{other}'"),
     };
+    o.clamp_joints = a
+        .clamp_joints
+        .iter()
+        .flat_map(|n| match n.as_str() {
+            "feet" => ["LeftFoot", "RightFoot", "LeftToeBase", "RightToeBase"].map(String::from).to_vec(),
+            _ => vec![n.clone()],
+        })
+        .collect();
     o.augment = empose_synth::Augment {
         mirror: a.mirror,
         time_warp: a.time_warp,

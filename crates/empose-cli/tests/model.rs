@@ -25,6 +25,28 @@ fn demo_json() {
 }
 
 #[test]
+fn eval_draws_several_wearers_per_clip_and_scores_each_clip() {
+    let one = json(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--em", "--json"]);
+    let three = json(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--em", "--wearers", "3", "--json"]);
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k}: {v}"));
+    assert_eq!((one["sequences"].as_u64(), three["sequences"].as_u64()), (Some(1), Some(3)));
+    assert_eq!(three["wearers"], 3);
+    let all = |v: &serde_json::Value| f(&v["all_frames"], "frames");
+    assert_eq!(all(&three), 3.0 * all(&one), "every wearer scores the whole clip");
+    // Each wearer is a subject of its own: were they one, the score would not move.
+    assert_ne!(f(&three, "mpjpe_mm"), f(&one, "mpjpe_mm"));
+    // One clip: its score over its wearers is the whole evaluation's.
+    let clips = three["clips"].as_array().unwrap();
+    assert_eq!(clips.len(), 1, "{three}");
+    assert_eq!(clips[0]["name"], "demo-walk.npz");
+    assert_eq!(clips[0]["sequences"], 3);
+    assert!((f(&clips[0], "mpjpe_mm") - f(&three, "mpjpe_mm")).abs() < 1e-9, "{three}");
+    assert_eq!(one["clips"][0]["mpjpe_mm"], one["mpjpe_mm"]);
+    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--wearers", "0"]);
+    assert!(!ok && err.contains("--wearers"), "{err}");
+}
+
+#[test]
 fn eval_and_infer_contract() {
     let dir = tempfile::tempdir().unwrap();
     let rec = simulated_recording(dir.path());

@@ -68,6 +68,51 @@ fn the_limits_pass_the_t_pose_and_catch_a_twisted_neck_and_a_backwards_knee() {
 }
 
 #[test]
+fn a_joint_clamped_into_its_limits_lands_on_the_bound_it_crossed_and_keeps_the_rest() {
+    let (_, t) = open_target();
+    let limits = JointLimits::open_model(&t).unwrap();
+    let (world, _) = t.pose(&t.reference, Vec3::zeros());
+    // `joint` turned by `world_turn` (T-pose world axes) with its parent held.
+    let local_of = |j: usize, world_turn: Mat3| {
+        let parent = world[t.parents[j].unwrap()];
+        parent.transpose() * world_turn * parent * t.reference[j]
+    };
+    let deg = |d: f64| d.to_radians();
+    let foot = t.index("LeftFoot").unwrap();
+    // The CMU conversion's foot: dorsiflexed 80° (the limit is 45°), with 10° of inversion.
+    let folded = local_of(foot, rotation::exp(&(Vec3::x() * deg(-80.0))) * rotation::exp(&(Vec3::z() * deg(10.0))));
+    assert!(limits.excess_deg(foot, &folded, 0.0).unwrap() > 30.0);
+    let clamped = limits.clamp(foot, &folded).expect("outside, so moved");
+    assert_eq!(limits.excess_deg(foot, &clamped, 0.0), Some(0.0));
+    let mut pose = t.reference.clone();
+    pose[foot] = clamped;
+    assert!(limits.violations(&pose).is_empty());
+    // Only as far as the bound: the dorsiflexion (swing about -X) ends at 45°, less the 0.01° margin.
+    let swing_x = |m: &Mat3| {
+        let mut pose = t.reference.clone();
+        pose[foot] = *m;
+        let r = limits.readings(&pose).find(|r| r.joint == foot).unwrap();
+        r.st.swing.x.to_degrees()
+    };
+    assert!(swing_x(&folded) < -75.0, "{}", swing_x(&folded));
+    assert!((swing_x(&clamped) + 45.0).abs() < 0.5, "{}", swing_x(&clamped));
+    // Inside stays untouched; a twist past its range comes back to its end, the swing kept.
+    assert!(limits.clamp(foot, &local_of(foot, rotation::exp(&(Vec3::x() * deg(-20.0))))).is_none());
+    let arm = t.index("LeftArm").unwrap();
+    let bone = (t.rest_joints[t.index("LeftForeArm").unwrap()] - t.rest_joints[arm]).normalize();
+    let wrung = local_of(arm, rotation::exp(&(Vec3::z() * deg(-40.0))) * rotation::exp(&(bone * deg(170.0))));
+    let back = limits.clamp(arm, &wrung).expect("a 170° twist is outside");
+    let mut pose = t.reference.clone();
+    pose[arm] = back;
+    assert!(limits.violations(&pose).is_empty());
+    let angle = |m: &Mat3| rotation::log(&(m * wrung.transpose())).norm().to_degrees();
+    assert!(angle(&back) > 30.0, "the twist moved back into its range");
+    // No joint without limits, and none that is not there.
+    assert!(limits.clamp(t.index("Hips").unwrap(), &folded).is_none());
+    assert!(limits.clamp(10_000, &folded).is_none());
+}
+
+#[test]
 fn the_old_bandai_map_fails_the_twist_checks_and_the_shipped_one_passes() {
     let Some(src) = shared("bandai-namco/dataset-2/data/dataset-2_walk_normal_001.bvh.gz") else { return };
     let dir = tempfile::tempdir().unwrap();

@@ -74,6 +74,13 @@ impl JointFrames {
         let delta = g * local * self.local_ref[j].transpose() * g.transpose();
         swing_twist(&delta, &self.axis[j])
     }
+
+    /// The local rotation of joint `j` that reads as `st`: the inverse of [`Self::read`].
+    pub fn compose(&self, j: usize, st: &SwingTwist) -> Mat3 {
+        let g = &self.parent_ref[j];
+        let delta = empose_math::rotation::exp(&st.swing) * empose_math::rotation::exp(&(self.axis[j] * st.twist));
+        g.transpose() * delta * g * self.local_ref[j]
+    }
 }
 
 /// Swing-twist decomposition of `r` about the unit axis `b` (`r = swing * twist`).
@@ -285,6 +292,47 @@ impl JointLimits {
         )
     }
 
+    /// Joint `j`'s rotation moved into its limits: the twist into its range, the
+    /// swing into its component ranges and its cone (each kept 0.01° inside), the
+    /// rest of the rotation as it was. `None` when the joint is inside already, has
+    /// no limits, or its ranges leave no room (fewer than 0.02° wide).
+    pub fn clamp(&self, j: usize, local: &Mat3) -> Option<Mat3> {
+        const MARGIN: f64 = 0.01;
+        let (_, l, _) = &self.limits[self.by_joint.get(j).copied().flatten()?];
+        if self.excess_deg(j, local, 0.0)? == 0.0 {
+            return None;
+        }
+        let into = |v: f64, r: &Range| v.clamp(r[0] + MARGIN, r[1] - MARGIN);
+        let ranges = [l.swing_x, l.swing_y, l.swing_z];
+        if l.twist[1] - l.twist[0] < 2.0 * MARGIN || ranges.iter().flatten().any(|r| r[1] - r[0] < 2.0 * MARGIN) {
+            return None;
+        }
+        let st = self.frames.read(j, local);
+        let b = self.frames.axis[j];
+        let twist = into(st.twist.to_degrees(), &l.twist).to_radians();
+        // Clamping a component can leave the plane perpendicular to the bone and
+        // projecting back can leave a range: alternate until both hold.
+        let mut s = st.swing.map(f64::to_degrees);
+        for _ in 0..64 {
+            for (k, r) in ranges.iter().enumerate() {
+                if let Some(r) = r {
+                    s[k] = into(s[k], r);
+                }
+            }
+            s -= b * s.dot(&b);
+            let cone = l.swing - MARGIN;
+            if s.norm() > cone {
+                s *= cone / s.norm();
+            }
+            let inside = |k: usize| ranges[k].is_none_or(|r| s[k] >= r[0] && s[k] <= r[1]);
+            if (0..3).all(inside) {
+                break;
+            }
+        }
+        let clamped = self.frames.compose(j, &SwingTwist { swing: s.map(f64::to_radians), twist });
+        (self.excess_deg(j, &clamped, 0.0)? == 0.0).then_some(clamped)
+    }
+
     /// The twist chains (joint indices, parent to child), both sides.
     pub fn twist_chains(&self) -> &[Vec<usize>] {
         &self.chains
@@ -298,6 +346,11 @@ impl JointLimits {
             tally.add(self, &local);
         }
         tally.report(self)
+    }
+
+    /// Whether joint `j` has limits.
+    pub fn is_limited(&self, j: usize) -> bool {
+        self.by_joint.get(j).is_some_and(Option::is_some)
     }
 
     /// Name of joint `j`.

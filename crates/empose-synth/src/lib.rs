@@ -20,7 +20,8 @@ pub mod synthesis;
 
 pub use calibration::calibration_motion;
 pub use evaluation::{
-    calibrated_offsets, estimate, evaluate, sensor_inputs, EvalSequence, PoseMethod, Refined, Report, SensorInputs,
+    calibrated_offsets, estimate, evaluate, score_poses, sensor_inputs, EvalSequence, PoseMethod, Refined, Report,
+    SensorInputs,
 };
 pub use rate::{at_rate, recorded_fps, AtRate, RateChange};
 pub use skeleton::target_skeleton;

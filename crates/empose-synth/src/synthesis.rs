@@ -82,6 +82,52 @@ impl Clips {
         Self { clips, names, weights, left_out }
     }
 
+    /// Moves `joints` into their anatomical limits on the frames training would
+    /// leave out, then leaves out only the frames still outside: for joints whose
+    /// violations are the source's and no sensor reads (a foot folded onto the
+    /// shin by the CMU conversion), so that the rest of the body's motion in
+    /// those frames is trained on. Clips on another skeleton are an error.
+    /// Returns the frames changed and the frames no longer left out.
+    pub fn clamp_into_limits(
+        &mut self,
+        limits: &empose_motion::JointLimits,
+        names: &[String],
+        joints: &[usize],
+    ) -> Result<(usize, usize)> {
+        let (mut changed, mut freed) = (0, 0);
+        for (c, clip) in self.clips.iter_mut().enumerate() {
+            let Some(ranges) = self.left_out.get_mut(c).filter(|r| !r.is_empty()) else { continue };
+            if clip.joint_names != names {
+                bail!("{}: joints {:?} are not the body model's {names:?}", self.names[c], clip.joint_names);
+            }
+            let (n, frames) = (clip.joints(), clip.frames());
+            let mut kept: Vec<[usize; 2]> = Vec::new();
+            for f in ranges.iter().flat_map(|&[a, b]| a..b.min(frames)) {
+                let pose = &mut clip.poses[f * n..(f + 1) * n];
+                let mut local: Vec<Mat3> = pose.iter().map(rotation::exp).collect();
+                let mut any = false;
+                for &j in joints {
+                    if let Some(m) = limits.clamp(j, &local[j]) {
+                        local[j] = m;
+                        pose[j] = rotation::log(&m);
+                        any = true;
+                    }
+                }
+                changed += usize::from(any);
+                if limits.violations(&local).is_empty() {
+                    freed += 1;
+                } else {
+                    match kept.last_mut() {
+                        Some([_, end]) if *end == f => *end += 1,
+                        _ => kept.push([f, f + 1]),
+                    }
+                }
+            }
+            *ranges = kept;
+        }
+        Ok((changed, freed))
+    }
+
     /// Total frames.
     pub fn frames(&self) -> usize {
         self.clips.iter().map(|c| c.frames()).sum()
@@ -535,6 +581,48 @@ mod tests {
 
     fn max_diff(a: &[f32], b: &[f32]) -> f32 {
         a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn clamping_the_feet_frees_the_frames_only_the_feet_held_out() {
+        let (model, _, clip) = setup();
+        let target = crate::target_skeleton(&model);
+        let limits = empose_motion::JointLimits::open_model(&target).unwrap();
+        let (foot, knee) = (target.index("LeftFoot").unwrap(), target.index("RightLeg").unwrap());
+        let n = clip.joints();
+        let mut bent = clip.clone();
+        // The left foot folded onto the shin (120° about X) on frames 10..20; the right
+        // knee bent backwards on frame 15 too.
+        for f in 10..20 {
+            let p = &mut bent.poses[f * n + foot];
+            *p = rotation::log(&(rotation::exp(&Vec3::new(-2.1, 0.0, 0.0)) * rotation::exp(p)));
+        }
+        bent.poses[15 * n + knee] = Vec3::new(-0.9, 0.0, 0.0);
+        let outside = |c: &MotionClip, f: usize| {
+            !limits.violations(&c.frame(f).iter().map(rotation::exp).collect::<Vec<_>>()).is_empty()
+        };
+        assert!((10..20).all(|f| outside(&bent, f)), "the fold must cross the limits to test anything");
+        assert!(!outside(&clip, 15), "the demo walk is inside");
+        let mut clips = Clips::new(vec![bent.clone()], vec!["bent.npz".into()]);
+        clips.left_out = vec![vec![[10, 20]]];
+        let feet: Vec<usize> = ["LeftFoot", "RightFoot"].map(|j| target.index(j).unwrap()).into();
+        let (changed, freed) = clips.clamp_into_limits(&limits, &target.names, &feet).unwrap();
+        assert_eq!((changed, freed), (10, 9));
+        assert_eq!(clips.left_out[0], [[15, 16]], "the knee still holds frame 15 out");
+        let c = &clips.clips[0];
+        assert!((10..20).filter(|&f| f != 15).all(|f| !outside(c, f)));
+        for f in 0..c.frames() {
+            for j in 0..n {
+                let moved = (c.poses[f * n + j] - bent.poses[f * n + j]).norm() > 0.0;
+                assert_eq!(moved, j == foot && (10..20).contains(&f), "frame {f} joint {j}");
+            }
+        }
+        // A clip on another skeleton is refused by name.
+        let mut other = Clips::new(vec![bent], vec!["other.npz".into()]);
+        other.left_out = vec![vec![[10, 20]]];
+        other.clips[0].joint_names[0] = "Pelvis".into();
+        let err = other.clamp_into_limits(&limits, &target.names, &feet).unwrap_err().to_string();
+        assert!(err.contains("other.npz"), "{err}");
     }
 
     #[test]

@@ -90,6 +90,10 @@ pub struct TrainOptions {
     /// (runs from before it was an option: the quarantined clips whole).
     #[serde(default = "Quarantine::before_frames")]
     pub quarantine: Quarantine,
+    /// Joints moved into their anatomical limits on the frames training would
+    /// leave out (`Clips::clamp_into_limits`); empty: none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub clamp_joints: Vec<String>,
     /// The checkpoint whose weights the run started from (a fine-tune; none:
     /// initialised from the seed), as given on the command line.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -131,6 +135,7 @@ impl TrainOptions {
             offset_model: OffsetModel::Full,
             subjects: Vec::new(),
             quarantine: Quarantine::default(),
+            clamp_joints: Vec::new(),
             init_from: None,
         }
     }
@@ -145,8 +150,8 @@ pub struct Resume {
 
 impl TrainOptions {
     /// Whether a run saved with `saved` may go on under these options. The step
-    /// budget, the learning rate (a schedule by hand), the acceleration weight
-    /// and the augmentation (a fine-tune), the validation cadence and the weight
+    /// budget, the learning rate (a schedule by hand), the acceleration weight,
+    /// the augmentation and the joints clamped into their limits (a fine-tune), the validation cadence and the weight
     /// storage may change, and a gate may be added; everything else must be the
     /// same run, so that the same sequence of commands gives the same weights.
     /// Else the options that differ, by name, with both values.
@@ -160,6 +165,7 @@ impl TrainOptions {
             validation_clips: self.validation_clips,
             shape_sigma: self.shape_sigma,
             augment: self.augment,
+            clamp_joints: self.clamp_joints.clone(),
             weights: LossWeights { acc: self.weights.acc, ..saved.weights },
             sizes: Sizes { gate: saved.sizes.gate || adds_gate, ..saved.sizes },
             ..saved.clone()
@@ -203,6 +209,7 @@ mod tests {
         now.lr = 1e-5;
         now.weights.acc = 2.0;
         now.augment.mirror = true;
+        now.clamp_joints = vec!["LeftFoot".into()];
         now.f16 = true;
         assert_eq!(now.resumes(&saved), Ok(Resume { adds_gate: false }));
         now.sizes.gate = true;

@@ -188,6 +188,27 @@ fn window_starts(train: &Clips, window: usize) -> Result<(Vec<WindowStart>, Vec<
     Ok((starts, cumulative))
 }
 
+/// Moves the named joints of the training clips into the body model's
+/// anatomical limits where training would leave frames out.
+fn clamp_into_limits(train: &mut Clips, model: &BodyModel, joints: &[String]) -> Result<(usize, usize)> {
+    let target = empose_synth::target_skeleton(model);
+    if model.id != "empose-open-cmu_mb" {
+        bail!("joints can be clamped into limits only on the open model (assets/limits), not on '{}'", model.id);
+    }
+    let limits = empose_motion::JointLimits::open_model(&target)?;
+    let index = joints
+        .iter()
+        .map(|n| {
+            let j = target.index(n).with_context(|| format!("clamped joint '{n}' is not in {:?}", target.names))?;
+            if !limits.is_limited(j) {
+                bail!("clamped joint '{n}' has no anatomical limits");
+            }
+            Ok(j)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    train.clamp_into_limits(&limits, &target.names, &index)
+}
+
 /// Fixed validation sequences: up to 10 s of each clip, one seeded subject each.
 fn validation_sequences(
     plain: &Synthesis,
@@ -209,7 +230,14 @@ fn validation_sequences(
 impl Trainer {
     /// A fresh run (weights from `options.seed`) on the clips of `data`.
     pub fn new(options: TrainOptions, data: &Path, model: BodyModel) -> Result<Self> {
-        let train = Clips::load_by(data, Split::Train, None, &options.datasets, options.quarantine)?;
+        let mut train = Clips::load_by(data, Split::Train, None, &options.datasets, options.quarantine)?;
+        if !options.clamp_joints.is_empty() {
+            let (changed, freed) = clamp_into_limits(&mut train, &model, &options.clamp_joints)?;
+            eprintln!(
+                "{changed} training frames had {} moved into their limits; {freed} frames are no longer left out",
+                options.clamp_joints.join(", ")
+            );
+        }
         let validation_clips =
             Clips::load(data, Split::Validation, Some(options.validation_clips), &options.datasets).ok();
         Self::with_clips(options, train, validation_clips, model)
@@ -265,6 +293,12 @@ impl Trainer {
         named.sort_by(|a, b| a.0.cmp(&b.0));
         let adam = Adam::new(named, options.lr);
         let (starts, cumulative) = window_starts(&train, options.window)?;
+        eprintln!(
+            "{} training windows of {} frames, weighted {:.0}",
+            starts.len(),
+            options.window,
+            cumulative.last().copied().unwrap_or(0.0)
+        );
         let validation =
             validation.map(|v| validation_sequences(&plain, &model, &sensors, &v)).transpose()?.unwrap_or_default();
         let data = Data {
