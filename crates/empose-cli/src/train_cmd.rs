@@ -233,6 +233,9 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
             _ => vec![n.clone()],
         })
         .collect();
+    if !o.clamp_joints.is_empty() && o.quarantine == empose_motion::manifest::Quarantine::Clips {
+        bail!("--clamp-joints acts on the frames `--quarantine frames` leaves out; with `--quarantine clips` it would change nothing");
+    }
     o.augment = empose_synth::Augment {
         mirror: a.mirror,
         time_warp: a.time_warp,
