@@ -399,8 +399,7 @@ fn outside_frames(cx: &Setup, clip: &MotionClip) -> Option<Vec<[usize; 2]>> {
 fn load_limits(path: Option<&Path>, model: &BodyModel, target: &TargetSkeleton) -> Result<Option<JointLimits>> {
     let limits = match path {
         Some(p) => Some(JointLimits::from_file(p, target)?),
-        None if model.id == "empose-open-cmu_mb" => Some(JointLimits::open_model(target)?),
-        None => None,
+        None => JointLimits::built_in(&model.id, target)?,
     };
     if let Some(l) = &limits {
         if l.model != model.id {

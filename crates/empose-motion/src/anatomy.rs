@@ -248,6 +248,17 @@ impl JointLimits {
         Self::parse(OPEN_MODEL_LIMITS, "assets/limits/empose-open.toml", target)
     }
 
+    /// The built-in table for body model `model_id`, if there is one (the open model's).
+    pub fn built_in(model_id: &str, target: &TargetSkeleton) -> Result<Option<Self>, LimitsError> {
+        let origin = "assets/limits/empose-open.toml";
+        let file: LimitsFile = toml::from_str(OPEN_MODEL_LIMITS)
+            .map_err(|e| LimitsError { origin: origin.into(), message: e.to_string() })?;
+        if file.model != model_id {
+            return Ok(None);
+        }
+        Self::open_model(target).map(Some)
+    }
+
     /// Reads a limits file.
     pub fn from_file(path: &Path, target: &TargetSkeleton) -> Result<Self, LimitsError> {
         let origin = path.display().to_string();

@@ -192,10 +192,12 @@ fn window_starts(train: &Clips, window: usize) -> Result<(Vec<WindowStart>, Vec<
 /// anatomical limits where training would leave frames out.
 fn clamp_into_limits(train: &mut Clips, model: &BodyModel, joints: &[String]) -> Result<(usize, usize)> {
     let target = empose_synth::target_skeleton(model);
-    if model.id != "empose-open-cmu_mb" {
-        bail!("joints can be clamped into limits only on the open model (assets/limits), not on '{}'", model.id);
-    }
-    let limits = empose_motion::JointLimits::open_model(&target)?;
+    let Some(limits) = empose_motion::JointLimits::built_in(&model.id, &target)? else {
+        bail!(
+            "joints can be clamped into limits only on a model with built-in limits (assets/limits), not on '{}'",
+            model.id
+        );
+    };
     let index = joints
         .iter()
         .map(|n| {
