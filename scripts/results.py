@@ -133,17 +133,31 @@ def measured_before(committed_dir, name):
     return os.path.exists(index) and name in json.load(open(index))["measured"]
 
 
+# The shipped models as the program runs them by default (shape pooled over the sequence, the
+# checkpoint's own inference steps); every other checkpoint row runs as the paper's models do.
+AS_RUN = " as run"
+
+
+def as_trained(ckpt):
+    """`eval` flags that run a checkpoint as the paper's models run: each frame's own shape estimate and
+    the learned gradient steps it was trained with (docs/estimator.md, "The shape, pooled")."""
+    cfg = os.path.join(ckpt, "config.json")
+    steps = ["--lgd-steps", str(json.load(open(cfg))["sizes"]["iterations"])] if os.path.exists(cfg) else []
+    return ["--per-frame-shape"] + steps
+
+
 def measure_model(a, measured, all_cmu, name, ckpt, results, bench):
     """A checkpoint's rows of Tables 2 and 3 and the cross-dataset table, into `results` and `bench`."""
+    pin = [] if name.endswith(AS_RUN) else as_trained(ckpt)
     for em in (False, True):
         args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--dataset", BANDAI, "--clips", str(a.clips),
-                "--json", "--seed", "7"] + (["--em"] if em else [])
+                "--json", "--seed", "7"] + (["--em"] if em else []) + pin
         results[(name, "bandai-em" if em else "bandai")] = measured(
             f"{name}-{a.clips}{'-em' if em else ''}", ckpt, args)
-    args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--dataset", CMU, "--json", "--seed", "7", "--em"]
+    args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--dataset", CMU, "--json", "--seed", "7", "--em"] + pin
     results[(name, "cmu-test")] = measured(f"{name}-cmu-test-em", ckpt, args)
     if name.startswith("lgd-rnn") or name.startswith("shipped"):
-        args = ["eval", "--checkpoint", ckpt, "--data"] + all_cmu + ["--json", "--seed", "7", "--em"]
+        args = ["eval", "--checkpoint", ckpt, "--data"] + all_cmu + ["--json", "--seed", "7", "--em"] + pin
         results[(name, "cmu-all")] = measured(f"{name}-cmu-all-em", ckpt, args)
     bench[name] = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
 
@@ -200,7 +214,7 @@ def figures(a, measured, checkpoints, prior, manifest):
         for label, kind, what in SWEEP_METHODS:
             if kind == "checkpoint":
                 ckpt = checkpoints[what]
-                base = ["eval", "--checkpoint", ckpt] + (["--causal"] if "lgd" in what else [])
+                base = ["eval", "--checkpoint", ckpt] + (["--causal"] if "lgd" in what else []) + as_trained(ckpt)
                 stamp = ckpt
             else:
                 base = ["eval", "--method", what, "--sensors", "12"]
@@ -317,6 +331,8 @@ def main():
     models = [(name, os.path.join(a.runs, name)) for name, _, _ in RUNS]
     models += [("shipped lgd-rnn-12", os.path.join(ROOT, "assets/models/lgd-rnn-12")),
                ("shipped lgd-rnn-6", os.path.join(ROOT, "assets/models/lgd-rnn-6")),
+               ("shipped lgd-rnn-12" + AS_RUN, os.path.join(ROOT, "assets/models/lgd-rnn-12")),
+               ("shipped lgd-rnn-6" + AS_RUN, os.path.join(ROOT, "assets/models/lgd-rnn-6")),
                (ANY_FINE_TUNE, a.any_fine_tune)]
     # Each measurement is cached beside the runs, keyed by the weights it used.
     legacy_dir = os.path.join(a.runs, "measurements")
@@ -390,7 +406,7 @@ def main():
         # A run of an earlier session is gone but measured: still a checkpoint, not a method.
         is_checkpoint = ckpt_or_method != "pos-ori"
         for how, (cal, _) in calibrations.items():
-            base = (["eval", "--checkpoint", ckpt_or_method] if is_checkpoint
+            base = (["eval", "--checkpoint", ckpt_or_method] + as_trained(ckpt_or_method) if is_checkpoint
                     else ["eval", "--method", ckpt_or_method, "--sensors", str(sensors)])
             args = base + ["--data", a.data, "--dataset", BANDAI, "--clips", str(a.subject_clips), "--json", "--seed",
                            "7", "--em", "--subject", subject_file(a.runs, UNSEEN_SUBJECT), "--calibration", cal]
@@ -437,7 +453,8 @@ def main():
         "|---|---|---|---|---|---|---|---|",
     ]
     for name in ([f"{m}-{s}" for m, s in FITS] + [f"pos-ori-{s}, VAE prior" for s in (6, 12)]
-                 + ["shipped lgd-rnn-6", "shipped lgd-rnn-12"]):
+                 + ["shipped lgd-rnn-6", "shipped lgd-rnn-12", "shipped lgd-rnn-6" + AS_RUN,
+                    "shipped lgd-rnn-12" + AS_RUN]):
         em, ct = results[(name, "bandai-em")], results[(name, "cmu-test")]
         table1.append(f"| {name} | {em['sensors']} | {pm(em, 'mpjpe_mm')} | {pm(em, 'pa_mpjpe_mm')} | "
                      f"{pm(em, 'mpjae_deg')} | {em['jitter']:.0f} ({em['jitter'] / em['truth_jitter']:.1f}x) | "
@@ -465,7 +482,11 @@ def main():
         "quiet machine). The fits' frames/s come from their evaluation runs, which in the 2026-12-20",
         "measurements ran beside training jobs: about 5x below what a fit does alone (220-270 frames/s,",
         "docs/fit.md). Every figure x ± y is the mean and the standard deviation over the scored frames",
-        "(the paper's ±).",
+        "(the paper's ±). Every learned row runs as the paper's models do, each frame reporting its own",
+        "shape and running the learned gradient steps it was trained with (`eval --per-frame-shape",
+        "--lgd-steps N`), except the rows \"shipped ... as run\": the shipped models as `empose` runs them by",
+        "default, the shape pooled causally over the sequence and each checkpoint's own inference steps",
+        "(docs/estimator.md, \"The shape, pooled over the sequence\").",
         "",
     ] + table1 + prior_section(a, measured) + [
         "",
@@ -477,7 +498,7 @@ def main():
         return f"| {name} | " + " | ".join(["not in this regeneration"] + ["—"] * (columns - 2)) + " |"
 
     for name in ["resnet-6", "birnn-6", "lgd-rnn-6", "resnet-12", "birnn-12", "lgd-rnn-12",
-                 "shipped lgd-rnn-6", "shipped lgd-rnn-12"]:
+                 "shipped lgd-rnn-6", "shipped lgd-rnn-12", "shipped lgd-rnn-6" + AS_RUN, "shipped lgd-rnn-12" + AS_RUN]:
         lines.append(gap(name, 14) if name in missing else row(name))
     lines += ["", "## Table 3: ablations (12 sensors, same budget as lgd-rnn-12 above)", "",
               "no-rnn: per-frame MLP initialiser (frame-wise LGD). pos-only / ori-only: one modality, in the input and",
@@ -528,8 +549,8 @@ def main():
         "| model | sensors | Bandai test | CMU test | all CMU | CMU test / Bandai |",
         "|---|---|---|---|---|---|",
     ]
-    for name in ["lgd-rnn-6-bandai-only", "lgd-rnn-6", "shipped lgd-rnn-6", "lgd-rnn-12-bandai-only", "lgd-rnn-12",
-                 "shipped lgd-rnn-12"]:
+    for name in ["lgd-rnn-6-bandai-only", "lgd-rnn-6", "shipped lgd-rnn-6", "shipped lgd-rnn-6" + AS_RUN,
+                 "lgd-rnn-12-bandai-only", "lgd-rnn-12", "shipped lgd-rnn-12", "shipped lgd-rnn-12" + AS_RUN]:
         if name in missing:
             lines.append(gap(name, 6))
             continue
@@ -591,7 +612,7 @@ def subset_section(a, measured, results, checkpoints, missing):
         if not flags:
             return results[(name, "bandai-em")]
         args = ["eval", "--checkpoint", checkpoints[name], "--data", a.data, "--dataset", BANDAI, "--clips",
-                str(a.clips), "--json", "--seed", "7", "--em"] + flags
+                str(a.clips), "--json", "--seed", "7", "--em"] + as_trained(checkpoints[name]) + flags
         return measured(f"{name}-{a.clips}-em-{key}", checkpoints[name], args)
 
     def pm(r):

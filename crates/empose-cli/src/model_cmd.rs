@@ -9,13 +9,41 @@ use serde_json::json;
 
 use empose_body::{BodyModel, Pose, Vec3};
 use empose_eval::Evaluation;
-use empose_model::{Estimator, OneEuro, PoseSmoother};
+use empose_model::{Estimator, OneEuro, PoseSmoother, ShapeMode};
 use empose_motion::split::Split;
 use empose_motion::MotionClip;
 use empose_sensors::{Recording, Subject};
 use empose_synth::{AtRate, Clips, EvalSequence, RateChange, Sensors, Synthesis, Wearer};
 
 use crate::fit_cmd::{FitOptions, FitParts};
+
+/// How a checkpoint runs: its weights' storage and how it reports the shape.
+#[derive(Args, Clone, Copy, Default)]
+pub struct RunOptions {
+    /// Hold the weights in int8 with a scale per row and 64 columns (half the bytes of f16 per
+    /// frame; its cost in accuracy: docs/performance.md).
+    #[arg(long)]
+    pub int8: bool,
+    /// Report each frame's own shape estimate, as the paper's models do, instead of the
+    /// causal mean over the sequence (one person wears the sensors; docs/estimator.md).
+    #[arg(long)]
+    pub per_frame_shape: bool,
+    /// Learned gradient steps per frame (Eq. 5); default: the checkpoint's own
+    /// (`inference_iterations` in its config.json, else as many as it was trained with).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..=64))]
+    pub lgd_steps: Option<u64>,
+}
+
+impl RunOptions {
+    /// `est` set up to run so.
+    pub fn apply(self, est: Estimator) -> Result<Estimator> {
+        let mut est = est.shape(if self.per_frame_shape { ShapeMode::PerFrame } else { ShapeMode::Pooled });
+        if let Some(n) = self.lgd_steps {
+            est = est.lgd_steps_at_inference(n as usize)?;
+        }
+        Ok(if self.int8 { est.int8() } else { est })
+    }
+}
 
 #[derive(Args)]
 #[command(group(clap::ArgGroup::new("estimator").required(true).args(["checkpoint", "method"])))]
@@ -77,10 +105,8 @@ pub struct EvalArgs {
     /// equal to it up to rounding.
     #[arg(long, conflicts_with = "causal")]
     bit_exact: bool,
-    /// Hold the weights in int8 with a scale per row and 64 columns (half the bytes of f16 per
-    /// frame; its cost in accuracy: docs/performance.md).
-    #[arg(long)]
-    int8: bool,
+    #[command(flatten)]
+    running: RunOptions,
     /// Clips of a motion directory to use (0: all of the split).
     #[arg(long, default_value_t = 0)]
     clips: usize,
@@ -299,10 +325,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             if let Some(flag) = a.fit.first_set() {
                 bail!("{flag} sets up an optimisation baseline: give it with --method, not --checkpoint");
             }
-            let mut est = Estimator::load(path, model)?.bit_exact(a.bit_exact);
-            if a.int8 {
-                est = est.int8();
-            }
+            let est = a.running.apply(Estimator::load(path, model)?.bit_exact(a.bit_exact))?;
             if a.causal && !est.config.arch.causal() {
                 bail!("--causal: '{}' is not a causal architecture", est.config.arch.name());
             }
@@ -439,10 +462,8 @@ pub struct InferArgs {
     /// equal to it up to rounding.
     #[arg(long, conflicts_with = "causal")]
     bit_exact: bool,
-    /// Hold the weights in int8 with a scale per row and 64 columns (half the bytes of f16 per
-    /// frame; its cost in accuracy: docs/performance.md).
-    #[arg(long)]
-    int8: bool,
+    #[command(flatten)]
+    running: RunOptions,
     /// Smooth the poses causally (One-Euro filter, default parameters).
     #[arg(long)]
     smooth: bool,
@@ -463,12 +484,9 @@ pub fn estimate_recording(
     subject: Option<&Path>,
     causal: bool,
     smooth: bool,
-    (bit_exact, int8): (bool, bool),
+    (bit_exact, running): (bool, RunOptions),
 ) -> Result<(Estimator, Vec<Pose>, Recording, f64)> {
-    let mut est = Estimator::load(checkpoint, model)?.bit_exact(bit_exact);
-    if int8 {
-        est = est.int8();
-    }
+    let est = running.apply(Estimator::load(checkpoint, model)?.bit_exact(bit_exact))?;
     let names = est.config.sensors.clone();
     let recorded = crate::open_recording(input)?;
     let rate = checkpoint_rate(&recorded, &est, input)?;
@@ -527,7 +545,7 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         a.subject.as_deref(),
         a.causal,
         a.smooth,
-        (a.bit_exact, a.int8),
+        (a.bit_exact, a.running),
     )?;
     let seconds = start.elapsed().as_secs_f64();
     let source =

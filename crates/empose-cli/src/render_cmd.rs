@@ -119,7 +119,7 @@ fn load(a: &RenderArgs) -> Result<Source> {
             None,
             a.causal,
             false,
-            (false, false),
+            (false, crate::model_cmd::RunOptions::default()),
         )?;
         let gt =
             recording.truth.with_context(|| format!("{}: no ground truth (poses) to draw next to", rec.display()))?;

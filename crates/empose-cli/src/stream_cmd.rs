@@ -27,10 +27,8 @@ pub struct StreamArgs {
     /// --seed SEED` sends; SEED defaults to 0).
     #[arg(long, value_name = "SEED", num_args = 0..=1, default_missing_value = "0", conflicts_with = "subject")]
     demo_subject: Option<u64>,
-    /// Hold the weights in int8 with a scale per row and 64 columns (half the bytes of f16 per
-    /// frame; its cost in accuracy: docs/performance.md).
-    #[arg(long)]
-    int8: bool,
+    #[command(flatten)]
+    running: crate::model_cmd::RunOptions,
     /// Body-model .npz the checkpoint was trained on; default: the embedded open model.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -87,13 +85,10 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
         None => None,
     };
     let model = BodyModel::load_or_default(a.model.as_deref())?;
-    let mut est = match &a.checkpoint {
+    let mut est = a.running.apply(match &a.checkpoint {
         Some(dir) => Estimator::load(dir, model)?,
         None => crate::demo::shipped("lgd-rnn-12", model)?,
-    };
-    if a.int8 {
-        est = est.int8();
-    }
+    })?;
     if let Some(addr) = vmc {
         eprintln!("VMC (OSC) to udp://{addr}");
     }

@@ -47,6 +47,21 @@ fn eval_draws_several_wearers_per_clip_and_scores_each_clip() {
 }
 
 #[test]
+fn eval_runs_the_asked_learned_steps_and_pools_the_shape_unless_told_not_to() {
+    let run = |extra: &[&str]| {
+        let mut args = vec!["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--em", "--causal", "--json"];
+        args.extend_from_slice(extra);
+        json(&args)["mpjpe_mm"].as_f64().unwrap()
+    };
+    let (pooled, own) = (run(&[]), run(&["--per-frame-shape"]));
+    assert!(pooled.is_finite() && own.is_finite() && pooled != own, "{pooled} {own}");
+    // No learned step at all is the RNN's initial estimate: another score.
+    assert_ne!(run(&["--lgd-steps", "0"]), pooled);
+    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--lgd-steps", "65"]);
+    assert!(!ok && err.contains("--lgd-steps"), "{err}");
+}
+
+#[test]
 fn eval_and_infer_contract() {
     let dir = tempfile::tempdir().unwrap();
     let rec = simulated_recording(dir.path());

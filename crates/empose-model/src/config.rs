@@ -211,6 +211,11 @@ pub struct ModelConfig {
     /// What the estimator models of the sensor offsets (sidecars without it: all).
     #[serde(default)]
     pub offsets: OffsetModel,
+    /// Learned gradient steps (Eq. 5) run at inference, when not the `sizes.iterations`
+    /// it was trained with: a learned step keeps descending L_r past the steps it was
+    /// trained for, which helps most on motion unlike the training data (docs/estimator.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub inference_iterations: Option<usize>,
     /// How the weights were made (command, data, steps, seed); free-form record.
     #[serde(default)]
     pub training: serde_json::Value,
@@ -240,6 +245,11 @@ impl ModelConfig {
     /// All parameters Omega: pose then shape.
     pub fn param_len(&self) -> usize {
         self.pose_len() + self.shape_dims
+    }
+
+    /// Learned gradient steps per frame at inference.
+    pub fn inference_steps(&self) -> usize {
+        self.inference_iterations.unwrap_or(self.sizes.iterations)
     }
 
     /// Index of the anchor sensor.
@@ -282,6 +292,7 @@ impl ModelConfig {
             ("sizes.mlp_hidden", z.mlp_hidden, 1, 1 << 14),
             ("sizes.mlp_blocks", z.mlp_blocks, 0, 64),
             ("sizes.iterations", z.iterations, 0, 64),
+            ("inference_iterations", c.inference_steps(), 0, 64),
             ("sizes.birnn_hidden", z.birnn_hidden, 1, 1 << 14),
             ("sizes.resnet_hidden", z.resnet_hidden, 1, 1 << 14),
             ("sizes.resnet_blocks", z.resnet_blocks, 0, 64),
@@ -313,6 +324,19 @@ mod tests {
     const SIDECAR: &str = r#"{"format": 1, "arch": "lgd-rnn", "sizes": {"rnn_hidden": 8},
         "sensors": ["back", "head"], "anchor": "back", "body_model": "empose-open-cmu_mb",
         "joints": ["Hips"], "shape_dims": 10, "reference": "smoothed"}"#;
+
+    #[test]
+    fn inference_steps_default_to_the_trained_ones_and_must_be_sane() {
+        let trained = ModelConfig::parse(SIDECAR, "c.json").unwrap();
+        assert_eq!((trained.inference_iterations, trained.inference_steps()), (None, trained.sizes.iterations));
+        let with =
+            |n: &str| SIDECAR.replacen("\"format\": 1", &format!("\"format\": 1, \"inference_iterations\": {n}"), 1);
+        assert_eq!(ModelConfig::parse(&with("7"), "c.json").unwrap().inference_steps(), 7);
+        let err = ModelConfig::parse(&with("65"), "c.json").unwrap_err().to_string();
+        assert!(err.contains("c.json") && err.contains("inference_iterations = 65: expected 0 to 64"), "{err}");
+        // A sidecar without the field is written without it.
+        assert!(!serde_json::to_string(&trained).unwrap().contains("inference_iterations"));
+    }
 
     #[test]
     fn the_frame_rate_defaults_to_sixty_and_must_be_sane() {

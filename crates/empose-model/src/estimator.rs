@@ -14,6 +14,7 @@ use crate::gradient::{LgdGradient, Scratch};
 use crate::input::{Normalised, Normaliser};
 use crate::layout::ParamLayout;
 use crate::nets::{frame_head, Activations, Initialiser, Network};
+use crate::shape::{ShapeMode, ShapePool};
 use crate::ModelError;
 
 /// A trained estimator ready to run.
@@ -33,6 +34,8 @@ pub struct Estimator {
     /// Whether a whole recording runs the streaming arithmetic frame by frame
     /// (bit-identical to a stream) instead of matrix products over blocks.
     bit_exact: bool,
+    /// Whether beta is each frame's own or pooled over the sequence.
+    shape: ShapeMode,
 }
 
 /// Reusable buffers of rows of frames through the networks: the heads' and the
@@ -87,7 +90,17 @@ impl Estimator {
         let net = Network::load(&config, weights)?;
         let anchor = config.anchor_index();
         let normaliser = Normaliser::for_rig(&model, &rig, anchor, config.reference, config.inputs, config.fps);
-        Ok(Self { config, model, rig, layout, net, normaliser, offsets: Vec::new(), bit_exact: false })
+        Ok(Self {
+            config,
+            model,
+            rig,
+            layout,
+            net,
+            normaliser,
+            offsets: Vec::new(),
+            bit_exact: false,
+            shape: ShapeMode::default(),
+        })
     }
 
     /// Takes a subject's calibrated (mean) offsets out of every reading before
@@ -119,6 +132,31 @@ impl Estimator {
     pub fn bit_exact(mut self, on: bool) -> Self {
         self.bit_exact = on;
         self
+    }
+
+    /// Reports each frame's own shape estimate, or (the default) the causal mean
+    /// over the sequence ([`crate::shape`]).
+    pub fn shape(mut self, mode: ShapeMode) -> Self {
+        self.shape = mode;
+        self
+    }
+
+    /// Runs `steps` learned gradient steps per frame instead of the checkpoint's
+    /// ([`ModelConfig::inference_steps`]); an error past the sidecar's bound.
+    pub fn lgd_steps_at_inference(mut self, steps: usize) -> Result<Self, ModelError> {
+        if steps > 64 {
+            return Err(ModelError::Input(format!("{steps} learned gradient steps per frame: expected 0 to 64")));
+        }
+        self.config.inference_iterations = Some(steps);
+        Ok(self)
+    }
+
+    /// The shape of a sequence's next frame (`params`: its Omega) under this
+    /// estimator's [`ShapeMode`], with `pool` carried from frame to frame.
+    pub(crate) fn pool_shape(&self, pool: &mut ShapePool, mask: &[bool], params: &mut [f32]) {
+        if self.shape == ShapeMode::Pooled {
+            pool.apply(mask, &mut params[self.layout.pose_len()..]);
+        }
     }
 
     /// How the weights are held: "f32", "f16" (as the file stored them) or "int8".
@@ -223,7 +261,11 @@ impl Estimator {
     /// architectures this equals streaming the frames one by one: up to rounding,
     /// or bit for bit with [`Self::bit_exact`].
     pub fn estimate(&self, readings: &[SensorReading], mask: &[bool]) -> Result<Vec<Pose>, ModelError> {
-        let (frames, params) = self.estimate_params(readings, mask)?;
+        let (frames, mut params) = self.estimate_params(readings, mask)?;
+        let mut pool = ShapePool::default();
+        for (frame, p) in frames.iter().zip(params.iter_mut()) {
+            self.pool_shape(&mut pool, &frame.mask, p);
+        }
         Ok(frames
             .par_iter()
             .zip(params.par_iter())
@@ -327,7 +369,7 @@ impl Estimator {
         scratch: &mut Scratch,
     ) {
         frame_head(&self.net.init, features, frames.len(), params, &mut scratch.step.act);
-        self.lgd_steps(frames, params, self.config.sizes.iterations, scratch);
+        self.lgd_steps(frames, params, self.config.inference_steps(), scratch);
     }
 
     /// The temporal gate over a whole recording (`gate`), frame after frame: the
@@ -376,6 +418,7 @@ impl Estimator {
             lstm,
             scratch: Scratch::default(),
             gate: None,
+            shape: ShapePool::default(),
             frame: Normalised::default(),
             params: Vec::new(),
             hidden: Vec::new(),
@@ -408,6 +451,8 @@ pub struct Stream<'a> {
     scratch: Scratch,
     /// The temporal gate's state.
     gate: Option<crate::gate::GateState>,
+    /// The pooled shape so far.
+    shape: ShapePool,
     /// This frame's normalised input, Omega, recurrent features and skin-frame
     /// readings, kept so that a frame allocates only the pose it returns.
     frame: Normalised,
@@ -446,6 +491,7 @@ impl Stream<'_> {
         if let Some(gate) = &est.net.gate {
             gate.apply(hidden, &frame.rotation, &mut self.gate, params);
         }
+        est.pool_shape(&mut self.shape, &frame.mask, params);
         Ok(est.world_pose(frame, params, &mut self.scratch))
     }
 
@@ -453,6 +499,7 @@ impl Stream<'_> {
     pub fn reset(&mut self) {
         self.norm.reset();
         self.gate = None;
+        self.shape.reset();
         if let (Initialiser::Rnn { rnn, .. }, Some(s)) = (&self.est.net.init, &mut self.lstm) {
             *s = rnn.zero_state();
         }

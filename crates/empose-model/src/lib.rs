@@ -17,6 +17,7 @@ pub mod gradient;
 pub mod input;
 pub mod layout;
 pub mod nets;
+pub mod shape;
 pub mod smooth;
 pub mod streams;
 
@@ -25,6 +26,7 @@ pub use estimator::{loss_config, rig_for, Estimator, Stream};
 pub use gradient::{joint_loss, LgdGradient};
 pub use input::{Normalised, Normaliser};
 pub use layout::ParamLayout;
+pub use shape::ShapeMode;
 pub use smooth::{OneEuro, PoseSmoother};
 pub use streams::Streams;
 

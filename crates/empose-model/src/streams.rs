@@ -16,6 +16,7 @@ use crate::gate::GateState;
 use crate::gradient::Scratch;
 use crate::input::{Normalised, Normaliser};
 use crate::nets::Initialiser;
+use crate::shape::ShapePool;
 use crate::ModelError;
 
 /// `count` causal streams stepped together; equal to as many [`crate::Stream`]s
@@ -36,6 +37,7 @@ struct Group {
     offsets: Vec<Option<Vec<SensorOffset>>>,
     lstm: Option<LstmRows>,
     gates: Vec<Option<GateState>>,
+    shapes: Vec<ShapePool>,
     /// This step's normalised frames, network inputs (rows x input) and Omega (rows x |Omega|).
     frames: Vec<Normalised>,
     xs: Vec<f32>,
@@ -67,6 +69,7 @@ impl Estimator {
                         _ => None,
                     },
                     gates: vec![None; rows],
+                    shapes: vec![ShapePool::default(); rows],
                     frames: vec![Normalised::default(); rows],
                     xs: Vec::new(),
                     params: Vec::new(),
@@ -139,6 +142,7 @@ impl Streams<'_> {
         let g = &mut self.groups[k];
         g.norms[r].reset();
         g.gates[r] = None;
+        g.shapes[r].reset();
         if let Some(lstm) = &mut g.lstm {
             lstm.reset(r);
         }
@@ -150,7 +154,8 @@ impl Group {
     fn push(&mut self, est: &Estimator, frames: &[(&[SensorReading], &[bool])]) -> Vec<Pose> {
         let (n, d) = (est.layout.len(), est.config.input_len());
         let rows = frames.len();
-        let Group { norms, offsets, lstm, gates, frames: normalised, xs, params, gemm, skin, scratch, .. } = self;
+        let Group { norms, offsets, lstm, gates, shapes, frames: normalised, xs, params, gemm, skin, scratch, .. } =
+            self;
         xs.clear();
         let inputs = norms.iter_mut().zip(offsets.iter()).zip(normalised.iter_mut()).zip(frames);
         for (((norm, own), frame), (readings, mask)) in inputs {
@@ -174,6 +179,9 @@ impl Group {
                 let p = &mut params[r * n..(r + 1) * n];
                 gate.apply(&hidden[r * w..(r + 1) * w], &normalised[r].rotation, state, p);
             }
+        }
+        for (r, (pool, frame)) in shapes.iter_mut().zip(normalised.iter()).enumerate() {
+            est.pool_shape(pool, &frame.mask, &mut params[r * n..(r + 1) * n]);
         }
         normalised.iter().enumerate().map(|(r, f)| est.world_pose(f, &params[r * n..(r + 1) * n], scratch)).collect()
     }

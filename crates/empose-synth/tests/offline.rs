@@ -16,7 +16,7 @@
 use std::path::Path;
 
 use empose_body::{BodyModel, Kinematics, Pose};
-use empose_model::Estimator;
+use empose_model::{Estimator, ShapeMode};
 use empose_motion::MotionClip;
 use empose_synth::{EvalSequence, Sensors, Synthesis};
 
@@ -186,4 +186,45 @@ fn each_stream_wears_its_own_subjects_offsets() {
     assert!(e.contains("stream 2") && e.contains("2 streams"), "{e}");
     let e = together.set_offsets(0, &second.offsets[..3]).unwrap_err().to_string();
     assert!(e.contains("3 offsets given for 12 sensors"), "{e}");
+}
+
+#[test]
+fn the_pooled_shape_is_the_running_mean_of_each_frames_own_and_moves_no_rotation() {
+    let model = BodyModel::open_default();
+    let (est, mut seq) = demo_input(&model, "lgd-rnn-12", 5);
+    let s = est.rig.len();
+    // A stretch with half the sensors gone weighs half; a frame with none, nothing.
+    for f in 40..60 {
+        for k in (0..s).step_by(2) {
+            seq.mask[f * s + k] = false;
+        }
+    }
+    seq.mask[70 * s..71 * s].fill(false);
+    let per_frame = est.clone().shape(ShapeMode::PerFrame);
+    let own = empose_synth::estimate(&per_frame, &seq.readings, &seq.mask, &[], true).unwrap();
+    let pooled = empose_synth::estimate(&est, &seq.readings, &seq.mask, &[], true).unwrap();
+    let offline = est.estimate(&seq.readings, &seq.mask).unwrap();
+    let (mut sum, mut weight) = (vec![0.0f64; own[0].betas.len()], 0.0);
+    let mut spread = 0.0f64;
+    for (f, ((o, p), q)) in own.iter().zip(&pooled).zip(&offline).enumerate() {
+        let seen = seq.mask[f * s..(f + 1) * s].iter().filter(|&&m| m).count() as f64 / s as f64;
+        for (a, b) in sum.iter_mut().zip(&o.betas) {
+            *a += seen * b;
+        }
+        weight += seen;
+        for (k, (a, b)) in sum.iter().zip(&p.betas).enumerate() {
+            assert!((a / weight - b).abs() < 1e-5, "frame {f}, beta {k}: mean {} against {b}", a / weight);
+            spread = spread.max((o.betas[k] - b).abs());
+        }
+        assert_eq!(o.rotations, p.rotations, "frame {f}: pooling the shape moved a rotation");
+        // The root's translation is solved again for the pooled shape, so the
+        // sensors stay where they were seen: the root joint moves little.
+        let root = |p: &Pose| Kinematics::new(&model, p).positions[model.order[0]];
+        let moved = (root(o) - root(p)).norm();
+        assert!(seen == 0.0 || moved < 0.02, "frame {f}: the root joint moved {moved:.3} m");
+        // Offline pools exactly as a stream does.
+        assert!(p.betas.iter().zip(&q.betas).all(|(a, b)| (a - b).abs() < 1e-4), "frame {f}: offline pooled otherwise");
+    }
+    // Each frame's own estimate wanders: otherwise this test could not tell the modes apart.
+    assert!(spread > 0.05, "per-frame betas within {spread} of the pooled ones");
 }

@@ -160,6 +160,7 @@ fn checkpoint_config(options: &TrainOptions, model: &BodyModel, layout: &ParamLa
         inputs: options.inputs,
         fps: Synthesis::default().fps,
         offsets: options.offset_model,
+        inference_iterations: None,
         training: serde_json::to_value(options)?,
     })
 }
