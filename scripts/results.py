@@ -486,7 +486,10 @@ def main():
         "shape and running the learned gradient steps it was trained with (`eval --per-frame-shape",
         "--lgd-steps N`), except the rows \"shipped ... as run\": the shipped models as `empose` runs them by",
         "default, the shape pooled causally over the sequence and each checkpoint's own inference steps",
-        "(docs/estimator.md, \"The shape, pooled over the sequence\").",
+        "(docs/estimator.md, \"The shape, pooled over the sequence\"). Their speed columns come from",
+        "another run than the rows above them (same weights for 12 sensors), so the difference there is",
+        "the host's: pooling adds a running mean of the shape per frame; the 6-sensor model's third",
+        "learned step adds one more step's work.",
         "",
     ] + table1 + prior_section(a, measured) + [
         "",

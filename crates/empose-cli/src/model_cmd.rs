@@ -30,7 +30,7 @@ pub struct RunOptions {
     pub per_frame_shape: bool,
     /// Learned gradient steps per frame (Eq. 5); default: the checkpoint's own
     /// (`inference_iterations` in its config.json, else as many as it was trained with).
-    #[arg(long, value_parser = clap::value_parser!(u64).range(0..=64))]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..=empose_model::config::MAX_STEPS as u64))]
     pub lgd_steps: Option<u64>,
 }
 

@@ -228,6 +228,9 @@ fn default_fps() -> f64 {
 /// Frame rates a checkpoint may declare, frames/s.
 pub const FPS_RANGE: std::ops::RangeInclusive<f64> = 1.0..=1000.0;
 
+/// The most learned gradient steps a checkpoint may run per frame, trained or at inference.
+pub const MAX_STEPS: usize = 64;
+
 /// The sidecar format this code reads and writes.
 pub const FORMAT: u32 = 1;
 
@@ -291,8 +294,8 @@ impl ModelConfig {
             ("sizes.rnn_layers", z.rnn_layers, 1, 16),
             ("sizes.mlp_hidden", z.mlp_hidden, 1, 1 << 14),
             ("sizes.mlp_blocks", z.mlp_blocks, 0, 64),
-            ("sizes.iterations", z.iterations, 0, 64),
-            ("inference_iterations", c.inference_steps(), 0, 64),
+            ("sizes.iterations", z.iterations, 0, MAX_STEPS),
+            ("inference_iterations", c.inference_steps(), 0, MAX_STEPS),
             ("sizes.birnn_hidden", z.birnn_hidden, 1, 1 << 14),
             ("sizes.resnet_hidden", z.resnet_hidden, 1, 1 << 14),
             ("sizes.resnet_blocks", z.resnet_blocks, 0, 64),

@@ -144,8 +144,9 @@ impl Estimator {
     /// Runs `steps` learned gradient steps per frame instead of the checkpoint's
     /// ([`ModelConfig::inference_steps`]); an error past the sidecar's bound.
     pub fn lgd_steps_at_inference(mut self, steps: usize) -> Result<Self, ModelError> {
-        if steps > 64 {
-            return Err(ModelError::Input(format!("{steps} learned gradient steps per frame: expected 0 to 64")));
+        if steps > crate::config::MAX_STEPS {
+            let max = crate::config::MAX_STEPS;
+            return Err(ModelError::Input(format!("{steps} learned gradient steps per frame: expected 0 to {max}")));
         }
         self.config.inference_iterations = Some(steps);
         Ok(self)

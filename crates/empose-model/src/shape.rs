@@ -3,7 +3,7 @@
 //! the sensors throughout, so beta is a constant of the sequence. In poses far
 //! from the training motion the per-frame beta wanders, and with it every bone
 //! length and the root joint J_root(beta) (on the CMU test clips the root joint
-//! alone is 30-37 mm off, against 10 mm on Bandai; docs/estimator.md).
+//! alone is 29-37 mm off, against 10 mm on Bandai; docs/estimator.md).
 //! Pooling is causal: frame t reports the mean of the per-frame estimates up to
 //! t, each weighted by the share of sensors it saw, so a stream, a whole
 //! recording and many streams report the same shape.

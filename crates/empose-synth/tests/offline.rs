@@ -205,7 +205,7 @@ fn the_pooled_shape_is_the_running_mean_of_each_frames_own_and_moves_no_rotation
     let pooled = empose_synth::estimate(&est, &seq.readings, &seq.mask, &[], true).unwrap();
     let offline = est.estimate(&seq.readings, &seq.mask).unwrap();
     let (mut sum, mut weight) = (vec![0.0f64; own[0].betas.len()], 0.0);
-    let mut spread = 0.0f64;
+    let (mut spread, mut missed) = (0.0f64, 0usize);
     for (f, ((o, p), q)) in own.iter().zip(&pooled).zip(&offline).enumerate() {
         let seen = seq.mask[f * s..(f + 1) * s].iter().filter(|&&m| m).count() as f64 / s as f64;
         for (a, b) in sum.iter_mut().zip(&o.betas) {
@@ -222,9 +222,26 @@ fn the_pooled_shape_is_the_running_mean_of_each_frames_own_and_moves_no_rotation
         let root = |p: &Pose| Kinematics::new(&model, p).positions[model.order[0]];
         let moved = (root(o) - root(p)).norm();
         assert!(seen == 0.0 || moved < 0.02, "frame {f}: the root joint moved {moved:.3} m");
+        // Exactly: the translation is the least-squares one (the mean offset), so the
+        // present skin-frame sensors' centroid on the pooled body is the measured one
+        // (the estimator takes the calibrated offsets out first). Swapping the shape in
+        // without solving again misses it (counted below).
+        let present: Vec<usize> = (0..s).filter(|&k| seq.mask[f * s + k]).collect();
+        let centroid = |p: &Pose| {
+            let skin = est.rig.read_batch(&model, std::slice::from_ref(p), &[]).remove(0);
+            let measured = |k: usize| seq.offsets[k].remove(&seq.readings[f * s + k]).position;
+            present.iter().map(|&k| skin[k].position - measured(k)).sum::<empose_body::Vec3>()
+                / present.len().max(1) as f64
+        };
+        if !present.is_empty() {
+            assert!(centroid(p).norm() < 1e-5, "frame {f}: pooled body's sensors {:.5} m off", centroid(p).norm());
+            let swapped = Pose { betas: p.betas.clone(), ..o.clone() };
+            missed += usize::from(centroid(&swapped).norm() > 1e-3);
+        }
         // Offline pools exactly as a stream does.
         assert!(p.betas.iter().zip(&q.betas).all(|(a, b)| (a - b).abs() < 1e-4), "frame {f}: offline pooled otherwise");
     }
     // Each frame's own estimate wanders: otherwise this test could not tell the modes apart.
     assert!(spread > 0.05, "per-frame betas within {spread} of the pooled ones");
+    assert!(missed > own.len() / 2, "only {missed} frames would miss the sensors with the shape swapped in");
 }
