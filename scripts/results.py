@@ -27,6 +27,7 @@ import argparse
 import hashlib
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -101,6 +102,17 @@ def weights_of(ckpt):
     return os.path.join(ckpt, "weights.safetensors") if not ckpt.endswith(".safetensors") else ckpt
 
 
+# The version of the code's measurement that a cached value must come from. 2 (2026-12-21): the
+# estimator and the fit write the fixed joints (the open model's hip joints, fingers) at their T-pose
+# rotations, as motion data holds them, instead of at zero (docs/estimator.md, "The fixed joints").
+# A value of an earlier version is measured again where its weights are here; where they are gone it
+# is shown marked STALE_MARK.
+MEASURE_VERSION = 2
+VERSION_TIME = 1797883200  # 2026-12-21 20:00 UTC: a per-machine measurement older than this is of version 1
+STALE_MARK = " †"
+STALE = set()
+
+
 def measurement(committed_dir, legacy_dir, key, ckpt, args):
     """`empose ARGS --json`, cached in `committed_dir` (in git, so that a later session need not retrain
     what was measured) with the SHA-256 of the weights it used: reused while those weights are unchanged,
@@ -112,17 +124,21 @@ def measurement(committed_dir, legacy_dir, key, ckpt, args):
     stamp = hashlib.sha256(open(weights, "rb").read()).hexdigest() if os.path.exists(weights) else None
     if os.path.exists(path):
         cached = json.load(open(path))
-        if stamp is None or cached["weights_sha256"] == stamp:
+        current = cached.get("measure_version", 1) >= MEASURE_VERSION
+        if stamp is None or (cached["weights_sha256"] == stamp and current):
+            if not current:
+                STALE.add(key.replace(" ", "_"))
             return cached["value"]
     if stamp is None:
         sys.exit(f"{key}: no measurement and no weights at {weights}")
-    if os.path.exists(legacy) and os.path.getmtime(legacy) > os.path.getmtime(weights):
+    if os.path.exists(legacy) and os.path.getmtime(legacy) > max(os.path.getmtime(weights), VERSION_TIME):
         value = json.load(open(legacy))
     else:
         value = json.loads(run(args, capture=True))
     os.makedirs(committed_dir, exist_ok=True)
     with open(path + ".tmp", "w") as f:
-        json.dump({"weights_sha256": stamp, "args": args, "value": value}, f, indent=1)
+        json.dump({"weights_sha256": stamp, "measure_version": MEASURE_VERSION, "args": args, "value": value}, f,
+                  indent=1)
     os.replace(path + ".tmp", path)
     return value
 
@@ -475,13 +491,13 @@ def main():
         f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1, same data and offsets. The shipped models",
         "are trained longer with the recipe of assets/models/README.md, and (since 2026-12-21) on windows",
         "inside the anatomical limits from every clip (`train --quarantine frames`, the feet moved into their",
-        "limits first: `--clamp-joints feet`); the comparison models were trained before that rule, with the",
-        "quarantined clips left out whole. The CMU figures are one draw of the subject per clip (seed 7), which",
+        "limits first: `--clamp-joints feet`); the comparison models marked" + STALE_MARK + " were trained before that",
+        "rule, with the quarantined clips left out whole, the unmarked ones under it (without the feet clamped). The CMU figures are one draw of the subject per clip (seed 7), which",
         "on these few clips moves a score by up to 12 mm (docs/metrics.md). Speed: one thread of this 2-core VM,",
         "offline = a whole recording at once, causal = one frame in, one pose out (`bench infer`, run on a",
-        "quiet machine). The fits' frames/s come from their evaluation runs, which in the 2026-12-20",
-        "measurements ran beside training jobs: about 5x below what a fit does alone (220-270 frames/s,",
-        "docs/fit.md). Every figure x ± y is the mean and the standard deviation over the scored frames",
+        "quiet machine). The fits' frames/s come from their evaluation runs, which in these measurements",
+        "(2026-12-21) ran beside training jobs or other evaluations: below what a fit does alone (220-270",
+        "frames/s, docs/fit.md). Every figure x ± y is the mean and the standard deviation over the scored frames",
         "(the paper's ±). Every learned row runs as the paper's models do, each frame reporting its own",
         "shape and running the learned gradient steps it was trained with (`eval --per-frame-shape",
         "--lgd-steps N`), except the rows \"shipped ... as run\": the shipped models as `empose` runs them by",
@@ -564,6 +580,7 @@ def main():
     lines.append("")
     lines += subset_section(a, measured, results, dict(models), missing)
     lines += figure_section(a, figures(a, measured, dict(models), prior, manifest))
+    lines = mark_stale(lines)
     tmp = a.out + ".tmp"
     with open(tmp, "w") as f:
         f.write("\n".join(lines))
@@ -575,6 +592,37 @@ def main():
     with open(os.path.join(a.runs, "results.json"), "w") as f:
         json.dump({f"{k[0]} {k[1]}": v for k, v in results.items()}, f, indent=1)
     print(f"wrote {a.out}", file=sys.stderr)
+
+
+def mark_stale(lines):
+    """Marks every table row whose figures include a measurement of an earlier MEASURE_VERSION (its
+    weights gone, so not measured again), and says so under the title."""
+    if not STALE:
+        return lines
+    # The measurements a row of run N is made of: N-<clips>[-em], N-cmu-test-em, N-cmu-all-em, N-bench,
+    # N-<clips>-subject-<k>-<how>, N-<clips>-em-<subset>; a sweep's are sweep-<what>-<point>-N-<clips>.
+    own = re.compile(r"^-(\d+(-em)?|cmu-(test|all)-em|bench|\d+-subject-\d+-\w+|\d+-em-(preset|random)-\d+)$")
+
+    def stale(cell):
+        cell = cell.strip()
+        if cell.endswith(")") and "(" in cell:  # a sweep's method, "BiRNN (birnn-12)"
+            run_name = cell[cell.rindex("(") + 1:-1].replace(" ", "_")
+            return any(k.startswith("sweep-") and re.search(f"-{re.escape(run_name)}-\\d+$", k) for k in STALE)
+        key = cell.replace(" ", "_")
+        return any(k.startswith(key) and own.match(k[len(key):]) for k in STALE)
+    out = []
+    for line in lines:
+        cells = line.split(" | ")
+        if line.startswith("| ") and len(cells) > 2 and stale(cells[0][2:]):
+            cells[0] += STALE_MARK
+            line = " | ".join(cells)
+        out.append(line)
+    note = ("**" + STALE_MARK.strip() + "**: measured before 2026-12-21's fix of the fixed joints (the estimator and "
+            "the fit wrote the open model's hip joints at zero instead of their T-pose rotations, which put every "
+            "knee and ankle 40-80 mm off: docs/estimator.md, \"The fixed joints\"); these runs' weights are gone "
+            "from the machine that regenerated this document, so they were not measured again, and they were "
+            "trained with the wrong hip joints too. Not comparable with the unmarked rows.")
+    return out[:2] + [note, ""] + out[2:]
 
 
 def prior_section(a, measured):
@@ -647,7 +695,9 @@ def subset_section(a, measured, results, checkpoints, missing):
         if any(n in missing or n not in checkpoints for n in (any_name, d12, d6)):
             out += [f"{label}: not in this regeneration.", ""]
             continue
-        out += [f"**{label}** ({note}):", "",
+        any_stale = any(k.startswith(any_name.replace(" ", "_") + "-") for k in STALE)
+        mark = STALE_MARK + ", its figures not comparable with the dedicated models'" if any_stale else ""
+        out += [f"**{label}**{mark} ({note}):", "",
                 "| sensors worn | any-subset | dedicated 12 | dedicated 6 | ratio |", "|---|---|---|---|---|"]
         rows = [("all 12", [], "all", True, False)] + [
             (f"random {k}", ["--random-sensors", str(k)], f"random-{k}", True, False) for k in (11, 10, 9, 8, 7, 6)]
@@ -662,7 +712,7 @@ def subset_section(a, measured, results, checkpoints, missing):
             ratios[key] = ratio
             out.append(f"| {title} | {pm(mine)} | {pm(twelve)} | {pm(six) if six else '—'} | {ratio:.2f} |")
         ok = ratios["all"] <= 1.1 and ratios["preset-6"] <= 1.1
-        verdicts.append((label, ratios["all"], ratios["preset-6"], ok))
+        verdicts.append((label + (STALE_MARK if any_stale else ""), ratios["all"], ratios["preset-6"], ok))
         out.append("")
     out.append("Within 10% of both dedicated models is the condition to ship it (issue 13, item 6):")
     out.append("")

@@ -27,6 +27,24 @@ impl Pose {
         }
     }
 
+    /// The pose estimated parameters are written into: the articulated joints at
+    /// zero, the fixed (not estimated) ones at the model's T-pose rotations, which
+    /// is where motion data holds them, zero translation, the mean shape. Writing an
+    /// estimate into [`Self::rest`] instead would bend every fixed joint away from
+    /// the bodies the estimator learned and the sensors saw (the open model's hip
+    /// joints by 10°).
+    pub fn base(model: &BodyModel) -> Self {
+        let mut pose = Self::rest(model);
+        if let Some(tpose) = &model.tpose {
+            for (j, r) in pose.rotations.iter_mut().enumerate() {
+                if !model.articulated[j] {
+                    *r = tpose[j];
+                }
+            }
+        }
+        pose
+    }
+
     /// A pose from stored arrays (a clip frame, a recording's ground truth): one
     /// rotation per joint; betas beyond the model's are dropped, missing ones are 0.
     pub fn from_parts(model: &BodyModel, rotations: &[Vec3], trans: Vec3, betas: &[f64]) -> Self {

@@ -284,7 +284,7 @@ impl<'a> Fitter<'a> {
     /// Rest poses rigidly aligned to the frame's sensors: by their positions
     /// (Kabsch), and for pos+ori also by each sensor's orientation.
     fn starts(&self, measured: &[SensorReading], mask: &[bool], offsets: &[SensorOffset]) -> Vec<Pose> {
-        let rest = Pose::rest(self.model);
+        let rest = Pose::base(self.model);
         let mut state = RigState::default();
         self.rig.read(self.model, &rest, offsets, &mut state);
         let present: Vec<usize> = (0..measured.len()).filter(|&i| usable(&measured[i], mask[i])).collect();
@@ -332,14 +332,14 @@ impl<'a> Fitter<'a> {
         match previous {
             Some(p) if !any => p.clone(),
             Some(p) => self.minimise(p, measured, mask, offsets, self.settings.iterations).0,
-            None if !any => Pose::rest(self.model),
+            None if !any => Pose::base(self.model),
             None => self
                 .starts(measured, mask, offsets)
                 .iter()
                 .map(|s| self.minimise(s, measured, mask, offsets, self.settings.first_iterations))
                 .min_by(|a, b| a.1.total_cmp(&b.1))
                 .map(|(p, _)| p)
-                .unwrap_or_else(|| Pose::rest(self.model)),
+                .unwrap_or_else(|| Pose::base(self.model)),
         }
     }
 

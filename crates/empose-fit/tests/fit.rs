@@ -41,9 +41,13 @@ fn prior(model: &BodyModel) -> PosePrior {
     PosePrior::learn(model, &stance_poses(model, 400, 0.4, 1), settings).unwrap().for_model(model).unwrap()
 }
 
+/// A pose of these articulated-joint rotations, its fixed joints where motion data holds them
+/// (`Pose::base`): a fit can only move the articulated ones.
 fn pose_from(model: &BodyModel, rotations: &[Vec3]) -> Pose {
-    let mut p = Pose::rest(model);
-    p.rotations.copy_from_slice(rotations);
+    let mut p = Pose::base(model);
+    for (j, r) in rotations.iter().enumerate().filter(|&(j, _)| model.articulated[j]) {
+        p.rotations[j] = *r;
+    }
     p
 }
 

@@ -33,7 +33,7 @@ impl Scratch {
     /// Writes Omega = `params` (zero translation) into the scratch pose and makes
     /// sure a gradient buffer exists.
     fn set_pose(&mut self, model: &BodyModel, layout: &ParamLayout, params: &[f32]) {
-        let pose = self.pose.get_or_insert_with(|| Pose::rest(model));
+        let pose = self.pose.get_or_insert_with(|| Pose::base(model));
         layout.write_pose(params, pose);
         pose.trans = Vec3::zeros();
         self.grad.get_or_insert_with(|| PoseGradient::zeros(model));

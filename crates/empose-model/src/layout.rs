@@ -66,9 +66,10 @@ impl ParamLayout {
         }
     }
 
-    /// A pose from Omega at zero translation.
+    /// A pose from Omega at zero translation, the joints Omega leaves out as in
+    /// [`Pose::base`].
     pub fn to_pose(&self, model: &BodyModel, params: &[f32]) -> Pose {
-        let mut pose = Pose::rest(model);
+        let mut pose = Pose::base(model);
         self.write_pose(params, &mut pose);
         pose
     }

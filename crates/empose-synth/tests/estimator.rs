@@ -179,3 +179,34 @@ fn an_ablated_offset_model_takes_out_only_the_offsets_it_models() {
     assert!(differ(&run(&full, &offsets), &run(&full, &rotations)) > 1e-4);
     assert!(differ(&run(&full, &rotations), &run(&full, &[])) > 1e-4);
 }
+
+/// Omega holds the articulated joints only; written back into a pose, the fixed
+/// ones must sit where motion data holds them (the T-pose rotations). At zero,
+/// every estimate's hips were bent 10° away from the bodies the networks learned
+/// and the sensors measured: the knees and ankles 40-80 mm off on clean input.
+#[test]
+fn the_true_omega_written_back_is_the_true_body_and_reads_its_own_sensors() {
+    use empose_body::{Kinematics, Pose};
+    use empose_model::gradient::{LgdGradient, Scratch};
+    use empose_model::{rig_for, ParamLayout};
+    let model = BodyModel::open_default();
+    let layout = ParamLayout::articulated(&model);
+    assert!(layout.joints.len() < model.num_joints(), "the open model has fixed joints, which this test is about");
+    let names: Vec<String> = empose_sensors::PRESET_12.iter().map(|s| s.to_string()).collect();
+    let rig = rig_for(&model, &names).unwrap();
+    let g = LgdGradient::new(&model, &rig, empose_sensors::LossConfig::default(), &layout);
+    let (mut scratch, mut st) = (Scratch::default(), empose_sensors::RigState::default());
+    let mut out = vec![0.0; layout.len()];
+    let clip = demo_clip();
+    for f in (0..clip.frames()).step_by(7) {
+        let truth = Pose::from_parts(&model, clip.frame(f), Vec3::zeros(), &[0.4, -0.8, 0.2]);
+        let omega = layout.from_pose(&truth);
+        let back = layout.to_pose(&model, &omega);
+        let (kt, kb) = (Kinematics::new(&model, &truth), Kinematics::new(&model, &back));
+        let worst = kt.positions.iter().zip(&kb.positions).map(|(a, b)| (a - b).norm()).fold(0.0, f64::max);
+        assert!(worst < 1e-6, "frame {f}: a joint of the written-back pose is {:.1} mm off the truth", worst * 1e3);
+        rig.read(&model, &truth, &[], &mut st);
+        let (loss, _) = g.evaluate(&omega, &st.readings, &[true; 12], &mut scratch, &mut out);
+        assert!(loss < 1e-9, "frame {f}: L_r at the true Omega against its own sensors is {loss}");
+    }
+}
