@@ -281,7 +281,7 @@ impl<'a> Fitter<'a> {
         (pose, value)
     }
 
-    /// Rest poses rigidly aligned to the frame's sensors: by their positions
+    /// Base poses (`Pose::base`) rigidly aligned to the frame's sensors: by their positions
     /// (Kabsch), and for pos+ori also by each sensor's orientation.
     fn starts(&self, measured: &[SensorReading], mask: &[bool], offsets: &[SensorOffset]) -> Vec<Pose> {
         let rest = Pose::base(self.model);

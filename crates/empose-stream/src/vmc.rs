@@ -124,11 +124,11 @@ impl VmcRig {
                     },
                 }
             };
-            // The rest offset turned by the parent's T-pose rotation: joints between the two
-            // (fixed ones, a second neck joint) count at rest, as the estimator leaves them.
+            // The T-pose offset: joints between the two (fixed ones, a second neck joint) count
+            // at their T-pose rotations, where the estimator holds the fixed ones (`Pose::base`).
             let offset = parent.map_or_else(Vec3::zeros, |p| {
                 let pj = bones[p].joint;
-                MIRROR * to_upright * t.global[pj] * (t.rest_joints[j] - t.rest_joints[pj])
+                MIRROR * to_upright * (t.positions[j] - t.positions[pj])
             });
             bones.push(VmcBone { name, joint: j, parent, offset });
         }

@@ -84,12 +84,12 @@ fn composed_bones_land_on_the_mirrored_posed_joints() {
     let mut rng = rand::rngs::StdRng::seed_from_u64(11);
     let mapped: Vec<usize> = rig.bones.iter().map(|b| b.joint).collect();
     for _ in 0..5 {
-        let mut pose = Pose::rest(&m);
+        // A joint without a Unity bone between two that have one folds into its parent;
+        // positions only match when it stays at its T-pose, where the estimator holds the fixed ones.
+        let mut pose = tpose(&m);
         pose.betas[0] = 0.5;
         pose.betas[1] = -1.0;
         for j in 0..m.num_joints() {
-            // A joint without a Unity bone between two that have one folds into its parent;
-            // positions only match when it stays at rest.
             if m.articulated[j] && mapped.contains(&j) {
                 pose.rotations[j] =
                     Vec3::new(rng.random_range(-0.7..0.7), rng.random_range(-0.7..0.7), rng.random_range(-0.7..0.7));
