@@ -105,6 +105,12 @@ pub struct TrainArgs {
     /// Augmentation: sensors turn on the skin by this much over a window, degrees.
     #[arg(long, default_value_t = 0.0)]
     slip_deg: f64,
+    /// Augmentation: poses beyond the motion's own, every limited joint turned
+    /// by a random rotation of up to this standard deviation per axis (degrees;
+    /// scaled per sequence by a uniform draw in [0, 1]), drifting over the
+    /// window and moved back into its anatomical limits (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    pose_deg: f64,
     /// Augmentation: each sequence wears a random subset of at least this many of
     /// the sensors (the anchor among them; a quarter keep all, a share the
     /// 6-sensor preset, see --subsets-preset-share): one model for any sensor set (0: off).
@@ -212,6 +218,7 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
         ("--time-warp", a.time_warp, 1.0),
         ("--slip-mm", a.slip_mm, 0.0),
         ("--slip-deg", a.slip_deg, 0.0),
+        ("--pose-deg", a.pose_deg, 0.0),
         ("--shape-sigma", a.shape_sigma, 0.0),
     ] {
         if !(v.is_finite() && v >= min) {
@@ -242,6 +249,7 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
         slip: (a.slip_mm / 1000.0, a.slip_deg.to_radians()),
         subsets: a.subsets,
         preset_share: a.subsets_preset_share,
+        pose: a.pose_deg.to_radians(),
     };
     if !(0.0..=0.75).contains(&a.subsets_preset_share) {
         bail!(

@@ -85,7 +85,10 @@ impl JointFrames {
 
 /// Swing-twist decomposition of `r` about the unit axis `b` (`r = swing * twist`).
 pub fn swing_twist(r: &Mat3, b: &Vec3) -> SwingTwist {
-    let q = nalgebra::UnitQuaternion::from_matrix(r);
+    // `r` is a product of rotations, orthonormal to rounding: the direct
+    // conversion, not nalgebra's iterative `from_matrix` (a tenth of the
+    // training step's time once the pose augmentation clamps every frame).
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(*r));
     let (w, v) = (q.w, q.imag());
     let along = v.dot(b);
     let twist = 2.0 * along.atan2(w);
@@ -167,6 +170,11 @@ pub struct JointLimits {
     names: Vec<String>,
 }
 
+/// A limits table's TOML, parsed.
+fn read_table(text: &str, origin: &str) -> Result<LimitsFile, LimitsError> {
+    toml::from_str(text).map_err(|e| LimitsError { origin: origin.into(), message: e.to_string() })
+}
+
 /// The right-side name of a left-side joint (`LeftArm` -> `RightArm`, `LThumb` ->
 /// `RThumb`, `left_hip` -> `right_hip`); `None` for right-side and central joints.
 fn mirror_name(name: &str) -> Option<String> {
@@ -190,8 +198,12 @@ fn mirrored(l: &JointLimit) -> JointLimit {
 impl JointLimits {
     /// Parses a limits table for `target`; every joint it names must exist.
     pub fn parse(text: &str, origin: &str, target: &TargetSkeleton) -> Result<Self, LimitsError> {
+        Self::from_table(read_table(text, origin)?, origin, target)
+    }
+
+    /// A parsed limits table bound to `target`.
+    fn from_table(file: LimitsFile, origin: &str, target: &TargetSkeleton) -> Result<Self, LimitsError> {
         let err = |message: String| LimitsError { origin: origin.into(), message };
-        let file: LimitsFile = toml::from_str(text).map_err(|e| err(e.to_string()))?;
         let index = |n: &str| target.names.iter().position(|x| x == n);
         let mut limits = Vec::new();
         let mut axis_child = BTreeMap::new();
@@ -251,12 +263,11 @@ impl JointLimits {
     /// The built-in table for body model `model_id`, if there is one (the open model's).
     pub fn built_in(model_id: &str, target: &TargetSkeleton) -> Result<Option<Self>, LimitsError> {
         let origin = "assets/limits/empose-open.toml";
-        let file: LimitsFile = toml::from_str(OPEN_MODEL_LIMITS)
-            .map_err(|e| LimitsError { origin: origin.into(), message: e.to_string() })?;
+        let file = read_table(OPEN_MODEL_LIMITS, origin)?;
         if file.model != model_id {
             return Ok(None);
         }
-        Self::open_model(target).map(Some)
+        Self::from_table(file, origin, target).map(Some)
     }
 
     /// Reads a limits file.

@@ -10,6 +10,7 @@
 //! they measure one thing.
 #![forbid(unsafe_code)]
 
+pub mod bends;
 pub mod calibration;
 pub mod evaluation;
 pub mod rate;

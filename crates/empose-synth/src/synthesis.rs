@@ -2,12 +2,14 @@
 //! sequences read off them (paper Sec. 5.3), normalised exactly as inference does.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
+use crate::bends::{Bends, Turnable};
 use empose_body::{rotation, BodyModel, Mat3, Pose, Vec3};
 use empose_em::EmConfig;
 use empose_model::gradient::{joint_positions, Scratch};
@@ -199,6 +201,8 @@ pub struct Synthesis {
     /// How much of the drawn offsets the sensors wear: `Full` but for training
     /// Table 3's "no t" (translations zero) and "no [R|t]" (on the skin) ablations.
     pub offset_model: OffsetModel,
+    /// The joints the pose augmentation (`augment.pose`) turns and their limits.
+    pub turnable: Option<Arc<Turnable>>,
 }
 
 impl Default for Synthesis {
@@ -212,6 +216,7 @@ impl Default for Synthesis {
             augment: Augment::default(),
             offset_model: OffsetModel::Full,
             calibration: None,
+            turnable: None,
         }
     }
 }
@@ -242,6 +247,16 @@ pub struct Augment {
     /// preset (a quarter wear every sensor, the rest a random subset).
     #[serde(default = "quarter")]
     pub preset_share: f64,
+    /// Poses beyond the motion's own: every limited joint turned by a random
+    /// rotation of up to this standard deviation per axis (radians), drifting
+    /// over the sequence, then moved into its anatomical limits
+    /// ([`crate::bends::Bends`]; needs [`Synthesis::turnable`]; 0: off).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub pose: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 fn quarter() -> f64 {
@@ -250,7 +265,7 @@ fn quarter() -> f64 {
 
 impl Default for Augment {
     fn default() -> Self {
-        Self { mirror: false, time_warp: 0.0, slip: (0.0, 0.0), subsets: 0, preset_share: quarter() }
+        Self { mirror: false, time_warp: 0.0, slip: (0.0, 0.0), subsets: 0, preset_share: quarter(), pose: 0.0 }
     }
 }
 
@@ -409,6 +424,11 @@ impl Synthesis {
         let mut aug = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5A17_A060_0000_0001);
         let speed = self.augment.speed(&mut aug);
         draw.drift = self.augment.drift(s, &mut aug);
+        let bends = match (&self.turnable, self.augment.pose > 0.0) {
+            (Some(turnable), true) => Bends::draw(turnable, self.augment.pose, &mut aug),
+            (None, true) => bail!("the pose augmentation needs the body model's anatomical limits"),
+            _ => Bends::default(),
+        };
         let duration = (frames.max(1) - 1) as f64 / self.fps;
         // A faster playback covers more of the clip: start earlier so it still fits.
         let start = if speed > 1.0 {
@@ -416,7 +436,13 @@ impl Synthesis {
         } else {
             start
         };
-        let pose = |t: f64| pose_at(model, clip, start + t * speed, &draw.betas);
+        let pose = |t: f64| {
+            let mut p = pose_at(model, clip, start + t * speed, &draw.betas);
+            if let (Some(turnable), false) = (&self.turnable, bends.is_empty()) {
+                bends.apply(turnable, &mut p, (t / duration.max(1e-9)).clamp(0.0, 1.0));
+            }
+            p
+        };
         let read = self.read_sensors(model, sensors, &draw, pose, frames, seed);
         let mut readings: Vec<SensorReading> =
             read.readings.iter().enumerate().map(|(i, r)| draw.calibrated[i % s].remove(r)).collect();
@@ -729,6 +755,39 @@ mod tests {
         assert!(moved(0) < 1e-12, "no slip at the start: {}", moved(0));
         assert!(moved(16) > 1e-4 && moved(31) > moved(16), "{} {}", moved(16), moved(31));
         assert!(moved(31) < 0.05, "a few mm, not a different body: {}", moved(31));
+    }
+
+    #[test]
+    fn turned_poses_are_the_truth_the_sensors_read_and_need_the_limits() {
+        let (model, sensors, clip) = setup();
+        let augment = Augment { pose: 0.5, ..Augment::default() };
+        let no_limits = Synthesis { augment, wearer: Wearer::Skin, ..Synthesis::default() };
+        let e = no_limits.sequence(&model, &sensors, &clip, 0.2, 32, 3).unwrap_err().to_string();
+        assert!(e.contains("anatomical limits"), "{e}");
+        let limits = empose_motion::JointLimits::built_in(&model.id, &crate::target_skeleton(&model)).unwrap().unwrap();
+        let turnable = Turnable::new(&model, &sensors.rig, limits.clone());
+        let turned = Synthesis { turnable: Some(Arc::new(turnable)), ..no_limits };
+        let a = turned.sequence(&model, &sensors, &clip, 0.2, 32, 3).unwrap();
+        let b = Synthesis { wearer: Wearer::Skin, ..Synthesis::default() }
+            .sequence(&model, &sensors, &clip, 0.2, 32, 3)
+            .unwrap();
+        let s = sensors.rig.len();
+        let mut state = RigState::default();
+        let zero = vec![SensorOffset::default(); s];
+        let mut moved: f64 = 0.0;
+        for f in 0..32 {
+            assert!(limits.violations(&a.truth[f].local_matrices()).is_empty(), "frame {f} outside the limits");
+            sensors.rig.read(&model, &a.truth[f], &zero, &mut state);
+            for i in 0..s {
+                let (got, want) = (&a.readings[f * s + i], &state.readings[i]);
+                assert!((got.position - want.position).norm() < 1e-12, "frame {f} sensor {i}");
+                assert!((got.rotation - want.rotation).norm() < 1e-12, "frame {f} sensor {i}");
+            }
+            for i in 0..s {
+                moved = moved.max((a.readings[f * s + i].position - b.readings[f * s + i].position).norm());
+            }
+        }
+        assert!(moved > 0.02, "a turned body reads elsewhere: {moved} m");
     }
 
     #[test]

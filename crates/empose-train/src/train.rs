@@ -212,6 +212,24 @@ fn clamp_into_limits(train: &mut Clips, model: &BodyModel, joints: &[String]) ->
     train.clamp_into_limits(&limits, &target.names, &index)
 }
 
+/// The joints the pose augmentation turns, where it is on.
+fn turnable(
+    options: &TrainOptions,
+    model: &BodyModel,
+    sensors: &Sensors,
+) -> Result<Option<std::sync::Arc<empose_synth::bends::Turnable>>> {
+    if options.augment.pose <= 0.0 {
+        return Ok(None);
+    }
+    let target = empose_synth::target_skeleton(model);
+    match empose_motion::JointLimits::built_in(&model.id, &target)? {
+        Some(limits) => Ok(Some(std::sync::Arc::new(empose_synth::bends::Turnable::new(model, &sensors.rig, limits)))),
+        None => {
+            bail!("the pose augmentation needs a body model with built-in limits (assets/limits), not '{}'", model.id)
+        }
+    }
+}
+
 /// Fixed validation sequences: up to 10 s of each clip, one seeded subject each.
 fn validation_sequences(
     plain: &Synthesis,
@@ -277,6 +295,7 @@ impl Trainer {
             shape_sigma: options.shape_sigma,
             augment: options.augment,
             offset_model: options.offset_model,
+            turnable: turnable(&options, &model, &sensors)?,
             ..Synthesis::default()
         };
         // Validation measures the plain synthesis, whatever the training draws.
