@@ -105,8 +105,8 @@ pub struct TrainArgs {
     /// Augmentation: sensors turn on the skin by this much over a window, degrees.
     #[arg(long, default_value_t = 0.0)]
     slip_deg: f64,
-    /// Augmentation: poses beyond the motion's own, every limited joint turned
-    /// by a random rotation of up to this standard deviation per axis (degrees;
+    /// Augmentation: poses beyond the motion's own, every joint that moves a
+    /// sensor turned by a random rotation of up to this standard deviation per axis (degrees;
     /// scaled per sequence by a uniform draw in [0, 1]), drifting over the
     /// window and moved back into its anatomical limits (0: off).
     #[arg(long, default_value_t = 0.0)]

@@ -136,6 +136,14 @@ mod tests {
         for j in ["LeftFoot", "RightToeBase", "LeftHand"] {
             assert!(!turned.contains(&j), "{j} moves no sensor: {turned:?}");
         }
+        // The paper's presets sit on the same chains: the 6 sensors on the back,
+        // head, forearms and shins turn what all of them do.
+        for preset in [&empose_sensors::PRESET_6[..], &empose_sensors::PRESET_12[..]] {
+            let names: Vec<String> = preset.iter().map(|s| s.to_string()).collect();
+            let rig = crate::Sensors::new(&model, &names).unwrap().rig;
+            let joints = Turnable::new(&model, &rig, turnable.limits.clone()).joints;
+            assert_eq!(joints, turnable.joints, "{names:?}");
+        }
     }
 
     #[test]

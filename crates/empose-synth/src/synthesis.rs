@@ -9,7 +9,7 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
-use crate::bends::{Bends, Turnable};
+use crate::bends::Bends;
 use empose_body::{rotation, BodyModel, Mat3, Pose, Vec3};
 use empose_em::EmConfig;
 use empose_model::gradient::{joint_positions, Scratch};
@@ -202,7 +202,7 @@ pub struct Synthesis {
     /// Table 3's "no t" (translations zero) and "no [R|t]" (on the skin) ablations.
     pub offset_model: OffsetModel,
     /// The joints the pose augmentation (`augment.pose`) turns and their limits.
-    pub turnable: Option<Arc<Turnable>>,
+    pub turnable: Option<Arc<crate::bends::Turnable>>,
 }
 
 impl Default for Synthesis {
@@ -247,8 +247,8 @@ pub struct Augment {
     /// preset (a quarter wear every sensor, the rest a random subset).
     #[serde(default = "quarter")]
     pub preset_share: f64,
-    /// Poses beyond the motion's own: every limited joint turned by a random
-    /// rotation of up to this standard deviation per axis (radians), drifting
+    /// Poses beyond the motion's own: every joint that moves a sensor turned by
+    /// a random rotation of up to this standard deviation per axis (radians), drifting
     /// over the sequence, then moved into its anatomical limits
     /// ([`crate::bends::Bends`]; needs [`Synthesis::turnable`]; 0: off).
     #[serde(default, skip_serializing_if = "is_zero")]
@@ -425,9 +425,9 @@ impl Synthesis {
         let speed = self.augment.speed(&mut aug);
         draw.drift = self.augment.drift(s, &mut aug);
         let bends = match (&self.turnable, self.augment.pose > 0.0) {
-            (Some(turnable), true) => Bends::draw(turnable, self.augment.pose, &mut aug),
+            (Some(turnable), true) => Some((turnable, Bends::draw(turnable, self.augment.pose, &mut aug))),
             (None, true) => bail!("the pose augmentation needs the body model's anatomical limits"),
-            _ => Bends::default(),
+            _ => None,
         };
         let duration = (frames.max(1) - 1) as f64 / self.fps;
         // A faster playback covers more of the clip: start earlier so it still fits.
@@ -438,7 +438,7 @@ impl Synthesis {
         };
         let pose = |t: f64| {
             let mut p = pose_at(model, clip, start + t * speed, &draw.betas);
-            if let (Some(turnable), false) = (&self.turnable, bends.is_empty()) {
+            if let Some((turnable, bends)) = &bends {
                 bends.apply(turnable, &mut p, (t / duration.max(1e-9)).clamp(0.0, 1.0));
             }
             p
@@ -765,7 +765,7 @@ mod tests {
         let e = no_limits.sequence(&model, &sensors, &clip, 0.2, 32, 3).unwrap_err().to_string();
         assert!(e.contains("anatomical limits"), "{e}");
         let limits = empose_motion::JointLimits::built_in(&model.id, &crate::target_skeleton(&model)).unwrap().unwrap();
-        let turnable = Turnable::new(&model, &sensors.rig, limits.clone());
+        let turnable = crate::bends::Turnable::new(&model, &sensors.rig, limits.clone());
         let turned = Synthesis { turnable: Some(Arc::new(turnable)), ..no_limits };
         let a = turned.sequence(&model, &sensors, &clip, 0.2, 32, 3).unwrap();
         let b = Synthesis { wearer: Wearer::Skin, ..Synthesis::default() }
