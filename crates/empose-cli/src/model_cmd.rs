@@ -197,9 +197,17 @@ pub struct SequenceTarget<'a> {
     pub checkpoint: Option<&'a Estimator>,
 }
 
+/// The clip or recording an evaluation sequence was made from: its name, and
+/// its place among everything given (two folders may both hold a `001.npz`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SequenceClip {
+    pub index: usize,
+    pub name: String,
+}
+
 /// Loads or simulates (by `synthesis`, at the target's rate) the evaluation
-/// sequences of `paths`, each with the name of its clip or recording; every
-/// motion clip is simulated `wearers` times, each with its own subject.
+/// sequences of `paths`, each with the clip or recording it was made from;
+/// every motion clip is simulated `wearers` times, each with its own subject.
 #[allow(clippy::too_many_arguments)]
 pub fn sequences(
     target: &SequenceTarget,
@@ -210,7 +218,7 @@ pub fn sequences(
     max_clips: usize,
     split: Split,
     datasets: &[String],
-) -> Result<(Vec<String>, Vec<EvalSequence>)> {
+) -> Result<(Vec<SequenceClip>, Vec<EvalSequence>)> {
     let (model, sensor_names) = (target.model, target.names);
     let sensors = Sensors::new(model, sensor_names)?;
     let synthesis = Synthesis { fps: target.fps, ..synthesis.clone() };
@@ -220,17 +228,23 @@ pub fn sequences(
         EvalSequence::from_recording(&rec, sensor_names, model, synthesis.fps, false)
     };
     let (mut out, mut names) = (Vec::new(), Vec::new());
+    let mut clips_seen = 0;
+    let mut next_clip = |name: String| {
+        clips_seen += 1;
+        SequenceClip { index: clips_seen - 1, name }
+    };
     for path in paths {
         let context = || path.display().to_string();
         let file_name = path.file_name().map_or_else(context, |n| n.to_string_lossy().into_owned());
         if path.is_dir() {
             let clips = Clips::load(path, split, (max_clips > 0).then_some(max_clips), datasets)?;
             for (clip, name) in clips.clips.iter().zip(&clips.names) {
+                let tag = next_clip(name.clone());
                 for _ in 0..wearers.max(1) * usize::from(clip.frames() >= 2) {
                     let seq = simulate(clip, sequence_seed(out.len()))
                         .with_context(|| path.join(name).display().to_string())?;
                     out.push(seq);
-                    names.push(name.clone());
+                    names.push(tag.clone());
                 }
             }
             continue;
@@ -247,7 +261,7 @@ pub fn sequences(
             let Some(est) = target.checkpoint else {
                 let fps = empose_synth::recorded_fps(&rec).with_context(context)?.unwrap_or(target.fps);
                 out.push(EvalSequence::from_recording(&rec, sensor_names, model, fps, false).with_context(context)?);
-                names.push(file_name);
+                names.push(next_clip(file_name));
                 continue;
             };
             let rate = checkpoint_rate(&rec, est, path)?;
@@ -255,34 +269,35 @@ pub fn sequences(
                 EvalSequence::from_recording(&rate.apply(&rec), sensor_names, model, rate.fps, est.config.any_subset())
                     .with_context(context)?;
             out.push(seq.scored_every(rate.step()));
-            names.push(file_name);
+            names.push(next_clip(file_name));
         } else {
             let clip = MotionClip::from_reader(reader)?;
+            let tag = next_clip(file_name);
             for _ in 0..wearers.max(1) {
                 out.push(simulate(&clip, sequence_seed(out.len())).with_context(context)?);
-                names.push(file_name.clone());
+                names.push(tag.clone());
             }
         }
     }
     Ok((names, out))
 }
 
-/// The score of each clip over its sequences (its wearers), in order: `names`
+/// The score of each clip over its sequences (its wearers), in order: `clips`
 /// gives each sequence's clip, a clip's sequences one after another.
 fn clip_scores<M: empose_synth::PoseMethod + ?Sized>(
     method: &M,
-    names: &[String],
+    clips: &[SequenceClip],
     seqs: &[EvalSequence],
     poses: &[Vec<Pose>],
 ) -> Result<Vec<serde_json::Value>> {
     let mut out = Vec::new();
     let mut start = 0;
-    while start < names.len() {
-        let end = start + names[start..].iter().take_while(|n| **n == names[start]).count();
+    while start < clips.len() {
+        let end = start + clips[start..].iter().take_while(|c| c.index == clips[start].index).count();
         let sc = empose_synth::score_poses(method, &seqs[start..end], &poses[start..end])?;
         let e = sc.paper.as_ref().unwrap_or(&sc.all);
         out.push(json!({
-            "name": names[start], "sequences": end - start, "frames": e.frames, "paper_protocol": sc.paper.is_some(),
+            "name": clips[start].name, "sequences": end - start, "frames": e.frames, "paper_protocol": sc.paper.is_some(),
             "mpjpe_mm": e.mpjpe_mm, "pa_mpjpe_mm": e.pa_mpjpe_mm, "mpjae_deg": e.mpjae_deg,
         }));
         start = end;
@@ -311,7 +326,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     let filter = OneEuro { min_cutoff: a.smooth_min_cutoff, beta: a.smooth_beta, ..OneEuro::default() };
     let smooth = a.smooth.then_some(filter);
     let synthesis = simulation(a)?;
-    let seqs_for = |target: &SequenceTarget| -> Result<(Vec<String>, Vec<EvalSequence>)> {
+    let seqs_for = |target: &SequenceTarget| -> Result<(Vec<SequenceClip>, Vec<EvalSequence>)> {
         let wearers = a.wearers as usize;
         let (names, seqs) = sequences(target, &a.data, &synthesis, a.seed, wearers, a.clips, a.split, &a.datasets)?;
         let seqs = wear_subsets(a, target.names, seqs)?;
@@ -335,9 +350,9 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
                 fps: est.config.fps,
                 checkpoint: Some(&est),
             };
-            let (names, seqs) = seqs_for(&target)?;
+            let (clips, seqs) = seqs_for(&target)?;
             let report = empose_synth::evaluate(&est, &seqs, a.causal, smooth)?;
-            let clips = if a.json { clip_scores(&est, &names, &seqs, &report.poses)? } else { Vec::new() };
+            let clips = if a.json { clip_scores(&est, &clips, &seqs, &report.poses)? } else { Vec::new() };
             let causal = a.causal || est.config.arch.causal();
             (est.config.arch.name().to_string(), est.config.sensors.len(), causal, seqs, report, clips)
         }
@@ -347,20 +362,18 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             // Motion is simulated at the rate the shipped checkpoints were trained at, so the rows compare.
             let target =
                 SequenceTarget { model: &parts.model, names: &names, fps: Synthesis::default().fps, checkpoint: None };
-            let (clip_names, seqs) = seqs_for(&target)?;
+            let (clips, seqs) = seqs_for(&target)?;
             let fitter = parts.fitter();
             let (name, report, clips) = match parts.init(&a.fit)? {
                 Some(est) => {
                     let refined = empose_synth::Refined { estimator: &est, fitter };
                     let report = empose_synth::evaluate(&refined, &seqs, true, smooth)?;
-                    let clips =
-                        if a.json { clip_scores(&refined, &clip_names, &seqs, &report.poses)? } else { Vec::new() };
+                    let clips = if a.json { clip_scores(&refined, &clips, &seqs, &report.poses)? } else { Vec::new() };
                     (format!("{}+{}", est.config.arch.name(), parts.method.name()), report, clips)
                 }
                 None => {
                     let report = empose_synth::evaluate(&fitter, &seqs, true, smooth)?;
-                    let clips =
-                        if a.json { clip_scores(&fitter, &clip_names, &seqs, &report.poses)? } else { Vec::new() };
+                    let clips = if a.json { clip_scores(&fitter, &clips, &seqs, &report.poses)? } else { Vec::new() };
                     (parts.method.name().to_string(), report, clips)
                 }
             };

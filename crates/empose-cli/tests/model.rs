@@ -42,6 +42,11 @@ fn eval_draws_several_wearers_per_clip_and_scores_each_clip() {
     assert_eq!(clips[0]["sequences"], 3);
     assert!((f(&clips[0], "mpjpe_mm") - f(&three, "mpjpe_mm")).abs() < 1e-9, "{three}");
     assert_eq!(one["clips"][0]["mpjpe_mm"], one["mpjpe_mm"]);
+    // The same file name given twice is two clips, not one clip of both.
+    let twice = json(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, DEMO_CLIP, "--wearers", "2", "--json"]);
+    let clips = twice["clips"].as_array().unwrap();
+    assert_eq!(clips.len(), 2, "{twice}");
+    assert!(clips.iter().all(|c| c["name"] == "demo-walk.npz" && c["sequences"] == 2), "{twice}");
     let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--wearers", "0"]);
     assert!(!ok && err.contains("--wearers"), "{err}");
 }
