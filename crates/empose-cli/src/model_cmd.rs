@@ -94,7 +94,8 @@ pub struct EvalArgs {
     /// Each motion clip simulated here is worn by this many subjects in turn
     /// (each its own sequence, seeded as above): on a small test set the score
     /// moves with who wears the sensors, and K draws average that out. The
-    /// JSON's `clips` gives each clip's score over its wearers.
+    /// JSON's `clips` gives each clip's score over its wearers. A recording was
+    /// worn once: more than one wearer of it is an error.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=100))]
     wearers: u64,
     /// Run frame by frame with the state carried (causal checkpoints only).
@@ -257,6 +258,13 @@ pub fn sequences(
         }
         let reader = empose_npz::NpzReader::open(path)?;
         if reader.has("sensor_pos") {
+            if wearers > 1 {
+                bail!(
+                    "{}: --wearers {wearers}: a recording was worn once, by the subject it was made with; \
+                     --wearers applies to motion clips and motion folders",
+                    path.display()
+                );
+            }
             let rec = Recording::open(path)?;
             let Some(est) = target.checkpoint else {
                 let fps = empose_synth::recorded_fps(&rec).with_context(context)?.unwrap_or(target.fps);

@@ -80,6 +80,9 @@ fn eval_and_infer_contract() {
     assert_eq!(v["causal"], true);
     assert!(v["frames"].as_u64().unwrap() > 0);
     assert!(v["all_frames"]["frames"].as_u64().unwrap() >= v["frames"].as_u64().unwrap());
+    // A recording's sensors were worn once: more wearers of it is an error, not one wearer scored.
+    let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", rec_s, "--wearers", "3"]);
+    assert!(!ok && err.contains("--wearers 3") && err.contains(rec_s), "{err}");
     // Causal streaming scores as the offline pass: exactly with --bit-exact, up
     // to rounding in blocks of frames (on this untrained checkpoint rounding
     // grows with each LGD step; tests/offline.rs of empose-synth bounds it on
