@@ -293,7 +293,7 @@ def main():
     p.add_argument("--sweep-clips", type=int, default=10, help="Bandai test clips of each robustness point")
     p.add_argument("--measurements", default=os.path.join(ROOT, "docs", "results-data"),
                    help="committed measurement cache (JSON per measurement, keyed by the weights' SHA-256)")
-    p.add_argument("--only", nargs="*", default=None, help="train only these runs (names)")
+    p.add_argument("--only", nargs="*", default=None, help="train only these runs (names), also those measured before")
     p.add_argument("--no-train", action="store_true", help="train nothing: measure what is there or was measured")
     p.add_argument("--train-only", action="store_true", help="train the comparison runs, measure nothing")
     p.add_argument("--any-fine-tune", default=SHIPPED_ANY,
@@ -317,7 +317,8 @@ def main():
                 continue
         if a.only is not None and name not in a.only:
             continue
-        if not os.path.exists(out) and measured_before(a.measurements, name):
+        # A run measured by an earlier regeneration is not trained again unless named in --only.
+        if not os.path.exists(out) and measured_before(a.measurements, name) and a.only is None:
             continue
         it = "4" if sensors == 12 else "2"
         cmd = ["train", "--sensors", str(sensors), "--data", a.data, "--out", out, "--steps", str(a.steps),
