@@ -228,11 +228,12 @@ pub fn sequences(
         let rec = synthesis.recording(model, &sensors, clip, seed.wrapping_mul(7919).wrapping_add(k))?;
         EvalSequence::from_recording(&rec, sensor_names, model, synthesis.fps, false)
     };
-    let (mut out, mut names) = (Vec::new(), Vec::new());
+    let (mut out, mut origins) = (Vec::new(), Vec::new());
     let mut clips_seen = 0;
     let mut next_clip = |name: String| {
+        let index = clips_seen;
         clips_seen += 1;
-        SequenceClip { index: clips_seen - 1, name }
+        SequenceClip { index, name }
     };
     for path in paths {
         let context = || path.display().to_string();
@@ -245,7 +246,7 @@ pub fn sequences(
                     let seq = simulate(clip, sequence_seed(out.len()))
                         .with_context(|| path.join(name).display().to_string())?;
                     out.push(seq);
-                    names.push(tag.clone());
+                    origins.push(tag.clone());
                 }
             }
             continue;
@@ -269,7 +270,7 @@ pub fn sequences(
             let Some(est) = target.checkpoint else {
                 let fps = empose_synth::recorded_fps(&rec).with_context(context)?.unwrap_or(target.fps);
                 out.push(EvalSequence::from_recording(&rec, sensor_names, model, fps, false).with_context(context)?);
-                names.push(next_clip(file_name));
+                origins.push(next_clip(file_name));
                 continue;
             };
             let rate = checkpoint_rate(&rec, est, path)?;
@@ -277,17 +278,17 @@ pub fn sequences(
                 EvalSequence::from_recording(&rate.apply(&rec), sensor_names, model, rate.fps, est.config.any_subset())
                     .with_context(context)?;
             out.push(seq.scored_every(rate.step()));
-            names.push(next_clip(file_name));
+            origins.push(next_clip(file_name));
         } else {
             let clip = MotionClip::from_reader(reader)?;
             let tag = next_clip(file_name);
             for _ in 0..wearers.max(1) {
                 out.push(simulate(&clip, sequence_seed(out.len())).with_context(context)?);
-                names.push(tag.clone());
+                origins.push(tag.clone());
             }
         }
     }
-    Ok((names, out))
+    Ok((origins, out))
 }
 
 /// The score of each clip over its sequences (its wearers), in order: `clips`
@@ -336,12 +337,12 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
     let synthesis = simulation(a)?;
     let seqs_for = |target: &SequenceTarget| -> Result<(Vec<SequenceClip>, Vec<EvalSequence>)> {
         let wearers = a.wearers as usize;
-        let (names, seqs) = sequences(target, &a.data, &synthesis, a.seed, wearers, a.clips, a.split, &a.datasets)?;
+        let (origins, seqs) = sequences(target, &a.data, &synthesis, a.seed, wearers, a.clips, a.split, &a.datasets)?;
         let seqs = wear_subsets(a, target.names, seqs)?;
         if seqs.is_empty() {
             bail!("no sequences to evaluate");
         }
-        Ok((names, seqs))
+        Ok((origins, seqs))
     };
     let (name, sensors, causal, seqs, report, clips) = match (&a.checkpoint, &a.method) {
         (Some(path), _) => {
