@@ -155,6 +155,18 @@ pub struct LimitsError {
     message: String,
 }
 
+/// How far a joint read as `st` is outside limit `l` narrowed by `margin`
+/// degrees on every side ([`JointLimits::excess_deg`]).
+fn excess_of(l: &JointLimit, st: &SwingTwist, margin: f64) -> f64 {
+    let past = |v: f64, r: &Range| (r[0] + margin - v).max(v - r[1] + margin).max(0.0);
+    let s = st.swing.map(f64::to_degrees);
+    past(st.twist.to_degrees(), &l.twist)
+        + (s.norm() - l.swing + margin).max(0.0)
+        + l.swing_x.map_or(0.0, |r| past(s.x, &r))
+        + l.swing_y.map_or(0.0, |r| past(s.y, &r))
+        + l.swing_z.map_or(0.0, |r| past(s.z, &r))
+}
+
 /// Anatomical joint limits bound to a target skeleton.
 #[derive(Debug, Clone)]
 pub struct JointLimits {
@@ -302,16 +314,7 @@ impl JointLimits {
     /// and each swing component, summed; `None` for a joint without limits.
     pub fn excess_deg(&self, j: usize, local: &Mat3, margin: f64) -> Option<f64> {
         let (_, l, _) = &self.limits[self.by_joint.get(j).copied().flatten()?];
-        let past = |v: f64, r: &Range| (r[0] + margin - v).max(v - r[1] + margin).max(0.0);
-        let st = self.frames.read(j, local);
-        let s = st.swing.map(f64::to_degrees);
-        Some(
-            past(st.twist.to_degrees(), &l.twist)
-                + (s.norm() - l.swing + margin).max(0.0)
-                + l.swing_x.map_or(0.0, |r| past(s.x, &r))
-                + l.swing_y.map_or(0.0, |r| past(s.y, &r))
-                + l.swing_z.map_or(0.0, |r| past(s.z, &r)),
-        )
+        Some(excess_of(l, &self.frames.read(j, local), margin))
     }
 
     /// Joint `j`'s rotation moved into its limits: the twist into its range, the
@@ -321,7 +324,8 @@ impl JointLimits {
     pub fn clamp(&self, j: usize, local: &Mat3) -> Option<Mat3> {
         const MARGIN: f64 = 0.01;
         let (_, l, _) = &self.limits[self.by_joint.get(j).copied().flatten()?];
-        if self.excess_deg(j, local, 0.0)? == 0.0 {
+        let st = self.frames.read(j, local);
+        if excess_of(l, &st, 0.0) == 0.0 {
             return None;
         }
         let into = |v: f64, r: &Range| v.clamp(r[0] + MARGIN, r[1] - MARGIN);
@@ -329,7 +333,6 @@ impl JointLimits {
         if l.twist[1] - l.twist[0] < 2.0 * MARGIN || ranges.iter().flatten().any(|r| r[1] - r[0] < 2.0 * MARGIN) {
             return None;
         }
-        let st = self.frames.read(j, local);
         let b = self.frames.axis[j];
         let twist = into(st.twist.to_degrees(), &l.twist).to_radians();
         // Clamping a component can leave the plane perpendicular to the bone and
