@@ -120,6 +120,10 @@ pub struct TrainArgs {
     /// (a quarter wear all, the rest a random subset).
     #[arg(long, default_value_t = 0.25)]
     subsets_preset_share: f64,
+    /// Augmentation (with --em): half the sequences lose a share of their sensor
+    /// samples drawn uniformly in [0, F], in the tracker's bursts (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    drops: f64,
     /// Start from this checkpoint's weights (a fine-tune of the same network;
     /// the optimiser starts afresh). The run records it: a --resume gives it again,
     /// and then the weights come from the run's own state.
@@ -250,7 +254,14 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
         subsets: a.subsets,
         preset_share: a.subsets_preset_share,
         pose: a.pose_deg.to_radians(),
+        drops: a.drops,
     };
+    if !(0.0..=0.9).contains(&a.drops) {
+        bail!("--drops must be a share of the samples from 0 to 0.9, found {}", a.drops);
+    }
+    if a.drops > 0.0 && !o.em {
+        bail!("--drops raises the EM tracker's packet loss: it needs --em");
+    }
     if !(0.0..=0.75).contains(&a.subsets_preset_share) {
         bail!(
             "--subsets-preset-share must be 0 to 0.75 (a quarter of the sequences wear every sensor), found {}",

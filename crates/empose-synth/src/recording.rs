@@ -30,7 +30,8 @@ impl Synthesis {
         let draw = self.draw(model, names, clip, &mut rng)?;
         let timestamps: Vec<f64> = (0..frames).map(|f| f as f64 / self.fps).collect();
         let pose = |t: f64| pose_at(model, clip, t, &draw.betas);
-        let SensorTrack { truth, readings, mask, em } = self.read_sensors(model, sensors, &draw, pose, frames, seed);
+        let SensorTrack { truth, readings, mask, em } =
+            self.read_sensors(model, sensors, self.em.as_ref(), &draw, pose, frames, seed);
         let (clean, flags) = match em {
             Some((clean, flags)) => (clean, Some(flags)),
             None => (readings.clone(), None),

@@ -253,6 +253,11 @@ pub struct Augment {
     /// ([`crate::bends::Bends`]; needs [`Synthesis::turnable`]; 0: off).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub pose: f64,
+    /// Packet loss beyond the tracker's own: half the sequences lose a share of
+    /// their samples drawn uniformly in `[0, drops]`, in the tracker's bursts
+    /// ([`Augment::lossy`]; EM sensors only; 0: off).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub drops: f64,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -265,7 +270,15 @@ fn quarter() -> f64 {
 
 impl Default for Augment {
     fn default() -> Self {
-        Self { mirror: false, time_warp: 0.0, slip: (0.0, 0.0), subsets: 0, preset_share: quarter(), pose: 0.0 }
+        Self {
+            mirror: false,
+            time_warp: 0.0,
+            slip: (0.0, 0.0),
+            subsets: 0,
+            preset_share: quarter(),
+            pose: 0.0,
+            drops: 0.0,
+        }
     }
 }
 
@@ -278,6 +291,20 @@ impl Augment {
         } else {
             1.0
         }
+    }
+
+    /// The tracker of one sequence: as configured, or (half the sequences, with
+    /// `drops`) starting loss bursts often enough that a share `f` of its
+    /// samples, uniform in `[0, drops]`, goes missing: a burst of mean length
+    /// `L` starting with probability `p` per sample leaves `pL / (1 + pL)`
+    /// missing, so `p = f / (L (1 - f))`. Never fewer bursts than configured.
+    pub fn lossy(&self, config: &EmConfig, rng: &mut impl Rng) -> EmConfig {
+        let mut c = *config;
+        if self.drops > 0.0 && rng.random_bool(0.5) {
+            let f = rng.random_range(0.0..self.drops);
+            c.burst_start_prob = c.burst_start_prob.max(f / (c.mean_burst_len * (1.0 - f)));
+        }
+        c
     }
 
     /// Per-sensor drift (translation, rotation vector) reached at the end of a sequence.
@@ -429,6 +456,11 @@ impl Synthesis {
             (None, true) => bail!("the pose augmentation needs the body model's anatomical limits"),
             _ => None,
         };
+        let em = match (&self.em, self.augment.drops > 0.0) {
+            (Some(c), true) => Some(self.augment.lossy(c, &mut aug)),
+            (None, true) => bail!("the packet-loss augmentation needs the EM tracker (ideal sensors drop nothing)"),
+            (em, false) => *em,
+        };
         let duration = (frames.max(1) - 1) as f64 / self.fps;
         // A faster playback covers more of the clip: start earlier so it still fits.
         let start = if speed > 1.0 {
@@ -443,7 +475,7 @@ impl Synthesis {
             }
             p
         };
-        let read = self.read_sensors(model, sensors, &draw, pose, frames, seed);
+        let read = self.read_sensors(model, sensors, em.as_ref(), &draw, pose, frames, seed);
         let mut readings: Vec<SensorReading> =
             read.readings.iter().enumerate().map(|(i, r)| draw.calibrated[i % s].remove(r)).collect();
         let mut mask = read.mask;
@@ -457,12 +489,15 @@ impl Synthesis {
 
     /// What `sensors`, worn as `draw` says (offsets slipping by its drift over
     /// the sequence), deliver over `frames` frames at this rate of the body
-    /// posed by `pose(t)`: ideal virtual sensors, or through the EM tracker when
-    /// `em` is set. One path for training windows and whole recordings.
+    /// posed by `pose(t)`: ideal virtual sensors, or through the EM tracker `em`
+    /// (this synthesis's, or one sequence's [`Augment::lossy`] version of it).
+    /// One path for training windows and whole recordings.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn read_sensors(
         &self,
         model: &BodyModel,
         sensors: &Sensors,
+        em: Option<&EmConfig>,
         draw: &Draw,
         pose: impl Fn(f64) -> Pose,
         frames: usize,
@@ -472,7 +507,7 @@ impl Synthesis {
         let duration = (frames.max(1) - 1) as f64 / self.fps;
         let truth: Vec<Pose> = (0..frames).map(|f| pose(f as f64 / self.fps)).collect();
         let mut slip_buf = Vec::with_capacity(s + 1);
-        match &self.em {
+        match em {
             None => {
                 let mut state = RigState::default();
                 let mut readings = Vec::with_capacity(frames * s);
@@ -740,6 +775,34 @@ mod tests {
             sizes.insert(kept.iter().filter(|&&k| k).count());
         }
         assert!(sizes.len() >= 3 && sizes.iter().all(|&k| k >= 3), "subset sizes {sizes:?}");
+    }
+
+    #[test]
+    fn packet_loss_drops_more_samples_in_half_the_sequences_and_nothing_else() {
+        let (model, sensors, clip) = setup();
+        let em = Synthesis { em: Some(EmConfig::default()), ..Synthesis::default() };
+        let lossy = Synthesis { augment: Augment { drops: 0.6, ..Augment::default() }, ..em.clone() };
+        let e = Synthesis { augment: lossy.augment, ..Synthesis::default() }
+            .sequence(&model, &sensors, &clip, 0.2, 8, 1)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("EM tracker"), "{e}");
+        let missing = |q: &Sequence| q.mask.iter().filter(|&&m| !m).count() as f64 / q.mask.len() as f64;
+        let (mut raised, mut kept) = (Vec::new(), 0);
+        for seed in 0..16u64 {
+            let a = lossy.sequence(&model, &sensors, &clip, 0.2, 60, seed).unwrap();
+            let b = em.sequence(&model, &sensors, &clip, 0.2, 60, seed).unwrap();
+            assert_eq!(a.truth, b.truth, "seed {seed}: the body is the same");
+            if a.mask == b.mask {
+                assert_eq!(a.readings, b.readings, "seed {seed}: a sequence without more loss is as before");
+                kept += 1;
+            } else {
+                raised.push(missing(&a));
+            }
+        }
+        assert!((4..=12).contains(&kept), "about half keep the tracker's loss: {kept} of 16");
+        let mean = raised.iter().sum::<f64>() / raised.len() as f64;
+        assert!((0.15..0.45).contains(&mean), "mean share missing {mean} (uniform in [0, 0.6]: 0.3) of {raised:?}");
     }
 
     #[test]
