@@ -193,7 +193,7 @@ fn window_starts(train: &Clips, window: usize) -> Result<(Vec<WindowStart>, Vec<
 /// anatomical limits where training would leave frames out.
 fn clamp_into_limits(train: &mut Clips, model: &BodyModel, joints: &[String]) -> Result<(usize, usize)> {
     let target = empose_synth::target_skeleton(model);
-    let limits = built_in_limits(model, "joints can be clamped into limits")?;
+    let limits = built_in_limits(model, &target, "joints can be clamped into limits")?;
     let index = joints
         .iter()
         .map(|n| {
@@ -216,15 +216,19 @@ fn turnable(
     if options.augment.pose <= 0.0 {
         return Ok(None);
     }
-    let limits = built_in_limits(model, "the pose augmentation turns joints within their limits")?;
+    let target = empose_synth::target_skeleton(model);
+    let limits = built_in_limits(model, &target, "the pose augmentation turns joints within their limits")?;
     Ok(Some(std::sync::Arc::new(empose_synth::bends::Turnable::new(model, &sensors.rig, limits))))
 }
 
-/// The body model's built-in anatomical limits; without them, an error saying
-/// that `what` needs them.
-fn built_in_limits(model: &BodyModel, what: &str) -> Result<empose_motion::JointLimits> {
-    let target = empose_synth::target_skeleton(model);
-    match empose_motion::JointLimits::built_in(&model.id, &target)? {
+/// The body model's built-in anatomical limits on its skeleton `target`; without
+/// them, an error saying that `what` needs them.
+fn built_in_limits(
+    model: &BodyModel,
+    target: &empose_motion::TargetSkeleton,
+    what: &str,
+) -> Result<empose_motion::JointLimits> {
+    match empose_motion::JointLimits::built_in(&model.id, target)? {
         Some(limits) => Ok(limits),
         None => bail!("{what} only on a model with built-in limits (assets/limits), not on '{}'", model.id),
     }
