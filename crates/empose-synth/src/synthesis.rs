@@ -294,10 +294,12 @@ impl Augment {
     }
 
     /// The tracker of one sequence: as configured, or (half the sequences, with
-    /// `drops`) starting loss bursts often enough that a share `f` of its
-    /// samples, uniform in `[0, drops]`, goes missing: a burst of mean length
-    /// `L` starting with probability `p` per sample leaves `pL / (1 + pL)`
-    /// missing, so `p = f / (L (1 - f))`. Never fewer bursts than configured.
+    /// `drops`) starting loss bursts often enough that about a share `f` of its
+    /// samples, uniform in `[0, drops]`, goes missing. A burst of mean length
+    /// `L` starting with probability `p` on each sample not already lost leaves
+    /// `pL / (pL + 1 - p)` missing; `p = f / (L (1 - f))` inverts it for small
+    /// `p` (the rule of scripts/results.py's sweep) and loses a little more at
+    /// large `f` (0.545 at 0.5 with `L` = 6). Never fewer bursts than configured.
     pub fn lossy(&self, config: &EmConfig, rng: &mut impl Rng) -> EmConfig {
         let mut c = *config;
         if self.drops > 0.0 && rng.random_bool(0.5) {
