@@ -18,8 +18,10 @@ What it does
      vertices share the coefficients, so joints are exactly linear in shape.
   4. Rotates anny's Z-up, -Y-forward frame to empose's Y-up, +Z-forward frame
      (SMPL's), so the body's left is +X.
-  5. Writes the SMPL-layout npz plus the extension keys (see docs/body-model.md).
-  6. Writes a golden file: vertices and joints for random (shape, pose) pairs,
+  5. Makes the skin weights mirror-symmetric (each vertex's averaged with its
+     mirror vertex's, left and right bones swapped): the rig's own are not.
+  6. Writes the SMPL-layout npz plus the extension keys (see docs/body-model.md).
+  7. Writes a golden file: vertices and joints for random (shape, pose) pairs,
      evaluated by anny's own forward kinematics and skinning code on the exported
      (float32) data, in float64.
 """
@@ -101,6 +103,43 @@ def rest_states(model, phen):
             rest["rest_bone_tails"].numpy())
 
 
+def mirror_name(name):
+    """The bone on the other side: LeftArm <-> RightArm, LHipJoint <-> RHipJoint."""
+    for a, b in (("Left", "Right"), ("Right", "Left")):
+        if name.startswith(a):
+            return b + name[len(a):]
+    if len(name) > 1 and name[0] in "LR" and name[1].isupper():
+        return {"L": "R", "R": "L"}[name[0]] + name[1:]
+    return name
+
+
+def symmetric_weights(W, verts, names):
+    """Skin weights made mirror-symmetric: each vertex's weights averaged with its
+    mirror vertex's, bones swapped left for right.
+
+    The cmu_mb rig's weights are not: 451 vertices differ from their mirror by more
+    than 0.02 (up to 0.26), mostly on the shins and feet, so the left shin sensor
+    (vertex 11353, 3.3% LeftFoot; its edge vertex 11372, 7.2%) followed the foot
+    and the right one did not. The mesh itself is symmetric (every vertex has a
+    mirror within 0.02 mm), so the averaged weights still sum to 1 and stay on the
+    bones that move that region.
+    """
+    mirrored = verts * np.array([-1.0, 1.0, 1.0])  # empose frame: the body's left is +X
+    partner = np.concatenate([
+        np.argmin(((verts[None] - mirrored[s:s + 1000, None]) ** 2).sum(-1), axis=1)
+        for s in range(0, len(verts), 1000)])
+    gap = np.linalg.norm(verts[partner] - mirrored, axis=1).max()
+    assert gap < 1e-4, f"the mesh is not mirror-symmetric: a vertex is {gap * 1000:.3f} mm from its mirror"
+    assert np.all(partner[partner] == np.arange(len(verts))), "the mirror map is not an involution"
+    swap = [names.index(mirror_name(n)) for n in names]
+    Wm = W[partner][:, swap]
+    before = np.abs(W - Wm).max(1)
+    S = 0.5 * (W + Wm)
+    print(f"skin weights made symmetric: {(before > 0.02).sum()} vertices differed from their mirror by "
+          f"more than 0.02 (largest {before.max():.3f}); every vertex within {gap * 1000:.3f} mm of a mirror")
+    return S / S.sum(1, keepdims=True)
+
+
 def savez_atomic(path, **arrays):
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
@@ -171,6 +210,7 @@ def main():
 
     W = model.dense_vertex_bone_weights.numpy()[keep]
     W = W / W.sum(1, keepdims=True)
+    W = symmetric_weights(W, v_template, names)
 
     # T-pose from the MakeHuman pose file: Blender Euler XYZ deltas in each bone's
     # rest frame, converted to empose's local rotations (parent-aligned, world axes).
