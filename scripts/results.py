@@ -111,6 +111,14 @@ MEASURE_VERSION = 2
 VERSION_TIME = 1797883200  # 2026-12-21 20:00 UTC: a per-machine measurement older than this is of version 1
 STALE_MARK = " †"
 STALE = set()
+# The body every measurement synthesises its sensors on. A cached value records the SHA-256 of the
+# body asset it was measured with; one of another body (or none recorded: before 2026-12-24's
+# symmetric skin weights, docs/body-model.md) is measured again where its weights are here, and where
+# they are gone it is shown marked BODY_MARK.
+BODY = os.path.join(ROOT, "assets", "body", "empose-open.npz")
+BODY_SHA = hashlib.sha256(open(BODY, "rb").read()).hexdigest()
+BODY_MARK = " ‡"
+OTHER_BODY = set()
 
 
 def measurement(committed_dir, legacy_dir, key, ckpt, args):
@@ -125,19 +133,24 @@ def measurement(committed_dir, legacy_dir, key, ckpt, args):
     if os.path.exists(path):
         cached = json.load(open(path))
         current = cached.get("measure_version", 1) >= MEASURE_VERSION
-        if stamp is None or (cached["weights_sha256"] == stamp and current):
+        same_body = cached.get("body_sha256") == BODY_SHA
+        if stamp is None or (cached["weights_sha256"] == stamp and current and same_body):
             if not current:
                 STALE.add(key.replace(" ", "_"))
+            elif not same_body:
+                OTHER_BODY.add(key.replace(" ", "_"))
             return cached["value"]
     if stamp is None:
         sys.exit(f"{key}: no measurement and no weights at {weights}")
-    if os.path.exists(legacy) and os.path.getmtime(legacy) > max(os.path.getmtime(weights), VERSION_TIME):
+    if os.path.exists(legacy) and os.path.getmtime(legacy) > max(os.path.getmtime(weights), os.path.getmtime(BODY),
+                                                                  VERSION_TIME):
         value = json.load(open(legacy))
     else:
         value = json.loads(run(args, capture=True))
     os.makedirs(committed_dir, exist_ok=True)
     with open(path + ".tmp", "w") as f:
-        json.dump({"weights_sha256": stamp, "measure_version": MEASURE_VERSION, "args": args, "value": value}, f,
+        json.dump({"weights_sha256": stamp, "body_sha256": BODY_SHA, "measure_version": MEASURE_VERSION,
+                   "args": args, "value": value}, f,
                   indent=1)
     os.replace(path + ".tmp", path)
     return value
@@ -597,34 +610,44 @@ def main():
 
 
 def mark_stale(lines):
-    """Marks every table row whose figures include a measurement of an earlier MEASURE_VERSION (its
-    weights gone, so not measured again), and says so under the title."""
-    if not STALE:
-        return lines
+    """Marks every table row whose figures include a measurement that was not measured again (its weights
+    gone): of an earlier MEASURE_VERSION (STALE_MARK), or on the body before its symmetric skin weights
+    (BODY_MARK); and says so under the title."""
     # The measurements a row of run N is made of: N-<clips>[-em], N-cmu-test-em, N-cmu-all-em, N-bench,
     # N-<clips>-subject-<k>-<how>, N-<clips>-em-<subset>; a sweep's are sweep-<what>-<point>-N-<clips>.
     own = re.compile(r"^-(\d+(-em)?|cmu-(test|all)-em|bench|\d+-subject-\d+-\w+|\d+-em-(preset|random)-\d+)$")
 
-    def stale(cell):
+    def among(cell, keys):
         cell = cell.strip()
         if cell.endswith(")") and "(" in cell:  # a sweep's method, "BiRNN (birnn-12)"
             run_name = cell[cell.rindex("(") + 1:-1].replace(" ", "_")
-            return any(k.startswith("sweep-") and re.search(f"-{re.escape(run_name)}-\\d+$", k) for k in STALE)
+            return any(k.startswith("sweep-") and re.search(f"-{re.escape(run_name)}-\\d+$", k) for k in keys)
         key = cell.replace(" ", "_")
-        return any(k.startswith(key) and own.match(k[len(key):]) for k in STALE)
+        return any(k.startswith(key) and own.match(k[len(key):]) for k in keys)
     out = []
     for line in lines:
         cells = line.split(" | ")
-        if line.startswith("| ") and len(cells) > 2 and stale(cells[0][2:]):
-            cells[0] += STALE_MARK
+        if line.startswith("| ") and len(cells) > 2:
+            for mark, keys in ((STALE_MARK, STALE), (BODY_MARK, OTHER_BODY)):
+                if keys and among(cells[0][2:], keys):
+                    cells[0] += mark
             line = " | ".join(cells)
         out.append(line)
-    note = ("**" + STALE_MARK.strip() + "**: measured before 2026-12-21's fix of the fixed joints (the estimator and "
-            "the fit wrote the open model's hip joints at zero instead of their T-pose rotations, which put every "
-            "knee and ankle 40-80 mm off: docs/estimator.md, \"The fixed joints\"); these runs' weights are gone "
-            "from the machine that regenerated this document, so they were not measured again, and they were "
-            "trained with the wrong hip joints too. Not comparable with the unmarked rows.")
-    return out[:2] + [note, ""] + out[2:]
+    notes = []
+    if STALE:
+        notes += ["**" + STALE_MARK.strip() + "**: measured before 2026-12-21's fix of the fixed joints (the "
+                  "estimator and the fit wrote the open model's hip joints at zero instead of their T-pose "
+                  "rotations, which put every knee and ankle 40-80 mm off: docs/estimator.md, \"The fixed "
+                  "joints\"); these runs' weights are gone from the machine that regenerated this document, so "
+                  "they were not measured again, and they were trained with the wrong hip joints too. Not "
+                  "comparable with the unmarked rows.", ""]
+    if OTHER_BODY:
+        notes += ["**" + BODY_MARK.strip() + "**: trained and measured on the open body before its skin weights "
+                  "were made left-right symmetric (2026-12-24, docs/body-model.md: the shin sensors moved by "
+                  "0.6 mm and 0.5° on average on Bandai motion, 1-3 mm and about 1° on CMU's); these runs' weights "
+                  "are gone from the machine that regenerated this document, so they were not measured again. "
+                  "The unmarked rows are measured on the symmetric body.", ""]
+    return out[:2] + notes + out[2:]
 
 
 def prior_section(a, measured):
@@ -697,8 +720,10 @@ def subset_section(a, measured, results, checkpoints, missing):
         if any(n in missing or n not in checkpoints for n in (any_name, d12, d6)):
             out += [f"{label}: not in this regeneration.", ""]
             continue
-        any_stale = any(k.startswith(any_name.replace(" ", "_") + "-") for k in STALE)
-        mark = STALE_MARK + ", its figures not comparable with the dedicated models'" if any_stale else ""
+        prefix = any_name.replace(" ", "_") + "-"
+        old_mark = next((m for m, keys in ((STALE_MARK, STALE), (BODY_MARK, OTHER_BODY))
+                         if any(k.startswith(prefix) for k in keys)), "")
+        mark = old_mark + ", its figures not comparable with the dedicated models'" if old_mark else ""
         out += [f"**{label}**{mark} ({note}):", "",
                 "| sensors worn | any-subset | dedicated 12 | dedicated 6 | ratio |", "|---|---|---|---|---|"]
         rows = [("all 12", [], "all", True, False)] + [
@@ -714,7 +739,7 @@ def subset_section(a, measured, results, checkpoints, missing):
             ratios[key] = ratio
             out.append(f"| {title} | {pm(mine)} | {pm(twelve)} | {pm(six) if six else '—'} | {ratio:.2f} |")
         ok = ratios["all"] <= 1.1 and ratios["preset-6"] <= 1.1
-        verdicts.append((label + (STALE_MARK if any_stale else ""), ratios["all"], ratios["preset-6"], ok))
+        verdicts.append((label + old_mark, ratios["all"], ratios["preset-6"], ok))
         out.append("")
     out.append("Within 10% of both dedicated models is the condition to ship it (issue 13, item 6):")
     out.append("")
