@@ -98,8 +98,8 @@ fn the_skin_weights_mirror() {
         w
     };
     let (mut off, mut worst) = (0, (0.0, 0));
-    for v in 0..m.num_vertices() {
-        let (a, b) = (dense(v), dense(partner[v]));
+    for (v, &p) in partner.iter().enumerate() {
+        let (a, b) = (dense(v), dense(p));
         let d = (0..m.num_joints()).map(|j| (a[j] - b[swap[j]]).abs()).fold(0.0, f64::max);
         off += usize::from(d > 1e-4);
         if d > worst.0 {
