@@ -510,7 +510,7 @@ def main():
         "on these few clips moves a score by up to 12 mm (docs/metrics.md). Speed: one thread of this 2-core VM,",
         "offline = a whole recording at once, causal = one frame in, one pose out (`bench infer`, run on a",
         "quiet machine). The fits' frames/s come from their evaluation runs, which in these measurements",
-        "(2026-12-21) ran beside training jobs or other evaluations: below what a fit does alone (220-270",
+        "(2026-12-24) ran beside a CI run and another evaluation: below what a fit does alone (220-270",
         "frames/s, docs/fit.md). Every figure x ± y is the mean and the standard deviation over the scored frames",
         "(the paper's ±). Every learned row runs as the paper's models do, each frame reporting its own",
         "shape and running the learned gradient steps it was trained with (`eval --per-frame-shape",
