@@ -117,23 +117,16 @@ impl Int8Rows {
     /// `out[r] += sum_g s_rg sx_g (q_r[g] . xq[g])` over the (padded) columns of
     /// one chunk starting at `start`.
     fn chunk_add(&self, xq: &[i16], sx: &[f32], start: usize, out: &mut [f32]) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if vnni() {
-                // SAFETY: features detected; the padded matrix holds every row
-                // of `stride` columns, the chunk lies within them, and the
-                // kernel's loads are masked to the chunk.
-                unsafe { chunk_add_vnni(self, xq, sx, start, out) };
-                return;
-            }
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                // SAFETY: features detected; the padded matrix holds every row
-                // of `stride` columns, and the chunk lies within them.
-                unsafe { chunk_add_avx2(self, xq, sx, start, out) };
-                return;
-            }
+        match Kernel::detect() {
+            // SAFETY (both vector kernels): their features were detected; the
+            // padded matrix holds every row of `stride` columns and the chunk
+            // lies within them (the VNNI kernel's loads are masked to it).
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Vnni => unsafe { chunk_add_vnni(self, xq, sx, start, out) },
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2 => unsafe { chunk_add_avx2(self, xq, sx, start, out) },
+            Kernel::Portable => self.chunk_add_portable(xq, sx, start, out),
         }
-        self.chunk_add_portable(xq, sx, start, out);
     }
 
     /// [`Self::chunk_add`] without vector instructions.
@@ -224,18 +217,42 @@ unsafe fn chunk_add_avx2(m: &Int8Rows, xq: &[i16], sx: &[f32], start: usize, out
     }
 }
 
+/// The int8 kernels, one chosen per CPU.
+#[derive(Clone, Copy)]
+enum Kernel {
+    #[cfg(target_arch = "x86_64")]
+    Vnni,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    Portable,
+}
+
+impl Kernel {
+    /// The fastest kernel this CPU has (the one rule `kernel` reports and
+    /// `chunk_add` runs).
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if vnni() {
+                return Self::Vnni;
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                return Self::Avx2;
+            }
+        }
+        Self::Portable
+    }
+}
+
 /// The int8 kernel this CPU runs: "avx512-vnni", "avx2" or "portable".
 pub fn kernel() -> &'static str {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if vnni() {
-            return "avx512-vnni";
-        }
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            return "avx2";
-        }
+    match Kernel::detect() {
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Vnni => "avx512-vnni",
+        #[cfg(target_arch = "x86_64")]
+        Kernel::Avx2 => "avx2",
+        Kernel::Portable => "portable",
     }
-    "portable"
 }
 
 /// Whether the CPU has AVX-512 VNNI's `vpdpwssd` (and the AVX-512 the kernel uses).
