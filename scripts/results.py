@@ -644,7 +644,7 @@ def mark_stale(lines):
     if OTHER_BODY:
         notes += ["**" + BODY_MARK.strip() + "**: trained and measured on the open body before its skin weights "
                   "were made left-right symmetric (2026-12-24, docs/body-model.md: the shin sensors moved by "
-                  "0.6 mm and 0.5° on average on Bandai motion, 1-3 mm and about 1° on CMU's); these runs' weights "
+                  "0.5-1.8 mm and 0.4-1.0° on average on Bandai clips, 0.5-2.9 mm and 0.4-1.3° on CMU's); these runs' weights "
                   "are gone from the machine that regenerated this document, so they were not measured again. "
                   "The unmarked rows are measured on the symmetric body.", ""]
     return out[:2] + notes + out[2:]

@@ -113,21 +113,27 @@ def mirror_name(name):
     return name
 
 
-def symmetric_weights(W, verts, names):
+def symmetric_weights(W, verts, base, names):
     """Skin weights made mirror-symmetric: each vertex's weights averaged with its
     mirror vertex's, bones swapped left for right.
 
     The cmu_mb rig's weights are not: 451 vertices differ from their mirror by more
     than 0.02 (up to 0.26), mostly on the shins and feet, so the left shin sensor
     (vertex 11353, 3.3% LeftFoot; its edge vertex 11372, 7.2%) followed the foot
-    and the right one did not. The mesh itself is symmetric (every vertex has a
-    mirror within 0.02 mm), so the averaged weights still sum to 1 and stay on the
-    bones that move that region.
+    and the right one did not. The mirror of a vertex is MakeHuman's (its
+    hm08.mirror table, which tools/place_open_sensors.py mirrors the sensors by);
+    the mesh is symmetric under it (every vertex within 0.02 mm of its mirror's
+    mirror image, asserted), so the averaged weights stay on the bones that move
+    that region.
     """
+    table = os.path.join(os.path.dirname(anny.__file__), "data/mpfb2/mesh_metadata/hm08.mirror")
+    mirror = {}
+    for line in open(table):
+        a, b, _ = line.split()
+        mirror[int(a)] = int(b)
+    local = {int(b): i for i, b in enumerate(base)}
+    partner = np.array([local[mirror[int(b)]] for b in base])
     mirrored = verts * np.array([-1.0, 1.0, 1.0])  # empose frame: the body's left is +X
-    partner = np.concatenate([
-        np.argmin(((verts[None] - mirrored[s:s + 1000, None]) ** 2).sum(-1), axis=1)
-        for s in range(0, len(verts), 1000)])
     gap = np.linalg.norm(verts[partner] - mirrored, axis=1).max()
     assert gap < 1e-4, f"the mesh is not mirror-symmetric: a vertex is {gap * 1000:.3f} mm from its mirror"
     assert np.all(partner[partner] == np.arange(len(verts))), "the mirror map is not an involution"
@@ -136,7 +142,7 @@ def symmetric_weights(W, verts, names):
     before = np.abs(W - Wm).max(1)
     S = 0.5 * (W + Wm)
     print(f"skin weights made symmetric: {(before > 0.02).sum()} vertices differed from their mirror by "
-          f"more than 0.02 (largest {before.max():.3f}); every vertex within {gap * 1000:.3f} mm of a mirror")
+          f"more than 0.02 (largest {before.max():.3f}); every vertex within {gap * 1000:.3f} mm of its mirror")
     return S / S.sum(1, keepdims=True)
 
 
@@ -210,7 +216,7 @@ def main():
 
     W = model.dense_vertex_bone_weights.numpy()[keep]
     W = W / W.sum(1, keepdims=True)
-    W = symmetric_weights(W, v_template, names)
+    W = symmetric_weights(W, v_template, base_idx[keep], names)
 
     # T-pose from the MakeHuman pose file: Blender Euler XYZ deltas in each bone's
     # rest frame, converted to empose's local rotations (parent-aligned, world axes).

@@ -9,20 +9,10 @@ use empose_body::BodyModel;
 use empose_math::Vec3;
 use std::collections::HashMap;
 
-/// The bone on the other side: LeftArm <-> RightArm, LHipJoint <-> RHipJoint.
+/// The joint on the other side, or the joint itself on the midline (the rule
+/// the mirroring augmentation uses).
 fn mirror_name(name: &str) -> String {
-    if let Some(rest) = name.strip_prefix("Left") {
-        return format!("Right{rest}");
-    }
-    if let Some(rest) = name.strip_prefix("Right") {
-        return format!("Left{rest}");
-    }
-    let mut c = name.chars();
-    match (c.next(), c.next()) {
-        (Some('L'), Some(n)) if n.is_uppercase() => format!("R{}", &name[1..]),
-        (Some('R'), Some(n)) if n.is_uppercase() => format!("L{}", &name[1..]),
-        _ => name.to_string(),
-    }
+    empose_motion::resample::mirror_name(name).unwrap_or_else(|| name.to_string())
 }
 
 /// Each vertex's mirror vertex (the body's left is +X) and the largest distance
