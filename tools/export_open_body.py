@@ -18,8 +18,9 @@ What it does
      vertices share the coefficients, so joints are exactly linear in shape.
   4. Rotates anny's Z-up, -Y-forward frame to empose's Y-up, +Z-forward frame
      (SMPL's), so the body's left is +X.
-  5. Makes the skin weights mirror-symmetric (each vertex's averaged with its
-     mirror vertex's, left and right bones swapped): the rig's own are not.
+  5. Makes the skeleton and the skin weights mirror-symmetric (each joint and
+     bone tail averaged with its mirror's, each vertex's weights with its mirror
+     vertex's, left and right bones swapped): the rig's own are not.
   6. Writes the SMPL-layout npz plus the extension keys (see docs/body-model.md).
   7. Writes a golden file: vertices and joints for random (shape, pose) pairs,
      evaluated by anny's own forward kinematics and skinning code on the exported
@@ -146,6 +147,32 @@ def symmetric_weights(W, verts, base, names):
     return S / S.sum(1, keepdims=True)
 
 
+def symmetric_skeleton(X, nv, names):
+    """Bone heads (the joints) and tails made mirror-symmetric in every sampled body.
+
+    X holds (vertices, heads, tails) per sample in the empose frame. Each head and
+    tail is averaged with the mirror image of its mirror bone's, so a bone on the
+    midline lands on it. The rig's are symmetric to 0.1 mm but for the upper neck
+    joint (Neck1), 1.75 mm left of the midline at the mean shape, which turned the
+    head about a point that far off centre. Done before the PCA, so the shape
+    directions of the joints are symmetric too.
+    """
+    nj = len(names)
+    swap = [names.index(mirror_name(n)) for n in names]
+    flip = np.array([-1.0, 1.0, 1.0])
+    X = X.copy()
+    for block in (slice(nv, nv + nj), slice(nv + nj, nv + 2 * nj)):
+        B = X[:, block]
+        S = 0.5 * (B + B[:, swap] * flip)
+        moved = np.linalg.norm(S - B, axis=-1).max(0)
+        worst = int(np.argmax(moved))
+        kind = "joint" if block.start == nv else "bone tail"
+        print(f"skeleton made symmetric: largest {kind} move {moved[worst] * 1000:.2f} mm ({names[worst]}); "
+              f"{(moved > 1e-4).sum()} moved by more than 0.1 mm")
+        X[:, block] = S
+    return X
+
+
 def savez_atomic(path, **arrays):
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
@@ -189,6 +216,7 @@ def main():
         chunks.append(np.concatenate([V[:, keep], H, T], axis=1))
     X = np.concatenate(chunks, 0)  # (N, P, 3), anny frame
     X = X @ C.T  # to empose frame
+    X = symmetric_skeleton(X, len(keep), names)
     n, P, _ = X.shape
     mean = X.mean(0)
     D = (X - mean).reshape(n, -1)

@@ -1,9 +1,9 @@
 //! The open body model is left-right symmetric: its mesh, its shape space, its
-//! joints (but for the rig's upper neck joint, 1.75 mm off the midline) and its
-//! skin weights. The cmu_mb rig's own skin weights are not (451
-//! vertices off by more than 0.02, up to 0.26: the left shin sensor followed the
-//! foot and the right one did not), so tools/export_open_body.py averages them
-//! with their mirror; these tests fail on the asset exported before that.
+//! joints and its skin weights. The cmu_mb rig's own are not (skin weights: 451
+//! vertices off by more than 0.02, up to 0.26, so the left shin sensor followed
+//! the foot and the right one did not; joints: the upper neck joint 0.87 mm off
+//! the midline), so tools/export_open_body.py averages each with its mirror;
+//! these tests fail on the assets exported before that.
 
 use empose_body::BodyModel;
 use empose_math::Vec3;
@@ -61,10 +61,7 @@ fn the_mesh_and_the_joints_mirror() {
     for (j, name) in m.joint_names.iter().enumerate() {
         let other = m.joint(&mirror_name(name)).unwrap_or_else(|| panic!("no mirror joint of {name}"));
         let (a, b) = (joints[j], joints[other]);
-        // The rig's upper neck joint sits 1.75 mm left of the midline at the mean
-        // shape (3.4 mm at these betas); known, not yet moved (docs/body-model.md).
-        let tolerance = if name == "Neck1" { 4e-3 } else { 1e-4 };
-        assert!((Vec3::new(-a.x, a.y, a.z) - b).norm() < tolerance, "{name} at {a:?}, its mirror at {b:?}");
+        assert!((Vec3::new(-a.x, a.y, a.z) - b).norm() < 1e-4, "{name} at {a:?}, its mirror at {b:?}");
     }
     let worst = (0..m.num_vertices())
         .map(|v| {
