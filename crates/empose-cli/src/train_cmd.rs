@@ -124,6 +124,11 @@ pub struct TrainArgs {
     /// samples drawn uniformly in [0, F], in the tracker's bursts (0: off).
     #[arg(long, default_value_t = 0.0)]
     drops: f64,
+    /// With --drops: each lossy sequence's bursts last on average a time drawn
+    /// log-uniformly from the tracker's own (50 ms) up to this many milliseconds,
+    /// so that sensors lost for a while are trained on (0: the tracker's).
+    #[arg(long, default_value_t = 0.0)]
+    drop_burst_ms: f64,
     /// Start from this checkpoint's weights (a fine-tune of the same network;
     /// the optimiser starts afresh). The run records it: a --resume gives it again,
     /// and then the weights come from the run's own state.
@@ -255,12 +260,16 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
         preset_share: a.subsets_preset_share,
         pose: a.pose_deg.to_radians(),
         drops: a.drops,
+        drop_burst_ms: a.drop_burst_ms,
     };
     if !(0.0..=0.9).contains(&a.drops) {
         bail!("--drops must be a share of the samples from 0 to 0.9, found {}", a.drops);
     }
     if a.drops > 0.0 && !o.em {
         bail!("--drops raises the EM tracker's packet loss: it needs --em");
+    }
+    if !(0.0..=60_000.0).contains(&a.drop_burst_ms) || (a.drop_burst_ms > 0.0 && a.drops == 0.0) {
+        bail!("--drop-burst-ms must be from 0 to 60000 ms and needs --drops, found {}", a.drop_burst_ms);
     }
     if !(0.0..=0.75).contains(&a.subsets_preset_share) {
         bail!(

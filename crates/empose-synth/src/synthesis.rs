@@ -258,6 +258,11 @@ pub struct Augment {
     /// ([`Augment::lossy`]; EM sensors only; 0: off).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub drops: f64,
+    /// With `drops`: each lossy sequence's mean burst lasts a time drawn
+    /// log-uniformly between the tracker's own and this many milliseconds, so
+    /// that outages longer than a packet burst are trained on (0: the tracker's).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub drop_burst_ms: f64,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -278,6 +283,7 @@ impl Default for Augment {
             preset_share: quarter(),
             pose: 0.0,
             drops: 0.0,
+            drop_burst_ms: 0.0,
         }
     }
 }
@@ -300,11 +306,24 @@ impl Augment {
     /// `pL / (pL + 1 - p)` missing; `p = f / (L (1 - f))` inverts it for small
     /// `p` (the rule of scripts/results.py's sweep) and loses a little more at
     /// large `f` (0.545 at 0.5 with `L` = 6). Never fewer bursts than configured.
+    /// With `drop_burst_ms`, `L` itself is drawn first (log-uniform from the
+    /// tracker's mean up to that duration) and the rate set for it, unless the
+    /// tracker's own bursts lose more.
     pub fn lossy(&self, config: &EmConfig, rng: &mut impl Rng) -> EmConfig {
         let mut c = *config;
         if self.drops > 0.0 && rng.random_bool(0.5) {
             let f = rng.random_range(0.0..self.drops);
-            c.burst_start_prob = c.burst_start_prob.max(f / (c.mean_burst_len * (1.0 - f)));
+            let longest = self.drop_burst_ms / 1000.0 * c.rate_hz;
+            if longest > c.mean_burst_len {
+                let len = rng.random_range(c.mean_burst_len.ln()..longest.ln()).exp();
+                let p = f / (len * (1.0 - f));
+                // Less lost than the tracker's own bursts lose: keep those.
+                if p * len > c.burst_start_prob * c.mean_burst_len {
+                    (c.mean_burst_len, c.burst_start_prob) = (len, p);
+                }
+            } else {
+                c.burst_start_prob = c.burst_start_prob.max(f / (c.mean_burst_len * (1.0 - f)));
+            }
         }
         c
     }
@@ -805,6 +824,54 @@ mod tests {
         assert!((4..=12).contains(&kept), "about half keep the tracker's loss: {kept} of 16");
         let mean = raised.iter().sum::<f64>() / raised.len() as f64;
         assert!((0.15..0.45).contains(&mean), "mean share missing {mean} (uniform in [0, 0.6]: 0.3) of {raised:?}");
+    }
+
+    #[test]
+    fn long_bursts_draw_their_length_and_keep_the_share_lost() {
+        let config = EmConfig::default();
+        let long = Augment { drops: 0.5, drop_burst_ms: 1000.0, ..Augment::default() };
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let mut lengths = Vec::new();
+        for _ in 0..2000 {
+            let c = long.lossy(&config, &mut rng);
+            if c.burst_start_prob == config.burst_start_prob {
+                assert_eq!(c.mean_burst_len, config.mean_burst_len, "a sequence kept as configured");
+                continue;
+            }
+            assert!((6.0..=120.0).contains(&c.mean_burst_len), "{}", c.mean_burst_len);
+            let f = c.mean_burst_len * c.burst_start_prob / (1.0 + c.mean_burst_len * c.burst_start_prob);
+            assert!(f < 0.5 + 1e-9, "share lost {f}: the rate follows the drawn length");
+            lengths.push(c.mean_burst_len);
+        }
+        lengths.sort_by(f64::total_cmp);
+        let median = lengths[lengths.len() / 2];
+        // log-uniform on [6, 120] samples: median sqrt(6 * 120) = 26.8
+        assert!((22.0..32.0).contains(&median), "median mean burst {median}");
+        assert!(lengths[lengths.len() / 20] < 8.0 && lengths[lengths.len() * 19 / 20] > 90.0, "spread");
+
+        // In sequences: the sensors stay lost for longer at the same share.
+        let (model, sensors, clip) = setup();
+        let em = Synthesis { em: Some(EmConfig::default()), ..Synthesis::default() };
+        let runs = |augment: Augment| {
+            let with = Synthesis { augment, ..em.clone() };
+            let s = sensors.rig.len();
+            let (mut lost, mut run_starts) = (0usize, 0usize);
+            for seed in 0..24u64 {
+                let q = with.sequence(&model, &sensors, &clip, 0.2, 60, seed).unwrap();
+                for i in 0..s {
+                    for f in 0..60 {
+                        if !q.mask[f * s + i] {
+                            lost += 1;
+                            run_starts += usize::from(f == 0 || q.mask[(f - 1) * s + i]);
+                        }
+                    }
+                }
+            }
+            lost as f64 / run_starts.max(1) as f64
+        };
+        let short = runs(Augment { drops: 0.5, ..Augment::default() });
+        let longer = runs(long);
+        assert!(longer > 2.5 * short, "mean outage {longer} frames against {short}");
     }
 
     #[test]

@@ -341,7 +341,11 @@ impl Trainer {
             cumulative,
             validation,
         };
-        let ahead_pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().ok();
+        let ahead_pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .map_err(|e| eprintln!("warning: no thread to synthesise batches ahead ({e}); they are made in turn"))
+            .ok();
         Ok(Self {
             data,
             vs,
@@ -398,7 +402,9 @@ impl Trainer {
                 let data = &self.data;
                 let ahead = scope.spawn(move || pool.install(|| data.batch(next)));
                 let losses = Self::learn(&self.data, &self.net, &mut self.adam, &mut self.profile, self.device, &batch);
-                self.ahead = ahead.join().ok().map(|b| (next, b));
+                // A panic while synthesising ahead is the step's own: raise it here.
+                let batch = ahead.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+                self.ahead = Some((next, batch));
                 losses
             }),
             _ => Self::learn(&self.data, &self.net, &mut self.adam, &mut self.profile, self.device, &batch),
