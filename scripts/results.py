@@ -646,7 +646,8 @@ def mark_stale(lines):
                   "were made left-right symmetric (2026-12-24, docs/body-model.md: the shin sensors moved by "
                   "0.5-1.8 mm and 0.4-1.0° on average on Bandai clips, 0.5-2.9 mm and 0.4-1.3° on CMU's); these runs' weights "
                   "are gone from the machine that regenerated this document, so they were not measured again. "
-                  "The unmarked rows are measured on the symmetric body.", ""]
+                  "The unmarked rows are measured on the body shipped now (its skin weights and, since "
+                  "2026-12-24's second export, its skeleton symmetric).", ""]
     return out[:2] + notes + out[2:]
 
 
