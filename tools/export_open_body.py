@@ -152,10 +152,11 @@ def symmetric_skeleton(X, nv, names):
 
     X holds (vertices, heads, tails) per sample in the empose frame. Each head and
     tail is averaged with the mirror image of its mirror bone's, so a bone on the
-    midline lands on it. The rig's are symmetric to 0.1 mm but for the upper neck
-    joint (Neck1), 1.75 mm left of the midline at the mean shape, which turned the
-    head about a point that far off centre. Done before the PCA, so the shape
-    directions of the joints are symmetric too.
+    midline lands on it. At the mean shape the rig's are symmetric within 0.1 mm
+    but for the upper neck joint (Neck1), 0.87 mm left of the midline (up to 4.8 mm
+    in the sampled bodies), which turned the head about a point that far off
+    centre. Done before the PCA, so the shape directions of the joints are
+    symmetric too.
     """
     nj = len(names)
     swap = [names.index(mirror_name(n)) for n in names]
