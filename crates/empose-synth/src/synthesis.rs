@@ -314,15 +314,15 @@ impl Augment {
         if self.drops > 0.0 && rng.random_bool(0.5) {
             let f = rng.random_range(0.0..self.drops);
             let longest = self.drop_burst_ms / 1000.0 * c.rate_hz;
-            if longest > c.mean_burst_len {
-                let len = rng.random_range(c.mean_burst_len.ln()..longest.ln()).exp();
-                let p = f / (len * (1.0 - f));
-                // Less lost than the tracker's own bursts lose: keep those.
-                if p * len > c.burst_start_prob * c.mean_burst_len {
-                    (c.mean_burst_len, c.burst_start_prob) = (len, p);
-                }
+            let len = if longest > c.mean_burst_len {
+                rng.random_range(c.mean_burst_len.ln()..longest.ln()).exp()
             } else {
-                c.burst_start_prob = c.burst_start_prob.max(f / (c.mean_burst_len * (1.0 - f)));
+                c.mean_burst_len
+            };
+            let p = f / (len * (1.0 - f));
+            // Less lost than the tracker's own bursts lose: keep those.
+            if p * len > c.burst_start_prob * c.mean_burst_len {
+                (c.mean_burst_len, c.burst_start_prob) = (len, p);
             }
         }
         c
@@ -839,8 +839,10 @@ mod tests {
                 continue;
             }
             assert!((6.0..=120.0).contains(&c.mean_burst_len), "{}", c.mean_burst_len);
-            let f = c.mean_burst_len * c.burst_start_prob / (1.0 + c.mean_burst_len * c.burst_start_prob);
-            assert!(f < 0.5 + 1e-9, "share lost {f}: the rate follows the drawn length");
+            let (l, p) = (c.mean_burst_len, c.burst_start_prob);
+            let f = p * l / (p * l + 1.0 - p);
+            // at most the drawn 0.5, plus the little more the shortest bursts lose (0.545 at `L` = 6)
+            assert!(f < 0.546, "share lost {f}: the rate follows the drawn length");
             lengths.push(c.mean_burst_len);
         }
         lengths.sort_by(f64::total_cmp);
