@@ -169,10 +169,11 @@ AS_RUN = " as run"
 
 def as_trained(ckpt):
     """`eval` flags that run a checkpoint as the paper's models run: each frame's own shape estimate and
-    the learned gradient steps it was trained with (docs/estimator.md, "The shape, pooled")."""
+    the learned gradient steps it was trained with, each in full (docs/estimator.md, "The shape, pooled",
+    "Backtracking"). Measurements made before backtracking existed ran so without the flag."""
     cfg = os.path.join(ckpt, "config.json")
     steps = ["--lgd-steps", str(json.load(open(cfg))["sizes"]["iterations"])] if os.path.exists(cfg) else []
-    return ["--per-frame-shape"] + steps
+    return ["--per-frame-shape", "--no-backtrack"] + steps
 
 
 def measure_model(a, measured, all_cmu, name, ckpt, results, bench):
@@ -188,7 +189,10 @@ def measure_model(a, measured, all_cmu, name, ckpt, results, bench):
     if name.startswith("lgd-rnn") or name.startswith("shipped"):
         args = ["eval", "--checkpoint", ckpt, "--data"] + all_cmu + ["--json", "--seed", "7", "--em"] + pin
         results[(name, "cmu-all")] = measured(f"{name}-cmu-all-em", ckpt, args)
-    bench[name] = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
+    timed = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
+    # `bench infer` times the default (backtracking) and every step in full; a pinned row runs the latter.
+    # (A bench measured before backtracking has no "full_steps": its figures are full steps.)
+    bench[name] = timed if name.endswith(AS_RUN) else timed.get("full_steps", timed)
 
 
 def short_name(sensor):
@@ -513,13 +517,14 @@ def main():
         "(2026-12-24) ran beside a CI run and another evaluation: below what a fit does alone (220-270",
         "frames/s, docs/fit.md). Every figure x ± y is the mean and the standard deviation over the scored frames",
         "(the paper's ±). Every learned row runs as the paper's models do, each frame reporting its own",
-        "shape and running the learned gradient steps it was trained with (`eval --per-frame-shape",
-        "--lgd-steps N`), except the rows \"shipped ... as run\": the shipped models as `empose` runs them by",
-        "default, the shape pooled causally over the sequence and each checkpoint's own inference steps",
-        "(docs/estimator.md, \"The shape, pooled over the sequence\"). Their speed columns come from",
+        "shape and running the learned gradient steps it was trained with, each in full (`eval --per-frame-shape",
+        "--no-backtrack --lgd-steps N`), except the rows \"shipped ... as run\": the shipped models as `empose` runs them by",
+        "default, the shape pooled causally over the sequence, each checkpoint's own inference steps, each step",
+        "taken only as far as it does not raise L_r (docs/estimator.md, \"The shape, pooled over the sequence\",",
+        "\"Backtracking\"). Their speed columns come from",
         "another run than the rows above them (same weights for 12 sensors), so the difference there is",
-        "the host's: pooling adds a running mean of the shape per frame; the 6-sensor model's third",
-        "learned step adds one more step's work.",
+        "the host's: pooling adds a running mean of the shape per frame, backtracking an evaluation of L_r",
+        "per step and one per rejected try; the 6-sensor model's third learned step adds one more step's work.",
         "",
     ] + table1 + prior_section(a, measured) + [
         "",

@@ -41,6 +41,8 @@ fn print_infer(v: &serde_json::Value) {
         v["offline_frames"]
     );
     print_rows(v);
+    println!("  the same with every learned step in full, as trained (no backtracking; timed in turn):");
+    print_rows(&v["full_steps"]);
     if v["int8"].is_object() {
         println!(
             "  the same with int8 weights ({} kernel; timed in turn with the above):",
@@ -140,7 +142,8 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
     let est = est.with_offsets(seq.offsets.clone())?;
     // The weights as stored and, with --int8, their int8 copy: their timings
     // alternate, so a ratio between them holds on a shared machine.
-    let mut variants = vec![est.clone()];
+    // and every learned step in full (no backtracking), so that what backtracking costs is a ratio too.
+    let mut variants = vec![est.clone(), est.clone().backtracking(false)];
     if int8 {
         variants.push(est.clone().int8());
     }
@@ -231,7 +234,8 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
     for (key, value) in rows[0].as_object().into_iter().flatten() {
         v[key] = value.clone();
     }
-    if let Some(q) = rows.get(1) {
+    v["full_steps"] = rows[1].clone();
+    if let Some(q) = rows.get(2) {
         v["int8"] = q.clone();
         v["int8"]["kernel"] = empose_nn::int8_kernel().into();
     }

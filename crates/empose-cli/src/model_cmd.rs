@@ -32,12 +32,18 @@ pub struct RunOptions {
     /// (`inference_iterations` in its config.json, else as many as it was trained with).
     #[arg(long, value_parser = clap::value_parser!(u64).range(0..=empose_model::config::MAX_STEPS as u64))]
     pub lgd_steps: Option<u64>,
+    /// Take every learned step in full, as trained (Eq. 5), instead of shortening or
+    /// skipping a step where it would raise L_r (docs/estimator.md, "Backtracking").
+    #[arg(long)]
+    pub no_backtrack: bool,
 }
 
 impl RunOptions {
     /// `est` set up to run so.
     pub fn apply(self, est: Estimator) -> Result<Estimator> {
-        let mut est = est.shape(if self.per_frame_shape { ShapeMode::PerFrame } else { ShapeMode::Pooled });
+        let mut est = est
+            .shape(if self.per_frame_shape { ShapeMode::PerFrame } else { ShapeMode::Pooled })
+            .backtracking(!self.no_backtrack);
         if let Some(n) = self.lgd_steps {
             est = est.lgd_steps_at_inference(n as usize)?;
         }

@@ -52,7 +52,7 @@ fn eval_draws_several_wearers_per_clip_and_scores_each_clip() {
 }
 
 #[test]
-fn eval_runs_the_asked_learned_steps_and_pools_the_shape_unless_told_not_to() {
+fn eval_runs_the_asked_learned_steps_backtracks_and_pools_the_shape_unless_told_not_to() {
     let run = |extra: &[&str]| {
         let mut args = vec!["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--em", "--causal", "--json"];
         args.extend_from_slice(extra);
@@ -62,6 +62,8 @@ fn eval_runs_the_asked_learned_steps_and_pools_the_shape_unless_told_not_to() {
     assert!(pooled.is_finite() && own.is_finite() && pooled != own, "{pooled} {own}");
     // No learned step at all is the RNN's initial estimate: another score.
     assert_ne!(run(&["--lgd-steps", "0"]), pooled);
+    // Every step in full, as trained, instead of backtracking on L_r: another score.
+    assert_ne!(run(&["--no-backtrack"]), pooled);
     let (ok, _, err) = empose(&["eval", "--checkpoint", TINY, "--data", DEMO_CLIP, "--lgd-steps", "65"]);
     assert!(!ok && err.contains("--lgd-steps"), "{err}");
 }
@@ -189,7 +191,7 @@ fn bench_infer_json() {
     assert!(v.get("int8").is_none() && v["streams"].as_array().unwrap().is_empty());
     // Many streams at once, and the int8 copy beside the weights as stored.
     let v = json(&["bench", "infer", "--checkpoint", TINY, "--frames", "100", "--streams", "1,3", "--int8", "--json"]);
-    for rows in [&v, &v["int8"]] {
+    for rows in [&v, &v["int8"], &v["full_steps"]] {
         let streams = rows["streams"].as_array().unwrap();
         assert_eq!(streams.iter().map(|r| r["count"].as_u64().unwrap()).collect::<Vec<_>>(), vec![1, 3]);
         for r in streams {

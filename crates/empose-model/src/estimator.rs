@@ -36,6 +36,9 @@ pub struct Estimator {
     bit_exact: bool,
     /// Whether beta is each frame's own or pooled over the sequence.
     shape: ShapeMode,
+    /// Whether a learned step is shortened or skipped where it would raise L_r
+    /// ([`Self::backtracking`]).
+    backtrack: bool,
 }
 
 /// Reusable buffers of rows of frames through the networks: the heads' and the
@@ -50,6 +53,47 @@ pub(crate) struct StepBuffers {
 
 /// The recurrent features of a recording: frames x width, and the width.
 type Features = (Vec<f32>, usize);
+
+/// Step lengths a backtracking step tries in turn, as fractions of the learned
+/// step (`Estimator::backtracking`): where a quarter of it still raises L_r, a
+/// smaller one did no better on the validation clips (docs/estimator.md).
+pub const BACKTRACK_TRIES: [f32; 3] = [1.0, 0.5, 0.25];
+
+/// One backtracking step of one frame: `params + t alpha delta` for the first `t`
+/// of [`BACKTRACK_TRIES`] at which L_r is no higher than `loss` (L_r at `params`),
+/// else `params` unchanged. Returns L_r at the new `params` and leaves its
+/// gradient in `grad` (which holds the gradient at `params` on entry), so that
+/// the next step needs no evaluation of its own.
+#[allow(clippy::too_many_arguments)]
+fn backtrack(
+    gradient: &LgdGradient<'_>,
+    frame: &Normalised,
+    alpha: f32,
+    delta: &[f32],
+    params: &mut [f32],
+    loss: f64,
+    grad: &mut [f32],
+    scratch: &mut Scratch,
+) -> f64 {
+    let (mut trial, mut trial_grad) = (std::mem::take(&mut scratch.trial), std::mem::take(&mut scratch.trial_grad));
+    trial.resize(params.len(), 0.0);
+    trial_grad.resize(grad.len(), 0.0);
+    let mut result = loss;
+    for t in BACKTRACK_TRIES {
+        for ((x, p), dp) in trial.iter_mut().zip(params.iter()).zip(delta) {
+            *x = p + t * alpha * dp;
+        }
+        let l = gradient.evaluate(&trial, &frame.measured, &frame.mask, scratch, &mut trial_grad).0;
+        if l <= loss {
+            params.copy_from_slice(&trial);
+            grad.copy_from_slice(&trial_grad);
+            result = l;
+            break;
+        }
+    }
+    (scratch.trial, scratch.trial_grad) = (trial, trial_grad);
+    result
+}
 
 /// Frames per block of the batched estimate: enough rows for the matrix products
 /// to run near the cores' speed, few enough for blocks to share the cores.
@@ -100,6 +144,7 @@ impl Estimator {
             offsets: Vec::new(),
             bit_exact: false,
             shape: ShapeMode::default(),
+            backtrack: true,
         })
     }
 
@@ -138,6 +183,16 @@ impl Estimator {
     /// over the sequence ([`crate::shape`]).
     pub fn shape(mut self, mode: ShapeMode) -> Self {
         self.shape = mode;
+        self
+    }
+
+    /// Takes each learned step at inference only as far as L_r does not rise
+    /// (`true`, the default): the full step, else half, else a quarter, else none
+    /// ([`BACKTRACK_TRIES`]); `false` runs Eq. 5 as trained, every step in full.
+    /// A learned step overshoots on some frames, most on motion unlike the
+    /// training data; measured in docs/estimator.md ("Backtracking").
+    pub fn backtracking(mut self, on: bool) -> Self {
+        self.backtrack = on;
         self
     }
 
@@ -214,6 +269,32 @@ impl Estimator {
         input.resize(rows * stride, 0.0);
         delta.resize(rows * n, 0.0);
         let (gradient, alpha) = (self.gradient(), self.config.sizes.alpha);
+        if self.backtrack {
+            let mut losses = std::mem::take(&mut scratch.losses);
+            losses.clear();
+            for (r, frame) in frames.iter().enumerate() {
+                let (row, omega) = (&mut input[r * stride..(r + 1) * stride], &params[r * n..(r + 1) * n]);
+                let grad = &mut row[d + n..];
+                losses.push(gradient.evaluate(omega, &frame.measured, &frame.mask, scratch, grad).0);
+            }
+            for _ in 0..steps {
+                for (r, frame) in frames.iter().enumerate() {
+                    let row = &mut input[r * stride..(r + 1) * stride];
+                    row[..d].copy_from_slice(&frame.x);
+                    row[d..d + n].copy_from_slice(&params[r * n..(r + 1) * n]);
+                }
+                step.pose.forward_rows((&input, stride), rows, (&mut delta, n), &mut act);
+                step.shape.forward_rows((&input, stride), rows, (&mut delta[pl..], n), &mut act);
+                for (r, frame) in frames.iter().enumerate() {
+                    let (p, dp) = (&mut params[r * n..(r + 1) * n], &delta[r * n..(r + 1) * n]);
+                    let grad = &mut input[r * stride + d + n..(r + 1) * stride];
+                    losses[r] = backtrack(&gradient, frame, alpha, dp, p, losses[r], grad, scratch);
+                }
+            }
+            scratch.losses = losses;
+            scratch.step = StepBuffers { act, input, delta };
+            return;
+        }
         for _ in 0..steps {
             for (r, frame) in frames.iter().enumerate() {
                 let (row, omega) = (&mut input[r * stride..(r + 1) * stride], &params[r * n..(r + 1) * n]);

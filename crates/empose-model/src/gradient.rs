@@ -27,6 +27,11 @@ pub struct Scratch {
     shifted: Vec<SensorReading>,
     kin: Kinematics,
     force: Vec<Vec3>,
+    /// A backtracking step's L_r per row, trial Omega and trial gradient
+    /// (`Estimator::backtracking`).
+    pub(crate) losses: Vec<f64>,
+    pub(crate) trial: Vec<f32>,
+    pub(crate) trial_grad: Vec<f32>,
 }
 
 impl Scratch {

@@ -58,7 +58,8 @@ fn rust_inference_equals_tch_forward_for_every_architecture() {
         }
         let dir = tempfile::tempdir().unwrap();
         t.export(dir.path()).unwrap();
-        let est = Estimator::load(dir.path(), t.data.model.clone()).unwrap();
+        // Eq. 5 as trained: every step in full.
+        let est = Estimator::load(dir.path(), t.data.model.clone()).unwrap().backtracking(false);
         let seq = t.synthesize(0, 40, 11).unwrap();
         let prepared = t.prepare(&seq);
         let estimates = tch_estimates(&mut t, &prepared);
