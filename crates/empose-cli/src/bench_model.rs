@@ -140,9 +140,9 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
     let rec = synthesis.recording(&model, &sensors, &clip, 1)?;
     let seq = EvalSequence::from_recording(&rec, &est.config.sensors, &model, synthesis.fps, false)?;
     let est = est.with_offsets(seq.offsets.clone())?;
-    // The weights as stored and, with --int8, their int8 copy: their timings
-    // alternate, so a ratio between them holds on a shared machine.
-    // and every learned step in full (no backtracking), so that what backtracking costs is a ratio too.
+    // The estimator as run, the same with every learned step in full (no
+    // backtracking) and, with --int8, its int8 copy: their timings alternate,
+    // so a ratio between them holds on a shared machine.
     let mut variants = vec![est.clone(), est.clone().backtracking(false)];
     if int8 {
         variants.push(est.clone().int8());

@@ -57,7 +57,7 @@ type Features = (Vec<f32>, usize);
 /// Step lengths a backtracking step tries in turn, as fractions of the learned
 /// step (`Estimator::backtracking`): where a quarter of it still raises L_r, a
 /// smaller one did no better on the validation clips (docs/estimator.md).
-pub const BACKTRACK_TRIES: [f32; 3] = [1.0, 0.5, 0.25];
+pub(crate) const BACKTRACK_TRIES: [f32; 3] = [1.0, 0.5, 0.25];
 
 /// One backtracking step of one frame: `params + t alpha delta` for the first `t`
 /// of [`BACKTRACK_TRIES`] at which L_r is no higher than `loss` (L_r at `params`),
@@ -187,8 +187,8 @@ impl Estimator {
     }
 
     /// Takes each learned step at inference only as far as L_r does not rise
-    /// (`true`, the default): the full step, else half, else a quarter, else none
-    /// ([`BACKTRACK_TRIES`]); `false` runs Eq. 5 as trained, every step in full.
+    /// (`true`, the default): the full step, else half, else a quarter, else none;
+    /// `false` runs Eq. 5 as trained, every step in full.
     /// A learned step overshoots on some frames, most on motion unlike the
     /// training data; measured in docs/estimator.md ("Backtracking").
     pub fn backtracking(mut self, on: bool) -> Self {
@@ -250,15 +250,17 @@ impl Estimator {
     }
 
     /// One learned gradient step (Eq. 5), `Omega + alpha N(x, Omega, dL_r/dOmega)`,
-    /// on one frame, in place; nothing for architectures without LGD.
+    /// on one frame, in place, backtracked unless [`Self::backtracking`] is off;
+    /// nothing for architectures without LGD.
     pub fn lgd_step(&self, frame: &Normalised, params: &mut [f32], scratch: &mut Scratch) {
         self.lgd_steps(std::slice::from_ref(frame), params, 1, scratch);
     }
 
     /// `steps` learned gradient steps (Eq. 5) on rows of frames (`params`: rows x
     /// |Omega|, in place): each frame's input `[x, Omega, dL_r/dOmega]` built in
-    /// turn, the pose and shape MLPs run over all rows at once. With one row it
-    /// is a stream's arithmetic.
+    /// turn, the pose and shape MLPs run over all rows at once, each row's step
+    /// then backtracked on its own ([`backtrack`]) unless backtracking is off. With
+    /// one row it is a stream's arithmetic.
     fn lgd_steps(&self, frames: &[Normalised], params: &mut [f32], steps: usize, scratch: &mut Scratch) {
         let Some(step) = &self.net.step else { return };
         let rows = frames.len();
