@@ -41,8 +41,10 @@ fn print_infer(v: &serde_json::Value) {
         v["offline_frames"]
     );
     print_rows(v);
-    println!("  the same with every learned step in full, as trained (no backtracking; timed in turn):");
-    print_rows(&v["full_steps"]);
+    if v["full_steps"].is_object() {
+        println!("  the same with every learned step in full, as trained (no backtracking; timed in turn):");
+        print_rows(&v["full_steps"]);
+    }
     if v["int8"].is_object() {
         println!(
             "  the same with int8 weights ({} kernel; timed in turn with the above):",
@@ -140,10 +142,14 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
     let rec = synthesis.recording(&model, &sensors, &clip, 1)?;
     let seq = EvalSequence::from_recording(&rec, &est.config.sensors, &model, synthesis.fps, false)?;
     let est = est.with_offsets(seq.offsets.clone())?;
-    // The estimator as run, the same with every learned step in full (no
-    // backtracking) and, with --int8, its int8 copy: their timings alternate,
-    // so a ratio between them holds on a shared machine.
-    let mut variants = vec![est.clone(), est.clone().backtracking(false)];
+    // The estimator as run, for LGD architectures the same with every learned
+    // step in full (no backtracking) and, with --int8, its int8 copy: their
+    // timings alternate, so a ratio between them holds on a shared machine.
+    let lgd = est.config.arch.uses_lgd();
+    let mut variants = vec![est.clone()];
+    if lgd {
+        variants.push(est.clone().backtracking(false));
+    }
     if int8 {
         variants.push(est.clone().int8());
     }
@@ -234,8 +240,10 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
     for (key, value) in rows[0].as_object().into_iter().flatten() {
         v[key] = value.clone();
     }
-    v["full_steps"] = rows[1].clone();
-    if let Some(q) = rows.get(2) {
+    if lgd {
+        v["full_steps"] = rows[1].clone();
+    }
+    if let Some(q) = rows.get(1 + usize::from(lgd)) {
         v["int8"] = q.clone();
         v["int8"]["kernel"] = empose_nn::int8_kernel().into();
     }

@@ -56,7 +56,7 @@ type Features = (Vec<f32>, usize);
 
 /// Step lengths a backtracking step tries in turn, as fractions of the learned
 /// step (`Estimator::backtracking`): where a quarter of it still raises L_r, a
-/// smaller one did no better on the validation clips (docs/estimator.md).
+/// smaller one did no better on the validation clips (12 sensors; docs/estimator.md).
 pub(crate) const BACKTRACK_TRIES: [f32; 3] = [1.0, 0.5, 0.25];
 
 /// One backtracking step of one frame: `params + t alpha delta` for the first `t`
@@ -271,45 +271,37 @@ impl Estimator {
         input.resize(rows * stride, 0.0);
         delta.resize(rows * n, 0.0);
         let (gradient, alpha) = (self.gradient(), self.config.sizes.alpha);
-        if self.backtrack {
-            let mut losses = std::mem::take(&mut scratch.losses);
-            losses.clear();
-            for (r, frame) in frames.iter().enumerate() {
-                let (row, omega) = (&mut input[r * stride..(r + 1) * stride], &params[r * n..(r + 1) * n]);
-                let grad = &mut row[d + n..];
-                losses.push(gradient.evaluate(omega, &frame.measured, &frame.mask, scratch, grad).0);
-            }
-            for _ in 0..steps {
-                for (r, frame) in frames.iter().enumerate() {
-                    let row = &mut input[r * stride..(r + 1) * stride];
-                    row[..d].copy_from_slice(&frame.x);
-                    row[d..d + n].copy_from_slice(&params[r * n..(r + 1) * n]);
-                }
-                step.pose.forward_rows((&input, stride), rows, (&mut delta, n), &mut act);
-                step.shape.forward_rows((&input, stride), rows, (&mut delta[pl..], n), &mut act);
-                for (r, frame) in frames.iter().enumerate() {
-                    let (p, dp) = (&mut params[r * n..(r + 1) * n], &delta[r * n..(r + 1) * n]);
-                    let grad = &mut input[r * stride + d + n..(r + 1) * stride];
-                    losses[r] = backtrack(&gradient, frame, alpha, dp, p, losses[r], grad, scratch);
-                }
-            }
-            scratch.losses = losses;
-            scratch.step = StepBuffers { act, input, delta };
-            return;
+        // Each row's gradient input sits in its row of `input` from one step to the
+        // next: at the start, then wherever a step leaves Omega.
+        let mut losses = std::mem::take(&mut scratch.losses);
+        losses.clear();
+        for (r, frame) in frames.iter().enumerate().filter(|_| steps > 0) {
+            let (row, omega) = (&mut input[r * stride..(r + 1) * stride], &params[r * n..(r + 1) * n]);
+            losses.push(gradient.evaluate(omega, &frame.measured, &frame.mask, scratch, &mut row[d + n..]).0);
         }
-        for _ in 0..steps {
+        for k in 0..steps {
             for (r, frame) in frames.iter().enumerate() {
-                let (row, omega) = (&mut input[r * stride..(r + 1) * stride], &params[r * n..(r + 1) * n]);
+                let row = &mut input[r * stride..(r + 1) * stride];
                 row[..d].copy_from_slice(&frame.x);
-                row[d..d + n].copy_from_slice(omega);
-                gradient.evaluate(omega, &frame.measured, &frame.mask, scratch, &mut row[d + n..]);
+                row[d..d + n].copy_from_slice(&params[r * n..(r + 1) * n]);
             }
             step.pose.forward_rows((&input, stride), rows, (&mut delta, n), &mut act);
             step.shape.forward_rows((&input, stride), rows, (&mut delta[pl..], n), &mut act);
-            for (p, delta) in params.iter_mut().zip(delta.iter()) {
-                *p += alpha * delta;
+            for (r, frame) in frames.iter().enumerate() {
+                let (p, dp) = (&mut params[r * n..(r + 1) * n], &delta[r * n..(r + 1) * n]);
+                let grad = &mut input[r * stride + d + n..(r + 1) * stride];
+                if self.backtrack {
+                    losses[r] = backtrack(&gradient, frame, alpha, dp, p, losses[r], grad, scratch);
+                } else {
+                    p.iter_mut().zip(dp).for_each(|(p, dp)| *p += alpha * dp);
+                    // Eq. 5 in full needs L_r only as the next step's input.
+                    if k + 1 < steps {
+                        gradient.evaluate(p, &frame.measured, &frame.mask, scratch, grad);
+                    }
+                }
             }
         }
+        scratch.losses = losses;
         scratch.step = StepBuffers { act, input, delta };
     }
 
@@ -589,3 +581,7 @@ impl Stream<'_> {
         }
     }
 }
+
+#[cfg(test)]
+#[path = "estimator_tests.rs"]
+mod tests;
