@@ -220,12 +220,14 @@ fn the_converted_ballet_take_loses_its_candy_wrapper_arm_in_the_twist_repair() {
     assert!(field(&fixed, "outside_limits_frac_repaired") < 0.25, "{fixed}");
     assert!(field(&fixed, "twist_repair_frac") > 0.5, "{fixed}");
     assert_eq!(fixed["worst_limit_joint_repaired"], "RightFoot", "{fixed}");
-    // Same joint positions, frame for frame.
+    // Same joint positions, frame for frame, to the rounding of the files and of
+    // this skeleton against the import's (the repair in memory moves no joint by
+    // more than 1e-9 m: `the_twist_repair_is_a_steady_function_of_its_input`).
     let (_, t) = open_target();
     let n = raw.joint_names.len();
     let (a, b) = (joint_positions(&t, &raw.poses, n), joint_positions(&t, &repaired.poses, n));
     let moved = a.iter().zip(&b).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
-    assert!(moved < 1e-5, "a joint moved {moved} m");
+    assert!(moved < 5e-5, "a joint moved {moved} m");
 }
 
 #[test]
@@ -345,6 +347,65 @@ fn candy_wrapper(t: &TargetSkeleton, twist: impl Fn(usize) -> f64) -> (Vec<Vec3>
         frame[hand] = rotation::log(&(turn(b_fore, -d) * lh));
     }
     (clip.poses, wrapped, n)
+}
+
+#[test]
+fn the_twist_repair_is_a_steady_function_of_its_input() {
+    // CMU 001_14 (climbing) as retargeted: the right forearm and hand twist near
+    // half a turn, where a search that follows the clip frame by frame settled on
+    // another branch for input perturbed by 6e-9 rad and turned the hand by 122°.
+    let Some(src) = shared("cmu-iclone/bvh/001_14.bvh.gz") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("raw.npz");
+    let args = ["motion", "import", src.to_str().unwrap(), "--out", out.to_str().unwrap(), "--no-twist-repair"];
+    let (ok, _, stderr) = empose(&args);
+    assert!(ok, "{stderr}");
+    let raw = empose_motion::MotionClip::read(&out).unwrap();
+    let (_, t) = open_target();
+    let limits = JointLimits::open_model(&t).unwrap();
+    let repair = empose_motion::TwistRepair::new(&limits, &t);
+    let n = raw.joint_names.len();
+    let repaired = |scale: f64| {
+        let mut p: Vec<Vec3> = raw
+            .poses
+            .iter()
+            .enumerate()
+            .map(|(i, v)| v + Vec3::new((i as f64 * 1.7).sin(), (i as f64 * 2.3).cos(), (i as f64 * 0.9).sin()) * scale)
+            .collect();
+        repair.repair_poses(&mut p, n);
+        p
+    };
+    let (a, b) = (repaired(0.0), repaired(6e-9));
+    let (c, d) = (repaired(6e-7), repaired(1e-5));
+    // Largest difference of any joint's local rotation, degrees, and frames over 1°.
+    let differ = |x: &[Vec3], y: &[Vec3]| {
+        let per_frame: Vec<f64> = x
+            .chunks_exact(n)
+            .zip(y.chunks_exact(n))
+            .map(|(f, g)| {
+                f.iter()
+                    .zip(g)
+                    .map(|(p, q)| rotation::log(&(rotation::exp(p).transpose() * rotation::exp(q))).norm().to_degrees())
+                    .fold(0.0, f64::max)
+            })
+            .collect();
+        (per_frame.iter().copied().fold(0.0, f64::max), per_frame.iter().filter(|e| **e > 1.0).count())
+    };
+    for (name, other) in [("6e-9", &b), ("6e-7", &c), ("1e-5", &d)] {
+        let (worst, frames) = differ(&a, other);
+        eprintln!("perturbed by {name} rad: up to {worst:.4}°, {frames} frames over 1°");
+        // The finest grid is 0.1°: a perturbation may move a turn by a step of it.
+        assert!(worst < 0.25 && frames == 0, "perturbed by {name} rad: up to {worst:.2}°, {frames} frames over 1°");
+    }
+    // And it still repairs: the raw take is outside on most frames, the repaired one
+    // only where the source's joint positions put it (11.8%; the beam search of
+    // 2026-12 left 15.8%).
+    let (before, after) = (limits.report_poses(&raw.poses, n), limits.report_poses(&a, n));
+    eprintln!("outside the limits: {:.4} as retargeted, {:.4} repaired", before.outside_frac, after.outside_frac);
+    assert!(before.outside_frac > 0.5 && after.outside_frac < 0.13, "{before:?} -> {after:?}");
+    let (p0, p1) = (joint_positions(&t, &raw.poses, n), joint_positions(&t, &a, n));
+    let moved = p0.iter().zip(&p1).map(|(x, y)| (x - y).norm()).fold(0.0, f64::max);
+    assert!(moved < 1e-9, "a joint moved {moved} m");
 }
 
 fn joint_positions(t: &TargetSkeleton, poses: &[Vec3], n: usize) -> Vec<Vec3> {

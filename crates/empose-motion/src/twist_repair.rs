@@ -15,36 +15,50 @@
 //! bone in `k`'s rest frame. All joints of a chain but the last get a `delta`;
 //! the last keeps its world rotation.
 //!
-//! Which turns: per frame, those that minimise the degrees outside the limits
-//! (a tiny `|delta|^2` breaks ties, so an outside frame moves just inside). A
-//! frame inside the limits whose neighbours need no turn is left exactly as it
-//! is. Over time a beam search keeps a few candidates per frame (no turn, the
-//! previous frame's turns carried over, a fresh search) and scores each by its
-//! cheapest path, jumps between frames included, so that the output stays
-//! continuous when a twist passes half a turn; a smoothing pass then spreads
-//! what the limits pushed over the neighbouring frames.
+//! Which turns: those of the cheapest path over the whole clip, the cost of a
+//! frame being the degrees outside the limits ([`OUTSIDE_WEIGHT`] each; a small
+//! `|delta|^2` term breaks ties, so an outside frame moves just inside) and a
+//! jump between frames costing [`JUMP_WEIGHT`] per squared degree. The path is found by dynamic programming
+//! (Viterbi) over a grid of turns: first the whole circle in 10° steps, so that
+//! the branch on which a twist passes half a turn is chosen over the whole clip
+//! and not frame by frame, then in 1° and 0.1° steps within 10 steps of the
+//! coarser path. Each level is solved exactly on its grid, so the result is a
+//! steady function of the input: a tiny change of the rotations can change it
+//! only where two paths on a grid cost the same to rounding. The jump is a squared distance, so
+//! the minimum over the previous frame's turns is a distance transform, linear in
+//! the grid's size per axis. Frames further than [`PAD_FRAMES`] from any frame
+//! outside the limits are left exactly as they are.
 
 use empose_math::{rotation, Mat3, Vec3};
 
 use crate::anatomy::JointLimits;
 use crate::retarget::TargetSkeleton;
 
-/// Weight of `|delta|^2` (degrees) against degrees outside the limits: only a
-/// tie-break among turns that are inside (a half turn of every bone costs 1°).
-const NORM_WEIGHT: f64 = 1e-5;
-/// Cost of a jump between frames, per squared degree of turn: a 10° jump
-/// weighs as 30° outside the limits in one frame. Measured on the CMU takes, 0.1
-/// let the path jump by up to 40° a frame, 1.0 left a wrap in the tests outside.
+/// Cost of a degree outside the limits in one frame. Against [`JUMP_WEIGHT`]: a
+/// 10° jump costs as much as 10° outside. Measured on the tests and the CMU
+/// takes: at 1 the cheapest path cuts the corner where a wrap peaks (the test's
+/// arm up to 8° outside on 7% of its frames, to move less); at 10 or 100, where
+/// no turn brings a joint inside, it chases small gains with jumps (frames whose
+/// largest step grows by over 10° against the source's: 139 at 10, 206 at 100,
+/// 62 at 3).
+const OUTSIDE_WEIGHT: f64 = 3.0;
+/// Weight of `|delta|^2` (degrees): only a tie-break among turns that are inside.
+const NORM_WEIGHT: f64 = 1e-4;
+/// Cost of a jump between frames, per squared degree of turn.
 const JUMP_WEIGHT: f64 = 0.3;
-/// Fastest easing of a carried turn back towards none, degrees per frame.
-const EASE_DEG: f64 = 2.0;
-/// Smoothing sweeps over a path of turns (a push spreads over about their square root in frames).
-const SMOOTH_SWEEPS: usize = 100;
-/// Candidate turns kept per frame.
-const MAX_CANDIDATES: usize = 6;
-/// The search aims this far inside the limits, so that where it stops (within its
-/// last step) is inside them.
-const MARGIN_DEG: f64 = 0.5;
+/// The grid's unit: every turn is a whole number of these.
+const UNIT_DEG: f64 = 0.1;
+/// The coarsest grid's step over the whole circle, in units.
+const COARSE_STEP: i64 = 100;
+/// The finer grids: their step (units) and how many steps either side of the coarser path they reach.
+const FINE_LEVELS: [(i64, i64); 2] = [(10, 10), (1, 10)];
+/// A full turn, in units.
+const TURN: i64 = 3600;
+/// Frames before and after a frame outside the limits over which a path may ease its turns in and out.
+const PAD_FRAMES: usize = 90;
+/// The search aims this far inside the limits (for turned joints), so that
+/// rounding in writing the rotations back leaves them inside.
+const MARGIN_DEG: f64 = 0.05;
 
 /// One twist chain: its joints and each moved bone's direction in its rest frame.
 #[derive(Debug, Clone)]
@@ -124,87 +138,90 @@ impl<'a> TwistRepair<'a> {
         report
     }
 
-    /// The turns (degrees) of one chain in every frame, by a beam search over time:
-    /// each frame's candidates are no turn, the previous frame's candidates followed
-    /// and (where the frame is outside) a fresh search; each is scored by its
-    /// cheapest path so far, a jump between frames costing [`JUMP_WEIGHT`] per
-    /// squared degree, and the cheapest [`MAX_CANDIDATES`] are kept.
+    /// The turns (degrees) of one chain in every frame: zero away from frames
+    /// outside the limits, the cheapest path over each stretch that holds some.
     fn chain_turns(&self, chain: &Chain, local: &[Vec<Mat3>]) -> Vec<Vec<f64>> {
-        let zero = vec![0.0; chain.bones.len()];
-        let jump = |a: &[f64], b: &[f64]| JUMP_WEIGHT * a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>();
-        // Per frame: (turns, cost of the cheapest path ending here, index of its previous candidate).
-        let mut beams: Vec<Vec<(Vec<f64>, f64, usize)>> = Vec::with_capacity(local.len());
-        for frame in local {
-            let clean = self.outside(chain, frame, &zero, 0.0) == 0.0;
-            let previous = beams.last().map_or(&[][..], |c| c.as_slice());
-            if clean && previous.iter().all(|(d, _, _)| *d == zero) {
-                let i = (0..previous.len()).min_by(|a, b| previous[*a].1.total_cmp(&previous[*b].1)).unwrap_or(0);
-                let acc = previous.get(i).map_or(0.0, |p| p.1);
-                beams.push(vec![(zero.clone(), acc, i)]);
-                continue;
+        let m = chain.bones.len();
+        let zero = vec![0.0; m];
+        let outside: Vec<bool> = local.iter().map(|f| self.outside(chain, f, &zero, 0.0) > 0.0).collect();
+        let mut turns = vec![zero; local.len()];
+        for (start, end) in stretches(&outside, PAD_FRAMES) {
+            let frames = &local[start..end];
+            let ends = (start > 0, end < local.len());
+            let mut path = self.cheapest_path(chain, frames, &Grid::circle(m, frames.len(), COARSE_STEP), ends);
+            unwrap_turns(&mut path);
+            for (step, reach) in FINE_LEVELS {
+                path = self.cheapest_path(chain, frames, &Grid::around(&path, step, reach), ends);
             }
-            let inside = |d: &[f64]| self.outside(chain, frame, d, MARGIN_DEG);
-            let cost = |d: &[f64]| {
-                if clean && d == zero.as_slice() {
-                    return 0.0;
-                }
-                inside(d) + NORM_WEIGHT * d.iter().map(|x| x * x).sum::<f64>()
-            };
-            let mut found: Vec<Vec<f64>> = vec![zero.clone()];
-            found.extend(previous.iter().map(|(d, _, _)| follow(&inside, d)));
-            if !clean {
-                found.push(pattern_search(&cost, coarse_search(&cost, zero.clone()), 8.0));
+            for (turn, units) in turns[start..end].iter_mut().zip(&path) {
+                *turn = units.iter().map(|u| wrapped(*u) as f64 * UNIT_DEG).collect();
             }
-            let mut beam: Vec<(Vec<f64>, f64, usize)> = Vec::new();
-            for d in found {
-                if beam.iter().any(|(e, _, _)| e.iter().zip(&d).all(|(a, b)| (a - b).abs() < 0.5)) {
-                    continue;
-                }
-                let (acc, from) = previous
-                    .iter()
-                    .enumerate()
-                    .map(|(i, (e, acc, _))| (acc + jump(&d, e), i))
-                    .min_by(|a, b| a.0.total_cmp(&b.0))
-                    .unwrap_or((0.0, 0));
-                let c = cost(&d);
-                beam.push((d, acc + c, from));
-            }
-            beam.sort_by(|a, b| a.1.total_cmp(&b.1));
-            beam.truncate(MAX_CANDIDATES);
-            beams.push(beam);
         }
-        let mut path = vec![Vec::new(); beams.len()];
-        let mut i = 0; // each beam is sorted: its first candidate ends the cheapest path
-        for t in (0..beams.len()).rev() {
-            path[t] = beams[t][i].0.clone();
-            i = beams[t][i].2;
-        }
-        self.smooth(chain, local, &mut path);
-        path
+        turns
     }
 
-    /// Smooths a path of turns where the limits allow: a frame's turns become the
-    /// mean of its neighbours' unless that takes it further outside. The beam search
-    /// moves a turn only when the limits push it, which can be several degrees a
-    /// frame; this spreads such pushes over the frames before and after.
-    fn smooth(&self, chain: &Chain, local: &[Vec<Mat3>], path: &mut [Vec<f64>]) {
-        let zero = |d: &[f64]| d.iter().all(|x| *x == 0.0);
-        for _ in 0..SMOOTH_SWEEPS {
-            for t in 1..path.len().saturating_sub(1) {
-                if zero(&path[t - 1]) && zero(&path[t]) && zero(&path[t + 1]) {
-                    continue;
+    /// The cheapest path (turns in units, per frame) over `frames` on `grid`.
+    /// `ends`: whether the frame before and the frame after the stretch exist
+    /// (they keep their rotations, so a jump to them is paid for).
+    fn cheapest_path(&self, chain: &Chain, frames: &[Vec<Mat3>], grid: &Grid, ends: (bool, bool)) -> Vec<Vec<i64>> {
+        let states = viterbi(grid, frames.len(), |t| self.frame_costs(chain, &frames[t], grid, t), ends);
+        states.iter().enumerate().map(|(t, &s)| grid.turns(t, s)).collect()
+    }
+
+    /// Cost of every state of frame `t` of `grid`: degrees outside the limits plus
+    /// the tie-break. Joint `k`'s local rotation depends only on the turns of bones
+    /// `k - 1` and `k`, so the costs are sums of per-joint tables over one or two axes.
+    fn frame_costs(&self, chain: &Chain, local: &[Mat3], grid: &Grid, t: usize) -> Vec<f64> {
+        let (m, n) = (chain.bones.len(), grid.n);
+        let values: Vec<Vec<i64>> = (0..m).map(|k| (0..n).map(|i| grid.value(t, k, i)).collect()).collect();
+        let turn: Vec<Vec<Mat3>> = (0..m)
+            .map(|k| {
+                let b = chain.bones[k];
+                values[k].iter().map(|u| rotation::exp(&(b * (*u as f64 * UNIT_DEG).to_radians()))).collect()
+            })
+            .collect();
+        let j = |k: usize| chain.joints[k];
+        // A joint inside its limits unturned costs nothing there; turned, it aims MARGIN_DEG inside.
+        let excess = |k: usize, r: &Mat3, unturned: bool| {
+            let margin = if unturned { 0.0 } else { MARGIN_DEG };
+            OUTSIDE_WEIGHT * self.limits.excess_deg(j(k), r, margin).unwrap_or(0.0)
+        };
+        let first: Vec<f64> = (0..n).map(|i| excess(0, &(local[0] * turn[0][i]), values[0][i] == 0)).collect();
+        let last: Vec<f64> =
+            (0..n).map(|i| excess(m, &(turn[m - 1][i].transpose() * local[m]), values[m - 1][i] == 0)).collect();
+        let pairs: Vec<Vec<f64>> = (1..m)
+            .map(|k| {
+                (0..n * n)
+                    .map(|ij| {
+                        let (i, i2) = (ij / n, ij % n);
+                        let r = turn[k - 1][i].transpose() * local[k] * turn[k][i2];
+                        excess(k, &r, values[k - 1][i] == 0 && values[k][i2] == 0)
+                    })
+                    .collect()
+            })
+            .collect();
+        let norm: Vec<Vec<f64>> = values
+            .iter()
+            .map(|v| v.iter().map(|u| NORM_WEIGHT * (wrapped(*u) as f64 * UNIT_DEG).powi(2)).collect())
+            .collect();
+        let mut costs = vec![0.0; grid.states()];
+        let mut idx = vec![0usize; m];
+        for c in costs.iter_mut() {
+            let mut sum = first[idx[0]] + last[idx[m - 1]];
+            for k in 1..m {
+                sum += pairs[k - 1][idx[k - 1] * n + idx[k]];
+            }
+            *c = sum + (0..m).map(|k| norm[k][idx[k]]).sum::<f64>();
+            // The next state: bone 0's index varies fastest.
+            for i in idx.iter_mut() {
+                *i += 1;
+                if *i < n {
+                    break;
                 }
-                let mean: Vec<f64> = path[t - 1].iter().zip(&path[t + 1]).map(|(a, b)| (a + b) / 2.0).collect();
-                let limit = self.outside(chain, &local[t], &path[t], MARGIN_DEG);
-                if self.outside(chain, &local[t], &mean, MARGIN_DEG) <= limit {
-                    path[t] = mean;
-                }
+                *i = 0;
             }
         }
-        // What diffused into clean frames below a hundredth of a degree is no repair.
-        for d in path.iter_mut().filter(|d| d.iter().all(|x| x.abs() < 0.01)) {
-            d.iter_mut().for_each(|x| *x = 0.0);
-        }
+        costs
     }
 
     /// Degrees outside the limits (narrowed by `margin`) of the chain's joints after turns `delta`.
@@ -229,66 +246,297 @@ fn turned(chain: &Chain, local: &[Mat3], delta: &[f64], k: usize) -> Mat3 {
     r
 }
 
-/// The previous frame's turns carried into this frame: moved only as far as the
-/// limits push them (so that they stay on their branch), then eased back
-/// towards no turn by at most [`EASE_DEG`] where the limits allow it.
-fn follow(outside: &dyn Fn(&[f64]) -> f64, previous: &[f64]) -> Vec<f64> {
-    let pushed = pattern_search(outside, previous.to_vec(), 4.0);
-    let norm = pushed.iter().map(|x| x * x).sum::<f64>().sqrt();
-    let limit = outside(&pushed);
-    let mut ease = EASE_DEG.min(norm);
-    while ease > 0.1 {
-        let eased: Vec<f64> = pushed.iter().map(|x| x - x / norm * ease).collect();
-        if outside(&eased) <= limit {
-            return eased;
-        }
-        ease /= 2.0;
+/// The cheapest path's state per frame on `grid`, by Viterbi: a frame's cost
+/// (`cost(t)`, per state) plus [`JUMP_WEIGHT`] per squared degree between frames,
+/// and between the stretch and the unturned frames beside it where `ends` says they exist.
+fn viterbi(grid: &Grid, frames: usize, cost: impl Fn(usize) -> Vec<f64>, ends: (bool, bool)) -> Vec<usize> {
+    let jump = JUMP_WEIGHT * (grid.step as f64 * UNIT_DEG).powi(2);
+    let to_zero = |t: usize, state: usize| {
+        let d = grid.turns(t, state);
+        JUMP_WEIGHT * d.iter().map(|u| (wrapped(*u) as f64 * UNIT_DEG).powi(2)).sum::<f64>()
+    };
+    // Per frame from the second: per pass over an axis, where each state's best came from.
+    let mut came_from: Vec<Vec<Vec<u8>>> = Vec::with_capacity(frames);
+    let mut acc = cost(0);
+    if ends.0 {
+        acc.iter_mut().enumerate().for_each(|(s, a)| *a += to_zero(0, s));
     }
-    pushed
-}
-
-/// Coordinate-wise scan of whole turns in 30° steps, twice over: finds the basin
-/// a search from zero would miss when the twist is near half a turn.
-fn coarse_search(cost: &dyn Fn(&[f64]) -> f64, mut x: Vec<f64>) -> Vec<f64> {
-    for _ in 0..2 {
-        for i in 0..x.len() {
-            let best = (-6..=6)
-                .map(|s| f64::from(s) * 30.0)
-                .map(|v| {
-                    let mut y = x.clone();
-                    y[i] = v;
-                    (cost(&y), v)
-                })
-                .min_by(|a, b| a.0.total_cmp(&b.0))
-                .map_or(0.0, |b| b.1);
-            x[i] = best;
+    for t in 1..frames {
+        let (best, from) = grid.distance_transform(&acc, t, jump);
+        acc = cost(t);
+        acc.iter_mut().zip(&best).for_each(|(a, b)| *a += b);
+        came_from.push(from);
+    }
+    if ends.1 {
+        acc.iter_mut().enumerate().for_each(|(s, a)| *a += to_zero(frames - 1, s));
+    }
+    // The first cheapest state: ties go to the lowest index.
+    let mut state = (0..acc.len()).fold(0, |b, s| if acc[s] < acc[b] { s } else { b });
+    let mut path = vec![0; frames];
+    for t in (0..frames).rev() {
+        path[t] = state;
+        if t > 0 {
+            state = grid.previous_state(state, &came_from[t - 1]);
         }
     }
-    x
+    path
 }
 
-/// Pattern search from `x` along every direction of {-1, 0, 1}^m (the diagonals
-/// let it follow an edge where two joints' limits meet), steps halving from `step` to 1/8°.
-fn pattern_search(cost: &dyn Fn(&[f64]) -> f64, mut x: Vec<f64>, mut step: f64) -> Vec<f64> {
-    let m = x.len() as u32;
-    let directions: Vec<Vec<f64>> = (0..3usize.pow(m))
-        .filter(|&code| code != (3usize.pow(m) - 1) / 2)
-        .map(|code| (0..m).map(|i| (code / 3usize.pow(i) % 3) as f64 - 1.0).collect())
-        .collect();
-    let mut best = cost(&x);
-    while step >= 0.125 {
-        let mut moved = false;
-        for d in &directions {
-            let y: Vec<f64> = x.iter().zip(d).map(|(a, b)| a + b * step).collect();
-            let c = cost(&y);
-            if c < best {
-                (best, x, moved) = (c, y, true);
-                break;
+/// `u` units brought into half a turn either side of zero.
+fn wrapped(u: i64) -> i64 {
+    u - TURN * (u + TURN / 2).div_euclid(TURN)
+}
+
+/// Stretches `[start, end)` that hold every frame outside the limits with
+/// `pad` frames either side, merged where they meet.
+fn stretches(outside: &[bool], pad: usize) -> Vec<(usize, usize)> {
+    let mut out: Vec<(usize, usize)> = Vec::new();
+    for t in (0..outside.len()).filter(|t| outside[*t]) {
+        let (start, end) = (t.saturating_sub(pad), (t + pad + 1).min(outside.len()));
+        match out.last_mut() {
+            Some(last) if start <= last.1 => last.1 = end,
+            _ => out.push((start, end)),
+        }
+    }
+    out
+}
+
+/// A path's turns made continuous: each frame's turn taken the way round that is
+/// nearest the frame before (the circle's grid gives them within half a turn of zero).
+fn unwrap_turns(path: &mut [Vec<i64>]) {
+    for t in 1..path.len() {
+        let (before, now) = path.split_at_mut(t);
+        for (u, p) in now[0].iter_mut().zip(&before[t - 1]) {
+            *u = p + wrapped(*u - p);
+        }
+    }
+}
+
+/// A grid of turns per frame: `n` values per bone, `value = origin + i * step`
+/// (units), the same for every frame on the circle, centred on a coarser path otherwise.
+struct Grid {
+    n: usize,
+    m: usize,
+    step: i64,
+    cyclic: bool,
+    /// Per frame and bone, the turn of index 0, units.
+    origins: Vec<Vec<i64>>,
+}
+
+impl Grid {
+    /// The whole circle in `step`s (a divisor of a turn), the same in every frame.
+    fn circle(m: usize, frames: usize, step: i64) -> Self {
+        let origins = vec![vec![-TURN / 2; m]; frames];
+        Self { n: (TURN / step) as usize, m, step, cyclic: true, origins }
+    }
+
+    /// `reach` steps of `step` either side of `path` (whole steps, so that frames' grids line up).
+    fn around(path: &[Vec<i64>], step: i64, reach: i64) -> Self {
+        debug_assert!(path.iter().flatten().all(|u| u % step == 0));
+        let origins = path.iter().map(|d| d.iter().map(|u| u - reach * step).collect()).collect();
+        Self { n: (2 * reach + 1) as usize, m: path[0].len(), step, cyclic: false, origins }
+    }
+
+    fn states(&self) -> usize {
+        self.n.pow(self.m as u32)
+    }
+
+    /// Per bone, the index of `state` (bone 0 varies fastest).
+    fn indices(&self, state: usize) -> Vec<usize> {
+        (0..self.m).map(|k| state / self.n.pow(k as u32) % self.n).collect()
+    }
+
+    fn value(&self, t: usize, k: usize, i: usize) -> i64 {
+        self.origins[t][k] + i as i64 * self.step
+    }
+
+    /// The turns of `state` in frame `t`, units.
+    fn turns(&self, t: usize, state: usize) -> Vec<i64> {
+        self.indices(state).iter().enumerate().map(|(k, &i)| self.value(t, k, i)).collect()
+    }
+
+    /// For every state of frame `t`: the least of `acc` (frame `t - 1`) plus `jump`
+    /// per squared step between them, and per axis pass where it came from.
+    fn distance_transform(&self, acc: &[f64], t: usize, jump: f64) -> (Vec<f64>, Vec<Vec<u8>>) {
+        let n = self.n;
+        let mut values = acc.to_vec();
+        let mut out = vec![0.0; values.len()];
+        let mut from = Vec::with_capacity(self.m);
+        let mut envelope = Envelope::default();
+        let mut line = vec![0.0; n];
+        for k in 0..self.m {
+            let stride = n.pow(k as u32);
+            // Where frame t's index i lies on frame t - 1's axis: i + shift.
+            let shift = (self.origins[t][k] - self.origins[t - 1][k]) / self.step;
+            let mut arg = vec![0u8; values.len()];
+            for base in (0..values.len()).step_by(stride * n).flat_map(|b| b..b + stride) {
+                for (i, v) in line.iter_mut().enumerate() {
+                    *v = values[base + i * stride];
+                }
+                envelope.fit(&line, jump, self.cyclic);
+                for i in 0..n {
+                    let (best, j) = envelope.at(i as i64 + shift);
+                    out[base + i * stride] = best;
+                    arg[base + i * stride] = j as u8;
+                }
+            }
+            std::mem::swap(&mut values, &mut out);
+            from.push(arg);
+        }
+        (values, from)
+    }
+
+    /// The state of the frame before from which `state`'s best came, undoing the passes last to first.
+    fn previous_state(&self, state: usize, from: &[Vec<u8>]) -> usize {
+        let mut s = state;
+        for k in (0..self.m).rev() {
+            let stride = self.n.pow(k as u32);
+            let i = s / stride % self.n;
+            s = s - i * stride + from[k][s] as usize * stride;
+        }
+        s
+    }
+}
+
+/// The lower envelope of the parabolas `f[j] + a (x - j)^2` (Felzenszwalb and
+/// Huttenlocher, "Distance transforms of sampled functions", 2012): the least of
+/// them at any `x` in time linear in their number. On a circle `j` also runs half
+/// a lap either side (no path jumps further), so that the distance is the shorter
+/// way round. Its buffers are kept from line to line.
+#[derive(Default)]
+struct Envelope {
+    /// Per parabola from `lo`: `f[j] + a j^2`.
+    lifted: Vec<f64>,
+    a: f64,
+    n: i64,
+    lo: i64,
+    /// The parabolas on the envelope (their `j`) and where each starts.
+    v: Vec<i64>,
+    z: Vec<f64>,
+    /// Where the last query was answered, for queries in increasing order.
+    k: usize,
+}
+
+impl Envelope {
+    fn fit(&mut self, f: &[f64], a: f64, cyclic: bool) {
+        let n = f.len() as i64;
+        let (lo, hi) = if cyclic { (-n / 2, n + n / 2) } else { (0, n) };
+        (self.a, self.n, self.lo, self.k) = (a, n, lo, 0);
+        self.lifted.clear();
+        self.lifted.extend((lo..hi).map(|j| f[j.rem_euclid(n) as usize] + a * (j * j) as f64));
+        self.v.clear();
+        self.z.clear();
+        for q in lo..hi {
+            while let Some(&p) = self.v.last() {
+                if self.meet(p, q) <= self.z[self.z.len() - 1] {
+                    self.v.pop();
+                    self.z.pop();
+                } else {
+                    break;
+                }
+            }
+            let start = self.v.last().map_or(f64::NEG_INFINITY, |&p| self.meet(p, q));
+            self.z.push(start);
+            self.v.push(q);
+        }
+    }
+
+    /// Where the parabolas of `p` and `q` cross.
+    fn meet(&self, p: i64, q: i64) -> f64 {
+        let lift = |j: i64| self.lifted[(j - self.lo) as usize];
+        (lift(q) - lift(p)) / (2.0 * self.a * (q - p) as f64)
+    }
+
+    /// The envelope at `x` and the `j` (within `0..n`) it takes there. Queries of one fit must rise.
+    fn at(&mut self, x: i64) -> (f64, usize) {
+        while self.k + 1 < self.v.len() && self.z[self.k + 1] < x as f64 {
+            self.k += 1;
+        }
+        let j = self.v[self.k];
+        let value = self.lifted[(j - self.lo) as usize] - self.a * (j * j) as f64;
+        (value + self.a * ((x - j) * (x - j)) as f64, j.rem_euclid(self.n) as usize)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic spread of values in [0, 1).
+    fn values(n: usize, seed: u64) -> Vec<f64> {
+        (0..n as u64).map(|i| ((i * 7919 + seed * 104_729) % 1000) as f64 / 1000.0 * 50.0).collect()
+    }
+
+    #[test]
+    fn viterbi_finds_the_cheapest_path_of_all() {
+        let frames = 4;
+        // Two bones, three values each, on the circle and on grids that move between frames.
+        let path: Vec<Vec<i64>> = vec![vec![0, 30], vec![30, 0], vec![60, -60], vec![0, 0]];
+        let grids = [
+            Grid::circle(2, frames, 1200),
+            Grid::circle(1, frames, 600),
+            Grid::around(&path, 10, 1),
+            Grid::around(&path, 30, 1),
+        ];
+        for (g, grid) in grids.iter().enumerate() {
+            for seed in 0..5 {
+                let n = grid.states();
+                let costs: Vec<Vec<f64>> = (0..frames).map(|t| values(n, seed * 10 + t as u64)).collect();
+                for ends in [(false, false), (true, false), (true, true)] {
+                    let found = viterbi(grid, frames, |t| costs[t].clone(), ends);
+                    let jump = |a: &[i64], b: &[i64]| {
+                        JUMP_WEIGHT
+                            * a.iter().zip(b).map(|(x, y)| (wrapped(x - y) as f64 * UNIT_DEG).powi(2)).sum::<f64>()
+                    };
+                    let total = |p: &[usize]| {
+                        let turns: Vec<Vec<i64>> = p.iter().enumerate().map(|(t, &s)| grid.turns(t, s)).collect();
+                        let zero = [0, 0];
+                        let mut c: f64 = p.iter().enumerate().map(|(t, &s)| costs[t][s]).sum();
+                        c += turns.windows(2).map(|w| jump(&w[0], &w[1])).sum::<f64>();
+                        c += if ends.0 { jump(&turns[0], &zero) } else { 0.0 };
+                        c + if ends.1 { jump(&turns[frames - 1], &zero) } else { 0.0 }
+                    };
+                    let best = (0..n.pow(frames as u32))
+                        .map(|code| (0..frames).map(|t| code / n.pow(t as u32) % n).collect::<Vec<_>>())
+                        .map(|p| total(&p))
+                        .fold(f64::INFINITY, f64::min);
+                    assert!(
+                        (total(&found) - best).abs() < 1e-6,
+                        "grid {g} seed {seed} {ends:?}: {} vs {best}",
+                        total(&found)
+                    );
+                }
             }
         }
-        if !moved {
-            step /= 2.0;
+    }
+
+    #[test]
+    fn the_lower_envelope_is_the_brute_force_minimum() {
+        for (n, shift, cyclic) in
+            [(21, 0, false), (21, 3, false), (21, -7, false), (21, 25, false), (36, 0, true), (7, 0, true)]
+        {
+            for seed in 0..20 {
+                let f = values(n, seed);
+                let a = 0.37 * (1 + seed % 3) as f64;
+                let mut envelope = Envelope::default();
+                envelope.fit(&f, a, cyclic);
+                let (best, arg): (Vec<f64>, Vec<usize>) = (0..n as i64).map(|i| envelope.at(i + shift)).unzip();
+                for i in 0..n as i64 {
+                    let x = i + shift;
+                    let cost = |j: i64| {
+                        let d =
+                            if cyclic { (x - j).rem_euclid(n as i64).min((j - x).rem_euclid(n as i64)) } else { x - j };
+                        f[j as usize] + a * (d * d) as f64
+                    };
+                    let want = (0..n as i64).map(cost).fold(f64::INFINITY, f64::min);
+                    assert!(
+                        (best[i as usize] - want).abs() < 1e-9,
+                        "n {n} shift {shift} i {i}: {} vs {want}",
+                        best[i as usize]
+                    );
+                    assert!((cost(arg[i as usize] as i64) - want).abs() < 1e-9, "its argmin");
+                }
+            }
         }
     }
-    x
 }
