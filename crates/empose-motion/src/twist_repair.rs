@@ -246,26 +246,62 @@ fn turned(chain: &Chain, local: &[Mat3], delta: &[f64], k: usize) -> Mat3 {
     r
 }
 
+/// Frames per block of [`viterbi`]'s backtracking: where each state's best came
+/// from is kept for one block at a time (a frame of a leg's coarsest grid holds
+/// 140 kB of it), the path's running costs at each block's start.
+const BLOCK_FRAMES: usize = 512;
+
 /// The cheapest path's state per frame on `grid`, by Viterbi: a frame's cost
 /// (`cost(t)`, per state) plus [`JUMP_WEIGHT`] per squared degree between frames,
 /// and between the stretch and the unturned frames beside it where `ends` says they exist.
 fn viterbi(grid: &Grid, frames: usize, cost: impl Fn(usize) -> Vec<f64>, ends: (bool, bool)) -> Vec<usize> {
+    viterbi_in_blocks(grid, frames, cost, ends, BLOCK_FRAMES)
+}
+
+/// [`viterbi`] with `block` frames per block: a stretch longer than a block is
+/// run forward twice, once for the costs at each block's start and once per
+/// block, last to first, for where its states came from.
+fn viterbi_in_blocks(
+    grid: &Grid,
+    frames: usize,
+    cost: impl Fn(usize) -> Vec<f64>,
+    ends: (bool, bool),
+    block: usize,
+) -> Vec<usize> {
     let jump = JUMP_WEIGHT * (grid.step as f64 * UNIT_DEG).powi(2);
     let to_zero = |t: usize, state: usize| {
         let d = grid.turns(t, state);
         JUMP_WEIGHT * d.iter().map(|u| (wrapped(*u) as f64 * UNIT_DEG).powi(2)).sum::<f64>()
     };
-    // Per frame from the second: per pass over an axis, where each state's best came from.
-    let mut came_from: Vec<Vec<Vec<u8>>> = Vec::with_capacity(frames);
+    // From the running costs at frame `from` to those at `to`, and (if `keep`)
+    // per frame after `from` and per pass over an axis, where each state's best came from.
+    let run = |mut acc: Vec<f64>, from: usize, to: usize, keep: bool| {
+        let mut came_from: Vec<Vec<Vec<u8>>> = Vec::new();
+        for t in from + 1..=to {
+            let (best, from) = grid.distance_transform(&acc, t, jump);
+            acc = cost(t);
+            acc.iter_mut().zip(&best).for_each(|(a, b)| *a += b);
+            if keep {
+                came_from.push(from);
+            }
+        }
+        (acc, came_from)
+    };
     let mut acc = cost(0);
     if ends.0 {
         acc.iter_mut().enumerate().for_each(|(s, a)| *a += to_zero(0, s));
     }
-    for t in 1..frames {
-        let (best, from) = grid.distance_transform(&acc, t, jump);
-        acc = cost(t);
-        acc.iter_mut().zip(&best).for_each(|(a, b)| *a += b);
-        came_from.push(from);
+    let spans: Vec<(usize, usize)> = (0..frames.saturating_sub(1).div_ceil(block).max(1))
+        .map(|b| (b * block, ((b + 1) * block).min(frames - 1)))
+        .collect();
+    let single = spans.len() == 1;
+    let mut starts = Vec::with_capacity(spans.len());
+    let mut kept = Vec::new();
+    for &(from, to) in &spans {
+        if !single {
+            starts.push(acc.clone());
+        }
+        (acc, kept) = run(acc, from, to, single);
     }
     if ends.1 {
         acc.iter_mut().enumerate().for_each(|(s, a)| *a += to_zero(frames - 1, s));
@@ -273,12 +309,14 @@ fn viterbi(grid: &Grid, frames: usize, cost: impl Fn(usize) -> Vec<f64>, ends: (
     // The first cheapest state: ties go to the lowest index.
     let mut state = (0..acc.len()).fold(0, |b, s| if acc[s] < acc[b] { s } else { b });
     let mut path = vec![0; frames];
-    for t in (0..frames).rev() {
-        path[t] = state;
-        if t > 0 {
-            state = grid.previous_state(state, &came_from[t - 1]);
+    for (b, &(from, to)) in spans.iter().enumerate().rev() {
+        let came_from = if single { std::mem::take(&mut kept) } else { run(starts[b].clone(), from, to, true).1 };
+        for t in (from + 1..=to).rev() {
+            path[t] = state;
+            state = grid.previous_state(state, &came_from[t - from - 1]);
         }
     }
+    path[0] = state;
     path
 }
 
@@ -484,6 +522,10 @@ mod tests {
                 let costs: Vec<Vec<f64>> = (0..frames).map(|t| values(n, seed * 10 + t as u64)).collect();
                 for ends in [(false, false), (true, false), (true, true)] {
                     let found = viterbi(grid, frames, |t| costs[t].clone(), ends);
+                    for block in [1, 2, 3] {
+                        let blocked = viterbi_in_blocks(grid, frames, |t| costs[t].clone(), ends, block);
+                        assert_eq!(blocked, found, "in blocks of {block}");
+                    }
                     let jump = |a: &[i64], b: &[i64]| {
                         JUMP_WEIGHT
                             * a.iter().zip(b).map(|(x, y)| (wrapped(x - y) as f64 * UNIT_DEG).powi(2)).sum::<f64>()
