@@ -168,8 +168,8 @@ impl<'a> TwistRepair<'a> {
         states.iter().enumerate().map(|(t, &s)| grid.turns(t, s)).collect()
     }
 
-    /// Cost of every state of frame `t` of `grid`: degrees outside the limits plus
-    /// the tie-break. Joint `k`'s local rotation depends only on the turns of bones
+    /// Cost of every state of frame `t` of `grid`: the degrees outside the limits,
+    /// weighted, plus the tie-break. Joint `k`'s local rotation depends only on the turns of bones
     /// `k - 1` and `k`, so the costs are sums of per-joint tables over one or two axes.
     fn frame_costs(&self, chain: &Chain, local: &[Mat3], grid: &Grid, t: usize) -> Vec<f64> {
         let (m, n) = (chain.bones.len(), grid.n);
@@ -186,16 +186,18 @@ impl<'a> TwistRepair<'a> {
             let margin = if unturned { 0.0 } else { MARGIN_DEG };
             OUTSIDE_WEIGHT * self.limits.excess_deg(j(k), r, margin).unwrap_or(0.0)
         };
-        let first: Vec<f64> = (0..n).map(|i| excess(0, &(local[0] * turn[0][i]), values[0][i] == 0)).collect();
+        // A whole number of turns is no turn.
+        let still = |k: usize, i: usize| wrapped(values[k][i]) == 0;
+        let first: Vec<f64> = (0..n).map(|i| excess(0, &(local[0] * turn[0][i]), still(0, i))).collect();
         let last: Vec<f64> =
-            (0..n).map(|i| excess(m, &(turn[m - 1][i].transpose() * local[m]), values[m - 1][i] == 0)).collect();
+            (0..n).map(|i| excess(m, &(turn[m - 1][i].transpose() * local[m]), still(m - 1, i))).collect();
         let pairs: Vec<Vec<f64>> = (1..m)
             .map(|k| {
                 (0..n * n)
                     .map(|ij| {
                         let (i, i2) = (ij / n, ij % n);
                         let r = turn[k - 1][i].transpose() * local[k] * turn[k][i2];
-                        excess(k, &r, values[k - 1][i] == 0 && values[k][i2] == 0)
+                        excess(k, &r, still(k - 1, i) && still(k, i2))
                     })
                     .collect()
             })
