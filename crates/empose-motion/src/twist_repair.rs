@@ -16,9 +16,9 @@
 //! the last keeps its world rotation.
 //!
 //! Which turns: those of the cheapest path over the whole clip, the cost of a
-//! frame being the degrees outside the limits ([`OUTSIDE_WEIGHT`] each; a small
+//! frame being the degrees outside the limits (`OUTSIDE_WEIGHT` each; a small
 //! `|delta|^2` term breaks ties, so an outside frame moves just inside) and a
-//! jump between frames costing [`JUMP_WEIGHT`] per squared degree. The path is found by dynamic programming
+//! jump between frames costing `JUMP_WEIGHT` per squared degree. The path is found by dynamic programming
 //! (Viterbi) over a grid of turns: first the whole circle in 10° steps, so that
 //! the branch on which a twist passes half a turn is chosen over the whole clip
 //! and not frame by frame, then in 1° and 0.1° steps within 10 steps of the
@@ -26,7 +26,7 @@
 //! steady function of the input: a tiny change of the rotations can change it
 //! only where two paths on a grid cost the same to rounding. The jump is a squared distance, so
 //! the minimum over the previous frame's turns is a distance transform, linear in
-//! the grid's size per axis. Frames further than [`PAD_FRAMES`] from any frame
+//! the grid's size per axis. Frames further than `PAD_FRAMES` from any frame
 //! outside the limits are left exactly as they are.
 
 use empose_math::{rotation, Mat3, Vec3};
