@@ -143,7 +143,7 @@ impl<'a> TwistRepair<'a> {
     fn chain_turns(&self, chain: &Chain, local: &[Vec<Mat3>]) -> Vec<Vec<f64>> {
         let m = chain.bones.len();
         let zero = vec![0.0; m];
-        let outside: Vec<bool> = local.iter().map(|f| self.outside(chain, f, &zero, 0.0) > 0.0).collect();
+        let outside: Vec<bool> = local.iter().map(|f| self.outside(chain, f)).collect();
         let mut turns = vec![zero; local.len()];
         for (start, end) in stretches(&outside, PAD_FRAMES) {
             let frames = &local[start..end];
@@ -226,11 +226,9 @@ impl<'a> TwistRepair<'a> {
         costs
     }
 
-    /// Degrees outside the limits (narrowed by `margin`) of the chain's joints after turns `delta`.
-    fn outside(&self, chain: &Chain, local: &[Mat3], delta: &[f64], margin: f64) -> f64 {
-        (0..chain.joints.len())
-            .map(|k| self.limits.excess_deg(chain.joints[k], &turned(chain, local, delta, k), margin).unwrap_or(0.0))
-            .sum()
+    /// Whether any joint of the chain is outside its limits as the frame stands.
+    fn outside(&self, chain: &Chain, local: &[Mat3]) -> bool {
+        chain.joints.iter().zip(local).any(|(&j, r)| self.limits.excess_deg(j, r, 0.0).is_some_and(|e| e > 0.0))
     }
 }
 
