@@ -28,7 +28,7 @@ fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
     (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * q).round() as usize])
 }
 
-/// The shipped model (its weights in int8 if asked) and `n` frames of the EM
+/// The shipped model (its weights in int8 unless f16 is asked, as `stream`) and `n` frames of the EM
 /// demo walk at 120 Hz (cycled), calibrated.
 fn setup(n: usize, int8: bool) -> Result<(empose_model::Estimator, Vec<Vec<SensorSample>>)> {
     let model = BodyModel::open_default();
@@ -139,7 +139,9 @@ pub fn stream(seconds: f64, int8: bool, json_out: bool) -> Result<()> {
     let clean = run(seconds, Faults::default(), int8)?;
     let lossy = run(seconds, Faults { loss: 0.2, burst_ms: 50.0, seed: 1, ..Faults::default() }, int8)?;
     if json_out {
-        return crate::print_json(&json!({"clean": clean, "lossy": lossy, "int8": int8}));
+        return crate::print_json(
+            &json!({"clean": clean, "lossy": lossy, "weights": if int8 { "int8" } else { "f16" }}),
+        );
     }
     for (name, v) in [("clean", &clean), ("20% loss + 50 ms outages", &lossy)] {
         let e = &v["end_to_end_ms"];

@@ -205,15 +205,15 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
-    /// The live path: 12 sensors at 120 Hz over loopback to the shipped model, poses timed on a
+    /// The live path: 12 sensors at 120 Hz over loopback to the shipped model (int8, as `stream`), poses timed on a
     /// WebSocket client (end to end, median and p99), clean and with 20% loss and outages.
     Stream {
         /// Seconds of each run.
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
-        /// The model's weights in int8 (`stream --int8`).
+        /// The model's weights as stored (f16), as `stream --f16`; default: int8, as `stream`.
         #[arg(long)]
-        int8: bool,
+        f16: bool,
         /// Print one JSON object on stdout (progress and logs go to stderr).
         #[arg(long)]
         json: bool,
@@ -293,8 +293,8 @@ fn main() {
         Command::Bench { command: Some(BenchCommand::Infer { checkpoint, frames, streams, int8, json }), .. } => {
             bench_model::infer(checkpoint.as_deref(), frames, &streams, int8, json)
         }
-        Command::Bench { command: Some(BenchCommand::Stream { seconds, int8, json }), .. } => {
-            bench_stream::stream(seconds, int8, json)
+        Command::Bench { command: Some(BenchCommand::Stream { seconds, f16, json }), .. } => {
+            bench_stream::stream(seconds, !f16, json)
         }
         #[cfg(feature = "train")]
         Command::Bench { command: Some(BenchCommand::Train { steps, threads, device, json }), .. } => {

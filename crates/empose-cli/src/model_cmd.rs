@@ -21,7 +21,7 @@ use crate::fit_cmd::{FitOptions, FitParts};
 #[derive(Args, Clone, Copy, Default)]
 pub struct RunOptions {
     /// Hold the weights in int8 with a scale per row and 64 columns (half the bytes of f16 per
-    /// frame; its cost in accuracy: docs/performance.md).
+    /// frame; its cost in accuracy: docs/performance.md). `stream` does so by default.
     #[arg(long)]
     pub int8: bool,
     /// Report each frame's own shape estimate, as the paper's models do, instead of the

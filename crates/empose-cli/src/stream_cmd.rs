@@ -29,6 +29,10 @@ pub struct StreamArgs {
     demo_subject: Option<u64>,
     #[command(flatten)]
     running: crate::model_cmd::RunOptions,
+    /// Run the weights as stored (f16) instead of in int8, the stream's default: the poses
+    /// `infer` gives without `--int8`, at about 0.4 ms more per frame (docs/stream.md).
+    #[arg(long, conflicts_with = "int8")]
+    f16: bool,
     /// Body-model .npz the checkpoint was trained on; default: the embedded open model.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -85,7 +89,10 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
         None => None,
     };
     let model = BodyModel::load_or_default(a.model.as_deref())?;
-    let mut est = a.running.apply(match &a.checkpoint {
+    // int8 unless asked: it holds the 2 ms p99 that f16 misses, within 0.2 mm of it.
+    let running = crate::model_cmd::RunOptions { int8: !a.f16, ..a.running };
+    let weights = if running.int8 { "int8" } else { "f16" };
+    let mut est = running.apply(match &a.checkpoint {
         Some(dir) => Estimator::load(dir, model)?,
         None => crate::demo::shipped("lgd-rnn-12", model)?,
     })?;
@@ -126,6 +133,7 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
                 Endpoint::Tcp(a) => format!("tcp://{a}"),
             };
             eprintln!("sensor packets on {packets} (ids 0-{}: {})", names.len() - 1, names.join(", "));
+            eprintln!("weights in {weights}");
             if let Some(w) = bound.ws {
                 eprintln!("poses on ws://{w} (JSON; ws://{w}/?format=binary for binary)");
             }
@@ -137,7 +145,9 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
     let stats = empose_stream::serve(est, settings).map_err(|e| anyhow!(e))?;
     let _ = announce.join();
     if a.json {
-        return crate::print_json(&serde_json::to_value(&stats)?);
+        let mut v = serde_json::to_value(&stats)?;
+        v["weights"] = weights.into();
+        return crate::print_json(&v);
     }
     eprintln!(
         "{} packets ({} malformed), {} frames ({} incomplete, {} lost, {} late packets), {} poses; latency median {} us, p99 {} us (the estimate alone {} / {} us)",

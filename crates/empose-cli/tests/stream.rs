@@ -81,6 +81,7 @@ fn bad_endpoints_and_faults_are_refused_by_flag() {
         (vec!["replay", r, "--to", "udp://127.0.0.1:9", "--rate", "0"], "--rate"),
         (vec!["stream", "--checkpoint", SHIPPED_12, "--listen", "127.0.0.1:9"], "--listen"),
         (vec!["stream", "--checkpoint", SHIPPED_12, "--listen", "udp://127.0.0.1:0", "--ws", "x"], "--ws"),
+        (vec!["stream", "--listen", "udp://127.0.0.1:0", "--f16", "--int8"], "--int8"),
     ] {
         let (ok, _, err) = empose(&args);
         assert!(!ok && err.contains(needle), "{args:?}: {err}");
@@ -97,5 +98,17 @@ fn bench_stream_poses_every_frame_that_arrived() {
         assert!(r["end_to_end_ms"]["p99"].as_f64().is_some_and(|p| p > 0.0), "{run}: {r}");
     }
     assert_eq!(v["clean"]["poses_received"], 120);
+    // int8 unless asked, as `stream`.
+    assert_eq!(v["weights"], "int8");
     assert!(v["lossy"]["server"]["assembly"]["lost"].as_u64().unwrap() > 5);
+}
+
+#[test]
+fn stream_runs_int8_weights_unless_f16_is_asked() {
+    for (extra, weights) in [(None, "int8"), (Some("--f16"), "f16")] {
+        let mut args = vec!["stream", "--listen", "udp://127.0.0.1:0", "--seconds", "0.2", "--json"];
+        args.extend(extra);
+        let v = json(&args);
+        assert_eq!(v["weights"], weights, "{args:?}: {v}");
+    }
 }
