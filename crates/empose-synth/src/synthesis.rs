@@ -30,6 +30,8 @@ pub struct Clips {
     /// Frames of each clip that training windows must not hold (outside the
     /// anatomical limits), as `[start, end)` ranges; empty: none.
     pub left_out: Vec<Vec<[usize; 2]>>,
+    /// The dataset of each clip (the manifest's `dataset`; empty: not from a manifest).
+    pub datasets: Vec<String>,
 }
 
 impl Clips {
@@ -66,6 +68,7 @@ impl Clips {
             bail!("{}: no clips in split '{split}'", path.display());
         }
         let (files, weights): (Vec<String>, Vec<f64>) = listed.iter().map(|c| (c.file.clone(), c.weight)).unzip();
+        let of = listed.iter().map(|c| c.dataset.clone()).collect();
         let left_out = listed
             .iter()
             .map(|c| if split == Split::Train { c.left_out(rule).unwrap_or_default().to_vec() } else { Vec::new() })
@@ -74,14 +77,15 @@ impl Clips {
             .par_iter()
             .map(|f| MotionClip::read(&dir.join(f)).map_err(anyhow::Error::from))
             .collect::<Result<Vec<_>>>()?;
-        Ok(Self { clips, names: files, weights, left_out })
+        Ok(Self { clips, names: files, weights, left_out, datasets: of })
     }
 
     /// Clips of equal weight.
     pub fn new(clips: Vec<MotionClip>, names: Vec<String>) -> Self {
         let weights = vec![1.0; clips.len()];
         let left_out = vec![Vec::new(); clips.len()];
-        Self { clips, names, weights, left_out }
+        let datasets = vec![String::new(); clips.len()];
+        Self { clips, names, weights, left_out, datasets }
     }
 
     /// Moves `joints` into their anatomical limits on the frames training would

@@ -189,6 +189,23 @@ fn window_starts(train: &Clips, window: usize) -> Result<(Vec<WindowStart>, Vec<
     Ok((starts, cumulative))
 }
 
+/// How the windows are drawn among the datasets (by weight), as the log says
+/// it: ", drawn 89.2% bandai-namco, 10.8% cmu-iclone"; empty for clips of no manifest.
+fn dataset_shares(train: &Clips, starts: &[WindowStart]) -> String {
+    let mut by: std::collections::BTreeMap<&str, f64> = Default::default();
+    for &(c, _) in starts {
+        let c = c as usize;
+        let name = train.datasets.get(c).map_or("", String::as_str);
+        *by.entry(name).or_default() += train.weights.get(c).copied().unwrap_or(1.0);
+    }
+    let total: f64 = by.values().sum();
+    if by.contains_key("") || total <= 0.0 {
+        return String::new();
+    }
+    let shares: Vec<String> = by.iter().map(|(d, w)| format!("{:.1}% {d}", 100.0 * w / total)).collect();
+    format!(", drawn {}", shares.join(", "))
+}
+
 /// Moves the named joints of the training clips into the body model's
 /// anatomical limits where training would leave frames out.
 fn clamp_into_limits(train: &mut Clips, model: &BodyModel, joints: &[String]) -> Result<(usize, usize)> {
@@ -320,10 +337,11 @@ impl Trainer {
         let adam = Adam::new(named, options.lr);
         let (starts, cumulative) = window_starts(&train, options.window)?;
         eprintln!(
-            "{} training windows of {} frames, weighted {:.0}",
+            "{} training windows of {} frames, weighted {:.0}{}",
             starts.len(),
             options.window,
-            cumulative.last().copied().unwrap_or(0.0)
+            cumulative.last().copied().unwrap_or(0.0),
+            dataset_shares(&train, &starts)
         );
         let validation =
             validation.map(|v| validation_sequences(&plain, &model, &sensors, &v)).transpose()?.unwrap_or_default();
@@ -949,6 +967,26 @@ mod tests {
         clips.left_out = vec![vec![[0, n]], vec![[0, 16], [40, n]]];
         let err = window_starts(&clips, 32).unwrap_err().to_string();
         assert!(err.contains("inside the anatomical limits"), "{err}");
+    }
+
+    #[test]
+    fn the_log_gives_each_datasets_weighted_share_of_the_windows() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+        let walk = empose_motion::MotionClip::read(&path).unwrap();
+        let n = walk.frames();
+        let mut clips = Clips::new(vec![walk.clone(), walk], vec!["a".into(), "b".into()]);
+        // Not from a manifest: nothing to say.
+        assert_eq!(dataset_shares(&clips, &window_starts(&clips, 32).unwrap().0), "");
+        // The second clip weighs 3 per window and loses about half its windows to the limits.
+        clips.datasets = vec!["bandai".into(), "cmu".into()];
+        clips.weights = vec![1.0, 3.0];
+        let b = (n - 31) / 2;
+        clips.left_out = vec![vec![], vec![[0, b]]];
+        let starts = window_starts(&clips, 32).unwrap().0;
+        let cmu = starts.iter().filter(|w| w.0 == 1).count();
+        assert_eq!(cmu, n - 31 - b);
+        let share = 100.0 * 3.0 * cmu as f64 / (3.0 * cmu as f64 + (n - 31) as f64);
+        assert_eq!(dataset_shares(&clips, &starts), format!(", drawn {:.1}% bandai, {share:.1}% cmu", 100.0 - share));
     }
 
     #[test]
