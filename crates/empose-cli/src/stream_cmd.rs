@@ -30,7 +30,7 @@ pub struct StreamArgs {
     #[command(flatten)]
     running: crate::model_cmd::RunOptions,
     /// Run the weights as stored (f16) instead of in int8, the stream's default: the poses
-    /// `infer` gives without `--int8`, at about 0.4 ms more per frame (docs/stream.md).
+    /// `infer` gives without `--int8`, taking about 1.5x the time per frame (docs/stream.md).
     #[arg(long, conflicts_with = "int8")]
     f16: bool,
     /// Body-model .npz the checkpoint was trained on; default: the embedded open model.
