@@ -152,7 +152,7 @@ def measurement(committed_dir, legacy_dir, key, ckpt, args):
                 STALE.add(key.replace(" ", "_"))
             elif not same_body:
                 OTHER_BODY.add(key.replace(" ", "_"))
-            elif not same_data:
+            if current and not same_data:
                 OTHER_DATA[key.replace(" ", "_")] = cached.get("data_sha256", OLD_IMPORT_SHA)
             return cached["value"]
     if stamp is None:
@@ -678,10 +678,11 @@ def mark_stale(lines):
     if OTHER_DATA:
         old = all(sha == OLD_IMPORT_SHA for sha in OTHER_DATA.values())
         what = ("the import made before 2026-12-24's steady twist repair (docs/estimator.md, \"The import "
-                "changed\"), on which their models were trained too" if old else "another import")
-        notes += ["**" + DATA_MARK.strip() + "**: measured on " + what + "; their weights are unchanged, so "
-                  "they were not measured again (`--remeasure-data` does; a comparison model is made comparable "
-                  "only by training it again). The unmarked rows are measured on the import named above.", ""]
+                "changed\"), on which the trained models among them were trained too" if old else "another import")
+        notes += ["**" + DATA_MARK.strip() + "**: measured on " + what + "; their weights are unchanged (or gone "
+                  "from this machine), so they were not measured again (`--remeasure-data` does where the weights "
+                  "are here; a comparison model is made comparable only by training it again). The unmarked rows "
+                  "are measured on the import named above.", ""]
     return out[:2] + notes + out[2:]
 
 
