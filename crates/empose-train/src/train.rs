@@ -946,12 +946,21 @@ mod tests {
     use super::*;
     use empose_model::{Arch, Sizes};
 
+    fn demo_walk() -> empose_motion::MotionClip {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+        empose_motion::MotionClip::read(&path).unwrap()
+    }
+
+    /// The demo walk twice, as clips "a" and "b", and its frames.
+    fn two_walks() -> (Clips, usize) {
+        let walk = demo_walk();
+        let n = walk.frames();
+        (Clips::new(vec![walk.clone(), walk], vec!["a".into(), "b".into()]), n)
+    }
+
     #[test]
     fn no_window_holds_a_frame_left_out() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
-        let walk = empose_motion::MotionClip::read(&path).unwrap();
-        let n = walk.frames();
-        let mut clips = Clips::new(vec![walk.clone(), walk], vec!["a".into(), "b".into()]);
+        let (mut clips, n) = two_walks();
         let all = window_starts(&clips, 32).unwrap().0;
         assert_eq!(all.len(), 2 * (n - 31));
         // Frames 100-149 of the first clip and the last frame of the second.
@@ -971,10 +980,7 @@ mod tests {
 
     #[test]
     fn the_log_gives_each_datasets_weighted_share_of_the_windows() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
-        let walk = empose_motion::MotionClip::read(&path).unwrap();
-        let n = walk.frames();
-        let mut clips = Clips::new(vec![walk.clone(), walk], vec!["a".into(), "b".into()]);
+        let (mut clips, n) = two_walks();
         // Not from a manifest: nothing to say.
         assert_eq!(dataset_shares(&clips, &window_starts(&clips, 32).unwrap().0), "");
         // The second clip weighs 3 per window and loses about half its windows to the limits.
@@ -991,8 +997,7 @@ mod tests {
 
     #[test]
     fn mirroring_draws_about_half_the_windows_from_the_mirrored_clip() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
-        let clips = || Clips::new(vec![empose_motion::MotionClip::read(&path).unwrap()], vec!["walk".into()]);
+        let clips = || Clips::new(vec![demo_walk()], vec!["walk".into()]);
         let trainer = |mirror: bool| {
             let mut o = TrainOptions::authors(Arch::LgdRnn, empose_sensors::PRESET_6.map(String::from).into());
             o.sizes = Sizes { rnn_hidden: 8, mlp_hidden: 8, mlp_blocks: 1, iterations: 1, ..Sizes::default() };
