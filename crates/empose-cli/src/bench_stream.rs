@@ -49,6 +49,7 @@ fn setup(n: usize, int8: bool) -> Result<(empose_model::Estimator, Vec<Vec<Senso
 fn run(seconds: f64, faults: Faults, int8: bool) -> Result<serde_json::Value> {
     let n = (seconds * 120.0).round().max(1.0) as usize;
     let (est, frames) = setup(n, int8)?;
+    let weights = est.storage();
     // Everything the benchmark itself keeps is allocated before the first memory reading,
     // so that the two readings differ by what the server grows.
     let (plan, counts) = schedule(&frames, 120.0, 12, &faults);
@@ -119,7 +120,7 @@ fn run(seconds: f64, faults: Faults, int8: bool) -> Result<serde_json::Value> {
         .collect();
     latency_ms.sort_by(f64::total_cmp);
     Ok(json!({
-        "seconds": seconds, "frames": n, "rate": 120, "sensors": 12,
+        "seconds": seconds, "frames": n, "rate": 120, "sensors": 12, "weights": weights,
         "faults": {"loss": faults.loss, "burst_ms": faults.burst_ms},
         "replay": counts,
         "server": stats,
@@ -139,9 +140,8 @@ pub fn stream(seconds: f64, int8: bool, json_out: bool) -> Result<()> {
     let clean = run(seconds, Faults::default(), int8)?;
     let lossy = run(seconds, Faults { loss: 0.2, burst_ms: 50.0, seed: 1, ..Faults::default() }, int8)?;
     if json_out {
-        return crate::print_json(
-            &json!({"clean": clean, "lossy": lossy, "weights": if int8 { "int8" } else { "f16" }}),
-        );
+        let weights = clean["weights"].clone();
+        return crate::print_json(&json!({"clean": clean, "lossy": lossy, "weights": weights}));
     }
     for (name, v) in [("clean", &clean), ("20% loss + 50 ms outages", &lossy)] {
         let e = &v["end_to_end_ms"];

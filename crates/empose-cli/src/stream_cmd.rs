@@ -29,7 +29,7 @@ pub struct StreamArgs {
     demo_subject: Option<u64>,
     #[command(flatten)]
     running: crate::model_cmd::RunOptions,
-    /// Run the weights as stored (f16) instead of in int8, the stream's default: the poses
+    /// Run the weights as stored (f16 in the shipped models) instead of in int8, the stream's default: the poses
     /// `infer` gives without `--int8`, taking about 1.5x the time per frame (docs/stream.md).
     #[arg(long, conflicts_with = "int8")]
     f16: bool,
@@ -89,9 +89,8 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
         None => None,
     };
     let model = BodyModel::load_or_default(a.model.as_deref())?;
-    // int8 unless asked: it holds the 2 ms p99 that f16 misses, within 0.2 mm of it.
+    // int8 unless asked: it held the 2 ms p99 over ten minutes where f16 did not, within 0.2 mm of it.
     let running = crate::model_cmd::RunOptions { int8: !a.f16, ..a.running };
-    let weights = if running.int8 { "int8" } else { "f16" };
     let mut est = running.apply(match &a.checkpoint {
         Some(dir) => Estimator::load(dir, model)?,
         None => crate::demo::shipped("lgd-rnn-12", model)?,
@@ -109,6 +108,8 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
         est = est.with_offsets(offsets)?;
     }
     let sensors = est.config.sensors.len();
+    // As the estimator holds them, not as asked: what ran is what is reported.
+    let weights = est.storage();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let settings = ServerSettings {
         listen,

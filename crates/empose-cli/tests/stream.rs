@@ -98,8 +98,9 @@ fn bench_stream_poses_every_frame_that_arrived() {
         assert!(r["end_to_end_ms"]["p99"].as_f64().is_some_and(|p| p > 0.0), "{run}: {r}");
     }
     assert_eq!(v["clean"]["poses_received"], 120);
-    // int8 unless asked, as `stream`.
+    // int8 unless asked, as `stream`, as the estimator holds them.
     assert_eq!(v["weights"], "int8");
+    assert_eq!(v["lossy"]["weights"], "int8");
     assert!(v["lossy"]["server"]["assembly"]["lost"].as_u64().unwrap() > 5);
 }
 
