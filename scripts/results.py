@@ -529,15 +529,17 @@ def main():
         f"Jitter: mean third difference of the joints x fps³ (the truth's on these Bandai clips: {any_em['truth_jitter']:.0f}).",
         f"Comparison models: {a.steps} steps each (batch 16 x 32 frames, EM noise on, the authors' loss, no",
         f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1, same data and offsets. The shipped models",
-        "are trained longer with the recipe of assets/models/README.md, and (since 2026-12-21) on windows",
+        "are trained longer with the recipe of assets/models/README.md"
+        + ("" if DATA_SHA == OLD_IMPORT_SHA else " on the import made before the steady twist repair, which "
+           "changes only limb twists (docs/estimator.md, \"The import changed\": retrained on this one, they were "
+           "not better)") + ", and (since 2026-12-21) on windows",
         "inside the anatomical limits from every clip (`train --quarantine frames`, the feet moved into their",
         "limits first: `--clamp-joints feet`); the comparison models marked" + STALE_MARK + " were trained before that",
         "rule, with the quarantined clips left out whole, the unmarked ones under it (without the feet clamped). The CMU figures are one draw of the subject per clip (seed 7), which",
         "on these few clips moves a score by up to 12 mm (docs/metrics.md). Speed: one thread of this 2-core VM,",
         "offline = a whole recording at once, causal = one frame in, one pose out (`bench infer`, run on a",
-        "quiet machine). The fits' frames/s come from their evaluation runs, which in these measurements",
-        "(2026-12-24) ran beside a CI run and another evaluation: below what a fit does alone (220-270",
-        "frames/s, docs/fit.md). Every figure x ± y is the mean and the standard deviation over the scored frames",
+        "quiet machine). The fits' frames/s come from their evaluation runs (a fit alone: 220-270 frames/s,",
+        "docs/fit.md). Every figure x ± y is the mean and the standard deviation over the scored frames",
         "(the paper's ±). Every learned row runs as the paper's models do, each frame reporting its own",
         "shape and running the learned gradient steps it was trained with, each in full (`eval --per-frame-shape",
         "--no-backtrack --lgd-steps N`), except the rows \"shipped ... as run\": the shipped models as `empose` runs them by",

@@ -25,7 +25,7 @@ pub struct Manifest {
     /// Clips and frames per split, in all and per dataset.
     #[serde(default)]
     pub splits: BTreeMap<Split, SplitTotals>,
-    /// Each dataset's sampling weight and share of the training windows.
+    /// Each dataset's sampling weight and share of the weighted training frames.
     #[serde(default)]
     pub datasets: BTreeMap<String, DatasetShare>,
     /// Largest reference-pose deviation of any clip, degrees.
@@ -185,12 +185,14 @@ pub struct Totals {
     pub frames: usize,
 }
 
-/// A dataset's sampling weight and its share of the training windows.
+/// A dataset's sampling weight and its share of the weighted training frames.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct DatasetShare {
     /// Weight per frame.
     pub weight: f64,
-    /// Share of the training windows (frames times weight, the frames outside the limits left out).
+    /// Share of the training frames times weight, the frames outside the limits left out.
+    /// Training draws windows, and a frame left out takes every window holding it, so the
+    /// windows' shares (which `train` logs) differ from this by a point or so.
     pub train_share: f64,
 }
 
@@ -207,7 +209,7 @@ impl Manifest {
     /// each keeps its own validation and test clips: [`split::assign`](crate::split::assign)
     /// on the source names and content types), each clip's sampling weight from
     /// `weights` (the last entry naming its dataset; 1 without), and the totals
-    /// per split and dataset and each dataset's share of the training windows.
+    /// per split and dataset and each dataset's share of the weighted training frames.
     /// The import-wide checks are left for the importer to fill in.
     pub fn assemble(mut clips: Vec<ManifestClip>, failed: Vec<FailedInput>, weights: &[(String, f64)]) -> Self {
         let weight_of = |d: &str| weights.iter().rev().find(|(n, _)| n == d).map_or(1.0, |(_, w)| *w);
