@@ -534,8 +534,9 @@ def main():
            "changes only limb twists (docs/estimator.md, \"The import changed\": retrained on this one, they were "
            "not better)") + ", and (since 2026-12-21) on windows",
         "inside the anatomical limits from every clip (`train --quarantine frames`, the feet moved into their",
-        "limits first: `--clamp-joints feet`); the comparison models marked" + STALE_MARK + " were trained before that",
-        "rule, with the quarantined clips left out whole, the unmarked ones under it (without the feet clamped). The CMU figures are one draw of the subject per clip (seed 7), which",
+        "limits first: `--clamp-joints feet`); the comparison models under that rule, without the feet clamped"
+        + (f" (the rows marked{STALE_MARK} were trained before it, with the quarantined clips left out whole)"
+           if STALE else "") + ". The CMU figures are one draw of the subject per clip (seed 7), which",
         "on these few clips moves a score by up to 12 mm (docs/metrics.md). Speed: one thread of this 2-core VM,",
         "offline = a whole recording at once, causal = one frame in, one pose out (`bench infer`, run on a",
         "quiet machine). The fits' frames/s come from their evaluation runs. Every figure x ± y is the mean and the standard deviation over the scored frames",
