@@ -5,11 +5,12 @@ Trains the comparison models of Table 2 (ResNet, BiRNN, LGD-RNN; 6 and 12
 sensors), the Table 3 ablations (no RNN, positions only, orientations only,
 skin-trained, no t, no [R|t], the temporal gate), the Table 4 cross-subject
 models (LGD-RNN and BiRNN on the offsets of four fixed subjects) and the
-cross-dataset models (LGD-RNN trained on Bandai Namco alone), all with the same
+cross-dataset models (LGD-RNN trained on Bandai Namco alone, and the pair with
+both datasets trained again with a second seed), all with the same
 budget on one import of both datasets; evaluates them, the shipped models and
 the optimisation baselines (Table 1) on the Bandai test split with and without
 the EM tracker model, on the CMU test clips, (cross-dataset) on all CMU clips
-and (Table 4) on an unseen fifth subject calibrated with and without reference
+and on the held-out ones (test and validation) worn by several subjects, and (Table 4) on an unseen fifth subject calibrated with and without reference
 poses; and draws the figures (Fig. 6 per-sensor EM accuracy, Fig. 7 hard poses,
 MPJPE against dropped samples, metal and calibration error) with `empose plot`
 and `empose render`.
@@ -62,7 +63,19 @@ RUNS = [
     ("lgd-rnn-any-12", 12, ["--arch", "lgd-rnn", "--subsets", "6"]),
     ("lgd-rnn-6-bandai-only", 6, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
     ("lgd-rnn-12-bandai-only", 12, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
-]
+] + [(f"{name}-seed2", sensors, flags + ["--seed", "2"]) for name, sensors, flags in (
+    # The cross-dataset pairs a second time: at this budget one seed moves the CMU figures by more than the
+    # datasets do (docs/estimator.md, "At the comparison budget").
+    ("lgd-rnn-6", 6, ["--arch", "lgd-rnn"]),
+    ("lgd-rnn-12", 12, ["--arch", "lgd-rnn"]),
+    ("lgd-rnn-6-bandai-only", 6, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
+    ("lgd-rnn-12-bandai-only", 12, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]))]
+# The CMU clips no with-CMU model trained on (test and validation), each worn by this many subjects.
+HELD_OUT_WEARERS = 5
+# The rows of the cross-dataset table, in its order (the " as run" rows are appended where they are used).
+CROSS_DATASET = [f"{n}-{s}{v}" for s in (6, 12) for n, v in (
+    ("lgd-rnn", "-bandai-only"), ("lgd-rnn", "-bandai-only-seed2"), ("lgd-rnn", ""), ("lgd-rnn", "-seed2"),
+    ("shipped lgd-rnn", ""))]
 FITS = [("pos-ori", 6), ("pos-only", 6), ("pos-ori", 12), ("pos-only", 12)]
 # Table 1's pose prior (issue 13, item 1): the shipped mixture against the VAE of assets/priors,
 # each at its prior weight (lambda_p), chosen on the validation clips below.
@@ -191,8 +204,10 @@ def as_trained(ckpt):
     return ["--per-frame-shape", "--no-backtrack"] + steps
 
 
-def measure_model(a, measured, all_cmu, name, ckpt, results, bench):
-    """A checkpoint's rows of Tables 2 and 3 and the cross-dataset table, into `results` and `bench`."""
+def measure_model(a, measured, cmu_clips, name, ckpt, results, bench):
+    """A checkpoint's rows of Tables 2 and 3 and the cross-dataset table, into `results` and `bench`;
+    `cmu_clips`: the files of all CMU clips and of the held-out ones."""
+    all_cmu, held_out = cmu_clips
     pin = [] if name.endswith(AS_RUN) else as_trained(ckpt)
     for em in (False, True):
         args = ["eval", "--checkpoint", ckpt, "--data", a.data, "--dataset", BANDAI, "--clips", str(a.clips),
@@ -204,6 +219,12 @@ def measure_model(a, measured, all_cmu, name, ckpt, results, bench):
     if name.startswith("lgd-rnn") or name.startswith("shipped"):
         args = ["eval", "--checkpoint", ckpt, "--data"] + all_cmu + ["--json", "--seed", "7", "--em"] + pin
         results[(name, "cmu-all")] = measured(f"{name}-cmu-all-em", ckpt, args)
+    if name.removesuffix(AS_RUN) in CROSS_DATASET:
+        args = ["eval", "--checkpoint", ckpt, "--data"] + held_out + [
+            "--json", "--seed", "7", "--em", "--wearers", str(HELD_OUT_WEARERS)] + pin
+        results[(name, "cmu-held-out")] = measured(f"{name}-cmu-held-out-em-w{HELD_OUT_WEARERS}", ckpt, args)
+    if name.endswith("-seed2"):  # in the cross-dataset table only, which has no speed column
+        return
     timed = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
     # `bench infer` times the default (backtracking) and every step in full; a pinned row runs the latter.
     # (A bench measured before backtracking has no "full_steps": its figures are full steps.)
@@ -359,7 +380,7 @@ def main():
         it = "4" if sensors == 12 else "2"
         cmd = ["train", "--sensors", str(sensors), "--data", a.data, "--out", out, "--steps", str(a.steps),
                "--rnn-hidden", str(a.hidden), "--mlp-hidden", str(a.hidden), "--baseline-hidden", str(2 * a.hidden),
-               "--iterations", it, "--em", "--seed", "1", "--threads", str(per_job), "--validate-every", "0",
+               "--iterations", it, "--em"] + ([] if "--seed" in flags else ["--seed", "1"]) + ["--threads", str(per_job), "--validate-every", "0",
                "--validation-clips", "4", "--checkpoint-every", "250", "--resume"] + flags
         pending.append(cmd)
     if a.only:  # in the order asked for
@@ -395,6 +416,8 @@ def main():
 
     manifest = json.load(open(os.path.join(a.data, "manifest.json")))
     all_cmu = [os.path.join(a.data, c["file"]) for c in manifest["clips"] if c["dataset"] == CMU]
+    held_out = [os.path.join(a.data, c["file"]) for c in manifest["clips"]
+                if c["dataset"] == CMU and c["split"] in ("test", "validation")]
     results, bench = {}, {}
     # A run neither trained here nor measured before is left out of this regeneration, and its row says so.
     missing = set()
@@ -414,7 +437,7 @@ def main():
 
     for name, ckpt in models:
         if available(name, ckpt):
-            measure_model(a, measured, all_cmu, name, ckpt, results, bench)
+            measure_model(a, measured, (all_cmu, held_out), name, ckpt, results, bench)
 
     # Table 1: the optimisation baselines (`empose fit`), scored by the same eval code.
     prior = os.path.join(ROOT, "assets/priors/pose-gmm-32.safetensors")
@@ -528,7 +551,7 @@ def main():
         f"sensor missing ({any_em['frames']} of {any_em['all_frames']['frames']} Bandai frames remain for the first model).",
         f"Jitter: mean third difference of the joints x fps³ (the truth's on these Bandai clips: {any_em['truth_jitter']:.0f}).",
         f"Comparison models: {a.steps} steps each (batch 16 x 32 frames, EM noise on, the authors' loss, no",
-        f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1, same data and offsets. The shipped models",
+        f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1 (the cross-dataset pairs also seed 2), same data and offsets. The shipped models",
         "are trained longer with the recipe of assets/models/README.md"
         + ("" if DATA_SHA == OLD_IMPORT_SHA else " on the import made before the steady twist repair, which "
            "changes only limb twists (docs/estimator.md, \"The import changed\": retrained on this one, they were "
@@ -605,22 +628,27 @@ def main():
         "## Cross-dataset: motion from a studio the model never saw",
         "",
         "LGD-RNN trained on Bandai Namco alone (`--dataset bandai-namco`) against the same budget on both",
-        f"datasets, and the shipped models; EM, MPJPE / PA-MPJPE in mm, mean ± std over frames. All CMU: the {len(all_cmu)} CMU clips",
-        "(the with-CMU models trained on the windows of its train split inside the anatomical limits, so",
-        "\"all CMU\" holds clips they trained on; \"CMU test\" does not).",
+        "datasets, each with seeds 1 and 2, and the shipped models; EM, MPJPE / PA-MPJPE in mm, mean ± std",
+        f"over frames. Held-out CMU: the {len(held_out)} CMU clips of its test and validation splits, which no model",
+        f"trained on, each worn by {HELD_OUT_WEARERS} subjects (seed 7); CMU test: those of the test split, one",
+        f"subject each (seed 7). All CMU: the {len(all_cmu)} CMU clips, one subject each (the with-CMU models",
+        "trained on the windows of its train split inside the anatomical limits, so \"all CMU\" holds clips",
+        "they trained on; the held-out columns do not, but the shipped models were chosen by rules that read",
+        "the validation clips).",
         "",
-        "| model | sensors | Bandai test | CMU test | all CMU | CMU test / Bandai |",
-        "|---|---|---|---|---|---|",
+        "| model | sensors | Bandai test | held-out CMU | CMU test | all CMU | held-out / Bandai | CMU test / Bandai |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for name in ["lgd-rnn-6-bandai-only", "lgd-rnn-6", "shipped lgd-rnn-6", "shipped lgd-rnn-6" + AS_RUN,
-                 "lgd-rnn-12-bandai-only", "lgd-rnn-12", "shipped lgd-rnn-12", "shipped lgd-rnn-12" + AS_RUN]:
+    for name in [n + r for n in CROSS_DATASET for r in (("", AS_RUN) if n.startswith("shipped") else ("",))]:
         if name in missing:
-            lines.append(gap(name, 6))
+            lines.append(gap(name, 8))
             continue
         bd, ct, ca = results[(name, "bandai-em")], results[(name, "cmu-test")], results[(name, "cmu-all")]
+        ho = results[(name, "cmu-held-out")]
         lines.append(f"| {name} | {bd['sensors']} | {pm(bd, 'mpjpe_mm')} / {pm(bd, 'pa_mpjpe_mm')} | "
+                     f"{pm(ho, 'mpjpe_mm')} / {pm(ho, 'pa_mpjpe_mm')} | "
                      f"{pm(ct, 'mpjpe_mm')} / {pm(ct, 'pa_mpjpe_mm')} | {pm(ca, 'mpjpe_mm')} / {pm(ca, 'pa_mpjpe_mm')} | "
-                     f"{ct['mpjpe_mm'] / bd['mpjpe_mm']:.2f} |")
+                     f"{ho['mpjpe_mm'] / bd['mpjpe_mm']:.2f} | {ct['mpjpe_mm'] / bd['mpjpe_mm']:.2f} |")
     lines.append("")
     lines += subset_section(a, measured, results, dict(models), missing)
     lines += figure_section(a, figures(a, measured, dict(models), prior, manifest))
