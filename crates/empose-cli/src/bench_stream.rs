@@ -1,11 +1,12 @@
-//! `empose bench stream`: the shipped 12-sensor model served in this process,
-//! 12 sensors at 120 Hz replayed to it over loopback UDP, and a WebSocket client
+//! `empose bench stream`: the shipped 12-sensor model (or a checkpoint) served in
+//! this process, its sensors at 120 Hz replayed to it over loopback UDP, and a WebSocket client
 //! (binary poses) timing each pose: packet sent to pose received, in one clock.
 //! Run once clean and once with 20% loss and 50 ms outages; packets in, poses
 //! out, drops by cause, and the process's resident memory once the server runs
 //! and again after the last frame (the benchmark's own buffers allocated before).
 
 use std::net::UdpSocket;
+use std::path::Path;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -28,11 +29,14 @@ fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
     (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * q).round() as usize])
 }
 
-/// The shipped model (its weights in int8 unless f16 is asked, as `stream`) and `n` frames of the EM
-/// demo walk at 120 Hz (cycled), calibrated.
-fn setup(n: usize, int8: bool) -> Result<(empose_model::Estimator, Vec<Vec<SensorSample>>)> {
+/// The shipped 12-sensor model or `checkpoint` (its weights in int8 unless f16 is asked, as `stream`)
+/// and `n` frames of the EM demo walk at 120 Hz (cycled), calibrated.
+fn setup(n: usize, int8: bool, checkpoint: Option<&Path>) -> Result<(empose_model::Estimator, Vec<Vec<SensorSample>>)> {
     let model = BodyModel::open_default();
-    let mut est = crate::demo::shipped("lgd-rnn-12", model.clone())?;
+    let mut est = match checkpoint {
+        Some(dir) => empose_model::Estimator::load(dir, model.clone())?,
+        None => crate::demo::shipped("lgd-rnn-12", model.clone())?,
+    };
     if int8 {
         est = est.int8();
     }
@@ -46,20 +50,20 @@ fn setup(n: usize, int8: bool) -> Result<(empose_model::Estimator, Vec<Vec<Senso
     Ok((est, walk.iter().cycle().take(n).cloned().collect()))
 }
 
-fn run(seconds: f64, faults: Faults, int8: bool) -> Result<serde_json::Value> {
+fn run(seconds: f64, faults: Faults, int8: bool, checkpoint: Option<&Path>) -> Result<serde_json::Value> {
     let n = (seconds * 120.0).round().max(1.0) as usize;
-    let (est, frames) = setup(n, int8)?;
-    let weights = est.storage();
+    let (est, frames) = setup(n, int8, checkpoint)?;
+    let (weights, sensors) = (est.storage(), est.rig.len());
     // Everything the benchmark itself keeps is allocated before the first memory reading,
     // so that the two readings differ by what the server grows.
-    let (plan, counts) = schedule(&frames, 120.0, 12, &faults);
+    let (plan, counts) = schedule(&frames, 120.0, sensors, &faults);
     drop(frames);
     let mut sent_at: Vec<Option<Duration>> = vec![None; n];
     let (ready_tx, ready_rx) = mpsc::channel();
     let settings = ServerSettings {
         listen: Endpoint::Udp("127.0.0.1:0".parse()?),
         ws: Some("127.0.0.1:0".parse()?),
-        assembler: AssemblerSettings { sensors: 12, window: 0, max_wait: Duration::from_millis(20) },
+        assembler: AssemblerSettings { sensors, window: 0, max_wait: Duration::from_millis(20) },
         client_queue: 256,
         duration: Some(Duration::from_secs_f64(seconds + 2.0)),
         ready: Some(ready_tx),
@@ -120,7 +124,7 @@ fn run(seconds: f64, faults: Faults, int8: bool) -> Result<serde_json::Value> {
         .collect();
     latency_ms.sort_by(f64::total_cmp);
     Ok(json!({
-        "seconds": seconds, "frames": n, "rate": 120, "sensors": 12, "weights": weights,
+        "seconds": seconds, "frames": n, "rate": 120, "sensors": sensors, "weights": weights,
         "faults": {"loss": faults.loss, "burst_ms": faults.burst_ms},
         "replay": counts,
         "server": stats,
@@ -132,13 +136,14 @@ fn run(seconds: f64, faults: Faults, int8: bool) -> Result<serde_json::Value> {
     }))
 }
 
-/// `empose bench stream`: a clean run and a lossy one, `seconds` each.
-pub fn stream(seconds: f64, int8: bool, json_out: bool) -> Result<()> {
+/// `empose bench stream`: a clean run and a lossy one, `seconds` each, of the shipped 12-sensor model
+/// or of `checkpoint`.
+pub fn stream(seconds: f64, int8: bool, checkpoint: Option<&Path>, json_out: bool) -> Result<()> {
     if !(seconds > 0.0 && seconds.is_finite()) {
         return Err(anyhow!("--seconds {seconds}: expected a positive number"));
     }
-    let clean = run(seconds, Faults::default(), int8)?;
-    let lossy = run(seconds, Faults { loss: 0.2, burst_ms: 50.0, seed: 1, ..Faults::default() }, int8)?;
+    let clean = run(seconds, Faults::default(), int8, checkpoint)?;
+    let lossy = run(seconds, Faults { loss: 0.2, burst_ms: 50.0, seed: 1, ..Faults::default() }, int8, checkpoint)?;
     if json_out {
         let weights = clean["weights"].clone();
         return crate::print_json(&json!({"clean": clean, "lossy": lossy, "weights": weights}));

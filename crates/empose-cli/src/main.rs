@@ -205,12 +205,15 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
-    /// The live path: 12 sensors at 120 Hz over loopback to the shipped model (int8, as `stream`), poses timed on a
-    /// WebSocket client (end to end, median and p99), clean and with 20% loss and outages.
+    /// The live path: the shipped 12-sensor model's sensors at 120 Hz over loopback to it (int8, as `stream`), poses
+    /// timed on a WebSocket client (end to end, median and p99), clean and with 20% loss and outages.
     Stream {
         /// Seconds of each run.
         #[arg(long, default_value_t = 10.0)]
         seconds: f64,
+        /// Serve this checkpoint directory instead of the shipped 12-sensor model (its own sensors are replayed).
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
         /// The model's weights as stored (f16), as `stream --f16`; default: int8, as `stream`.
         #[arg(long)]
         f16: bool,
@@ -293,8 +296,8 @@ fn main() {
         Command::Bench { command: Some(BenchCommand::Infer { checkpoint, frames, streams, int8, json }), .. } => {
             bench_model::infer(checkpoint.as_deref(), frames, &streams, int8, json)
         }
-        Command::Bench { command: Some(BenchCommand::Stream { seconds, f16, json }), .. } => {
-            bench_stream::stream(seconds, !f16, json)
+        Command::Bench { command: Some(BenchCommand::Stream { seconds, checkpoint, f16, json }), .. } => {
+            bench_stream::stream(seconds, !f16, checkpoint.as_deref(), json)
         }
         #[cfg(feature = "train")]
         Command::Bench { command: Some(BenchCommand::Train { steps, threads, device, json }), .. } => {

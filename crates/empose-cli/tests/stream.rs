@@ -105,6 +105,20 @@ fn bench_stream_poses_every_frame_that_arrived() {
 }
 
 #[test]
+fn bench_stream_serves_a_checkpoint_with_its_own_sensors() {
+    let six = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/models/lgd-rnn-6");
+    let v = json(&["bench", "stream", "--seconds", "0.5", "--checkpoint", six, "--json"]);
+    for run in ["clean", "lossy"] {
+        let r = &v[run];
+        assert_eq!(r["sensors"], 6, "{run}: {r}");
+        assert_eq!(r["every_arrived_frame_posed"], true, "{run}: {r}");
+    }
+    assert_eq!(v["clean"]["poses_received"], 60);
+    let (ok, _, err) = empose(&["bench", "stream", "--seconds", "0.5", "--checkpoint", "/nonexistent/model"]);
+    assert!(!ok && err.contains("/nonexistent/model"), "{err}");
+}
+
+#[test]
 fn stream_runs_int8_weights_unless_f16_is_asked() {
     for (extra, weights) in [(None, "int8"), (Some("--f16"), "f16")] {
         let mut args = vec!["stream", "--listen", "udp://127.0.0.1:0", "--seconds", "0.2", "--json"];
