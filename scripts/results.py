@@ -10,7 +10,8 @@ both datasets trained again with a second seed), all with the same
 budget on one import of both datasets; evaluates them, the shipped models and
 the optimisation baselines (Table 1) on the Bandai test split with and without
 the EM tracker model, on the CMU test clips, (cross-dataset) on all CMU clips
-and on the held-out ones (test and validation) worn by several subjects, and (Table 4) on an unseen fifth subject calibrated with and without reference
+and on the held-out ones (test and validation) worn by several subjects, and
+(Table 4) on an unseen fifth subject calibrated with and without reference
 poses; and draws the figures (Fig. 6 per-sensor EM accuracy, Fig. 7 hard poses,
 MPJPE against dropped samples, metal and calibration error) with `empose plot`
 and `empose render`.
@@ -64,8 +65,8 @@ RUNS = [
     ("lgd-rnn-6-bandai-only", 6, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
     ("lgd-rnn-12-bandai-only", 12, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
 ] + [(f"{name}-seed2", sensors, flags + ["--seed", "2"]) for name, sensors, flags in (
-    # The cross-dataset pairs a second time: at this budget one seed moves the CMU figures by more than the
-    # datasets do (docs/estimator.md, "At the comparison budget").
+    # The cross-dataset pairs a second time: at this budget a reseed moves the CMU test clips' figures by as
+    # much as the datasets do (docs/estimator.md, "At the comparison budget").
     ("lgd-rnn-6", 6, ["--arch", "lgd-rnn"]),
     ("lgd-rnn-12", 12, ["--arch", "lgd-rnn"]),
     ("lgd-rnn-6-bandai-only", 6, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]),
@@ -380,8 +381,9 @@ def main():
         it = "4" if sensors == 12 else "2"
         cmd = ["train", "--sensors", str(sensors), "--data", a.data, "--out", out, "--steps", str(a.steps),
                "--rnn-hidden", str(a.hidden), "--mlp-hidden", str(a.hidden), "--baseline-hidden", str(2 * a.hidden),
-               "--iterations", it, "--em"] + ([] if "--seed" in flags else ["--seed", "1"]) + ["--threads", str(per_job), "--validate-every", "0",
-               "--validation-clips", "4", "--checkpoint-every", "250", "--resume"] + flags
+               "--iterations", it, "--em"] + ([] if "--seed" in flags else ["--seed", "1"]) + [
+               "--threads", str(per_job), "--validate-every", "0", "--validation-clips", "4",
+               "--checkpoint-every", "250", "--resume"] + flags
         pending.append(cmd)
     if a.only:  # in the order asked for
         pending.sort(key=lambda cmd: a.only.index(cmd[cmd.index("--out") + 1].split(os.sep)[-1]))
@@ -551,7 +553,8 @@ def main():
         f"sensor missing ({any_em['frames']} of {any_em['all_frames']['frames']} Bandai frames remain for the first model).",
         f"Jitter: mean third difference of the joints x fps³ (the truth's on these Bandai clips: {any_em['truth_jitter']:.0f}).",
         f"Comparison models: {a.steps} steps each (batch 16 x 32 frames, EM noise on, the authors' loss, no",
-        f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1 (the cross-dataset pairs also seed 2), same data and offsets. The shipped models",
+        f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1 (the cross-dataset pairs also seed 2),",
+        "same data and offsets. The shipped models",
         "are trained longer with the recipe of assets/models/README.md"
         + ("" if DATA_SHA == OLD_IMPORT_SHA else " on the import made before the steady twist repair, which "
            "changes only limb twists (docs/estimator.md, \"The import changed\": retrained on this one, they were "
