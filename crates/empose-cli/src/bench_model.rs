@@ -127,10 +127,7 @@ fn latency(mut ms: Vec<f64>) -> serde_json::Value {
 
 fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], int8: bool) -> Result<serde_json::Value> {
     let model = BodyModel::open_default();
-    let est = match checkpoint {
-        Some(dir) => Estimator::load(dir, model.clone())?,
-        None => crate::demo::shipped("lgd-rnn-12", model.clone())?,
-    };
+    let est = crate::demo::checkpoint_or_shipped_12(checkpoint, model.clone())?;
     let sensors = Sensors::new(&model, &est.config.sensors)?;
     let synthesis = Synthesis { em: Some(empose_em::EmConfig::default()), fps: est.config.fps, ..Synthesis::default() };
     let clip = crate::demo::demo_clip();

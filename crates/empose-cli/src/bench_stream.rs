@@ -33,10 +33,7 @@ fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
 /// and `n` frames of the EM demo walk at 120 Hz (cycled), calibrated.
 fn setup(n: usize, int8: bool, checkpoint: Option<&Path>) -> Result<(empose_model::Estimator, Vec<Vec<SensorSample>>)> {
     let model = BodyModel::open_default();
-    let mut est = match checkpoint {
-        Some(dir) => empose_model::Estimator::load(dir, model.clone())?,
-        None => crate::demo::shipped("lgd-rnn-12", model.clone())?,
-    };
+    let mut est = crate::demo::checkpoint_or_shipped_12(checkpoint, model.clone())?;
     if int8 {
         est = est.int8();
     }

@@ -51,6 +51,15 @@ pub fn shipped(name: &str, model: BodyModel) -> Result<Estimator> {
     Ok(Estimator::new(config, &weights, model)?)
 }
 
+/// The estimator in `checkpoint`, or the shipped lgd-rnn-12 without one: what `stream` and the
+/// benchmarks serve by default.
+pub fn checkpoint_or_shipped_12(checkpoint: Option<&std::path::Path>, model: BodyModel) -> Result<Estimator> {
+    match checkpoint {
+        Some(dir) => Ok(Estimator::load(dir, model)?),
+        None => shipped("lgd-rnn-12", model),
+    }
+}
+
 /// One shipped model's results on the demo recording.
 struct Row {
     sensors: usize,

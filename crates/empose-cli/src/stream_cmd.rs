@@ -9,7 +9,6 @@ use clap::Args;
 use serde_json::json;
 
 use empose_body::BodyModel;
-use empose_model::Estimator;
 use empose_sensors::Subject;
 use empose_stream::replay::{frames_of, schedule, send};
 use empose_stream::{AssemblerSettings, Endpoint, Faults, SensorSample, ServerSettings};
@@ -91,10 +90,7 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
     let model = BodyModel::load_or_default(a.model.as_deref())?;
     // int8 unless asked: it held the 2 ms p99 over ten minutes where f16 did not, within 0.2 mm of it.
     let running = crate::model_cmd::RunOptions { int8: !a.f16, ..a.running };
-    let mut est = running.apply(match &a.checkpoint {
-        Some(dir) => Estimator::load(dir, model)?,
-        None => crate::demo::shipped("lgd-rnn-12", model)?,
-    })?;
+    let mut est = running.apply(crate::demo::checkpoint_or_shipped_12(a.checkpoint.as_deref(), model)?)?;
     if let Some(addr) = vmc {
         eprintln!("VMC (OSC) to udp://{addr}");
     }
