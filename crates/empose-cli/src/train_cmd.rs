@@ -111,6 +111,10 @@ pub struct TrainArgs {
     /// window and moved back into its anatomical limits (0: off).
     #[arg(long, default_value_t = 0.0)]
     pose_deg: f64,
+    /// Augmentation: this share of the windows move their arms (both collars and
+    /// all below them) as another training window does, the rest of the body its own (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    arm_swap: f64,
     /// Augmentation: each sequence wears a random subset of at least this many of
     /// the sensors (the anchor among them; a quarter keep all, a share the
     /// 6-sensor preset, see --subsets-preset-share): one model for any sensor set (0: off).
@@ -261,7 +265,11 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
         pose: a.pose_deg.to_radians(),
         drops: a.drops,
         drop_burst_ms: a.drop_burst_ms,
+        arm_swap: a.arm_swap,
     };
+    if !(0.0..=1.0).contains(&a.arm_swap) {
+        bail!("--arm-swap must be a share of the windows from 0 to 1, found {}", a.arm_swap);
+    }
     if !(0.0..=0.9).contains(&a.drops) {
         bail!("--drops must be a share of the samples from 0 to 0.9, found {}", a.drops);
     }

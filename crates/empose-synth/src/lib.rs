@@ -10,6 +10,7 @@
 //! they measure one thing.
 #![forbid(unsafe_code)]
 
+pub mod arms;
 pub mod bends;
 pub mod calibration;
 pub mod evaluation;
@@ -19,6 +20,7 @@ pub mod skeleton;
 pub mod subsets;
 pub mod synthesis;
 
+pub use arms::{arm_joints, Arms};
 pub use calibration::calibration_motion;
 pub use evaluation::{
     calibrated_offsets, estimate, evaluate, score_poses, sensor_inputs, EvalSequence, PoseMethod, Refined, Report,

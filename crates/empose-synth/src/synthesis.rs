@@ -9,6 +9,7 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 
+use crate::arms::Arms;
 use crate::bends::Bends;
 use empose_body::{rotation, BodyModel, Mat3, Pose, Vec3};
 use empose_em::EmConfig;
@@ -267,6 +268,10 @@ pub struct Augment {
     /// that outages longer than a packet burst are trained on (0: the tracker's).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub drop_burst_ms: f64,
+    /// The share of the training windows whose arms move as another training
+    /// window's ([`crate::arms`]; the trainer draws the donor; 0: off).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub arm_swap: f64,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -288,6 +293,7 @@ impl Default for Augment {
             pose: 0.0,
             drops: 0.0,
             drop_burst_ms: 0.0,
+            arm_swap: 0.0,
         }
     }
 }
@@ -470,6 +476,23 @@ impl Synthesis {
         frames: usize,
         seed: u64,
     ) -> Result<Sequence> {
+        self.sequence_with_arms(model, sensors, clip, start, frames, seed, None)
+    }
+
+    /// [`Synthesis::sequence`] with the arms of another window (`arms`; its
+    /// start moves earlier as this one's does where a faster playback would run
+    /// past the donor's end). Without `arms` the two are the same sequence.
+    #[allow(clippy::too_many_arguments)]
+    pub fn sequence_with_arms(
+        &self,
+        model: &BodyModel,
+        sensors: &Sensors,
+        clip: &MotionClip,
+        start: f64,
+        frames: usize,
+        seed: u64,
+        arms: Option<Arms<'_>>,
+    ) -> Result<Sequence> {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let s = sensors.rig.len();
         let mut draw = self.draw(model, &sensors.rig.names, clip, &mut rng)?;
@@ -488,13 +511,24 @@ impl Synthesis {
         };
         let duration = (frames.max(1) - 1) as f64 / self.fps;
         // A faster playback covers more of the clip: start earlier so it still fits.
-        let start = if speed > 1.0 {
-            start.min(((clip.frames().max(1) - 1) as f64 / clip.fps - duration * speed).max(0.0))
-        } else {
-            start
+        let fit = |clip: &MotionClip, start: f64| {
+            if speed > 1.0 {
+                start.min(((clip.frames().max(1) - 1) as f64 / clip.fps - duration * speed).max(0.0))
+            } else {
+                start
+            }
         };
+        let start = fit(clip, start);
+        let arms = arms.map(|a| Arms { start: fit(a.clip, a.start), ..a });
         let pose = |t: f64| {
-            let mut p = pose_at(model, clip, start + t * speed, &draw.betas);
+            let mut p = match &arms {
+                None => pose_at(model, clip, start + t * speed, &draw.betas),
+                Some(arms) => {
+                    let (mut rot, trans) = clip.sample(start + t * speed);
+                    arms.apply(t * speed, &mut rot);
+                    Pose::from_parts(model, &rot, trans, &draw.betas)
+                }
+            };
             if let Some((turnable, bends)) = &bends {
                 bends.apply(turnable, &mut p, (t / duration.max(1e-9)).clamp(0.0, 1.0));
             }
@@ -738,6 +772,40 @@ mod tests {
         assert_eq!(names("test", &["studio-b", "studio-a"]).unwrap(), ["d.npz"]);
         let e = names("test", &["studio-a"]).unwrap_err().to_string();
         assert!(e.contains("no clips of datasets") && e.contains("studio-b"), "{e}");
+    }
+
+    #[test]
+    fn arms_from_another_window_move_the_arms_only() {
+        let (model, sensors, clip) = setup();
+        let joints = crate::arm_joints(&model).unwrap();
+        let synth = Synthesis { augment: Augment { time_warp: 1.25, ..Augment::default() }, ..Synthesis::default() };
+        let own = synth.sequence(&model, &sensors, &clip, 0.5, 30, 4).unwrap();
+        // The window's own arms as the donor: the same sequence, reading for reading.
+        let same = Arms { clip: &clip, start: 0.5, joints: &joints };
+        let again = synth.sequence_with_arms(&model, &sensors, &clip, 0.5, 30, 4, Some(same)).unwrap();
+        assert_eq!(own.truth, again.truth);
+        assert_eq!(own.readings, again.readings);
+        // Arms from a second later in the clip: those joints are the donor's, at the same speed.
+        let later = Arms { start: 1.5, ..same };
+        let mixed = synth.sequence_with_arms(&model, &sensors, &clip, 0.5, 30, 4, Some(later)).unwrap();
+        let mut moved = 0;
+        for f in [0, 15, 29] {
+            for j in 0..model.num_joints() {
+                let (a, b) = (mixed.truth[f].rotations[j], own.truth[f].rotations[j]);
+                if joints.contains(&j) {
+                    moved += usize::from((a - b).norm() > 1e-3);
+                } else {
+                    assert!((a - b).norm() < 1e-12, "frame {f}: {} moved", model.joint_names[j]);
+                }
+            }
+            assert_eq!(mixed.truth[f].trans, own.truth[f].trans);
+        }
+        assert!(moved > joints.len(), "the donor's arms differ from the window's own: {moved} changed");
+        // Frame 0 is the donor's pose at its start, whatever the speed.
+        let (donor, _) = clip.sample(1.5);
+        for &j in &joints {
+            assert!((mixed.truth[0].rotations[j] - donor[j]).norm() < 1e-9, "{}", model.joint_names[j]);
+        }
     }
 
     #[test]

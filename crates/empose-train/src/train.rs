@@ -98,6 +98,8 @@ pub struct Data {
     train: Clips,
     /// The training clips mirrored left/right (empty unless `augment.mirror`).
     mirrored: Vec<empose_motion::MotionClip>,
+    /// The joints that `augment.arm_swap` takes from another window (empty unless it is on).
+    arms: Vec<usize>,
     /// (clip, first frame) of every window start, for uniform sampling.
     starts: Vec<WindowStart>,
     /// Cumulative sampling weight over `starts` (each start weighs its clip's weight).
@@ -323,6 +325,7 @@ impl Trainer {
         let plain = Synthesis { augment: Augment::default(), shape_sigma: 1.0, ..synthesis.clone() };
         let mirrored =
             if options.augment.mirror { train.clips.par_iter().map(|c| c.mirrored()).collect() } else { Vec::new() };
+        let arms = if options.augment.arm_swap > 0.0 { empose_synth::arm_joints(&model)? } else { Vec::new() };
         // libtorch's generator is global: hold a lock from seeding to the last
         // initial draw, so trainers made on other threads cannot interleave draws.
         let (vs, net) = {
@@ -355,6 +358,7 @@ impl Trainer {
             synthesis,
             train,
             mirrored,
+            arms,
             starts,
             cumulative,
             validation,
@@ -776,6 +780,17 @@ impl Data {
         self.train.frames()
     }
 
+    /// The training window a draw from `rng` picks by the sampling weights:
+    /// its clip (mirrored when `flip` and mirroring is on) and start, seconds.
+    fn window(&self, rng: &mut impl Rng, flip: bool) -> (&empose_motion::MotionClip, f64) {
+        let u = rng.random_range(0.0..*self.cumulative.last().expect("starts"));
+        let i = self.cumulative.partition_point(|&c| c <= u).min(self.starts.len() - 1);
+        let (c, f) = self.starts[i];
+        let clip =
+            if flip && !self.mirrored.is_empty() { &self.mirrored[c as usize] } else { &self.train.clips[c as usize] };
+        (clip, f as f64 / clip.fps)
+    }
+
     /// The batch of step `step`: a pure function of the seed and the step.
     fn batch(&self, step: usize) -> Vec<Prepared> {
         let s = self.sensors.rig.len();
@@ -784,17 +799,20 @@ impl Data {
             .map(|k| {
                 let seed = mix(self.options.seed, step as u64, k as u64);
                 let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-                let u = rng.random_range(0.0..*self.cumulative.last().expect("starts"));
-                let i = self.cumulative.partition_point(|&c| c <= u).min(self.starts.len() - 1);
-                let (c, f) = self.starts[i];
-                // A separate stream, so that runs without mirroring keep their batches.
-                let flip = !self.mirrored.is_empty() && mix(seed, 0x4D49_5252, 1) & 1 == 1;
-                let clip = if flip { &self.mirrored[c as usize] } else { &self.train.clips[c as usize] };
-                let start = f as f64 / clip.fps;
+                // Separate streams, so that runs without mirroring or arms from
+                // another window keep their batches.
+                let flip = mix(seed, 0x4D49_5252, 1) & 1 == 1;
+                let (clip, start) = self.window(&mut rng, flip);
+                let mut other = rand::rngs::StdRng::seed_from_u64(mix(seed, 0x4152_4D53, 1));
+                let arms = (other.random::<f64>() < self.options.augment.arm_swap).then(|| {
+                    let flip = other.random::<bool>();
+                    let (clip, start) = self.window(&mut other, flip);
+                    empose_synth::Arms { clip, start, joints: &self.arms }
+                });
                 // Training wears random subjects or none, whose draws cannot fail.
                 let seq = self
                     .synthesis
-                    .sequence(&self.model, &self.sensors, clip, start, self.options.window, seed)
+                    .sequence_with_arms(&self.model, &self.sensors, clip, start, self.options.window, seed, arms)
                     .expect("a random or skin wearer covers every sensor");
                 prepare(&self.model, &self.layout, &self.normaliser, &seq, s)
             })
@@ -1020,6 +1038,35 @@ mod tests {
             }
         }
         assert!((8..=24).contains(&flipped) && same + flipped == 32, "{flipped} of 32 windows mirrored");
+    }
+
+    #[test]
+    fn arm_swap_gives_the_share_asked_of_the_windows_another_windows_arms() {
+        let trainer = |share: f64| {
+            let mut o = TrainOptions::authors(Arch::LgdRnn, empose_sensors::PRESET_6.map(String::from).into());
+            o.sizes = Sizes { rnn_hidden: 8, mlp_hidden: 8, mlp_blocks: 1, iterations: 1, ..Sizes::default() };
+            o.batch = 8;
+            o.augment.arm_swap = share;
+            let clips = Clips::new(vec![demo_walk()], vec!["walk".into()]);
+            Trainer::with_clips(o, clips, None, BodyModel::open_default()).unwrap()
+        };
+        let (plain, none, half) = (trainer(0.0), trainer(1e-12), trainer(0.5));
+        assert!(plain.data.arms.is_empty() && !half.data.arms.is_empty());
+        let (mut same, mut swapped) = (0, 0);
+        for step in 0..4 {
+            let base = plain.data.batch(step);
+            for (a, b) in base.iter().zip(none.data.batch(step)) {
+                assert_eq!(a.x, b.x, "a share that draws nothing leaves the batch as it was");
+            }
+            for (a, b) in base.iter().zip(half.data.batch(step)) {
+                if a.x == b.x {
+                    same += 1;
+                } else {
+                    swapped += 1;
+                }
+            }
+        }
+        assert!((8..=24).contains(&swapped) && same + swapped == 32, "{swapped} of 32 windows with other arms");
     }
 
     #[test]
