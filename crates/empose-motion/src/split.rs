@@ -3,8 +3,11 @@
 //!
 //! Each clip's split comes from a 64-bit FNV-1a hash of its file name (80 / 10 /
 //! 10), so it never depends on which other files exist. Then, per content type
-//! with at least three clips, a split left empty takes the training clip with the
-//! highest hash, so every content type appears in every split.
+//! with at least three clips, a split left empty takes the clip with the highest
+//! hash from the split that holds the most of that type (training on a tie), so
+//! every content type appears in every split: a held-out split never takes a
+//! type's last training clip, which would leave a motion that training never
+//! sees (CMU subject 1's three playground takes did so before 2026-12-24).
 
 use serde::{Deserialize, Serialize};
 
@@ -79,7 +82,7 @@ pub fn content_of(file_name: &str) -> String {
 }
 
 /// How [`assign`] splits, as the manifest states it.
-pub const RULE: &str = "per dataset: FNV-1a hash of the source file name: 80/10/10, then every content type with 3+ clips gets a validation and a test clip";
+pub const RULE: &str = "per dataset: FNV-1a hash of the source file name: 80/10/10, then every content type with 3+ clips gets a train, a validation and a test clip";
 
 /// Splits for clips given as (file name, content type).
 pub fn assign(clips: &[(String, String)]) -> Vec<Split> {
@@ -93,12 +96,18 @@ pub fn assign(clips: &[(String, String)]) -> Vec<Split> {
         if members.len() < 3 {
             continue;
         }
-        for want in [Split::Validation, Split::Test] {
-            if members.iter().any(|&i| splits[i] == want) {
+        for want in [Split::Train, Split::Validation, Split::Test] {
+            let count = |s: Split| members.iter().filter(|&&i| splits[i] == s).count();
+            if count(want) > 0 {
                 continue;
             }
-            let train = members.iter().copied().filter(|&i| splits[i] == Split::Train);
-            if let Some(i) = train.max_by_key(|&i| (hashes[i], clips[i].0.clone())) {
+            // Three or more clips and an empty split: the fullest holds two or more.
+            let from = [Split::Train, Split::Validation, Split::Test]
+                .into_iter()
+                .max_by_key(|&s| (count(s), s == Split::Train))
+                .expect("three splits");
+            let given = members.iter().copied().filter(|&i| splits[i] == from);
+            if let Some(i) = given.max_by_key(|&i| (hashes[i], clips[i].0.clone())) {
                 splits[i] = want;
             }
         }

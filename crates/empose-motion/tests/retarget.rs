@@ -456,6 +456,23 @@ fn split_is_deterministic_stable_and_stratified() {
     assert_eq!(&assign(&more)[..clips.len()], &a[..]);
     let train = a.iter().filter(|s| **s == Split::Train).count();
     assert!(train >= clips.len() / 2, "most clips train");
+    // CMU subject 1's three takes hash to train, validation, validation: the test
+    // split takes a validation clip, not the one training clip (which it took before).
+    let cmu: Vec<(String, String)> =
+        ["001_01.bvh.gz", "001_08.bvh.gz", "001_14.bvh.gz"].map(|n| (n.to_string(), content_of(n))).into();
+    assert_eq!(cmu[0].1, "subject-001");
+    assert_eq!(assign(&cmu), [Split::Test, Split::Train, Split::Validation]);
+    // Every split of a type with three or more clips is filled, however they hash.
+    for n in 3..8 {
+        for offset in 0..40 {
+            let names: Vec<(String, String)> =
+                (0..n).map(|i| (format!("{:03}_{:02}.bvh", offset, i), "t".into())).collect();
+            let a = assign(&names);
+            for want in [Split::Train, Split::Validation, Split::Test] {
+                assert!(a.contains(&want), "{n} clips from {offset}: {a:?}");
+            }
+        }
+    }
 }
 
 #[test]
