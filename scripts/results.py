@@ -250,12 +250,12 @@ def figures(a, measured, checkpoints, prior, manifest):
             json.dump(chart, f, indent=1)
         run(["plot", spec, "--out", os.path.join(img, name + ".png"), "--size", size, "--force"])
 
-    def clip(dataset, content=None, name=None):
+    def clip(dataset, content=None, name=None, split="test"):
         for c in manifest["clips"]:
-            if c["dataset"] == dataset and c["split"] == "test" and (content is None or c.get("content") == content) \
+            if c["dataset"] == dataset and c["split"] == split and (content is None or c.get("content") == content) \
                     and (name is None or c["file"] == name):
                 return os.path.join(a.data, c["file"])
-        sys.exit(f"no {dataset} test clip {content or name} in {a.data}")
+        sys.exit(f"no {dataset} {split} clip {content or name} in {a.data}")
 
     # Fig. 6: per-sensor EM accuracy on an arms-overhead-and-down clip (Bandai has no jumping jacks).
     jj = clip(BANDAI, content="raise-up-both-hands")
@@ -268,8 +268,9 @@ def figures(a, measured, checkpoints, prior, manifest):
         "series": [{"name": "median position error, mm", "y": [x["median_pos_mm"] for x in acc]},
                    {"name": "median angle error, degrees", "y": [x["median_ang_deg"] for x in acc]}]}, "1100x560")
 
-    # Fig. 7: estimate next to truth on the hardest test clip (climbing, sitting, lowering to the ground).
-    hard = clip(CMU, name="001_08.npz")
+    # Fig. 7: estimate next to truth on the hardest held-out clip (climbing, jumping down, dangling);
+    # 001_08, drawn here before 2026-12-24, is a training clip since the split's repair.
+    hard = clip(CMU, name="001_14.npz", split="validation")
     for sensors in (12, 6):
         rec = os.path.join(fig_dir, f"fig7-recording-{sensors}.npz")
         run(["simulate", "--motion", hard, "--sensors", str(sensors), "--em", "--seed", "7", "--out", rec, "--force"],
@@ -843,7 +844,7 @@ def figure_section(a, fig):
         "",
         "### Fig. 7: hard poses, estimate next to truth",
         "",
-        "CMU 001_08 (test split: climbing, sitting, dangling the legs, lowering to the ground), EM,",
+        "CMU 001_14 (validation split: climbing, jumping down, dangling, the legs pushing off), EM,",
         "the shipped models run causally; truth grey, estimate coloured by per-joint error (red at",
         "100 mm), front view above side view, 8 frames evenly over the clip. 12 sensors, then 6:",
         "",

@@ -12,8 +12,8 @@ use serde_json::json;
 use empose_body::{BodyModel, Pose, Vec3};
 use empose_fit::{FitMethod, FitSettings, Fitter, PosePrior, PriorSettings};
 use empose_model::Estimator;
+use empose_motion::manifest::Quarantine;
 use empose_motion::split::Split;
-use empose_motion::MotionClip;
 use empose_sensors::{Placement, SensorRig, Subject};
 use empose_synth::{Clips, PoseMethod, Refined};
 
@@ -327,10 +327,11 @@ pub fn prior(a: &PriorArgs) -> Result<()> {
         bail!("--kind '{}': expected mixture or vae", a.kind);
     }
     let model = BodyModel::load_or_default(a.model.as_deref())?;
-    let clips = Clips::load(&a.data, Split::Train, None, &a.datasets)?;
-    let poses = sample_poses(&model, &clips.clips, a.frames, &a.data)?;
+    // What training learns from: every clip, less the frames outside the anatomical limits.
+    let clips = Clips::load_by(&a.data, Split::Train, None, &a.datasets, Quarantine::Frames)?;
+    let poses = sample_poses(&model, &clips, a.frames, &a.data)?;
     let validation = Clips::load(&a.data, Split::Validation, None, &a.datasets)?;
-    let held_out = sample_poses(&model, &validation.clips, a.validation_frames.max(1), &a.data)?;
+    let held_out = sample_poses(&model, &validation, a.validation_frames.max(1), &a.data)?;
     if a.kind == "vae" {
         return vae_prior(a, &model, &poses, &held_out, clips.clips.len());
     }
@@ -437,20 +438,24 @@ fn mean_energy(prior: &PosePrior, model: &BodyModel, poses: &[Vec<Vec3>]) -> f64
 }
 
 /// About `n` poses evenly spaced over all frames of `clips` (each on `model`'s joints).
-fn sample_poses(model: &BodyModel, clips: &[MotionClip], n: usize, dir: &Path) -> Result<Vec<Vec<Vec3>>> {
+fn sample_poses(model: &BodyModel, clips: &Clips, n: usize, dir: &Path) -> Result<Vec<Vec<Vec3>>> {
     let j = model.num_joints();
-    let total: usize = clips.iter().map(MotionClip::frames).sum();
+    let kept = |c: usize| {
+        let left_out = &clips.left_out[c];
+        (0..clips.clips[c].frames()).filter(move |f| !left_out.iter().any(|&[a, b]| (a..b).contains(f)))
+    };
+    let total: usize = (0..clips.clips.len()).map(|c| kept(c).count()).sum();
     if total == 0 {
-        bail!("{}: the train split has no frames", dir.display());
+        bail!("{}: the split has no frames within the anatomical limits", dir.display());
     }
     let step = (total / n).max(1);
     let mut out = Vec::with_capacity(n);
     let mut k = 0usize;
-    for clip in clips {
+    for (c, clip) in clips.clips.iter().enumerate() {
         if clip.joint_names != model.joint_names {
             bail!("{}: a clip ({}) is not on body model '{}'", dir.display(), clip.source, model.id);
         }
-        for f in 0..clip.frames() {
+        for f in kept(c) {
             if k.is_multiple_of(step) {
                 out.push(clip.poses[f * j..(f + 1) * j].to_vec());
             }
@@ -458,4 +463,29 @@ fn sample_poses(model: &BodyModel, clips: &[MotionClip], n: usize, dir: &Path) -
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_prior_samples_no_frame_training_leaves_out() {
+        let model = BodyModel::open_default();
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/motion/demo-walk.npz");
+        let clip = empose_motion::MotionClip::read(&path).unwrap();
+        let (n, j) = (clip.frames(), clip.joints());
+        let mut clips = Clips::new(vec![clip.clone()], vec!["walk".into()]);
+        let all = sample_poses(&model, &clips, n, Path::new("m")).unwrap();
+        assert_eq!(all.len(), n);
+        // Only the last ten frames are within the limits: every pose drawn is one of them.
+        clips.left_out[0] = vec![[0, 5], [5, n - 10]];
+        let kept = sample_poses(&model, &clips, n, Path::new("m")).unwrap();
+        let last: Vec<&[Vec3]> = (n - 10..n).map(|f| &clip.poses[f * j..(f + 1) * j]).collect();
+        assert_eq!(kept.len(), 10);
+        assert!(kept.iter().all(|p| last.contains(&p.as_slice())));
+        clips.left_out[0] = vec![[0, n]];
+        let e = sample_poses(&model, &clips, n, Path::new("m")).unwrap_err().to_string();
+        assert!(e.contains("m: the split has no frames within the anatomical limits"), "{e}");
+    }
 }
