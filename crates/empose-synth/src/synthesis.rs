@@ -779,15 +779,20 @@ mod tests {
         let (model, sensors, clip) = setup();
         let joints = crate::arm_joints(&model).unwrap();
         let synth = Synthesis { augment: Augment { time_warp: 1.25, ..Augment::default() }, ..Synthesis::default() };
-        let own = synth.sequence(&model, &sensors, &clip, 0.5, 30, 4).unwrap();
+        // A seed whose speed is far from 1, so that a donor played at the wrong speed shows.
+        let speed =
+            |seed: u64| synth.augment.speed(&mut rand::rngs::StdRng::seed_from_u64(seed ^ 0x5A17_A060_0000_0001));
+        let seed = (0..40u64).max_by(|&a, &b| speed(a).total_cmp(&speed(b))).unwrap();
+        assert!(speed(seed) > 1.1, "{}", speed(seed));
+        let own = synth.sequence(&model, &sensors, &clip, 0.5, 30, seed).unwrap();
         // The window's own arms as the donor: the same sequence, reading for reading.
         let same = Arms { clip: &clip, start: 0.5, joints: &joints };
-        let again = synth.sequence_with_arms(&model, &sensors, &clip, 0.5, 30, 4, Some(same)).unwrap();
+        let again = synth.sequence_with_arms(&model, &sensors, &clip, 0.5, 30, seed, Some(same)).unwrap();
         assert_eq!(own.truth, again.truth);
         assert_eq!(own.readings, again.readings);
         // Arms from a second later in the clip: those joints are the donor's, at the same speed.
         let later = Arms { start: 1.5, ..same };
-        let mixed = synth.sequence_with_arms(&model, &sensors, &clip, 0.5, 30, 4, Some(later)).unwrap();
+        let mixed = synth.sequence_with_arms(&model, &sensors, &clip, 0.5, 30, seed, Some(later)).unwrap();
         let mut moved = 0;
         for f in [0, 15, 29] {
             for j in 0..model.num_joints() {
@@ -801,10 +806,12 @@ mod tests {
             assert_eq!(mixed.truth[f].trans, own.truth[f].trans);
         }
         assert!(moved > joints.len(), "the donor's arms differ from the window's own: {moved} changed");
-        // Frame 0 is the donor's pose at its start, whatever the speed.
-        let (donor, _) = clip.sample(1.5);
-        for &j in &joints {
-            assert!((mixed.truth[0].rotations[j] - donor[j]).norm() < 1e-9, "{}", model.joint_names[j]);
+        // Frame f is the donor's pose f / fps x speed seconds after its start.
+        for f in [0, 29] {
+            let (donor, _) = clip.sample(1.5 + f as f64 / synth.fps * speed(seed));
+            for &j in &joints {
+                assert!((mixed.truth[f].rotations[j] - donor[j]).norm() < 1e-9, "frame {f}: {}", model.joint_names[j]);
+            }
         }
     }
 
