@@ -18,7 +18,11 @@ and `empose render`.
 
   source <(scripts/install-libtorch.sh --env)
   cargo build --release -p empose-cli --features train
-  python3 scripts/results.py --data data/motion --runs runs/results --steps 1000 --jobs 2 --clips 100
+  python3 scripts/results.py --data data/motion --runs runs/results --steps 1000 --jobs 2 --clips 50
+
+(add --remeasure-data on a new import, so that the shipped models and the fits are measured on it). On
+2026-12-25 the 24 comparison runs took 62 min as two queues of one thread each (`--train-only --only NAME
+--threads 1`), the measurements 27 min on both cores alone.
 
 Runs that already have a checkpoint are not retrained (delete them to redo). Every measurement is
 kept in docs/results-data (committed) with the SHA-256 of the weights it used, so a later session
