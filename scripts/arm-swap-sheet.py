@@ -7,6 +7,9 @@
 BODY gives every joint but both collars and all below them, which come from
 ARMS, S seconds in, at BODY's frame times (nearest frame; training interpolates).
 Both clips must be on one skeleton (an `empose motion import` of the open model).
+A clip file holds no hierarchy, so the arm joints are named here: on the open
+model they are the 14 that `empose_synth::arm_joints` finds as the collars'
+subtrees (checked against assets/motion/demo-walk.npz's 31 joints).
 """
 import argparse
 

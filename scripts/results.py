@@ -22,7 +22,8 @@ and `empose render`.
 
 (add --remeasure-data on a new import, so that the shipped models and the fits are measured on it). On
 2026-12-25 the 24 comparison runs took 62 min as two queues of one thread each (`--train-only --only NAME
---threads 1`), the measurements 27 min on both cores alone.
+--threads 1`), the measurements 27 min on both cores (nothing beside them until their last 8 min, after every
+timed figure, when a CI run started).
 
 Runs that already have a checkpoint are not retrained (delete them to redo). Every measurement is
 kept in docs/results-data (committed) with the SHA-256 of the weights it used, so a later session
@@ -145,7 +146,7 @@ OTHER_BODY = set()
 # --remeasure-data asks; a model whose weights changed is measured on this one.
 OLD_IMPORT_SHA = "033cbf50d5beb32081d14099ae2f8bfad507fa0e21ca4485a1be50fd74013a55"
 # The import made after the steady twist repair and before 2026-12-24's split repair (docs/motion.md,
-# "Split": two CMU clips changed split); the shipped models' rules were read on the splits after it.
+# "Split": two CMU clips in other splits).
 STEADY_IMPORT_SHA = "46d8c11104e91d6faa7cbc980f5bfbb1d7d407f8d4f378a357bb6edac351660b"
 DATA_SHA = None  # set from --data
 REMEASURE_DATA = False

@@ -298,6 +298,12 @@ impl Default for Augment {
     }
 }
 
+/// The random stream of a sequence's augmentation (speed, drift, bends, losses), seeded apart from
+/// the stream of its other draws (`Synthesis::draw`), so that the augmentation's draws leave those alone.
+fn augment_rng(seed: u64) -> rand::rngs::StdRng {
+    rand::rngs::StdRng::seed_from_u64(seed ^ 0x5A17_A060_0000_0001)
+}
+
 impl Augment {
     /// Speed factor of one sequence.
     fn speed(&self, rng: &mut impl Rng) -> f64 {
@@ -496,7 +502,7 @@ impl Synthesis {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
         let s = sensors.rig.len();
         let mut draw = self.draw(model, &sensors.rig.names, clip, &mut rng)?;
-        let mut aug = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5A17_A060_0000_0001);
+        let mut aug = augment_rng(seed);
         let speed = self.augment.speed(&mut aug);
         draw.drift = self.augment.drift(s, &mut aug);
         let bends = match (&self.turnable, self.augment.pose > 0.0) {
@@ -780,8 +786,7 @@ mod tests {
         let joints = crate::arm_joints(&model).unwrap();
         let synth = Synthesis { augment: Augment { time_warp: 1.25, ..Augment::default() }, ..Synthesis::default() };
         // A seed whose speed is far from 1, so that a donor played at the wrong speed shows.
-        let speed =
-            |seed: u64| synth.augment.speed(&mut rand::rngs::StdRng::seed_from_u64(seed ^ 0x5A17_A060_0000_0001));
+        let speed = |seed: u64| synth.augment.speed(&mut augment_rng(seed));
         let seed = (0..40u64).max_by(|&a, &b| speed(a).total_cmp(&speed(b))).unwrap();
         assert!(speed(seed) > 1.1, "{}", speed(seed));
         let own = synth.sequence(&model, &sensors, &clip, 0.5, 30, seed).unwrap();
@@ -821,7 +826,7 @@ mod tests {
         let synth = Synthesis { augment: Augment { time_warp: 1.25, ..Augment::default() }, ..Synthesis::default() };
         let mut speeds = Vec::new();
         for seed in 0..40u64 {
-            let s = synth.augment.speed(&mut rand::rngs::StdRng::seed_from_u64(seed ^ 0x5A17_A060_0000_0001));
+            let s = synth.augment.speed(&mut augment_rng(seed));
             assert!((0.8 - 1e-9..=1.25 + 1e-9).contains(&s), "speed {s}");
             speeds.push(s);
         }
