@@ -115,6 +115,11 @@ pub struct TrainArgs {
     /// all below them) as another training window does, the rest of the body its own (0: off).
     #[arg(long, default_value_t = 0.0)]
     arm_swap: f64,
+    /// With --arm-swap and --drops: windows given another window's arms lose no
+    /// samples beyond the tracker's own, and the others take the lossy half, so
+    /// that a missing sensor is learned on bodies whose limbs move together.
+    #[arg(long)]
+    arm_swap_intact: bool,
     /// Augmentation: each sequence wears a random subset of at least this many of
     /// the sensors (the anchor among them; a quarter keep all, a share the
     /// 6-sensor preset, see --subsets-preset-share): one model for any sensor set (0: off).
@@ -266,7 +271,13 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
         drops: a.drops,
         drop_burst_ms: a.drop_burst_ms,
         arm_swap: a.arm_swap,
+        arm_swap_intact: a.arm_swap_intact,
     };
+    if a.arm_swap_intact && (a.arm_swap == 0.0 || a.drops == 0.0) {
+        bail!(
+            "--arm-swap-intact keeps the swapped windows' samples from --drops: it needs both --arm-swap and --drops"
+        );
+    }
     if !(0.0..=1.0).contains(&a.arm_swap) {
         bail!("--arm-swap must be a share of the windows from 0 to 1, found {}", a.arm_swap);
     }

@@ -272,6 +272,16 @@ pub struct Augment {
     /// window's ([`crate::arms`]; the trainer draws the donor; 0: off).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub arm_swap: f64,
+    /// With `arm_swap`: a window given another window's arms loses no samples
+    /// beyond the tracker's own, and the windows that keep their own arms take
+    /// the lossy share instead ([`Augment::lossy_share`]), so that what is
+    /// learned about a missing sensor comes from bodies whose limbs move together.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub arm_swap_intact: bool,
+}
+
+fn is_false(v: &bool) -> bool {
+    !*v
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -294,6 +304,7 @@ impl Default for Augment {
             drops: 0.0,
             drop_burst_ms: 0.0,
             arm_swap: 0.0,
+            arm_swap_intact: false,
         }
     }
 }
@@ -326,8 +337,28 @@ impl Augment {
     /// tracker's mean up to that duration) and the rate set for it, unless the
     /// tracker's own bursts lose more.
     pub fn lossy(&self, config: &EmConfig, rng: &mut impl Rng) -> EmConfig {
+        self.lossy_in(config, 0.5, rng)
+    }
+
+    /// The share of the sequences that [`Augment::lossy`] makes lossy, given
+    /// whether this one moves another window's arms: half, or with
+    /// `arm_swap_intact` none of the swapped ones and enough of the others to
+    /// keep half of all (all of them where fewer than half keep their arms).
+    pub fn lossy_share(&self, swapped: bool) -> f64 {
+        match (self.arm_swap_intact && self.arm_swap > 0.0, swapped) {
+            (false, _) => 0.5,
+            (true, true) => 0.0,
+            (true, false) => (0.5 / (1.0 - self.arm_swap)).min(1.0),
+        }
+    }
+
+    /// [`Augment::lossy`] for a sequence that is lossy with probability `share`.
+    /// The one draw that decides is taken whatever `share` is, and at one half
+    /// it decides as `random_bool(0.5)` did, so runs without `arm_swap_intact`
+    /// keep their streams.
+    fn lossy_in(&self, config: &EmConfig, share: f64, rng: &mut impl Rng) -> EmConfig {
         let mut c = *config;
-        if self.drops > 0.0 && rng.random_bool(0.5) {
+        if self.drops > 0.0 && rng.random::<f64>() < share {
             let f = rng.random_range(0.0..self.drops);
             let longest = self.drop_burst_ms / 1000.0 * c.rate_hz;
             let len = if longest > c.mean_burst_len {
@@ -511,7 +542,7 @@ impl Synthesis {
             _ => None,
         };
         let em = match (&self.em, self.augment.drops > 0.0) {
-            (Some(c), true) => Some(self.augment.lossy(c, &mut aug)),
+            (Some(c), true) => Some(self.augment.lossy_in(c, self.augment.lossy_share(arms.is_some()), &mut aug)),
             (None, true) => bail!("the packet-loss augmentation needs the EM tracker (ideal sensors drop nothing)"),
             (em, false) => *em,
         };
@@ -908,6 +939,61 @@ mod tests {
         assert!((4..=12).contains(&kept), "about half keep the tracker's loss: {kept} of 16");
         let mean = raised.iter().sum::<f64>() / raised.len() as f64;
         assert!((0.15..0.45).contains(&mean), "mean share missing {mean} (uniform in [0, 0.6]: 0.3) of {raised:?}");
+    }
+
+    #[test]
+    fn the_lossy_draw_decides_at_one_half_as_random_bool_did() {
+        // Runs without `arm_swap_intact` must keep the batches they drew before
+        // `lossy_in` replaced `random_bool(0.5)` with a comparison of one draw.
+        let mut differ = 0;
+        for seed in 0..2000u64 {
+            let old = rand::rngs::StdRng::seed_from_u64(seed).random_bool(0.5);
+            let new = rand::rngs::StdRng::seed_from_u64(seed).random::<f64>() < 0.5;
+            differ += usize::from(old != new);
+        }
+        assert_eq!(differ, 0);
+        let plain = Augment { drops: 0.5, arm_swap: 0.5, ..Augment::default() };
+        assert_eq!((plain.lossy_share(true), plain.lossy_share(false)), (0.5, 0.5));
+        let intact = Augment { arm_swap_intact: true, ..plain };
+        assert_eq!((intact.lossy_share(true), intact.lossy_share(false)), (0.0, 1.0));
+        let quarter = Augment { arm_swap: 0.25, ..intact };
+        assert!((quarter.lossy_share(false) - 2.0 / 3.0).abs() < 1e-12, "0.75 x 2/3 keeps half of all lossy");
+        let most = Augment { arm_swap: 0.8, ..intact };
+        assert_eq!(most.lossy_share(false), 1.0);
+    }
+
+    #[test]
+    fn intact_arm_swaps_lose_nothing_beyond_the_tracker_and_the_others_carry_the_loss() {
+        let (model, sensors, clip) = setup();
+        let joints = crate::arm_joints(&model).unwrap();
+        let donor = Arms { clip: &clip, start: 1.5, joints: &joints };
+        let em = Synthesis { em: Some(EmConfig::default()), ..Synthesis::default() };
+        let augment = Augment { drops: 0.6, arm_swap: 0.5, arm_swap_intact: true, ..Augment::default() };
+        let intact = Synthesis { augment, ..em.clone() };
+        let plain = Synthesis { augment: Augment { arm_swap_intact: false, ..augment }, ..em.clone() };
+        let (mut plain_lossy_swaps, mut lossy_own, mut plain_lossy_own) = (0, 0, 0);
+        for seed in 0..16u64 {
+            let base = em.sequence_with_arms(&model, &sensors, &clip, 0.2, 60, seed, Some(donor)).unwrap();
+            let swapped = intact.sequence_with_arms(&model, &sensors, &clip, 0.2, 60, seed, Some(donor)).unwrap();
+            assert_eq!(swapped.mask, base.mask, "seed {seed}: a swapped window loses only the tracker's samples");
+            assert_eq!(swapped.readings, base.readings, "seed {seed}");
+            let p = plain.sequence_with_arms(&model, &sensors, &clip, 0.2, 60, seed, Some(donor)).unwrap();
+            plain_lossy_swaps += usize::from(p.mask != base.mask);
+            let own_base = em.sequence(&model, &sensors, &clip, 0.2, 60, seed).unwrap();
+            let own = intact.sequence(&model, &sensors, &clip, 0.2, 60, seed).unwrap();
+            assert_eq!(own.truth, own_base.truth, "seed {seed}: the body is the same");
+            lossy_own += usize::from(own.mask != own_base.mask);
+            plain_lossy_own +=
+                usize::from(plain.sequence(&model, &sensors, &clip, 0.2, 60, seed).unwrap().mask != own_base.mask);
+        }
+        assert!(
+            (4..=12).contains(&plain_lossy_swaps),
+            "without the flag half the swaps are lossy: {plain_lossy_swaps}"
+        );
+        // Every window with its own arms is lossy at a swap share of one half; a
+        // lossy draw of a small share may still lose no sample more than the tracker.
+        assert!(lossy_own >= 14, "{lossy_own} of 16 windows with their own arms lose more");
+        assert!((4..=12).contains(&plain_lossy_own), "without the flag about half: {plain_lossy_own}");
     }
 
     #[test]
