@@ -563,10 +563,12 @@ def main():
         f"Comparison models: {a.steps} steps each (batch 16 x 32 frames, EM noise on, the authors' loss, no",
         f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1 (the cross-dataset pairs also seed 2),",
         "same data and offsets. The shipped models",
-        "are trained longer with the recipe of assets/models/README.md"
-        + ("" if DATA_SHA == OLD_IMPORT_SHA else " on the import made before the steady twist repair, which "
-           "changes only limb twists, and before the split's repair, which moves two CMU clips (docs/estimator.md, "
-           "\"The import changed\": retrained on these, they did not pass their rules)") + ", and (since 2026-12-21) on windows",
+        "are trained longer with the recipes of assets/models/README.md"
+        + ("" if DATA_SHA == OLD_IMPORT_SHA else " (lgd-rnn-12 since 2026-12-25 with the arms of other windows, "
+           "`train --arm-swap 0.5`, on this import; lgd-rnn-6 on the import made before the steady twist repair, which "
+           "changes only limb twists, and before the split's repair, which moves two CMU clips: docs/estimator.md, "
+           "\"The import changed\" and \"Recipes against recipes\", retrained on these it did not pass its rules)")
+        + ", and (since 2026-12-21) on windows",
         "inside the anatomical limits from every clip (`train --quarantine frames`, the feet moved into their",
         "limits first: `--clamp-joints feet`); the comparison models under that rule, without the feet clamped"
         + (f" (the rows marked{STALE_MARK} were trained before it, with the quarantined clips left out whole)"
