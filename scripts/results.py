@@ -145,6 +145,8 @@ OTHER_BODY = set()
 # comparison model trained on that import is not made comparable by measuring it again), unless
 # --remeasure-data asks; a model whose weights changed is measured on this one.
 OLD_IMPORT_SHA = "033cbf50d5beb32081d14099ae2f8bfad507fa0e21ca4485a1be50fd74013a55"
+# The import both shipped models were trained on (docs/estimator.md, "Recipes against recipes").
+CURRENT_IMPORT_SHA = "13820321b35603273216614f38be5b040f5febe64ea17a913affff7e8162139f"
 # The import made after the steady twist repair and before 2026-12-24's split repair (docs/motion.md,
 # "Split": two CMU clips in other splits).
 STEADY_IMPORT_SHA = "46d8c11104e91d6faa7cbc980f5bfbb1d7d407f8d4f378a357bb6edac351660b"
@@ -564,10 +566,9 @@ def main():
         f"augmentation), width {a.hidden} (baselines {2 * a.hidden}), seed 1 (the cross-dataset pairs also seed 2),",
         "same data and offsets. The shipped models",
         "are trained longer with the recipes of assets/models/README.md"
-        + ("" if DATA_SHA == OLD_IMPORT_SHA else " (lgd-rnn-12 since 2026-12-25 with the arms of other windows, "
-           "`train --arm-swap 0.5`, on this import; lgd-rnn-6 on the import made before the steady twist repair, which "
-           "changes only limb twists, and before the split's repair, which moves two CMU clips: docs/estimator.md, "
-           "\"The import changed\" and \"Recipes against recipes\", retrained on these it did not pass its rules)")
+        + ("" if DATA_SHA != CURRENT_IMPORT_SHA else " on this import, since 2026-12-25 with the arms of other "
+           "windows on half the windows (`train --arm-swap 0.5`; for 6 sensors `--arm-swap-intact` too: those windows "
+           "lose no samples beyond the tracker's), chosen by the rule of docs/estimator.md, \"Recipes against recipes\"")
         + ", and (since 2026-12-21) on windows",
         "inside the anatomical limits from every clip (`train --quarantine frames`, the feet moved into their",
         "limits first: `--clamp-joints feet`); the comparison models under that rule, without the feet clamped"
