@@ -326,8 +326,11 @@ impl Augment {
         }
     }
 
-    /// The tracker of one sequence: as configured, or (half the sequences, with
-    /// `drops`) starting loss bursts often enough that about a share `f` of its
+    /// The tracker of one sequence: as configured, or (with `drops`, a share
+    /// `share` of the sequences, [`Augment::lossy_share`]; the one draw that
+    /// decides is taken whatever `share` is, and at one half it decides as
+    /// `random_bool(0.5)` did, so runs without `arm_swap_intact` keep their
+    /// streams) starting loss bursts often enough that about a share `f` of its
     /// samples, uniform in `[0, drops]`, goes missing. A burst of mean length
     /// `L` starting with probability `p` on each sample not already lost leaves
     /// `pL / (pL + 1 - p)` missing; `p = f / (L (1 - f))` inverts it for small
@@ -336,27 +339,7 @@ impl Augment {
     /// With `drop_burst_ms`, `L` itself is drawn first (log-uniform from the
     /// tracker's mean up to that duration) and the rate set for it, unless the
     /// tracker's own bursts lose more.
-    pub fn lossy(&self, config: &EmConfig, rng: &mut impl Rng) -> EmConfig {
-        self.lossy_in(config, 0.5, rng)
-    }
-
-    /// The share of the sequences that [`Augment::lossy`] makes lossy, given
-    /// whether this one moves another window's arms: half, or with
-    /// `arm_swap_intact` none of the swapped ones and enough of the others to
-    /// keep half of all (all of them where fewer than half keep their arms).
-    pub fn lossy_share(&self, swapped: bool) -> f64 {
-        match (self.arm_swap_intact && self.arm_swap > 0.0, swapped) {
-            (false, _) => 0.5,
-            (true, true) => 0.0,
-            (true, false) => (0.5 / (1.0 - self.arm_swap)).min(1.0),
-        }
-    }
-
-    /// [`Augment::lossy`] for a sequence that is lossy with probability `share`.
-    /// The one draw that decides is taken whatever `share` is, and at one half
-    /// it decides as `random_bool(0.5)` did, so runs without `arm_swap_intact`
-    /// keep their streams.
-    fn lossy_in(&self, config: &EmConfig, share: f64, rng: &mut impl Rng) -> EmConfig {
+    pub fn lossy(&self, config: &EmConfig, share: f64, rng: &mut impl Rng) -> EmConfig {
         let mut c = *config;
         if self.drops > 0.0 && rng.random::<f64>() < share {
             let f = rng.random_range(0.0..self.drops);
@@ -373,6 +356,18 @@ impl Augment {
             }
         }
         c
+    }
+
+    /// The share of the sequences that [`Augment::lossy`] makes lossy, given
+    /// whether this one moves another window's arms: half, or with
+    /// `arm_swap_intact` none of the swapped ones and enough of the others to
+    /// keep half of all (all of them where fewer than half keep their arms).
+    pub fn lossy_share(&self, swapped: bool) -> f64 {
+        match (self.arm_swap_intact && self.arm_swap > 0.0, swapped) {
+            (false, _) => 0.5,
+            (true, true) => 0.0,
+            (true, false) => (0.5 / (1.0 - self.arm_swap)).min(1.0),
+        }
     }
 
     /// Per-sensor drift (translation, rotation vector) reached at the end of a sequence.
@@ -542,7 +537,7 @@ impl Synthesis {
             _ => None,
         };
         let em = match (&self.em, self.augment.drops > 0.0) {
-            (Some(c), true) => Some(self.augment.lossy_in(c, self.augment.lossy_share(arms.is_some()), &mut aug)),
+            (Some(c), true) => Some(self.augment.lossy(c, self.augment.lossy_share(arms.is_some()), &mut aug)),
             (None, true) => bail!("the packet-loss augmentation needs the EM tracker (ideal sensors drop nothing)"),
             (em, false) => *em,
         };
@@ -944,7 +939,7 @@ mod tests {
     #[test]
     fn the_lossy_draw_decides_at_one_half_as_random_bool_did() {
         // Runs without `arm_swap_intact` must keep the batches they drew before
-        // `lossy_in` replaced `random_bool(0.5)` with a comparison of one draw.
+        // `lossy` replaced `random_bool(0.5)` with a comparison of one draw.
         let mut differ = 0;
         for seed in 0..2000u64 {
             let old = rand::rngs::StdRng::seed_from_u64(seed).random_bool(0.5);
@@ -1003,7 +998,7 @@ mod tests {
         let mut rng = rand::rngs::StdRng::seed_from_u64(5);
         let mut lengths = Vec::new();
         for _ in 0..2000 {
-            let c = long.lossy(&config, &mut rng);
+            let c = long.lossy(&config, 0.5, &mut rng);
             if c.burst_start_prob == config.burst_start_prob {
                 assert_eq!(c.mean_burst_len, config.mean_burst_len, "a sequence kept as configured");
                 continue;
