@@ -78,10 +78,15 @@ RUNS = [
     ("lgd-rnn-12-bandai-only", 12, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]))]
 # The CMU clips no with-CMU model trained on (test and validation), each worn by this many subjects.
 HELD_OUT_WEARERS = 5
+# The shipped recipes (assets/models/README.md, seed 2) trained on Bandai Namco alone (`--dataset
+# bandai-namco`): the shipped models' own studio check. Trained by hand (2026-12-25, third session, 41 min
+# of running for 12 sensors, stopped for 11 in the middle and resumed, and 35 for 6, one thread each, beside
+# each other and other work), not by this script, whose budget is the comparison one.
+RECIPE_BANDAI_ONLY = "-shipped-recipe-bandai-only"
 # The rows of the cross-dataset table, in its order (the " as run" rows are appended where they are used).
 CROSS_DATASET = [f"{n}-{s}{v}" for s in (6, 12) for n, v in (
     ("lgd-rnn", "-bandai-only"), ("lgd-rnn", "-bandai-only-seed2"), ("lgd-rnn", ""), ("lgd-rnn", "-seed2"),
-    ("shipped lgd-rnn", ""))]
+    ("lgd-rnn", RECIPE_BANDAI_ONLY), ("shipped lgd-rnn", ""))]
 FITS = [("pos-ori", 6), ("pos-only", 6), ("pos-ori", 12), ("pos-only", 12)]
 # Table 1's pose prior (issue 13, item 1): the shipped mixture against the VAE of assets/priors,
 # each at its prior weight (lambda_p), chosen on the validation clips below.
@@ -234,7 +239,7 @@ def measure_model(a, measured, cmu_clips, name, ckpt, results, bench):
         args = ["eval", "--checkpoint", ckpt, "--data"] + held_out + [
             "--json", "--seed", "7", "--em", "--wearers", str(HELD_OUT_WEARERS)] + pin
         results[(name, "cmu-held-out")] = measured(f"{name}-cmu-held-out-em-w{HELD_OUT_WEARERS}", ckpt, args)
-    if name.endswith("-seed2"):  # in the cross-dataset table only, which has no speed column
+    if name.endswith("-seed2") or name.endswith(RECIPE_BANDAI_ONLY):  # in the cross-dataset table only, no speed
         return
     timed = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
     # `bench infer` times the default (backtracking) and every step in full; a pinned row runs the latter.
@@ -421,6 +426,7 @@ def main():
                ("shipped lgd-rnn-12" + AS_RUN, os.path.join(ROOT, "assets/models/lgd-rnn-12")),
                ("shipped lgd-rnn-6" + AS_RUN, os.path.join(ROOT, "assets/models/lgd-rnn-6")),
                (ANY_FINE_TUNE, a.any_fine_tune)]
+    models += [(f"lgd-rnn-{k}{RECIPE_BANDAI_ONLY}", os.path.join(a.runs, f"lgd-rnn-{k}{RECIPE_BANDAI_ONLY}")) for k in (6, 12)]
     # Each measurement is cached beside the runs, keyed by the weights it used.
     legacy_dir = os.path.join(a.runs, "measurements")
 
@@ -642,7 +648,9 @@ def main():
         "## Cross-dataset: motion from a studio the model never saw",
         "",
         "LGD-RNN trained on Bandai Namco alone (`--dataset bandai-namco`) against the same budget on both",
-        "datasets, each with seeds 1 and 2, and the shipped models; EM, MPJPE / PA-MPJPE in mm, mean ± std",
+        "datasets, each with seeds 1 and 2; the shipped recipes trained on Bandai Namco alone",
+        f"(`lgd-rnn-N{RECIPE_BANDAI_ONLY}`: assets/models/README.md, seed 2, `--dataset bandai-namco` in every",
+        "stage), and the shipped models; EM, MPJPE / PA-MPJPE in mm, mean ± std",
         f"over frames. Held-out CMU: the {len(held_out)} CMU clips of its test and validation splits, which no model",
         f"trained on, each worn by {HELD_OUT_WEARERS} subjects (seed 7); CMU test: those of the test split, one",
         f"subject each (seed 7). All CMU: the {len(all_cmu)} CMU clips, one subject each (the with-CMU models",

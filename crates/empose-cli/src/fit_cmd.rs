@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use empose_body::{BodyModel, Pose, Vec3};
-use empose_fit::{FitMethod, FitSettings, Fitter, PosePrior, PriorSettings};
+use empose_fit::{Anchor, FitMethod, FitSettings, Fitter, PosePrior, PriorSettings};
 use empose_model::Estimator;
 use empose_motion::manifest::Quarantine;
 use empose_motion::split::Split;
@@ -49,6 +49,20 @@ pub struct FitOptions {
     /// previous frame's fit (a refinement of the learned pose; same sensors).
     #[arg(long)]
     pub init: Option<PathBuf>,
+    /// Hold each frame near a prediction, by this standard deviation per joint
+    /// rotation component, degrees (each shape coefficient by the same sigma in radians):
+    /// with --init, the previous frame's refined pose moved by the learned
+    /// estimate's own change; without it, the previous frame's fit (docs/fit.md,
+    /// "The anchored refinement"). Needs --anchor-mm.
+    #[arg(long, requires = "anchor_mm")]
+    pub anchor_deg: Option<f64>,
+    /// The same for the root translation, millimetres. Needs --anchor-deg.
+    #[arg(long, requires = "anchor_deg")]
+    pub anchor_mm: Option<f64>,
+    /// With --init and --anchor-deg: the share of a frame's correction of the
+    /// learned estimate that the next frame's prediction keeps (per frame).
+    #[arg(long, default_value_t = 1.0)]
+    pub anchor_memory: f64,
 }
 
 impl FitOptions {
@@ -65,6 +79,7 @@ impl FitOptions {
             ("--orientation-sigma", self.orientation_sigma != d.orientation_sigma_rad),
             ("--iterations", self.iterations != d.iterations),
             ("--init", self.init.is_some()),
+            ("--anchor-deg", self.anchor_deg.is_some()),
         ]
         .into_iter()
         .find_map(|(flag, set)| set.then_some(flag))
@@ -78,8 +93,19 @@ impl FitOptions {
             position_sigma_m: self.position_sigma,
             orientation_sigma_rad: self.orientation_sigma,
             iterations: self.iterations,
+            anchor: self.anchor_deg.zip(self.anchor_mm).map(|(deg, mm)| Anchor {
+                rotation_sigma_rad: deg.to_radians(),
+                translation_sigma_m: mm / 1000.0,
+                memory: self.anchor_memory,
+            }),
             ..FitSettings::default()
         };
+        if let Some((deg, mm)) = self.anchor_deg.zip(self.anchor_mm).filter(|&(d, m)| !(d > 0.0 && m > 0.0)) {
+            bail!("--anchor-deg and --anchor-mm must be > 0, found {deg} and {mm}");
+        }
+        if !(0.0..=1.0).contains(&self.anchor_memory) {
+            bail!("--anchor-memory must be in [0, 1], found {}", self.anchor_memory);
+        }
         if !(s.prior_weight >= 0.0
             && s.shape_weight >= 0.0
             && s.position_sigma_m > 0.0

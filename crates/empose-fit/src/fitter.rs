@@ -10,6 +10,14 @@
 //! minimises it from the previous frame's solution, so the fit is causal; the
 //! first frame starts from every rigid alignment of the rest pose to the sensors
 //! and keeps the best.
+//!
+//! With an [`Anchor`] each frame's objective also holds Omega near a
+//! prediction, `|Omega - Omega_pred|^2 / 2 sigma_a^2`: where a learned estimate
+//! is refined ([`Fitter::refine`]), that estimate corrected as the previous
+//! frame's was ([`predict`]); else the previous frame's solution. The sensors
+//! then correct the prediction by a fraction of what they disagree with it each
+//! frame, so a constant disagreement (a pose the learned estimate gets wrong) is
+//! taken out over a few frames while the noise of one frame moves the pose little.
 
 use std::cell::RefCell;
 
@@ -68,6 +76,24 @@ pub struct FitSettings {
     pub iterations: u64,
     /// L-BFGS iterations of each start on the first frame.
     pub first_iterations: u64,
+    /// How far each frame may move from its prediction; none: no such term.
+    pub anchor: Option<Anchor>,
+}
+
+/// The prediction term's standard deviations (its energy is
+/// `|r - r_pred|^2 / 2 sigma_r^2` over the articulated joints' axis-angle
+/// rotations and the shape coefficients, plus `|t - t_pred|^2 / 2 sigma_t^2`
+/// on the root translation).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Anchor {
+    /// sigma_r: radians per rotation component, and units per shape coefficient.
+    pub rotation_sigma_rad: f64,
+    /// sigma_t: metres per translation component.
+    pub translation_sigma_m: f64,
+    /// gamma: the share of the previous frame's correction of a learned
+    /// estimate that the next frame's prediction keeps (1: all of it; below 1
+    /// a correction the sensors do not hold up decays, at gamma^n after n frames).
+    pub memory: f64,
 }
 
 impl Default for FitSettings {
@@ -80,6 +106,7 @@ impl Default for FitSettings {
             shape_weight: 0.01,
             iterations: 40,
             first_iterations: 150,
+            anchor: None,
         }
     }
 }
@@ -127,6 +154,27 @@ impl Layout {
         x
     }
 
+    /// The inverse variances of the prediction term, per entry of Omega.
+    fn anchor_weights(&self, a: &Anchor, shape_dims: usize) -> Vec<f64> {
+        let (wr, wt) = (a.rotation_sigma_rad.powi(-2), a.translation_sigma_m.powi(-2));
+        let mut w = vec![wr; 3 * self.joints.len()];
+        w.extend([wt; 3]);
+        w.extend(std::iter::repeat_n(wr, shape_dims));
+        w
+    }
+
+    /// Adds a gradient over Omega, as the optimiser's vector, to `g`.
+    fn add_gradient(&self, x: &[f64], g: &mut PoseGradient) {
+        for (i, &j) in self.joints.iter().enumerate() {
+            g.rotations[j] += Vec3::new(x[3 * i], x[3 * i + 1], x[3 * i + 2]);
+        }
+        let t = 3 * self.joints.len();
+        g.trans += Vec3::new(x[t], x[t + 1], x[t + 2]);
+        for (b, xi) in g.betas.iter_mut().zip(&x[t + 3..]) {
+            *b += xi;
+        }
+    }
+
     fn gradient(&self, g: &PoseGradient) -> Vec<f64> {
         let mut x: Vec<f64> = self.joints.iter().flat_map(|&j| g.rotations[j].iter().copied()).collect();
         x.extend(g.trans.iter());
@@ -154,6 +202,8 @@ struct FrameProblem<'p, 'a> {
     measured: &'p [SensorReading],
     mask: &'p [bool],
     cache: &'p RefCell<Cache>,
+    /// The prediction, as Omega, and the term's inverse variances (with an [`Anchor`]).
+    anchor: Option<(Vec<f64>, Vec<f64>)>,
 }
 
 impl FrameProblem<'_, '_> {
@@ -170,6 +220,12 @@ impl FrameProblem<'_, '_> {
             for (g, b) in pose_grad.betas.iter_mut().zip(&pose.betas) {
                 value += 0.5 * s.shape_weight * b * b;
                 *g += s.shape_weight * b;
+            }
+            if let Some((at, w)) = &self.anchor {
+                let d: Vec<f64> = x.iter().zip(at).map(|(xi, ai)| xi - ai).collect();
+                value += 0.5 * d.iter().zip(w).map(|(di, wi)| wi * di * di).sum::<f64>();
+                let g: Vec<f64> = d.iter().zip(w).map(|(di, wi)| wi * di).collect();
+                self.layout.add_gradient(&g, pose_grad);
             }
             let grad = self.layout.gradient(pose_grad);
             let finite = value.is_finite() && grad.iter().all(|g| g.is_finite());
@@ -217,17 +273,20 @@ impl<'a> Fitter<'a> {
         }
     }
 
-    /// The objective of one frame at `pose` and its gradient dE/dOmega (model joints, translation, shape).
+    /// The objective of one frame at `pose` and its gradient dE/dOmega (model
+    /// joints, translation, shape), with the prediction term about `predicted`
+    /// where the settings have an [`Anchor`] and one is given.
     pub fn objective(
         &self,
         pose: &Pose,
         measured: &[SensorReading],
         mask: &[bool],
         offsets: &[SensorOffset],
+        predicted: Option<&Pose>,
     ) -> (f64, PoseGradient) {
         let layout = Layout::new(self.model);
         let cache = RefCell::new(self.cache(pose));
-        let problem = self.problem(&layout, measured, mask, offsets, &cache);
+        let problem = self.problem(&layout, measured, mask, offsets, &cache, predicted);
         let value = problem.evaluate(&layout.read(pose));
         let g = cache.into_inner().pose_grad;
         (value, g)
@@ -252,12 +311,20 @@ impl<'a> Fitter<'a> {
         mask: &'p [bool],
         offsets: &'p [SensorOffset],
         cache: &'p RefCell<Cache>,
+        predicted: Option<&Pose>,
     ) -> FrameProblem<'p, 'a> {
         let objective = Objective { model: self.model, rig: self.rig, offsets, config: self.loss_config() };
-        FrameProblem { fitter: self, objective, layout, measured, mask, cache }
+        let anchor = self
+            .settings
+            .anchor
+            .zip(predicted)
+            .map(|(a, p)| (layout.read(p), layout.anchor_weights(&a, self.model.shape_dims)));
+        FrameProblem { fitter: self, objective, layout, measured, mask, cache, anchor }
     }
 
-    /// Minimises one frame's objective from `start`: the best point found and its value.
+    /// Minimises one frame's objective from `start` (with the prediction term
+    /// about `start` where the settings have an [`Anchor`] and `anchored`): the
+    /// best point found and its value.
     fn minimise(
         &self,
         start: &Pose,
@@ -265,10 +332,11 @@ impl<'a> Fitter<'a> {
         mask: &[bool],
         offsets: &[SensorOffset],
         iterations: u64,
+        anchored: bool,
     ) -> (Pose, f64) {
         let layout = Layout::new(self.model);
         let cache = RefCell::new(self.cache(start));
-        let problem = self.problem(&layout, measured, mask, offsets, &cache);
+        let problem = self.problem(&layout, measured, mask, offsets, &cache, anchored.then_some(start));
         let x0 = layout.read(start);
         let v0 = problem.evaluate(&x0);
         let solver = LBFGS::new(MoreThuenteLineSearch::new(), 10);
@@ -320,7 +388,8 @@ impl<'a> Fitter<'a> {
         starts
     }
 
-    /// Fits one frame from the previous frame's pose (`None`: the first frame, from every rigid start).
+    /// Fits one frame from the previous frame's pose (`None`: the first frame,
+    /// from every rigid start), held near it where the settings have an [`Anchor`].
     pub fn fit_frame(
         &self,
         previous: Option<&Pose>,
@@ -331,12 +400,12 @@ impl<'a> Fitter<'a> {
         let any = (0..measured.len()).any(|i| usable(&measured[i], mask[i]));
         match previous {
             Some(p) if !any => p.clone(),
-            Some(p) => self.minimise(p, measured, mask, offsets, self.settings.iterations).0,
+            Some(p) => self.minimise(p, measured, mask, offsets, self.settings.iterations, true).0,
             None if !any => Pose::base(self.model),
             None => self
                 .starts(measured, mask, offsets)
                 .iter()
-                .map(|s| self.minimise(s, measured, mask, offsets, self.settings.first_iterations))
+                .map(|s| self.minimise(s, measured, mask, offsets, self.settings.first_iterations, false))
                 .min_by(|a, b| a.1.total_cmp(&b.1))
                 .map(|(p, _)| p)
                 .unwrap_or_else(|| Pose::base(self.model)),
@@ -372,8 +441,12 @@ impl<'a> Fitter<'a> {
         Ok(out)
     }
 
-    /// Fits every frame from its own start (one pose per frame, e.g. a learned
-    /// estimate) instead of the previous frame's solution: a refinement.
+    /// Refines a learned estimate (one pose per frame, `starts`). Without an
+    /// [`Anchor`] every frame is fitted from its own start; with one, frame t is
+    /// fitted from and held near a prediction, the estimate at t corrected as
+    /// the refinement corrected it at t-1, by the anchor's memory ([`predict`]),
+    /// so the refinement keeps the estimate's motion and the sensors take out
+    /// its errors over a few frames (still causal: frame t reads nothing after t).
     pub fn refine(
         &self,
         starts: &[Pose],
@@ -386,7 +459,18 @@ impl<'a> Fitter<'a> {
             return Err(FitError::Settings(format!("{} starts for {} frames", starts.len(), readings.len() / s)));
         }
         let frames = readings.chunks(s).zip(mask.chunks(s)).zip(starts);
-        Ok(frames.map(|((r, m), start)| self.fit_frame(Some(start), r, m, &offsets)).collect())
+        let Some(anchor) = self.settings.anchor else {
+            return Ok(frames.map(|((r, m), start)| self.fit_frame(Some(start), r, m, &offsets)).collect());
+        };
+        let mut out: Vec<Pose> = Vec::with_capacity(starts.len());
+        for (t, ((r, m), start)) in frames.enumerate() {
+            let predicted = match out.last() {
+                Some(refined) => predict(refined, &starts[t - 1], start, anchor.memory),
+                None => start.clone(),
+            };
+            out.push(self.fit_frame(Some(&predicted), r, m, &offsets));
+        }
+        Ok(out)
     }
 
     /// The sensor count, after checking the inputs' sizes, and one offset per sensor.
@@ -410,4 +494,22 @@ impl<'a> Fitter<'a> {
         let offsets = if offsets.is_empty() { vec![SensorOffset::default(); s] } else { offsets.to_vec() };
         Ok((s, offsets))
     }
+}
+
+/// The learned estimate `now` (frame t) corrected as frame t-1's refined pose
+/// `refined` corrected the estimate `before` (t-1), the correction scaled by
+/// `memory`: each joint `R_now (R_before^T R_refined)^memory`, the translation
+/// and shape `now + memory (refined - before)`. At `memory` 1 it is `refined`
+/// moved by the estimate's change from t-1 to t.
+pub fn predict(refined: &Pose, before: &Pose, now: &Pose, memory: f64) -> Pose {
+    let mut p = now.clone();
+    for (j, r) in p.rotations.iter_mut().enumerate() {
+        let correction = rotation::exp(&before.rotations[j]).transpose() * rotation::exp(&refined.rotations[j]);
+        *r = rotation::log(&(rotation::exp(&now.rotations[j]) * rotation::exp(&(memory * rotation::log(&correction)))));
+    }
+    p.trans = now.trans + memory * (refined.trans - before.trans);
+    for ((b, r), o) in p.betas.iter_mut().zip(&refined.betas).zip(&before.betas) {
+        *b += memory * (r - o);
+    }
+    p
 }

@@ -4,7 +4,9 @@
 //! where positions cannot decide).
 
 use empose_body::{rotation, BodyModel, Pose, Vec3};
-use empose_fit::{prior::prior_joints, FitMethod, FitSettings, Fitter, PosePrior, PriorSettings};
+use empose_fit::{
+    fitter::predict, prior::prior_joints, Anchor, FitMethod, FitSettings, Fitter, PosePrior, PriorSettings,
+};
 use empose_sensors::{Placement, RigState, SensorOffset, SensorReading, SensorRig};
 use rand::{Rng, SeedableRng};
 
@@ -162,10 +164,23 @@ fn objective_gradient_matches_finite_differences() {
     at.rotations[3] += Vec3::new(0.1, -0.2, 0.05);
     at.trans += Vec3::new(0.02, 0.0, -0.01);
     at.betas[1] = 0.4;
-    for method in [FitMethod::PosOri, FitMethod::PosOnly] {
-        let f = Fitter { model: &m, rig: &r, prior: &pr, method, settings: FitSettings::default() };
-        let (_, g) = f.objective(&at, &measured, &mask, &off);
-        let value = |p: &Pose| f.objective(p, &measured, &mask, &off).0;
+    // The prediction term's gradient too: an anchored fit about a pose away from `at`.
+    let mut predicted = truth(&m);
+    predicted.rotations[7] += Vec3::new(-0.2, 0.1, 0.3);
+    predicted.trans += Vec3::new(0.0, 0.03, 0.0);
+    predicted.betas[3] = -0.6;
+    let anchor = Some(Anchor { rotation_sigma_rad: 0.05, translation_sigma_m: 0.01, memory: 1.0 });
+    let cases = [(FitMethod::PosOri, None), (FitMethod::PosOnly, None), (FitMethod::PosOri, anchor)];
+    for (method, anchor) in cases {
+        let settings = FitSettings { anchor, ..FitSettings::default() };
+        let f = Fitter { model: &m, rig: &r, prior: &pr, method, settings };
+        let (_, g) = f.objective(&at, &measured, &mask, &off, Some(&predicted));
+        let value = |p: &Pose| f.objective(p, &measured, &mask, &off, Some(&predicted)).0;
+        if anchor.is_some() {
+            let plain = Fitter { settings: FitSettings::default(), ..f.clone() };
+            let free = plain.objective(&at, &measured, &mask, &off, Some(&predicted)).0;
+            assert!(value(&at) > free + 100.0, "the term must weigh in to test its gradient");
+        }
         let h = 1e-6;
         let tol = |fd: f64| 1e-4 * (1.0 + fd.abs());
         for j in (0..m.num_joints()).filter(|&j| m.articulated[j]) {
@@ -267,4 +282,112 @@ fn with_six_sensors_positions_alone_leave_what_orientations_pin_down() {
     let (ori, pos) = (err(FitMethod::PosOri), err(FitMethod::PosOnly));
     assert!(ori < 0.02, "pos+ori with 6 sensors: {:.1} mm", ori * 1e3);
     assert!(pos > ori, "pos-only {:.1} mm, pos+ori {:.1} mm", pos * 1e3, ori * 1e3);
+}
+
+/// Frame readings of `poses`, one after another.
+fn read_all(model: &BodyModel, rig: &SensorRig, poses: &[Pose], offsets: &[SensorOffset]) -> Vec<SensorReading> {
+    poses.iter().flat_map(|p| read(model, rig, p, offsets)).collect()
+}
+
+#[test]
+fn the_prediction_carries_the_previous_correction_onto_the_new_estimate() {
+    let m = model();
+    let before = truth(&m);
+    let mut now = before.clone();
+    now.rotations[4] += Vec3::new(0.2, -0.1, 0.05);
+    now.trans += Vec3::new(0.01, 0.0, 0.02);
+    now.betas[1] += 0.1;
+    let mut refined = before.clone();
+    refined.rotations[4] += Vec3::new(-0.1, 0.3, 0.0);
+    refined.rotations[0] += Vec3::new(0.0, 0.2, 0.0);
+    refined.trans += Vec3::new(0.0, -0.03, 0.0);
+    refined.betas[2] += 0.4;
+    let close = |a: &Pose, b: &Pose| {
+        a.rotations.iter().zip(&b.rotations).all(|(x, y)| {
+            (rotation::exp(x).transpose() * rotation::exp(y) - empose_body::Mat3::identity()).norm() < 1e-9
+        }) && (a.trans - b.trans).norm() < 1e-12
+            && a.betas.iter().zip(&b.betas).all(|(x, y)| (x - y).abs() < 1e-12)
+    };
+    // Memory 0 forgets the correction; memory 1 keeps all of it: R_before^T R_refined = R_now^T R_pred.
+    assert!(close(&predict(&refined, &before, &now, 0.0), &now));
+    let kept = predict(&refined, &before, &now, 1.0);
+    for j in 0..m.num_joints() {
+        let c_then = rotation::exp(&before.rotations[j]).transpose() * rotation::exp(&refined.rotations[j]);
+        let c_now = rotation::exp(&now.rotations[j]).transpose() * rotation::exp(&kept.rotations[j]);
+        assert!((c_then - c_now).norm() < 1e-9, "joint {j}");
+    }
+    assert!((kept.trans - (now.trans + refined.trans - before.trans)).norm() < 1e-12);
+    assert!((kept.betas[2] - (now.betas[2] + 0.4)).abs() < 1e-12);
+    // An estimate that does not change predicts the refined pose itself.
+    assert!(close(&predict(&refined, &before, &before, 1.0), &refined));
+    // Half the memory: half the correction's angle.
+    let half = predict(&refined, &before, &now, 0.5);
+    let angle = |p: &Pose| {
+        rotation::log(&(rotation::exp(&now.rotations[4]).transpose() * rotation::exp(&p.rotations[4]))).norm()
+    };
+    assert!((angle(&half) - 0.5 * angle(&kept)).abs() < 1e-9, "{} vs {}", angle(&half), angle(&kept));
+}
+
+#[test]
+fn an_anchored_refinement_takes_out_a_constant_error_and_moves_less_with_noise() {
+    let m = model();
+    let r = rig(&m, "12");
+    let pr = prior(&m);
+    let off = offsets(r.len());
+    // A walk of 40 frames; the learned estimate holds a knee 0.4 rad off throughout.
+    let knee = m.joint_names.iter().position(|n| n == "LeftLeg").unwrap();
+    let frames: Vec<Pose> = (0..40)
+        .map(|t| {
+            let mut p = truth(&m);
+            p.rotations[knee] += Vec3::new(0.3 * (t as f64 * 0.1).sin(), 0.0, 0.0);
+            p.trans += Vec3::new(0.01 * t as f64, 0.0, 0.0);
+            p
+        })
+        .collect();
+    let learned: Vec<Pose> = frames
+        .iter()
+        .map(|p| {
+            let mut e = p.clone();
+            e.rotations[knee] += Vec3::new(0.4, 0.0, 0.0);
+            e
+        })
+        .collect();
+    let mask = vec![true; r.len() * frames.len()];
+    let anchor = Anchor { rotation_sigma_rad: 0.05, translation_sigma_m: 0.01, memory: 1.0 };
+    let anchored = FitSettings { prior_weight: 0.01, anchor: Some(anchor), ..FitSettings::default() };
+    let f = Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings: anchored };
+    let knee_error = |p: &Pose, t: usize| {
+        rotation::log(&(rotation::exp(&frames[t].rotations[knee]).transpose() * rotation::exp(&p.rotations[knee])))
+            .norm()
+    };
+    // Ideal sensors: the first frame moves part of the way, the error then shrinks to nothing.
+    let ideal = read_all(&m, &r, &frames, &off);
+    let out = f.refine(&learned, &ideal, &mask, &off).unwrap();
+    assert!(knee_error(&out[0], 0) > 0.02, "one frame must not take it all out: {}", knee_error(&out[0], 0));
+    assert!(knee_error(&out[0], 0) < 0.35, "the first frame moves towards the sensors: {}", knee_error(&out[0], 0));
+    let errors: Vec<f64> = out.iter().enumerate().map(|(t, p)| knee_error(p, t)).collect();
+    assert!(errors.windows(2).all(|w| w[1] < w[0]), "the error shrinks frame by frame: {errors:?}");
+    assert!(errors[39] < 0.02, "after 40 frames: {} rad", errors[39]);
+    // Noisy sensors on a still body: the anchored refinement moves less frame to frame than the free one.
+    let still: Vec<Pose> = vec![frames[0].clone(); 30];
+    let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+    let mut noisy = read_all(&m, &r, &still, &off);
+    let mut jitter = |scale: f64| {
+        Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * scale
+    };
+    for s in &mut noisy {
+        s.position += jitter(0.005);
+        s.rotation *= rotation::exp(&jitter(0.02));
+    }
+    let starts: Vec<Pose> = vec![frames[0].clone(); 30];
+    let free = Fitter { settings: FitSettings { prior_weight: 0.01, ..FitSettings::default() }, ..f.clone() };
+    let steps = |poses: &[Pose]| {
+        let ks: Vec<_> = poses.iter().map(|p| empose_body::Kinematics::new(&m, p).positions).collect();
+        ks.windows(2).map(|w| w[0].iter().zip(&w[1]).map(|(a, b)| (a - b).norm()).sum::<f64>()).sum::<f64>()
+    };
+    let (held, loose) = (
+        steps(&f.refine(&starts, &noisy, &mask[..noisy.len()], &off).unwrap()),
+        steps(&free.refine(&starts, &noisy, &mask[..noisy.len()], &off).unwrap()),
+    );
+    assert!(held < 0.7 * loose, "anchored {held:.4} m against free {loose:.4} m of frame-to-frame motion");
 }
