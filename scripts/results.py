@@ -78,8 +78,9 @@ RUNS = [
     ("lgd-rnn-12-bandai-only", 12, ["--arch", "lgd-rnn", "--dataset", "bandai-namco"]))]
 # The CMU clips no with-CMU model trained on (test and validation), each worn by this many subjects.
 HELD_OUT_WEARERS = 5
-# The shipped recipes (assets/models/README.md, seed 2) trained on Bandai Namco alone (`--dataset
-# bandai-namco`): the shipped models' own studio check. Trained by hand (2026-12-25, third session, 41 min
+# The shipped recipes (assets/models/README.md; seed 2, the seed both shipped with when these were trained:
+# lgd-rnn-12 ships its seed 1 since) trained on Bandai Namco alone (`--dataset bandai-namco`): the
+# shipped models' own studio check. Trained by hand (2026-12-25, third session, 41 min
 # of running for 12 sensors, stopped for 11 in the middle and resumed, and 35 for 6, one thread each, beside
 # each other and other work), not by this script, whose budget is the comparison one.
 RECIPE_BANDAI_ONLY = "-shipped-recipe-bandai-only"
@@ -649,8 +650,9 @@ def main():
         "",
         "LGD-RNN trained on Bandai Namco alone (`--dataset bandai-namco`) against the same budget on both",
         "datasets, each with seeds 1 and 2; the shipped recipes trained on Bandai Namco alone",
-        f"(`lgd-rnn-N{RECIPE_BANDAI_ONLY}`: assets/models/README.md, seed 2, `--dataset bandai-namco` in every",
-        "stage), and the shipped models; EM, MPJPE / PA-MPJPE in mm, mean ± std",
+        f"(`lgd-rnn-N{RECIPE_BANDAI_ONLY}`: assets/models/README.md, `--dataset bandai-namco` in every stage,",
+        "seed 2, the seed both shipped with then; lgd-rnn-12 ships its seed 1 since), and the shipped models;",
+        "EM, MPJPE / PA-MPJPE in mm, mean ± std",
         f"over frames. Held-out CMU: the {len(held_out)} CMU clips of its test and validation splits, which no model",
         f"trained on, each worn by {HELD_OUT_WEARERS} subjects (seed 7); CMU test: those of the test split, one",
         f"subject each (seed 7). All CMU: the {len(all_cmu)} CMU clips, one subject each (the with-CMU models",

@@ -51,8 +51,8 @@ pub struct FitOptions {
     pub init: Option<PathBuf>,
     /// Hold each frame near a prediction, by this standard deviation per joint
     /// rotation component, degrees (each shape coefficient by the same sigma in radians):
-    /// with --init, the previous frame's refined pose moved by the learned
-    /// estimate's own change; without it, the previous frame's fit (docs/fit.md,
+    /// with --init, the learned estimate corrected as the frame before was
+    /// (--anchor-memory); without it, the previous frame's fit (docs/fit.md,
     /// "The anchored refinement"). Needs --anchor-mm.
     #[arg(long, requires = "anchor_mm")]
     pub anchor_deg: Option<f64>,
@@ -61,7 +61,7 @@ pub struct FitOptions {
     pub anchor_mm: Option<f64>,
     /// With --init and --anchor-deg: the share of a frame's correction of the
     /// learned estimate that the next frame's prediction keeps (per frame).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, requires = "anchor_deg")]
     pub anchor_memory: f64,
 }
 
@@ -80,6 +80,7 @@ impl FitOptions {
             ("--iterations", self.iterations != d.iterations),
             ("--init", self.init.is_some()),
             ("--anchor-deg", self.anchor_deg.is_some()),
+            ("--anchor-memory", self.anchor_memory != 1.0),
         ]
         .into_iter()
         .find_map(|(flag, set)| set.then_some(flag))
