@@ -498,14 +498,19 @@ impl<'a> Fitter<'a> {
 
 /// The learned estimate `now` (frame t) corrected as frame t-1's refined pose
 /// `refined` corrected the estimate `before` (t-1), the correction scaled by
-/// `memory`: each joint `R_now (R_before^T R_refined)^memory`, the translation
-/// and shape `now + memory (refined - before)`. At `memory` 1 it is `refined`
-/// moved by the estimate's change from t-1 to t.
+/// `memory`: each joint `R_now (R_before^T R_refined)^memory` (the geodesic from
+/// `R_now` to `R_now R_before^T R_refined`), the translation and shape
+/// `now + memory (refined - before)`. At `memory` 1 it is `refined` moved by the
+/// estimate's change from t-1 to t.
 pub fn predict(refined: &Pose, before: &Pose, now: &Pose, memory: f64) -> Pose {
     let mut p = now.clone();
     for (j, r) in p.rotations.iter_mut().enumerate() {
-        let correction = rotation::exp(&before.rotations[j]).transpose() * rotation::exp(&refined.rotations[j]);
-        *r = rotation::log(&(rotation::exp(&now.rotations[j]) * rotation::exp(&(memory * rotation::log(&correction)))));
+        let (n, b, f) = (
+            rotation::exp(&now.rotations[j]),
+            rotation::exp(&before.rotations[j]),
+            rotation::exp(&refined.rotations[j]),
+        );
+        *r = rotation::log(&rotation::slerp_matrices(&n, &(n * b.transpose() * f), memory));
     }
     p.trans = now.trans + memory * (refined.trans - before.trans);
     for ((b, r), o) in p.betas.iter_mut().zip(&refined.betas).zip(&before.betas) {
