@@ -138,6 +138,12 @@ pub struct TrainArgs {
     /// so that sensors lost for a while are trained on (0: the tracker's).
     #[arg(long, default_value_t = 0.0)]
     drop_burst_ms: f64,
+    /// Far-off starts: half the windows begin the learned steps from the
+    /// initial estimate with every joint turned by a random rotation of up to
+    /// this standard deviation per axis (degrees; scaled per window by a
+    /// uniform draw in [0, 1]), so the steps learn to correct large errors (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    init_noise_deg: f64,
     /// Start from this checkpoint's weights (a fine-tune of the same network;
     /// the optimiser starts afresh). The run records it: a --resume gives it again,
     /// and then the weights come from the run's own state.
@@ -237,6 +243,7 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
         ("--slip-mm", a.slip_mm, 0.0),
         ("--slip-deg", a.slip_deg, 0.0),
         ("--pose-deg", a.pose_deg, 0.0),
+        ("--init-noise-deg", a.init_noise_deg, 0.0),
         ("--shape-sigma", a.shape_sigma, 0.0),
     ] {
         if !(v.is_finite() && v >= min) {
@@ -244,6 +251,10 @@ fn options(a: &TrainArgs, model: &empose_body::BodyModel) -> Result<empose_train
         }
     }
     o.shape_sigma = a.shape_sigma;
+    o.init_noise = a.init_noise_deg.to_radians();
+    if a.init_noise_deg > 0.0 && !arch.uses_lgd() {
+        bail!("--init-noise-deg moves where the learned steps set out: it needs --arch lgd-rnn or lgd");
+    }
     o.datasets = a.datasets.clone();
     o.quarantine = match a.quarantine.as_str() {
         "frames" => empose_motion::manifest::Quarantine::Frames,

@@ -98,10 +98,21 @@ pub struct TrainOptions {
     /// initialised from the seed), as given on the command line.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_from: Option<String>,
+    /// Far-off starts for the learned steps: half the windows begin the
+    /// refinement from Omega^(0) with every joint turned by a random axis-angle
+    /// offset of up to this standard deviation per axis (radians; scaled per
+    /// window by a uniform draw in [0, 1], the same over the window), so that
+    /// the steps learn to follow dL_r/dOmega from far (0: off).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub init_noise: f64,
 }
 
 fn unit() -> f64 {
     1.0
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl TrainOptions {
@@ -137,6 +148,7 @@ impl TrainOptions {
             quarantine: Quarantine::default(),
             clamp_joints: Vec::new(),
             init_from: None,
+            init_noise: 0.0,
         }
     }
 }
@@ -165,6 +177,7 @@ impl TrainOptions {
             validation_clips: self.validation_clips,
             shape_sigma: self.shape_sigma,
             augment: self.augment,
+            init_noise: self.init_noise,
             clamp_joints: self.clamp_joints.clone(),
             weights: LossWeights { acc: self.weights.acc, ..saved.weights },
             sizes: Sizes { gate: saved.sizes.gate || adds_gate, ..saved.sizes },
@@ -210,6 +223,7 @@ mod tests {
         now.weights.acc = 2.0;
         now.augment.mirror = true;
         now.clamp_joints = vec!["LeftFoot".into()];
+        now.init_noise = 0.2;
         now.f16 = true;
         assert_eq!(now.resumes(&saved), Ok(Resume { adds_gate: false }));
         now.sizes.gate = true;

@@ -10,6 +10,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
 use serde::Serialize;
 use tch::nn::VarStore;
@@ -417,26 +418,44 @@ impl Trainer {
             Some((step, batch)) if step == self.step => batch,
             _ => self.data.batch(self.step),
         };
+        let far = self.data.far_off_starts(self.step);
         self.profile.synthesis_s += start.elapsed().as_secs_f64();
         let next = self.step + 1;
         let losses = match (&self.ahead_pool, self.prefetch) {
             (Some(pool), true) => std::thread::scope(|scope| {
                 let data = &self.data;
                 let ahead = scope.spawn(move || pool.install(|| data.batch(next)));
-                let losses = Self::learn(&self.data, &self.net, &mut self.adam, &mut self.profile, self.device, &batch);
+                let losses = Self::learn(
+                    &self.data,
+                    &self.net,
+                    &mut self.adam,
+                    &mut self.profile,
+                    self.device,
+                    &batch,
+                    far.as_deref(),
+                );
                 // A panic while synthesising ahead is the step's own: raise it here.
                 let batch = ahead.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
                 self.ahead = Some((next, batch));
                 losses
             }),
-            _ => Self::learn(&self.data, &self.net, &mut self.adam, &mut self.profile, self.device, &batch),
+            _ => Self::learn(
+                &self.data,
+                &self.net,
+                &mut self.adam,
+                &mut self.profile,
+                self.device,
+                &batch,
+                far.as_deref(),
+            ),
         };
         self.profile.steps += 1;
         self.step += 1;
         losses
     }
 
-    /// Forward, backward and one Adam update on a batch.
+    /// Forward, backward and one Adam update on a batch; `far`: offsets added to
+    /// Omega^(0) where the learned steps set out (`Data::far_off_starts`).
     fn learn(
         data: &Data,
         net: &Network,
@@ -444,6 +463,7 @@ impl Trainer {
         profile: &mut StepProfile,
         device: Device,
         batch: &[Prepared],
+        far: Option<&[f32]>,
     ) -> StepLosses {
         let forward_start = Instant::now();
         let mut analytic_s = 0.0;
@@ -483,8 +503,20 @@ impl Trainer {
             out.r += r;
             out.total += w.pose * lpv + w.shape * lsv + w.fk * fk + w.r * r + acc;
             if k + 1 < refined {
+                // Omega^(0) is scored where the network put it; a far-off start
+                // moves only where the first step sets out, with its gradient input.
+                let (from, g_r) = match (k, far) {
+                    (0, Some(offsets)) => {
+                        let from = &omega + Tensor::from_slice(offsets).reshape([b, t, n]).to_device(device);
+                        let analytic_start = Instant::now();
+                        let g_r = data.gradient_inputs(batch, &host_values(&from));
+                        analytic_s += analytic_start.elapsed().as_secs_f64();
+                        (from, g_r)
+                    }
+                    _ => (omega.shallow_clone(), g_r),
+                };
                 let g = Tensor::from_slice(&g_r).reshape([b, t, n]).to_device(device);
-                omega = net.update(&x, &omega, &g, data.config.sizes.alpha as f64, true);
+                omega = net.update(&x, &from, &g, data.config.sizes.alpha as f64, true);
             } else if k + 1 < estimates {
                 let h = hidden.as_ref().expect("the gate follows an RNN");
                 omega = net.gate(&omega, h, &turns(batch).to_device(device));
@@ -731,16 +763,8 @@ impl Trainer {
         let (mut omega, hidden) = self.net.initial(&x, false);
         let mut all = vec![omega.shallow_clone()];
         if self.data.config.arch.uses_lgd() {
-            let grad_input = self.data.gradient_input();
             for _ in 0..self.data.config.sizes.iterations {
-                let values = host_values(&omega);
-                let mut g = vec![0.0f32; values.len()];
-                let mut scratch = Scratch::default();
-                for (i, chunk) in g.chunks_mut(n as usize).enumerate() {
-                    let frame = &batch[i / t as usize].frames[i % t as usize];
-                    let p = &values[i * n as usize..(i + 1) * n as usize];
-                    grad_input.evaluate(p, &frame.measured, &frame.mask, &mut scratch, chunk);
-                }
+                let g = self.data.gradient_inputs(batch, &host_values(&omega));
                 let g = Tensor::from_slice(&g).reshape([b, t, n]).to_device(self.device);
                 omega = self.net.update(&x, &omega, &g, self.data.config.sizes.alpha as f64, false);
                 all.push(omega.shallow_clone());
@@ -773,6 +797,49 @@ impl Data {
             empose_model::loss_config(&self.config),
             &self.layout,
         )
+    }
+
+    /// dL_r/dOmega at `omega` (frames x |Omega|, frame-major over the batch's
+    /// windows): the input of the learned steps.
+    fn gradient_inputs(&self, batch: &[Prepared], omega: &[f32]) -> Vec<f32> {
+        let (n, t) = (self.layout.len(), batch.first().map_or(0, |p| p.frames.len()));
+        let grad_input = self.gradient_input();
+        let mut g = vec![0.0f32; omega.len()];
+        g.par_chunks_mut(n).enumerate().for_each_init(Scratch::default, |scratch, (i, chunk)| {
+            let frame = &batch[i / t].frames[i % t];
+            grad_input.evaluate(&omega[i * n..(i + 1) * n], &frame.measured, &frame.mask, scratch, chunk);
+        });
+        g
+    }
+
+    /// The far-off starts of step `step` (`TrainOptions::init_noise`), a pure
+    /// function of the seed and the step: batch x window x |Omega| offsets, zero
+    /// on the shape and on the windows that start where the network put them.
+    fn far_off_starts(&self, step: usize) -> Option<Vec<f32>> {
+        let sigma = self.options.init_noise;
+        if sigma <= 0.0 || !self.config.arch.uses_lgd() {
+            return None;
+        }
+        let (t, n, pl) = (self.options.window, self.layout.len(), self.layout.pose_len());
+        let mut offsets = vec![0.0f32; self.options.batch * t * n];
+        for (k, window) in offsets.chunks_mut(t * n).enumerate() {
+            let mut rng =
+                rand::rngs::StdRng::seed_from_u64(mix(mix(self.options.seed, step as u64, k as u64), 0x4641_524F, 1));
+            if rng.random::<bool>() {
+                continue;
+            }
+            let scale = sigma * rng.random::<f64>();
+            let turn: Vec<f32> = (0..pl)
+                .map(|_| {
+                    let z: f64 = StandardNormal.sample(&mut rng);
+                    (scale * z) as f32
+                })
+                .collect();
+            for frame in window.chunks_mut(n) {
+                frame[..pl].copy_from_slice(&turn);
+            }
+        }
+        Some(offsets)
     }
 
     /// Frames of the training clips.
@@ -1038,6 +1105,46 @@ mod tests {
             }
         }
         assert!((8..=24).contains(&flipped) && same + flipped == 32, "{flipped} of 32 windows mirrored");
+    }
+
+    #[test]
+    fn far_off_starts_turn_half_the_windows_by_one_draw_each_and_leave_the_shape() {
+        let trainer = |deg: f64| {
+            let mut o = TrainOptions::authors(Arch::LgdRnn, empose_sensors::PRESET_6.map(String::from).into());
+            o.sizes = Sizes { rnn_hidden: 8, mlp_hidden: 8, mlp_blocks: 1, iterations: 1, ..Sizes::default() };
+            o.batch = 16;
+            o.init_noise = f64::to_radians(deg);
+            let clips = Clips::new(vec![demo_walk()], vec!["walk".into()]);
+            Trainer::with_clips(o, clips, None, BodyModel::open_default()).unwrap()
+        };
+        let (mut plain, mut far) = (trainer(0.0), trainer(20.0));
+        assert!(plain.data.far_off_starts(3).is_none());
+        let offsets = far.data.far_off_starts(3).unwrap();
+        assert_eq!(Some(&offsets), far.data.far_off_starts(3).as_ref(), "a pure function of the step");
+        let (t, n, pl) = (far.data.options.window, far.data.layout.len(), far.data.layout.pose_len());
+        let (mut windows, mut turned, mut squares, mut values) = (0, 0, 0.0, 0);
+        for step in 0..20 {
+            let offsets = far.data.far_off_starts(step).unwrap();
+            assert_eq!(offsets.len(), 16 * t * n);
+            for window in offsets.chunks(t * n) {
+                let first = &window[..n];
+                assert!(first[pl..].iter().all(|&v| v == 0.0), "the shape is not moved");
+                assert!(window.chunks(n).all(|frame| frame == first), "one turn for the whole window");
+                windows += 1;
+                if first.iter().any(|&v| v != 0.0) {
+                    turned += 1;
+                    squares += first[..pl].iter().map(|&v| (v as f64).powi(2)).sum::<f64>();
+                    values += pl;
+                }
+            }
+        }
+        assert!((120..=200).contains(&turned), "{turned} of {windows} windows turned");
+        // sigma times a uniform scale: RMS sigma / sqrt(3).
+        let rms = (squares / values as f64).sqrt().to_degrees();
+        assert!((rms - 20.0 / 3f64.sqrt()).abs() < 1.5, "RMS turn {rms} degrees");
+        // The steps set out from the turned estimates: the same weights and batch learn otherwise.
+        let (a, b) = (plain.train_step(), far.train_step());
+        assert!(a.total.is_finite() && b.total.is_finite() && a.total != b.total, "{} {}", a.total, b.total);
     }
 
     #[test]
