@@ -101,8 +101,9 @@ pub struct TrainOptions {
     /// Far-off starts for the learned steps: half the windows begin the
     /// refinement from Omega^(0) with every joint turned by a random axis-angle
     /// offset of up to this standard deviation per axis (radians; scaled per
-    /// window by a uniform draw in [0, 1], the same over the window), so that
-    /// the steps learn to follow dL_r/dOmega from far (0: off).
+    /// window by a uniform draw in [0, 1], the same over the window; the RNN
+    /// is not trained through those windows), so that the steps learn to
+    /// follow dL_r/dOmega from far (0: off).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub init_noise: f64,
 }

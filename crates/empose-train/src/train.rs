@@ -505,9 +505,17 @@ impl Trainer {
             if k + 1 < refined {
                 // Omega^(0) is scored where the network put it; a far-off start
                 // moves only where the first step sets out, with its gradient input.
+                // Those windows train the steps alone: were the RNN trained through
+                // them, it would learn to place Omega^(0) for the turn it is given.
                 let (from, g_r) = match (k, far) {
                     (0, Some(offsets)) => {
-                        let from = &omega + Tensor::from_slice(offsets).reshape([b, t, n]).to_device(device);
+                        let far_windows: Vec<f32> = offsets
+                            .chunks(data.options.window * data.layout.len())
+                            .map(|w| f32::from(w.iter().any(|&v| v != 0.0)))
+                            .collect();
+                        let m = Tensor::from_slice(&far_windows).reshape([b, 1, 1]).to_device(device);
+                        let from = &omega - (&omega - omega.detach()) * m
+                            + Tensor::from_slice(offsets).reshape([b, t, n]).to_device(device);
                         let analytic_start = Instant::now();
                         let g_r = data.gradient_inputs(batch, &host_values(&from));
                         analytic_s += analytic_start.elapsed().as_secs_f64();
