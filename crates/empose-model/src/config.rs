@@ -216,6 +216,11 @@ pub struct ModelConfig {
     /// trained for, which helps most on motion unlike the training data (docs/estimator.md).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub inference_iterations: Option<usize>,
+    /// Learned gradient steps on frames where every sensor is present, when more
+    /// than the steps of the other frames: with a sensor missing, L_r does not see
+    /// the limb it held and steps past training drift there (docs/estimator.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub complete_iterations: Option<usize>,
     /// How the weights were made (command, data, steps, seed); free-form record.
     #[serde(default)]
     pub training: serde_json::Value,
@@ -253,6 +258,12 @@ impl ModelConfig {
     /// Learned gradient steps per frame at inference.
     pub fn inference_steps(&self) -> usize {
         self.inference_iterations.unwrap_or(self.sizes.iterations)
+    }
+
+    /// Learned gradient steps per frame at inference on frames where every sensor
+    /// is present (never fewer than [`Self::inference_steps`]).
+    pub fn complete_steps(&self) -> usize {
+        self.complete_iterations.unwrap_or(0).max(self.inference_steps())
     }
 
     /// Index of the anchor sensor.
@@ -296,6 +307,7 @@ impl ModelConfig {
             ("sizes.mlp_blocks", z.mlp_blocks, 0, 64),
             ("sizes.iterations", z.iterations, 0, MAX_STEPS),
             ("inference_iterations", c.inference_steps(), 0, MAX_STEPS),
+            ("complete_iterations", c.complete_iterations.unwrap_or(c.inference_steps()), c.inference_steps(), MAX_STEPS),
             ("sizes.birnn_hidden", z.birnn_hidden, 1, 1 << 14),
             ("sizes.resnet_hidden", z.resnet_hidden, 1, 1 << 14),
             ("sizes.resnet_blocks", z.resnet_blocks, 0, 64),

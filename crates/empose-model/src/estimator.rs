@@ -196,14 +196,15 @@ impl Estimator {
         self
     }
 
-    /// Runs `steps` learned gradient steps per frame instead of the checkpoint's
-    /// ([`ModelConfig::inference_steps`]); an error past the sidecar's bound.
+    /// Runs `steps` learned gradient steps on every frame instead of the checkpoint's
+    /// ([`ModelConfig::inference_steps`], [`ModelConfig::complete_steps`]); an error past the sidecar's bound.
     pub fn lgd_steps_at_inference(mut self, steps: usize) -> Result<Self, ModelError> {
         if steps > crate::config::MAX_STEPS {
             let max = crate::config::MAX_STEPS;
             return Err(ModelError::Input(format!("{steps} learned gradient steps per frame: expected 0 to {max}")));
         }
         self.config.inference_iterations = Some(steps);
+        self.config.complete_iterations = None;
         Ok(self)
     }
 
@@ -445,7 +446,31 @@ impl Estimator {
         scratch: &mut Scratch,
     ) {
         frame_head(&self.net.init, features, frames.len(), params, &mut scratch.step.act);
-        self.lgd_steps(frames, params, self.config.inference_steps(), scratch);
+        let (steps, complete) = (self.config.inference_steps(), self.config.complete_steps());
+        self.lgd_steps(frames, params, steps, scratch);
+        if complete > steps {
+            self.steps_on_complete_frames(frames, params, complete - steps, scratch);
+        }
+    }
+
+    /// `more` learned steps on the rows of `frames` where every sensor is present
+    /// ([`ModelConfig::complete_steps`]), the others left as they are. The step
+    /// network has no step index, so this is those rows' estimate at the larger count.
+    fn steps_on_complete_frames(&self, frames: &[Normalised], params: &mut [f32], more: usize, scratch: &mut Scratch) {
+        let n = self.layout.len();
+        let complete: Vec<usize> = (0..frames.len()).filter(|&r| frames[r].mask.iter().all(|&m| m)).collect();
+        if complete.len() == frames.len() {
+            return self.lgd_steps(frames, params, more, scratch);
+        }
+        if complete.is_empty() {
+            return;
+        }
+        let rows: Vec<Normalised> = complete.iter().map(|&r| frames[r].clone()).collect();
+        let mut p: Vec<f32> = complete.iter().flat_map(|&r| params[r * n..(r + 1) * n].iter().copied()).collect();
+        self.lgd_steps(&rows, &mut p, more, scratch);
+        for (k, &r) in complete.iter().enumerate() {
+            params[r * n..(r + 1) * n].copy_from_slice(&p[k * n..(k + 1) * n]);
+        }
     }
 
     /// The temporal gate over a whole recording (`gate`), frame after frame: the

@@ -164,6 +164,7 @@ fn checkpoint_config(options: &TrainOptions, model: &BodyModel, layout: &ParamLa
         fps: Synthesis::default().fps,
         offsets: options.offset_model,
         inference_iterations: None,
+        complete_iterations: None,
         training: serde_json::to_value(options)?,
     })
 }
