@@ -171,13 +171,20 @@ def measurement(committed_dir, legacy_dir, key, ckpt, args):
     path, legacy = os.path.join(committed_dir, name), os.path.join(legacy_dir, name)
     weights = weights_of(ckpt)
     stamp = hashlib.sha256(open(weights, "rb").read()).hexdigest() if os.path.exists(weights) else None
+    # A run as `empose` runs it (AS_RUN) also depends on the sidecar's inference settings
+    # (`inference_iterations`, `complete_iterations`); values from before this was recorded have none.
+    sidecar = os.path.join(ckpt, "config.json")
+    config = hashlib.sha256(open(sidecar, "rb").read()).hexdigest() if os.path.isfile(sidecar) else None
     if os.path.exists(path):
         cached = json.load(open(path))
+        if stamp is not None and cached.get("config_sha256", config) != config:
+            stamp_ok = False
+        else:
+            stamp_ok = stamp is None or cached["weights_sha256"] == stamp
         current = cached.get("measure_version", 1) >= MEASURE_VERSION
         same_body = cached.get("body_sha256") == BODY_SHA
         same_data = cached.get("data_sha256", OLD_IMPORT_SHA) == DATA_SHA
-        if stamp is None or (cached["weights_sha256"] == stamp and current and same_body
-                             and (same_data or not REMEASURE_DATA)):
+        if stamp is None or (stamp_ok and current and same_body and (same_data or not REMEASURE_DATA)):
             if not current:
                 STALE.add(key.replace(" ", "_"))
             elif not same_body:
@@ -194,7 +201,7 @@ def measurement(committed_dir, legacy_dir, key, ckpt, args):
         value = json.loads(run(args, capture=True))
     os.makedirs(committed_dir, exist_ok=True)
     with open(path + ".tmp", "w") as f:
-        json.dump({"weights_sha256": stamp, "body_sha256": BODY_SHA, "data_sha256": DATA_SHA,
+        json.dump({"weights_sha256": stamp, "config_sha256": config, "body_sha256": BODY_SHA, "data_sha256": DATA_SHA,
                    "measure_version": MEASURE_VERSION, "args": args, "value": value}, f,
                   indent=1)
     os.replace(path + ".tmp", path)

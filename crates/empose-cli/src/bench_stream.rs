@@ -29,11 +29,12 @@ fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
     (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * q).round() as usize])
 }
 
-/// The shipped 12-sensor model or `checkpoint` (its weights in int8 unless f16 is asked, as `stream`)
-/// and `n` frames of the EM demo walk at 120 Hz (cycled), calibrated.
+/// The shipped 12-sensor model or `checkpoint` as `stream` runs it (its weights in int8 unless f16
+/// is asked; its steps [`crate::stream_cmd::live`]) and `n` frames of the EM demo walk at 120 Hz
+/// (cycled), calibrated.
 fn setup(n: usize, int8: bool, checkpoint: Option<&Path>) -> Result<(empose_model::Estimator, Vec<Vec<SensorSample>>)> {
     let model = BodyModel::open_default();
-    let mut est = crate::demo::checkpoint_or_shipped_12(checkpoint, model.clone())?;
+    let mut est = crate::stream_cmd::live(crate::demo::checkpoint_or_shipped_12(checkpoint, model.clone())?)?;
     if int8 {
         est = est.int8();
     }
@@ -51,6 +52,7 @@ fn run(seconds: f64, faults: Faults, int8: bool, checkpoint: Option<&Path>) -> R
     let n = (seconds * 120.0).round().max(1.0) as usize;
     let (est, frames) = setup(n, int8, checkpoint)?;
     let (weights, sensors) = (est.storage(), est.rig.len());
+    let steps = json!({"every_frame": est.config.inference_steps(), "complete_frames": est.config.complete_steps()});
     // Everything the benchmark itself keeps is allocated before the first memory reading,
     // so that the two readings differ by what the server grows.
     let (plan, counts) = schedule(&frames, 120.0, sensors, &faults);
@@ -121,7 +123,7 @@ fn run(seconds: f64, faults: Faults, int8: bool, checkpoint: Option<&Path>) -> R
         .collect();
     latency_ms.sort_by(f64::total_cmp);
     Ok(json!({
-        "seconds": seconds, "frames": n, "rate": 120, "sensors": sensors, "weights": weights,
+        "seconds": seconds, "frames": n, "rate": 120, "sensors": sensors, "weights": weights, "lgd_steps": steps,
         "faults": {"loss": faults.loss, "burst_ms": faults.burst_ms},
         "replay": counts,
         "server": stats,

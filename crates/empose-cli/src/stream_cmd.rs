@@ -13,6 +13,14 @@ use empose_sensors::Subject;
 use empose_stream::replay::{frames_of, schedule, send};
 use empose_stream::{AssemblerSettings, Endpoint, Faults, SensorSample, ServerSettings};
 
+/// The estimator as a live stream runs it by default: as many learned steps on complete frames
+/// as on the others (`complete_iterations` left out), which keeps the stream's p99 latency
+/// under 2 ms where the extra steps took it past (docs/stream.md, "More steps on complete frames").
+pub fn live(est: empose_model::Estimator) -> Result<empose_model::Estimator> {
+    let steps = est.config.inference_steps();
+    Ok(est.lgd_steps_at_inference(steps)?)
+}
+
 #[derive(Args)]
 pub struct StreamArgs {
     /// Checkpoint directory (its sensor list gives the packets' sensor ids: id i is its i-th
@@ -32,6 +40,11 @@ pub struct StreamArgs {
     /// `infer` gives without `--int8`, taking about 1.5x the time per frame (docs/stream.md).
     #[arg(long, conflicts_with = "int8")]
     f16: bool,
+    /// Also run the checkpoint's extra learned steps on frames where every sensor is present
+    /// (`complete_iterations`), as `infer` does; the stream leaves them out by default, for they
+    /// cost it 0.3 ms of a p99 latency it holds under 2 ms (docs/stream.md).
+    #[arg(long, conflicts_with = "lgd_steps")]
+    complete_steps: bool,
     /// Body-model .npz the checkpoint was trained on; default: the embedded open model.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -91,6 +104,9 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
     // int8 unless asked: it held the 2 ms p99 over ten minutes where f16 did not, within 0.2 mm of it.
     let running = crate::model_cmd::RunOptions { int8: !a.f16, ..a.running };
     let mut est = running.apply(crate::demo::checkpoint_or_shipped_12(a.checkpoint.as_deref(), model)?)?;
+    if a.running.lgd_steps.is_none() && !a.complete_steps {
+        est = live(est)?;
+    }
     if let Some(addr) = vmc {
         eprintln!("VMC (OSC) to udp://{addr}");
     }
@@ -106,6 +122,7 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
     let sensors = est.config.sensors.len();
     // As the estimator holds them, not as asked: what ran is what is reported.
     let weights = est.storage();
+    let steps = (est.config.inference_steps(), est.config.complete_steps());
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let settings = ServerSettings {
         listen,
@@ -144,6 +161,7 @@ pub fn stream(a: &StreamArgs) -> Result<()> {
     if a.json {
         let mut v = serde_json::to_value(&stats)?;
         v["weights"] = weights.into();
+        v["lgd_steps"] = json!({"every_frame": steps.0, "complete_frames": steps.1});
         return crate::print_json(&v);
     }
     eprintln!(

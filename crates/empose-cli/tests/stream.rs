@@ -127,3 +127,17 @@ fn stream_runs_int8_weights_unless_f16_is_asked() {
         assert_eq!(v["weights"], weights, "{args:?}: {v}");
     }
 }
+
+#[test]
+fn stream_leaves_out_the_steps_on_complete_frames_unless_asked() {
+    // The shipped 12-sensor model runs 4 learned steps, 8 where every sensor is present.
+    for (extra, complete) in [(None, 4), (Some("--complete-steps"), 8)] {
+        let mut args = vec!["stream", "--listen", "udp://127.0.0.1:0", "--seconds", "0.2", "--json"];
+        args.extend(extra);
+        let v = json(&args);
+        assert_eq!(v["lgd_steps"]["every_frame"], 4, "{args:?}: {v}");
+        assert_eq!(v["lgd_steps"]["complete_frames"], complete, "{args:?}: {v}");
+    }
+    let v = json(&["bench", "stream", "--seconds", "0.2", "--json"]);
+    assert_eq!(v["clean"]["lgd_steps"]["complete_frames"], 4, "bench stream runs as stream does: {v}");
+}

@@ -307,7 +307,12 @@ impl ModelConfig {
             ("sizes.mlp_blocks", z.mlp_blocks, 0, 64),
             ("sizes.iterations", z.iterations, 0, MAX_STEPS),
             ("inference_iterations", c.inference_steps(), 0, MAX_STEPS),
-            ("complete_iterations", c.complete_iterations.unwrap_or(c.inference_steps()), c.inference_steps(), MAX_STEPS),
+            (
+                "complete_iterations",
+                c.complete_iterations.unwrap_or(c.inference_steps()),
+                c.inference_steps(),
+                MAX_STEPS,
+            ),
             ("sizes.birnn_hidden", z.birnn_hidden, 1, 1 << 14),
             ("sizes.resnet_hidden", z.resnet_hidden, 1, 1 << 14),
             ("sizes.resnet_blocks", z.resnet_blocks, 0, 64),
@@ -351,6 +356,15 @@ mod tests {
         assert!(err.contains("c.json") && err.contains("inference_iterations = 65: expected 0 to 64"), "{err}");
         // A sidecar without the field is written without it.
         assert!(!serde_json::to_string(&trained).unwrap().contains("inference_iterations"));
+        // Steps on complete frames: never fewer than on the others.
+        assert_eq!(trained.complete_steps(), trained.inference_steps());
+        let complete = |n: &str, k: &str| {
+            with(n).replacen("\"format\": 1", &format!("\"format\": 1, \"complete_iterations\": {k}"), 1)
+        };
+        assert_eq!(ModelConfig::parse(&complete("4", "8"), "c.json").unwrap().complete_steps(), 8);
+        let err = ModelConfig::parse(&complete("4", "3"), "c.json").unwrap_err().to_string();
+        assert!(err.contains("complete_iterations = 3: expected 4 to 64"), "{err}");
+        assert!(!serde_json::to_string(&trained).unwrap().contains("complete_iterations"));
     }
 
     #[test]

@@ -458,13 +458,14 @@ impl Estimator {
     /// network has no step index, so this is those rows' estimate at the larger count.
     fn steps_on_complete_frames(&self, frames: &[Normalised], params: &mut [f32], more: usize, scratch: &mut Scratch) {
         let n = self.layout.len();
-        let complete: Vec<usize> = (0..frames.len()).filter(|&r| frames[r].mask.iter().all(|&m| m)).collect();
-        if complete.len() == frames.len() {
-            return self.lgd_steps(frames, params, more, scratch);
+        let is_complete = |r: &usize| frames[*r].mask.iter().all(|&m| m);
+        // A stream's one frame is either: it allocates nothing here.
+        match (0..frames.len()).filter(is_complete).count() {
+            0 => return,
+            c if c == frames.len() => return self.lgd_steps(frames, params, more, scratch),
+            _ => {}
         }
-        if complete.is_empty() {
-            return;
-        }
+        let complete: Vec<usize> = (0..frames.len()).filter(is_complete).collect();
         let rows: Vec<Normalised> = complete.iter().map(|&r| frames[r].clone()).collect();
         let mut p: Vec<f32> = complete.iter().flat_map(|&r| params[r * n..(r + 1) * n].iter().copied()).collect();
         self.lgd_steps(&rows, &mut p, more, scratch);
