@@ -28,8 +28,9 @@ pub struct RunOptions {
     /// causal mean over the sequence (one person wears the sensors; docs/estimator.md).
     #[arg(long)]
     pub per_frame_shape: bool,
-    /// Learned gradient steps per frame (Eq. 5); default: the checkpoint's own
-    /// (`inference_iterations` in its config.json, else as many as it was trained with).
+    /// Learned gradient steps on every frame (Eq. 5); default: the checkpoint's own
+    /// (`inference_iterations` in its config.json, else as many as it was trained with,
+    /// and `complete_iterations` on frames where every sensor is present).
     #[arg(long, value_parser = clap::value_parser!(u64).range(0..=empose_model::config::MAX_STEPS as u64))]
     pub lgd_steps: Option<u64>,
     /// Take every learned step in full, as trained (Eq. 5), instead of shortening or

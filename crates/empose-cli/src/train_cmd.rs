@@ -141,7 +141,9 @@ pub struct TrainArgs {
     /// Far-off starts: half the windows begin the learned steps from the
     /// initial estimate with every joint turned by a random rotation of up to
     /// this standard deviation per axis (degrees; scaled per window by a
-    /// uniform draw in [0, 1]), so the steps learn to correct large errors (0: off).
+    /// uniform draw in [0, 1]; the RNN is not trained through those windows), so the
+    /// steps learn to correct large errors (0: off; measured at 8° and 20°, it did not
+    /// help: docs/estimator.md, "Far-off starts").
     #[arg(long, default_value_t = 0.0)]
     init_noise_deg: f64,
     /// Start from this checkpoint's weights (a fine-tune of the same network;
