@@ -422,33 +422,19 @@ impl Trainer {
         let far = self.data.far_off_starts(self.step);
         self.profile.synthesis_s += start.elapsed().as_secs_f64();
         let next = self.step + 1;
+        let (data, net, adam, profile, device) =
+            (&self.data, &self.net, &mut self.adam, &mut self.profile, self.device);
+        let mut learn = |batch: &[Prepared]| Self::learn(data, net, adam, profile, device, batch, far.as_deref());
         let losses = match (&self.ahead_pool, self.prefetch) {
             (Some(pool), true) => std::thread::scope(|scope| {
-                let data = &self.data;
                 let ahead = scope.spawn(move || pool.install(|| data.batch(next)));
-                let losses = Self::learn(
-                    &self.data,
-                    &self.net,
-                    &mut self.adam,
-                    &mut self.profile,
-                    self.device,
-                    &batch,
-                    far.as_deref(),
-                );
+                let losses = learn(&batch);
                 // A panic while synthesising ahead is the step's own: raise it here.
                 let batch = ahead.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic));
                 self.ahead = Some((next, batch));
                 losses
             }),
-            _ => Self::learn(
-                &self.data,
-                &self.net,
-                &mut self.adam,
-                &mut self.profile,
-                self.device,
-                &batch,
-                far.as_deref(),
-            ),
+            _ => learn(&batch),
         };
         self.profile.steps += 1;
         self.step += 1;
