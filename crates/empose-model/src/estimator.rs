@@ -59,8 +59,16 @@ type Features = (Vec<f32>, usize);
 /// smaller one did no better on the validation clips (12 sensors; docs/estimator.md).
 pub(crate) const BACKTRACK_TRIES: [f32; 3] = [1.0, 0.5, 0.25];
 
+/// The rise of L_r, relative to it, that a backtracking step still counts as no
+/// rise: L_r's own rounding. Once the steps have converged a step changes L_r by
+/// about that much, and a strict comparison let the rounding decide whether it was
+/// kept: the blocked and the streamed paths, which round differently, then went
+/// up to 1 mm apart at a joint (8 steps; crates/empose-synth/tests/offline.rs).
+pub const BACKTRACK_TOLERANCE: f64 = 1e-5;
+
 /// One backtracking step of one frame: `params + t alpha delta` for the first `t`
-/// of [`BACKTRACK_TRIES`] at which L_r is no higher than `loss` (L_r at `params`),
+/// of [`BACKTRACK_TRIES`] at which L_r is no higher than `loss` (L_r at `params`;
+/// within [`BACKTRACK_TOLERANCE`]),
 /// else `params` unchanged. Returns L_r at the new `params` and leaves its
 /// gradient in `grad` (which holds the gradient at `params` on entry), so that
 /// the next step needs no evaluation of its own.
@@ -84,7 +92,7 @@ fn backtrack(
             *x = p + t * alpha * dp;
         }
         let l = gradient.evaluate(&trial, &frame.measured, &frame.mask, scratch, &mut trial_grad).0;
-        if l <= loss {
+        if l <= loss * (1.0 + BACKTRACK_TOLERANCE) {
             params.copy_from_slice(&trial);
             grad.copy_from_slice(&trial_grad);
             result = l;

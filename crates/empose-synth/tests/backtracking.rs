@@ -1,7 +1,7 @@
 //! Backtracking (`Estimator::backtracking`): at inference a learned step is
 //! taken only as far as it does not raise L_r. Checked on the shipped
 //! 12-sensor model on the EM-simulated demo walk: with backtracking L_r never
-//! rises from step to step, and without it (Eq. 5 as trained) it does on some
+//! rises from step to step (by more than its own rounding), and without it (Eq. 5 as trained) it does on some
 //! frames, which is what backtracking is for.
 
 use std::path::Path;
@@ -40,7 +40,8 @@ fn backtracking_steps_never_raise_l_r_and_full_steps_do() {
                 est.lgd_step(frame, &mut p, &mut scratch);
                 let l = l_r(frame, &p, &mut scratch);
                 if backtracking {
-                    assert!(l <= last, "L_r rose from {last} to {l} with backtracking");
+                    let bound = last * (1.0 + empose_model::estimator::BACKTRACK_TOLERANCE);
+                    assert!(l <= bound, "L_r rose from {last} to {l} with backtracking");
                 } else if l > last {
                     rises_in_full += 1;
                 }
