@@ -177,14 +177,11 @@ def measurement(committed_dir, legacy_dir, key, ckpt, args):
     config = hashlib.sha256(open(sidecar, "rb").read()).hexdigest() if os.path.isfile(sidecar) else None
     if os.path.exists(path):
         cached = json.load(open(path))
-        if stamp is not None and cached.get("config_sha256", config) != config:
-            stamp_ok = False
-        else:
-            stamp_ok = stamp is None or cached["weights_sha256"] == stamp
+        same_inputs = cached["weights_sha256"] == stamp and cached.get("config_sha256", config) == config
         current = cached.get("measure_version", 1) >= MEASURE_VERSION
         same_body = cached.get("body_sha256") == BODY_SHA
         same_data = cached.get("data_sha256", OLD_IMPORT_SHA) == DATA_SHA
-        if stamp is None or (stamp_ok and current and same_body and (same_data or not REMEASURE_DATA)):
+        if stamp is None or (same_inputs and current and same_body and (same_data or not REMEASURE_DATA)):
             if not current:
                 STALE.add(key.replace(" ", "_"))
             elif not same_body:

@@ -163,15 +163,15 @@ impl Layout {
         w
     }
 
-    /// Adds a gradient over Omega, as the optimiser's vector, to `g`.
-    fn add_gradient(&self, x: &[f64], g: &mut PoseGradient) {
+    /// Adds a gradient over Omega, entry `i` of the optimiser's vector given by `x(i)`, to `g`.
+    fn add_gradient(&self, g: &mut PoseGradient, x: impl Fn(usize) -> f64) {
         for (i, &j) in self.joints.iter().enumerate() {
-            g.rotations[j] += Vec3::new(x[3 * i], x[3 * i + 1], x[3 * i + 2]);
+            g.rotations[j] += Vec3::new(x(3 * i), x(3 * i + 1), x(3 * i + 2));
         }
         let t = 3 * self.joints.len();
-        g.trans += Vec3::new(x[t], x[t + 1], x[t + 2]);
-        for (b, xi) in g.betas.iter_mut().zip(&x[t + 3..]) {
-            *b += xi;
+        g.trans += Vec3::new(x(t), x(t + 1), x(t + 2));
+        for (k, b) in g.betas.iter_mut().enumerate() {
+            *b += x(t + 3 + k);
         }
     }
 
@@ -222,10 +222,9 @@ impl FrameProblem<'_, '_> {
                 *g += s.shape_weight * b;
             }
             if let Some((at, w)) = &self.anchor {
-                let d: Vec<f64> = x.iter().zip(at).map(|(xi, ai)| xi - ai).collect();
-                value += 0.5 * d.iter().zip(w).map(|(di, wi)| wi * di * di).sum::<f64>();
-                let g: Vec<f64> = d.iter().zip(w).map(|(di, wi)| wi * di).collect();
-                self.layout.add_gradient(&g, pose_grad);
+                let d = |i: usize| x[i] - at[i];
+                value += 0.5 * (0..x.len()).map(|i| w[i] * d(i) * d(i)).sum::<f64>();
+                self.layout.add_gradient(pose_grad, |i| w[i] * d(i));
             }
             let grad = self.layout.gradient(pose_grad);
             let finite = value.is_finite() && grad.iter().all(|g| g.is_finite());

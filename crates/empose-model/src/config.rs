@@ -217,8 +217,8 @@ pub struct ModelConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub inference_iterations: Option<usize>,
     /// Learned gradient steps on frames where every sensor is present, when more
-    /// than the steps of the other frames: with a sensor missing, L_r does not see
-    /// the limb it held and steps past training drift there (docs/estimator.md).
+    /// than the steps of the other frames: steps past training were measured to
+    /// drift where a sensor is missing, not where all are present (docs/estimator.md).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub complete_iterations: Option<usize>,
     /// How the weights were made (command, data, steps, seed); free-form record.

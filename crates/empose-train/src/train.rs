@@ -503,10 +503,14 @@ impl Trainer {
                         let m = Tensor::from_slice(&far_windows).reshape([b, 1, 1]).to_device(device);
                         let from = &omega - (&omega - omega.detach()) * m
                             + Tensor::from_slice(offsets).reshape([b, t, n]).to_device(device);
+                        // The other windows start where Omega^(0) is: their gradient input is g_r's.
                         let analytic_start = Instant::now();
-                        let g_r = data.gradient_inputs(batch, &host_values(&from));
+                        let mut g_from = g_r;
+                        data.gradient_inputs_of_windows(batch, &host_values(&from), &mut g_from, |w| {
+                            far_windows[w] != 0.0
+                        });
                         analytic_s += analytic_start.elapsed().as_secs_f64();
-                        (from, g_r)
+                        (from, g_from)
                     }
                     _ => (omega.shallow_clone(), g_r),
                 };
@@ -797,14 +801,29 @@ impl Data {
     /// dL_r/dOmega at `omega` (frames x |Omega|, frame-major over the batch's
     /// windows): the input of the learned steps.
     fn gradient_inputs(&self, batch: &[Prepared], omega: &[f32]) -> Vec<f32> {
+        let mut g = vec![0.0f32; omega.len()];
+        self.gradient_inputs_of_windows(batch, omega, &mut g, |_| true);
+        g
+    }
+
+    /// [`Self::gradient_inputs`] into `g` for the windows `window` picks (by index
+    /// in the batch), the others' rows left as they are.
+    fn gradient_inputs_of_windows(
+        &self,
+        batch: &[Prepared],
+        omega: &[f32],
+        g: &mut [f32],
+        window: impl Fn(usize) -> bool + Sync,
+    ) {
         let (n, t) = (self.layout.len(), batch.first().map_or(0, |p| p.frames.len()));
         let grad_input = self.gradient_input();
-        let mut g = vec![0.0f32; omega.len()];
-        g.par_chunks_mut(n).enumerate().for_each_init(Scratch::default, |scratch, (i, chunk)| {
-            let frame = &batch[i / t].frames[i % t];
-            grad_input.evaluate(&omega[i * n..(i + 1) * n], &frame.measured, &frame.mask, scratch, chunk);
-        });
-        g
+        g.par_chunks_mut(n).enumerate().filter(|(i, _)| window(i / t)).for_each_init(
+            Scratch::default,
+            |scratch, (i, chunk)| {
+                let frame = &batch[i / t].frames[i % t];
+                grad_input.evaluate(&omega[i * n..(i + 1) * n], &frame.measured, &frame.mask, scratch, chunk);
+            },
+        );
     }
 
     /// The far-off starts of step `step` (`TrainOptions::init_noise`), a pure
