@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use empose_body::{BodyModel, Pose, Vec3};
-use empose_fit::{Anchor, FitMethod, FitSettings, Fitter, PosePrior, PriorSettings};
+use empose_fit::{Anchor, FitMethod, FitSettings, Fitter, PosePrior, PriorSettings, Refit};
 use empose_model::Estimator;
 use empose_motion::manifest::Quarantine;
 use empose_motion::split::Split;
@@ -63,6 +63,15 @@ pub struct FitOptions {
     /// learned estimate that the next frame's prediction keeps (per frame).
     #[arg(long, default_value_t = 1.0, requires = "anchor_deg")]
     pub anchor_memory: f64,
+    /// With --init: fit only the frames where some sensor of the predicted body
+    /// is farther than this from its reading, millimetres; keep the others as
+    /// predicted (docs/fit.md, "Refitting only where the learned estimate
+    /// disagrees with its sensors"). Needs --refit-deg.
+    #[arg(long, requires_all = ["refit_deg", "init"])]
+    pub refit_mm: Option<f64>,
+    /// The same for orientations, degrees. Needs --refit-mm.
+    #[arg(long, requires_all = ["refit_mm", "init"])]
+    pub refit_deg: Option<f64>,
 }
 
 impl FitOptions {
@@ -81,6 +90,7 @@ impl FitOptions {
             ("--init", self.init.is_some()),
             ("--anchor-deg", self.anchor_deg.is_some()),
             ("--anchor-memory", self.anchor_memory != 1.0),
+            ("--refit-mm", self.refit_mm.is_some()),
         ]
         .into_iter()
         .find_map(|(flag, set)| set.then_some(flag))
@@ -99,8 +109,15 @@ impl FitOptions {
                 translation_sigma_m: mm / 1000.0,
                 memory: self.anchor_memory,
             }),
+            refit: self
+                .refit_mm
+                .zip(self.refit_deg)
+                .map(|(mm, deg)| Refit { position_m: mm / 1000.0, orientation_rad: deg.to_radians() }),
             ..FitSettings::default()
         };
+        if let Some((mm, deg)) = self.refit_mm.zip(self.refit_deg).filter(|&(m, d)| !(m >= 0.0 && d >= 0.0)) {
+            bail!("--refit-mm and --refit-deg must be >= 0, found {mm} and {deg}");
+        }
         if let Some((deg, mm)) = self.anchor_deg.zip(self.anchor_mm).filter(|&(d, m)| !(d > 0.0 && m > 0.0)) {
             bail!("--anchor-deg and --anchor-mm must be > 0, found {deg} and {mm}");
         }
@@ -218,7 +235,7 @@ pub fn fit(a: &FitArgs) -> Result<()> {
     let init = parts.init(&a.options)?;
     let start = Instant::now();
     let poses = match &init {
-        Some(est) => Refined { estimator: est, fitter: fitter.clone() }.poses(&readings, &mask, &offsets, true)?,
+        Some(est) => Refined::new(est, fitter.clone()).poses(&readings, &mask, &offsets, true)?,
         None => fit_with_progress(&fitter, &readings, &mask, &offsets, a.json)?,
     };
     let seconds = start.elapsed().as_secs_f64();

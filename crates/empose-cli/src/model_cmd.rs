@@ -351,6 +351,8 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
         }
         Ok((origins, seqs))
     };
+    // With --init: the share of the frames the refinement fitted.
+    let mut fitted = None;
     let (name, sensors, causal, seqs, report, clips) = match (&a.checkpoint, &a.method) {
         (Some(path), _) => {
             if let Some(flag) = a.fit.first_set() {
@@ -382,9 +384,10 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             let fitter = parts.fitter();
             let (name, report, clips) = match parts.init(&a.fit)? {
                 Some(est) => {
-                    let refined = empose_synth::Refined { estimator: &est, fitter };
+                    let refined = empose_synth::Refined::new(&est, fitter);
                     let report = empose_synth::evaluate(&refined, &seqs, true, smooth)?;
                     let clips = if a.json { clip_scores(&refined, &clips, &seqs, &report.poses)? } else { Vec::new() };
+                    fitted = Some(refined.fitted_share());
                     (format!("{}+{}", est.config.arch.name(), parts.method.name()), report, clips)
                 }
                 None => {
@@ -423,12 +426,16 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             "truth_jitter": sc.truth_jitter, "frames": paper.map_or(0, |p| p.frames),
             "causal": causal, "sensors": sensors, "sensors_worn": worn, "arch": name,
             "sequences": seqs.len(), "wearers": a.wearers, "clips": clips, "frames_per_s": report.frames_per_s(),
+            "fitted_frames_frac": fitted,
             "all_frames": {"mpjpe_mm": sc.all.mpjpe_mm, "pa_mpjpe_mm": sc.all.pa_mpjpe_mm, "mpjae_deg": sc.all.mpjae_deg, "std": spread(&sc.all), "frames": sc.all.frames},
             "per_joint_mm": paper.map(|p| p.per_joint.iter().map(|e| json!({"joint": e.joint, "smpl": e.smpl, "mpjpe_mm": e.mpjpe_mm})).collect::<Vec<_>>()),
             "smoothed": smoothed.map(|s| json!({"mpjpe_mm": s.mpjpe_mm, "pa_mpjpe_mm": s.pa_mpjpe_mm, "mpjae_deg": s.mpjae_deg, "std": spread(s), "jitter": s.jitter, "min_cutoff_hz": filter.min_cutoff, "beta": filter.beta})),
         }));
     }
     let worn_note = if worn < sensors { format!(", {worn} worn") } else { String::new() };
+    if let Some(f) = fitted {
+        println!("the refinement fitted {:.1}% of the frames", 100.0 * f);
+    }
     println!(
         "{name} ({sensors} sensors{worn_note}, {}): {} sequences",
         if causal { "causal" } else { "offline, bidirectional" },

@@ -78,6 +78,20 @@ pub struct FitSettings {
     pub first_iterations: u64,
     /// How far each frame may move from its prediction; none: no such term.
     pub anchor: Option<Anchor>,
+    /// When a refinement fits a frame; none: every frame.
+    pub refit: Option<Refit>,
+}
+
+/// A refinement's consistency gate: a frame whose prediction puts every
+/// present sensor within these bounds of its reading is kept as predicted,
+/// any other frame is fitted (docs/fit.md, "Refitting only where the learned
+/// estimate disagrees with its sensors").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Refit {
+    /// The largest position disagreement kept without a fit, metres.
+    pub position_m: f64,
+    /// The largest orientation disagreement kept without a fit, radians (pos-only: not read).
+    pub orientation_rad: f64,
 }
 
 /// The prediction term's standard deviations (its energy is
@@ -107,6 +121,7 @@ impl Default for FitSettings {
             iterations: 40,
             first_iterations: 150,
             anchor: None,
+            refit: None,
         }
     }
 }
@@ -441,11 +456,13 @@ impl<'a> Fitter<'a> {
     }
 
     /// Refines a learned estimate (one pose per frame, `starts`). Without an
-    /// [`Anchor`] every frame is fitted from its own start; with one, frame t is
-    /// fitted from and held near a prediction, the estimate at t corrected as
-    /// the refinement corrected it at t-1, by the anchor's memory ([`predict`]),
-    /// so the refinement keeps the estimate's motion and the sensors take out
-    /// its errors over a few frames (still causal: frame t reads nothing after t).
+    /// [`Anchor`] or a [`Refit`] every frame is fitted from its own start; with
+    /// either, frame t starts from a prediction, the estimate at t corrected as
+    /// the refinement corrected it at t-1 ([`predict`], by the anchor's memory,
+    /// else 1), so the refinement keeps the estimate's motion and carries its
+    /// corrections (still causal: frame t reads nothing after t). An anchor holds
+    /// each fit near its prediction; a refit gate fits only the frames whose
+    /// prediction disagrees with a sensor and keeps the others as predicted.
     pub fn refine(
         &self,
         starts: &[Pose],
@@ -453,23 +470,60 @@ impl<'a> Fitter<'a> {
         mask: &[bool],
         offsets: &[SensorOffset],
     ) -> Result<Vec<Pose>, FitError> {
+        Ok(self.refine_marked(starts, readings, mask, offsets)?.0)
+    }
+
+    /// [`Self::refine`], with whether each frame was fitted.
+    pub fn refine_marked(
+        &self,
+        starts: &[Pose],
+        readings: &[SensorReading],
+        mask: &[bool],
+        offsets: &[SensorOffset],
+    ) -> Result<(Vec<Pose>, Vec<bool>), FitError> {
         let (s, offsets) = self.checked(readings, mask, offsets)?;
         if starts.len() * s != readings.len() {
             return Err(FitError::Settings(format!("{} starts for {} frames", starts.len(), readings.len() / s)));
         }
         let frames = readings.chunks(s).zip(mask.chunks(s)).zip(starts);
-        let Some(anchor) = self.settings.anchor else {
-            return Ok(frames.map(|((r, m), start)| self.fit_frame(Some(start), r, m, &offsets)).collect());
-        };
+        let (anchor, refit) = (self.settings.anchor, self.settings.refit);
+        if anchor.is_none() && refit.is_none() {
+            let poses = frames.map(|((r, m), start)| self.fit_frame(Some(start), r, m, &offsets)).collect();
+            return Ok((poses, vec![true; starts.len()]));
+        }
+        let memory = anchor.map_or(1.0, |a| a.memory);
         let mut out: Vec<Pose> = Vec::with_capacity(starts.len());
+        let mut fitted = Vec::with_capacity(starts.len());
         for (t, ((r, m), start)) in frames.enumerate() {
             let predicted = match out.last() {
-                Some(refined) => predict(refined, &starts[t - 1], start, anchor.memory),
+                Some(refined) => predict(refined, &starts[t - 1], start, memory),
                 None => start.clone(),
             };
-            out.push(self.fit_frame(Some(&predicted), r, m, &offsets));
+            let fit = refit.is_none_or(|g| !self.agrees(&predicted, r, m, &offsets, &g));
+            out.push(if fit { self.fit_frame(Some(&predicted), r, m, &offsets) } else { predicted });
+            fitted.push(fit);
         }
-        Ok(out)
+        Ok((out, fitted))
+    }
+
+    /// Whether every present sensor of `pose`'s body (with `offsets`) is within
+    /// `gate` of its reading `measured` (pos-only: positions alone).
+    pub fn agrees(
+        &self,
+        pose: &Pose,
+        measured: &[SensorReading],
+        mask: &[bool],
+        offsets: &[SensorOffset],
+        gate: &Refit,
+    ) -> bool {
+        let mut state = RigState::default();
+        self.rig.read(self.model, pose, offsets, &mut state);
+        (0..measured.len()).filter(|&i| usable(&measured[i], mask[i])).all(|i| {
+            let (m, v) = (&measured[i], &state.readings[i]);
+            let angle = || rotation::log(&(m.rotation.transpose() * v.rotation)).norm();
+            (m.position - v.position).norm() <= gate.position_m
+                && (self.method == FitMethod::PosOnly || angle() <= gate.orientation_rad)
+        })
     }
 
     /// The sensor count, after checking the inputs' sizes, and one offset per sensor.

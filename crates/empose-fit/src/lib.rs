@@ -12,7 +12,7 @@ pub mod mixture;
 pub mod prior;
 pub mod vae;
 
-pub use fitter::{Anchor, FitMethod, FitSettings, Fitter};
+pub use fitter::{Anchor, FitMethod, FitSettings, Fitter, Refit};
 pub use prior::{MixturePrior, PosePrior, PriorSettings, VaePrior};
 
 /// An error fitting or loading a prior, naming what was wrong.

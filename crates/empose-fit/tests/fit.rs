@@ -5,7 +5,7 @@
 
 use empose_body::{rotation, BodyModel, Pose, Vec3};
 use empose_fit::{
-    fitter::predict, prior::prior_joints, Anchor, FitMethod, FitSettings, Fitter, PosePrior, PriorSettings,
+    fitter::predict, prior::prior_joints, Anchor, FitMethod, FitSettings, Fitter, PosePrior, PriorSettings, Refit,
 };
 use empose_sensors::{Placement, RigState, SensorOffset, SensorReading, SensorRig};
 use rand::{Rng, SeedableRng};
@@ -390,4 +390,92 @@ fn an_anchored_refinement_takes_out_a_constant_error_and_moves_less_with_noise()
         steps(&free.refine(&starts, &noisy, &mask[..noisy.len()], &off).unwrap()),
     );
     assert!(held < 0.7 * loose, "anchored {held:.4} m against free {loose:.4} m of frame-to-frame motion");
+}
+
+#[test]
+fn the_refit_gate_sees_a_sensor_off_by_more_than_its_bounds() {
+    let m = model();
+    let r = rig(&m, "12");
+    let pr = prior(&m);
+    let off = offsets(r.len());
+    let pose = truth(&m);
+    let ideal = read_all(&m, &r, std::slice::from_ref(&pose), &off);
+    let mask = vec![true; r.len()];
+    let f = Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings: FitSettings::default() };
+    let gate = |mm: f64, deg: f64| Refit { position_m: mm / 1000.0, orientation_rad: deg.to_radians() };
+    assert!(f.agrees(&pose, &ideal, &mask, &off, &gate(1e-3, 1e-3)), "a body agrees with its own sensors");
+    // One sensor 50 mm away: outside a 40 mm gate, inside a 60 mm one.
+    let mut moved = ideal.clone();
+    moved[3].position += Vec3::new(0.0, 0.05, 0.0);
+    assert!(!f.agrees(&pose, &moved, &mask, &off, &gate(40.0, 20.0)));
+    assert!(f.agrees(&pose, &moved, &mask, &off, &gate(60.0, 20.0)));
+    // A missing sensor is not read.
+    let mut absent = mask.clone();
+    absent[3] = false;
+    assert!(f.agrees(&pose, &moved, &absent, &off, &gate(40.0, 20.0)));
+    // One sensor turned 25 degrees: outside a 20 degree gate, and not read by pos-only.
+    let mut turned = ideal.clone();
+    turned[5].rotation *= rotation::exp(&Vec3::new(0.0, 0.0, 25f64.to_radians()));
+    assert!(!f.agrees(&pose, &turned, &mask, &off, &gate(40.0, 20.0)));
+    assert!(f.agrees(&pose, &turned, &mask, &off, &gate(40.0, 30.0)));
+    let pos_only = Fitter { method: FitMethod::PosOnly, ..f.clone() };
+    assert!(pos_only.agrees(&pose, &turned, &mask, &off, &gate(40.0, 20.0)));
+}
+
+#[test]
+fn a_refit_gate_fits_where_the_estimate_fails_and_keeps_it_elsewhere() {
+    let m = model();
+    let r = rig(&m, "12");
+    let pr = prior(&m);
+    let off = offsets(r.len());
+    // A walk of 40 frames; the learned estimate is right until frame 10, then holds a knee 0.5 rad off.
+    let knee = m.joint_names.iter().position(|n| n == "LeftLeg").unwrap();
+    let frames: Vec<Pose> = (0..40)
+        .map(|t| {
+            let mut p = truth(&m);
+            p.rotations[knee] += Vec3::new(0.3 * (t as f64 * 0.1).sin(), 0.0, 0.0);
+            p.trans += Vec3::new(0.01 * t as f64, 0.0, 0.0);
+            p
+        })
+        .collect();
+    let learned: Vec<Pose> = frames
+        .iter()
+        .enumerate()
+        .map(|(t, p)| {
+            let mut e = p.clone();
+            if t >= 10 {
+                e.rotations[knee] += Vec3::new(0.5, 0.0, 0.0);
+            }
+            e
+        })
+        .collect();
+    let ideal = read_all(&m, &r, &frames, &off);
+    let mask = vec![true; r.len() * frames.len()];
+    let knee_error = |p: &Pose, t: usize| {
+        rotation::log(&(rotation::exp(&frames[t].rotations[knee]).transpose() * rotation::exp(&p.rotations[knee])))
+            .norm()
+    };
+    let gated = |mm: f64, deg: f64| {
+        let refit = Some(Refit { position_m: mm / 1000.0, orientation_rad: deg.to_radians() });
+        let settings = FitSettings { prior_weight: 0.01, refit, ..FitSettings::default() };
+        Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings }
+    };
+    let (out, fitted) = gated(40.0, 20.0).refine_marked(&learned, &ideal, &mask, &off).unwrap();
+    // Where the estimate agrees with its sensors it is the output (to the rounding of carrying no correction).
+    assert!(fitted[..10].iter().all(|&f| !f), "{fitted:?}");
+    let same = |a: &Pose, b: &Pose| {
+        a.rotations.iter().zip(&b.rotations).all(|(x, y)| (x - y).norm() < 1e-9) && (a.trans - b.trans).norm() < 1e-12
+    };
+    assert!(out[..10].iter().zip(&learned).all(|(o, l)| same(o, l)));
+    // The first frame that fails is fitted; its correction is carried, so few frames after it are.
+    assert!(fitted[10], "{fitted:?}");
+    let count = fitted.iter().filter(|&&f| f).count();
+    assert!(count <= 5, "{count} frames fitted: {fitted:?}");
+    let worst = (10..40).map(|t| knee_error(&out[t], t)).fold(0.0, f64::max);
+    assert!(worst < 0.05, "the knee after the failure: {worst} rad at worst");
+    // A gate wider than the failure fits nothing and leaves the error in.
+    let (wide, none) = gated(1000.0, 90.0).refine_marked(&learned, &ideal, &mask, &off).unwrap();
+    assert!(none.iter().all(|&f| !f));
+    let left = knee_error(&wide[20], 20);
+    assert!(left > 0.3 && (left - knee_error(&learned[20], 20)).abs() < 1e-9, "{left} rad");
 }

@@ -5,6 +5,7 @@
 //! validation during training all run.
 
 use std::borrow::Cow;
+use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -207,6 +208,21 @@ pub struct Refined<'a> {
     pub estimator: &'a Estimator,
     /// The fit that refines them.
     pub fitter: Fitter<'a>,
+    /// Frames refined so far and how many of them were fitted (a refit gate fits some only).
+    counts: Mutex<(usize, usize)>,
+}
+
+impl<'a> Refined<'a> {
+    /// `fitter` refining `estimator`'s estimates.
+    pub fn new(estimator: &'a Estimator, fitter: Fitter<'a>) -> Self {
+        Self { estimator, fitter, counts: Mutex::new((0, 0)) }
+    }
+
+    /// The share of the frames refined so far that were fitted (0 before any).
+    pub fn fitted_share(&self) -> f64 {
+        let (frames, fitted) = *self.counts.lock().unwrap_or_else(|e| e.into_inner());
+        fitted as f64 / frames.max(1) as f64
+    }
 }
 
 impl PoseMethod for Refined<'_> {
@@ -224,7 +240,10 @@ impl PoseMethod for Refined<'_> {
         _causal: bool,
     ) -> Result<Vec<Pose>> {
         let starts = estimate(self.estimator, readings, mask, offsets, true)?;
-        Ok(self.fitter.refine(&starts, readings, mask, offsets)?)
+        let (poses, fitted) = self.fitter.refine_marked(&starts, readings, mask, offsets)?;
+        let mut c = self.counts.lock().unwrap_or_else(|e| e.into_inner());
+        *c = (c.0 + fitted.len(), c.1 + fitted.iter().filter(|&&f| f).count());
+        Ok(poses)
     }
 }
 
