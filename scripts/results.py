@@ -218,11 +218,12 @@ AS_RUN = " as run"
 
 def as_trained(ckpt):
     """`eval` flags that run a checkpoint as the paper's models run: each frame's own shape estimate and
-    the learned gradient steps it was trained with, each in full (docs/estimator.md, "The shape, pooled",
-    "Backtracking"). Measurements made before backtracking existed ran so without the flag."""
+    the learned gradient steps it was trained with, each in full, the learned estimate alone (docs/estimator.md,
+    "The shape, pooled", "Backtracking"; docs/fit.md, "Refitting only where the learned estimate disagrees").
+    Measurements made before backtracking or the refit existed ran so without their flags."""
     cfg = os.path.join(ckpt, "config.json")
     steps = ["--lgd-steps", str(json.load(open(cfg))["sizes"]["iterations"])] if os.path.exists(cfg) else []
-    return ["--per-frame-shape", "--no-backtrack"] + steps
+    return ["--per-frame-shape", "--no-backtrack", "--no-refit"] + steps
 
 
 def measure_model(a, measured, cmu_clips, name, ckpt, results, bench):
@@ -589,11 +590,14 @@ def main():
         "offline = a whole recording at once, causal = one frame in, one pose out (`bench infer`, run on a",
         "quiet machine). The fits' frames/s come from their evaluation runs. Every figure x ± y is the mean and the standard deviation over the scored frames",
         "(the paper's ±). Every learned row runs as the paper's models do, each frame reporting its own",
-        "shape and running the learned gradient steps it was trained with, each in full (`eval --per-frame-shape",
-        "--no-backtrack --lgd-steps N`), except the rows \"shipped ... as run\": the shipped models as `empose` runs them by",
-        "default, the shape pooled causally over the sequence, each checkpoint's own inference steps, each step",
-        "taken only as far as it does not raise L_r (docs/estimator.md, \"The shape, pooled over the sequence\",",
-        "\"Backtracking\"). Their speed columns come from",
+        "shape and running the learned gradient steps it was trained with, each in full, the learned estimate alone",
+        "(`eval --per-frame-shape --no-backtrack --no-refit --lgd-steps N`), except the rows \"shipped ... as run\": the",
+        "shipped models as `empose` runs them by default, the shape pooled causally over the sequence, each checkpoint's",
+        "own inference steps, each step taken only as far as it does not raise L_r (docs/estimator.md, \"The shape, pooled",
+        "over the sequence\", \"Backtracking\"), and (since 2026-12-25, fifth session) the frames whose estimate puts a",
+        "sensor further from its reading than the checkpoint's gate fitted to the sensors (docs/fit.md, \"Refitting only",
+        "where the learned estimate disagrees with its sensors\"; their speed columns are `bench infer`'s, the learned",
+        "estimate alone). Their speed columns come from",
         "another run than the rows above them (same weights for 12 sensors), so the difference there is",
         "the host's: pooling adds a running mean of the shape per frame, backtracking an evaluation of L_r",
         "per step and one per rejected try; the 6-sensor model's third learned step adds one more step's work.",

@@ -109,8 +109,8 @@ pub fn demo_recording(seed: u64) -> Result<(Recording, f64)> {
 }
 
 /// The demo protocol: one simulated recording of all 12 sensors, read by each
-/// shipped model (its sensors of it), estimated causally and scored, also
-/// through the One-Euro filter.
+/// shipped model (its sensors of it), estimated causally as `eval` runs it (with
+/// its refit) and scored, also through the One-Euro filter.
 fn measure(seed: u64) -> Result<Demo> {
     let model = BodyModel::open_default();
     let clip = demo_clip();
@@ -120,7 +120,11 @@ fn measure(seed: u64) -> Result<Demo> {
     for (name, _, _) in MODELS {
         let est = shipped(name, model.clone())?;
         let seq = EvalSequence::from_recording(&recording, &est.config.sensors, &model, synthesis.fps, false)?;
-        let report = empose_synth::evaluate(&est, std::slice::from_ref(&seq), true, Some(OneEuro::default()))?;
+        let seqs = std::slice::from_ref(&seq);
+        let report = match crate::fit_cmd::CheckpointRefit::of(&est)? {
+            Some(r) => empose_synth::evaluate(&r.refined(&est), seqs, true, Some(OneEuro::default()))?,
+            None => empose_synth::evaluate(&est, seqs, true, Some(OneEuro::default()))?,
+        };
         truth = seq.truth;
         rows.push(Row { sensors: est.rig.len(), report });
     }

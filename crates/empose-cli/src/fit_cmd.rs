@@ -188,6 +188,43 @@ impl FitParts {
     }
 }
 
+/// A checkpoint's own refit (its config.json's `refit`): the shipped prior on
+/// its body model and the fit settings, to refine its estimates with.
+pub struct CheckpointRefit {
+    prior: PosePrior,
+    settings: FitSettings,
+}
+
+impl CheckpointRefit {
+    /// The refit `est`'s sidecar sets; none where it sets none.
+    pub fn of(est: &Estimator) -> Result<Option<Self>> {
+        let Some(r) = est.config.refit else { return Ok(None) };
+        let settings = FitSettings {
+            refit: Some(Refit { position_m: r.position_mm / 1000.0, orientation_rad: r.orientation_deg.to_radians() }),
+            anchor: Some(Anchor {
+                rotation_sigma_rad: r.anchor_deg.to_radians(),
+                translation_sigma_m: r.anchor_mm / 1000.0,
+                memory: 1.0,
+            }),
+            ..FitSettings::default()
+        };
+        let prior = PosePrior::from_bytes("the shipped prior", DEFAULT_PRIOR)?.for_model(&est.model)?;
+        Ok(Some(Self { prior, settings }))
+    }
+
+    /// `est`'s estimates refined by this refit (pos+ori, the checkpoint's own sensors).
+    pub fn refined<'a>(&'a self, est: &'a Estimator) -> Refined<'a> {
+        let fitter = Fitter {
+            model: &est.model,
+            rig: &est.rig,
+            prior: &self.prior,
+            method: FitMethod::PosOri,
+            settings: self.settings,
+        };
+        Refined::new(est, fitter)
+    }
+}
+
 #[derive(Args)]
 pub struct FitArgs {
     /// Sensor recording (.npz, empose or EM-POSE layout).

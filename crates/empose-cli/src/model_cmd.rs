@@ -115,6 +115,10 @@ pub struct EvalArgs {
     bit_exact: bool,
     #[command(flatten)]
     running: RunOptions,
+    /// Leave out the checkpoint's refit (its config.json's `refit`: frames whose estimate
+    /// disagrees with the sensors fitted to them, docs/fit.md): the learned estimate alone.
+    #[arg(long)]
+    no_refit: bool,
     /// Clips of a motion directory to use (0: all of the split).
     #[arg(long, default_value_t = 0)]
     clips: usize,
@@ -369,8 +373,21 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
                 checkpoint: Some(&est),
             };
             let (clips, seqs) = seqs_for(&target)?;
-            let report = empose_synth::evaluate(&est, &seqs, a.causal, smooth)?;
-            let clips = if a.json { clip_scores(&est, &clips, &seqs, &report.poses)? } else { Vec::new() };
+            let refit = if a.no_refit { None } else { crate::fit_cmd::CheckpointRefit::of(&est)? };
+            let (report, clips) = match &refit {
+                Some(r) => {
+                    let refined = r.refined(&est);
+                    let report = empose_synth::evaluate(&refined, &seqs, a.causal, smooth)?;
+                    let clips = if a.json { clip_scores(&refined, &clips, &seqs, &report.poses)? } else { Vec::new() };
+                    fitted = Some(refined.fitted_share());
+                    (report, clips)
+                }
+                None => {
+                    let report = empose_synth::evaluate(&est, &seqs, a.causal, smooth)?;
+                    let clips = if a.json { clip_scores(&est, &clips, &seqs, &report.poses)? } else { Vec::new() };
+                    (report, clips)
+                }
+            };
             let causal = a.causal || est.config.arch.causal();
             (est.config.arch.name().to_string(), est.config.sensors.len(), causal, seqs, report, clips)
         }
@@ -500,6 +517,9 @@ pub struct InferArgs {
     bit_exact: bool,
     #[command(flatten)]
     running: RunOptions,
+    /// Leave out the checkpoint's refit: the learned estimate alone, as `stream` gives it.
+    #[arg(long)]
+    no_refit: bool,
     /// Smooth the poses causally (One-Euro filter, default parameters).
     #[arg(long)]
     smooth: bool,
@@ -511,8 +531,20 @@ pub struct InferArgs {
     json: bool,
 }
 
+/// How a checkpoint runs over a whole recording.
+#[derive(Clone, Copy, Default)]
+pub struct RecordingRun {
+    /// Offline: the streaming arithmetic frame by frame.
+    pub bit_exact: bool,
+    /// The weights' storage, the shape, the learned steps.
+    pub running: RunOptions,
+    /// Leave out the checkpoint's refit.
+    pub no_refit: bool,
+}
+
 /// Poses estimated from a sensor recording by a checkpoint (offline or causal,
-/// optionally smoothed), with the estimator, the recording and its frame rate.
+/// refined where its config.json sets a refit, optionally smoothed), with the
+/// estimator, the recording and its frame rate.
 pub fn estimate_recording(
     checkpoint: &Path,
     model: BodyModel,
@@ -520,9 +552,9 @@ pub fn estimate_recording(
     subject: Option<&Path>,
     causal: bool,
     smooth: bool,
-    (bit_exact, running): (bool, RunOptions),
+    how: RecordingRun,
 ) -> Result<(Estimator, Vec<Pose>, Recording, f64)> {
-    let est = running.apply(Estimator::load(checkpoint, model)?.bit_exact(bit_exact))?;
+    let est = how.running.apply(Estimator::load(checkpoint, model)?.bit_exact(how.bit_exact))?;
     let names = est.config.sensors.clone();
     let recorded = crate::open_recording(input)?;
     let rate = checkpoint_rate(&recorded, &est, input)?;
@@ -534,7 +566,11 @@ pub fn estimate_recording(
         Some(p) => Subject::from_file(p)?.mean_offsets(&names)?,
         None => empose_synth::calibrated_offsets(&run, &names),
     };
-    let mut poses = empose_synth::estimate(&est, &readings, &mask, &offsets, causal)?;
+    let refit = if how.no_refit { None } else { crate::fit_cmd::CheckpointRefit::of(&est)? };
+    let mut poses = match &refit {
+        Some(r) => empose_synth::PoseMethod::poses(&r.refined(&est), &readings, &mask, &offsets, causal)?,
+        None => empose_synth::estimate(&est, &readings, &mask, &offsets, causal)?,
+    };
     if smooth {
         poses = PoseSmoother::smooth(OneEuro::default(), rate.fps, &poses);
     }
@@ -581,7 +617,7 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         a.subject.as_deref(),
         a.causal,
         a.smooth,
-        (a.bit_exact, a.running),
+        RecordingRun { bit_exact: a.bit_exact, running: a.running, no_refit: a.no_refit },
     )?;
     let seconds = start.elapsed().as_secs_f64();
     let source =

@@ -28,6 +28,9 @@ pub struct RenderArgs {
     /// Estimate frame by frame, as a live stream would (with --recording).
     #[arg(long)]
     causal: bool,
+    /// Leave out the checkpoint's refit (with --recording): the learned estimate alone.
+    #[arg(long, requires = "checkpoint")]
+    no_refit: bool,
     /// Output: .png (contact sheet) or .gif (animation).
     #[arg(long)]
     out: PathBuf,
@@ -119,7 +122,7 @@ fn load(a: &RenderArgs) -> Result<Source> {
             None,
             a.causal,
             false,
-            (false, crate::model_cmd::RunOptions::default()),
+            crate::model_cmd::RecordingRun { no_refit: a.no_refit, ..Default::default() },
         )?;
         let gt =
             recording.truth.with_context(|| format!("{}: no ground truth (poses) to draw next to", rec.display()))?;

@@ -91,3 +91,51 @@ fn prior_learns_from_a_motion_directory_and_fit_uses_it() {
     let f = json(&["fit", "--input", rec.to_str().unwrap(), "--method", "pos-ori", "--prior", prior_s, "--json"]);
     assert!(f["mpjpe_mm"].as_f64().unwrap() < 50.0, "{f}");
 }
+
+#[test]
+fn a_checkpoints_refit_runs_in_eval_and_infer_and_can_be_left_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = simulated_recording(dir.path());
+    let rec_s = rec.to_str().unwrap();
+    // The tiny checkpoint with a refit in its sidecar.
+    let ck = dir.path().join("tiny-refit");
+    std::fs::create_dir(&ck).unwrap();
+    let tiny = Path::new(TINY);
+    std::fs::copy(tiny.join("weights.safetensors"), ck.join("weights.safetensors")).unwrap();
+    let mut config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tiny.join("config.json")).unwrap()).unwrap();
+    config["refit"] = serde_json::json!({"position_mm": 60, "orientation_deg": 30, "anchor_deg": 2, "anchor_mm": 4});
+    std::fs::write(ck.join("config.json"), config.to_string()).unwrap();
+    let ck_s = ck.to_str().unwrap();
+    let by_hand = ["--refit-mm", "60", "--refit-deg", "30", "--anchor-deg", "2", "--anchor-mm", "4"];
+    let fit_args = [&["--method", "pos-ori", "--sensors", "6", "--init", TINY][..], &by_hand[..]].concat();
+    // eval runs the sidecar's refit: the scores of the same refinement asked for by hand.
+    let with = json(&["eval", "--checkpoint", ck_s, "--data", rec_s, "--causal", "--json"]);
+    let hand = json(&[&["eval", "--data", rec_s, "--json"][..], &fit_args[..]].concat());
+    let mpjpe = |v: &serde_json::Value| v["mpjpe_mm"].as_f64().unwrap();
+    assert!((mpjpe(&with) - mpjpe(&hand)).abs() < 1e-9, "{with} vs {hand}");
+    let fitted = with["fitted_frames_frac"].as_f64().unwrap();
+    assert!(fitted > 0.0 && fitted < 1.0 && with["fitted_frames_frac"] == hand["fitted_frames_frac"], "{with}");
+    // --no-refit is the learned estimate alone, as without a refit in the sidecar.
+    let alone = json(&["eval", "--checkpoint", ck_s, "--data", rec_s, "--causal", "--no-refit", "--json"]);
+    let plain = json(&["eval", "--checkpoint", TINY, "--data", rec_s, "--causal", "--json"]);
+    assert_eq!(mpjpe(&alone), mpjpe(&plain));
+    assert!(alone["fitted_frames_frac"].is_null() && mpjpe(&alone) != mpjpe(&with), "{alone}");
+    // infer writes the refined poses (those of `fit --init`), and with --no-refit the learned ones.
+    let poses = |args: &[&str], name: &str| {
+        let out = dir.path().join(name);
+        json(&[args, &["--out", out.to_str().unwrap(), "--json"][..]].concat());
+        empose_motion::MotionClip::read(&out).unwrap().poses
+    };
+    let inferred = poses(&["infer", "--checkpoint", ck_s, "--input", rec_s, "--causal"], "inferred.npz");
+    let refined = poses(&[&["fit", "--input", rec_s][..], &fit_args[..]].concat(), "refined.npz");
+    assert_eq!(inferred, refined);
+    let learned = poses(&["infer", "--checkpoint", ck_s, "--input", rec_s, "--causal", "--no-refit"], "learned.npz");
+    assert_eq!(learned, poses(&["infer", "--checkpoint", TINY, "--input", rec_s, "--causal"], "tiny.npz"));
+    assert_ne!(learned, inferred);
+    // A refit that is not a positive number is refused, naming the field.
+    config["refit"]["anchor_mm"] = serde_json::json!(0);
+    std::fs::write(ck.join("config.json"), config.to_string()).unwrap();
+    let (ok, _, err) = empose(&["eval", "--checkpoint", ck_s, "--data", rec_s]);
+    assert!(!ok && err.contains("config.json") && err.contains("refit.anchor_mm = 0"), "{err}");
+}

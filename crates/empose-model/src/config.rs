@@ -221,6 +221,11 @@ pub struct ModelConfig {
     /// drift where a sensor is missing, not where all are present (docs/estimator.md).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub complete_iterations: Option<usize>,
+    /// Where `eval` and `infer` fit a frame of the estimate to its sensors: only
+    /// where the estimate disagrees with them by more than a gate (docs/fit.md,
+    /// "Refitting only where the learned estimate disagrees with its sensors").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refit: Option<RefitConfig>,
     /// How the weights were made (command, data, steps, seed); free-form record.
     #[serde(default)]
     pub training: serde_json::Value,
@@ -228,6 +233,20 @@ pub struct ModelConfig {
 
 fn default_fps() -> f64 {
     60.0
+}
+
+/// A checkpoint's refit gate and the anchor of its fitted frames, as chosen for
+/// it (the fit itself lives in empose-fit; this is its setting).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RefitConfig {
+    /// A frame is fitted when a sensor of its prediction is farther than this from its reading, mm.
+    pub position_mm: f64,
+    /// The same for orientations, degrees.
+    pub orientation_deg: f64,
+    /// A fitted frame is held near its prediction by this sigma per rotation component, degrees.
+    pub anchor_deg: f64,
+    /// The same for the root translation, mm.
+    pub anchor_mm: f64,
 }
 
 /// Frame rates a checkpoint may declare, frames/s.
@@ -325,6 +344,18 @@ impl ModelConfig {
         if !FPS_RANGE.contains(&c.fps) {
             return Err(err(format!("fps must be within 1..=1000 frames/s, found {}", c.fps)));
         }
+        if let Some(r) = &c.refit {
+            for (name, v) in [
+                ("refit.position_mm", r.position_mm),
+                ("refit.orientation_deg", r.orientation_deg),
+                ("refit.anchor_deg", r.anchor_deg),
+                ("refit.anchor_mm", r.anchor_mm),
+            ] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(err(format!("{name} = {v}: expected a positive number")));
+                }
+            }
+        }
         if c.arch.uses_lgd() && !(c.sizes.alpha.is_finite()) {
             return Err(err("sizes.alpha must be finite".into()));
         }
@@ -365,6 +396,26 @@ mod tests {
         let err = ModelConfig::parse(&complete("4", "3"), "c.json").unwrap_err().to_string();
         assert!(err.contains("complete_iterations = 3: expected 4 to 64"), "{err}");
         assert!(!serde_json::to_string(&trained).unwrap().contains("complete_iterations"));
+    }
+
+    #[test]
+    fn a_refit_setting_is_optional_and_must_be_positive() {
+        assert_eq!(ModelConfig::parse(SIDECAR, "c.json").unwrap().refit, None);
+        let with = |r: &str| SIDECAR.replacen("\"format\": 1", &format!("\"format\": 1, \"refit\": {r}"), 1);
+        let good = r#"{"position_mm": 60, "orientation_deg": 30, "anchor_deg": 2, "anchor_mm": 4}"#;
+        let c = ModelConfig::parse(&with(good), "c.json").unwrap();
+        assert_eq!(
+            c.refit,
+            Some(RefitConfig { position_mm: 60.0, orientation_deg: 30.0, anchor_deg: 2.0, anchor_mm: 4.0 })
+        );
+        assert_eq!(ModelConfig::parse(&serde_json::to_string(&c).unwrap(), "c.json").unwrap(), c);
+        let err = ModelConfig::parse(&with(&good.replace("30", "-1")), "c.json").unwrap_err().to_string();
+        assert!(
+            err.contains("c.json") && err.contains("refit.orientation_deg = -1: expected a positive number"),
+            "{err}"
+        );
+        let err = ModelConfig::parse(&with(r#"{"position_mm": 60}"#), "c.json").unwrap_err().to_string();
+        assert!(err.contains("orientation_deg"), "{err}");
     }
 
     #[test]

@@ -201,8 +201,8 @@ impl PoseMethod for Fitter<'_> {
     }
 }
 
-/// A fit started at every frame from a learned estimator's causal estimate:
-/// the estimator's pose refined against the sensors (still causal).
+/// A fit started at every frame from a learned estimator's estimate (causal
+/// where asked): the estimator's pose refined against the sensors, causally.
 pub struct Refined<'a> {
     /// The estimator whose poses start each frame.
     pub estimator: &'a Estimator,
@@ -237,9 +237,9 @@ impl PoseMethod for Refined<'_> {
         readings: &[SensorReading],
         mask: &[bool],
         offsets: &[SensorOffset],
-        _causal: bool,
+        causal: bool,
     ) -> Result<Vec<Pose>> {
-        let starts = estimate(self.estimator, readings, mask, offsets, true)?;
+        let starts = estimate(self.estimator, readings, mask, offsets, causal)?;
         let (poses, fitted) = self.fitter.refine_marked(&starts, readings, mask, offsets)?;
         let mut c = self.counts.lock().unwrap_or_else(|e| e.into_inner());
         *c = (c.0 + fitted.len(), c.1 + fitted.iter().filter(|&&f| f).count());

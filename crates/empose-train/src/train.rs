@@ -165,6 +165,7 @@ fn checkpoint_config(options: &TrainOptions, model: &BodyModel, layout: &ParamLa
         offsets: options.offset_model,
         inference_iterations: None,
         complete_iterations: None,
+        refit: None,
         training: serde_json::to_value(options)?,
     })
 }
