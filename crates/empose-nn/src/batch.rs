@@ -144,15 +144,12 @@ unsafe fn matmul_half_f16c<const R: usize>(
 impl Rows {
     /// `out += xs W^T`, with `xs` rows of `k` values at row stride `x_stride`, `W`
     /// this n x k matrix and `out` rows of `n` values at row stride `out_stride`.
-    #[allow(clippy::too_many_arguments)]
     pub(crate) fn gemm_add(
         &self,
-        xs: &[f32],
-        x_stride: usize,
+        (xs, x_stride): (&[f32], usize),
         rows: usize,
         [k, n]: [usize; 2],
-        out: &mut [f32],
-        out_stride: usize,
+        (out, out_stride): (&mut [f32], usize),
         scratch: &mut GemmScratch,
     ) {
         if rows == 0 || n == 0 {
@@ -242,7 +239,7 @@ impl Linear {
         for r in 0..rows {
             out[r * out_stride..r * out_stride + n].copy_from_slice(&self.bias);
         }
-        self.weight.gemm_add(xs, x_stride, rows, [self.inputs, n], out, out_stride, scratch);
+        self.weight.gemm_add((xs, x_stride), rows, [self.inputs, n], (out, out_stride), scratch);
     }
 }
 
@@ -261,7 +258,7 @@ impl LstmLayer {
         for row in gates.chunks_exact_mut(g) {
             row.copy_from_slice(&self.bias);
         }
-        self.w_ih.gemm_add(xs, self.inputs, rows, [self.inputs, g], gates, g, scratch);
+        self.w_ih.gemm_add((xs, self.inputs), rows, [self.inputs, g], (gates, g), scratch);
     }
 
     /// The frames `xs` (rows x inputs) forwards in time from the state `h`, `c`
@@ -362,9 +359,9 @@ impl Lstm {
             for row in gates.chunks_exact_mut(g) {
                 row.copy_from_slice(&layer.bias);
             }
-            layer.w_ih.gemm_add(input, layer.inputs, rows, [layer.inputs, g], gates, g, scratch);
+            layer.w_ih.gemm_add((input, layer.inputs), rows, [layer.inputs, g], (gates, g), scratch);
             let (h, c) = (&mut rest[0], &mut state.c[k]);
-            layer.w_hh.gemm_add(h, hidden, rows, [hidden, g], gates, g, scratch);
+            layer.w_hh.gemm_add((h, hidden), rows, [hidden, g], (gates, g), scratch);
             for ((h, c), gates) in h.chunks_exact_mut(hidden).zip(c.chunks_exact_mut(hidden)).zip(gates.chunks_exact(g))
             {
                 cell(h, c, gates);
@@ -418,7 +415,7 @@ mod tests {
             // Outputs at a row stride wider than the row: the gaps are left alone.
             let out_stride = n + 3;
             let mut out = vec![0.5f32; rows * out_stride];
-            w.gemm_add(&xs, stride, rows, [k, n], &mut out, out_stride, &mut GemmScratch::default());
+            w.gemm_add((&xs, stride), rows, [k, n], (&mut out, out_stride), &mut GemmScratch::default());
             for r in 0..rows {
                 let mut want = vec![0.5f32; n];
                 w.matvec_add(&xs[r * stride..r * stride + k], &mut want);
