@@ -355,7 +355,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
         }
         Ok((origins, seqs))
     };
-    // With --init: the share of the frames the refinement fitted.
+    // Where a refinement runs (--init, or a checkpoint's refit): the share of the frames it fitted.
     let mut fitted = None;
     let (name, sensors, causal, seqs, report, clips) = match (&a.checkpoint, &a.method) {
         (Some(path), _) => {
