@@ -328,6 +328,25 @@ fn the_prediction_carries_the_previous_correction_onto_the_new_estimate() {
     assert!((angle(&half) - 0.5 * angle(&kept)).abs() < 1e-9, "{} vs {}", angle(&half), angle(&kept));
 }
 
+/// A walk of 40 frames (a knee swinging, the body moving on) and that knee's index.
+fn knee_walk(m: &BodyModel) -> (usize, Vec<Pose>) {
+    let knee = m.joint_names.iter().position(|n| n == "LeftLeg").unwrap();
+    let frames = (0..40)
+        .map(|t| {
+            let mut p = truth(m);
+            p.rotations[knee] += Vec3::new(0.3 * (t as f64 * 0.1).sin(), 0.0, 0.0);
+            p.trans += Vec3::new(0.01 * t as f64, 0.0, 0.0);
+            p
+        })
+        .collect();
+    (knee, frames)
+}
+
+/// The angle between joint `j`'s rotations in `a` and `b`, radians.
+fn joint_angle(a: &Pose, b: &Pose, j: usize) -> f64 {
+    rotation::log(&(rotation::exp(&a.rotations[j]).transpose() * rotation::exp(&b.rotations[j]))).norm()
+}
+
 #[test]
 fn an_anchored_refinement_takes_out_a_constant_error_and_moves_less_with_noise() {
     let m = model();
@@ -335,15 +354,7 @@ fn an_anchored_refinement_takes_out_a_constant_error_and_moves_less_with_noise()
     let pr = prior(&m);
     let off = offsets(r.len());
     // A walk of 40 frames; the learned estimate holds a knee 0.4 rad off throughout.
-    let knee = m.joint_names.iter().position(|n| n == "LeftLeg").unwrap();
-    let frames: Vec<Pose> = (0..40)
-        .map(|t| {
-            let mut p = truth(&m);
-            p.rotations[knee] += Vec3::new(0.3 * (t as f64 * 0.1).sin(), 0.0, 0.0);
-            p.trans += Vec3::new(0.01 * t as f64, 0.0, 0.0);
-            p
-        })
-        .collect();
+    let (knee, frames) = knee_walk(&m);
     let learned: Vec<Pose> = frames
         .iter()
         .map(|p| {
@@ -356,10 +367,7 @@ fn an_anchored_refinement_takes_out_a_constant_error_and_moves_less_with_noise()
     let anchor = Anchor { rotation_sigma_rad: 0.05, translation_sigma_m: 0.01, memory: 1.0 };
     let anchored = FitSettings { prior_weight: 0.01, anchor: Some(anchor), ..FitSettings::default() };
     let f = Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings: anchored };
-    let knee_error = |p: &Pose, t: usize| {
-        rotation::log(&(rotation::exp(&frames[t].rotations[knee]).transpose() * rotation::exp(&p.rotations[knee])))
-            .norm()
-    };
+    let knee_error = |p: &Pose, t: usize| joint_angle(&frames[t], p, knee);
     // Ideal sensors: the first frame moves part of the way, the error then shrinks to nothing.
     let ideal = read_all(&m, &r, &frames, &off);
     let out = f.refine(&learned, &ideal, &mask, &off).unwrap();
@@ -429,15 +437,7 @@ fn a_refit_gate_fits_where_the_estimate_fails_and_keeps_it_elsewhere() {
     let pr = prior(&m);
     let off = offsets(r.len());
     // A walk of 40 frames; the learned estimate is right until frame 10, then holds a knee 0.5 rad off.
-    let knee = m.joint_names.iter().position(|n| n == "LeftLeg").unwrap();
-    let frames: Vec<Pose> = (0..40)
-        .map(|t| {
-            let mut p = truth(&m);
-            p.rotations[knee] += Vec3::new(0.3 * (t as f64 * 0.1).sin(), 0.0, 0.0);
-            p.trans += Vec3::new(0.01 * t as f64, 0.0, 0.0);
-            p
-        })
-        .collect();
+    let (knee, frames) = knee_walk(&m);
     let learned: Vec<Pose> = frames
         .iter()
         .enumerate()
@@ -451,10 +451,7 @@ fn a_refit_gate_fits_where_the_estimate_fails_and_keeps_it_elsewhere() {
         .collect();
     let ideal = read_all(&m, &r, &frames, &off);
     let mask = vec![true; r.len() * frames.len()];
-    let knee_error = |p: &Pose, t: usize| {
-        rotation::log(&(rotation::exp(&frames[t].rotations[knee]).transpose() * rotation::exp(&p.rotations[knee])))
-            .norm()
-    };
+    let knee_error = |p: &Pose, t: usize| joint_angle(&frames[t], p, knee);
     let gated = |mm: f64, deg: f64| {
         let refit = Some(Refit { position_m: mm / 1000.0, orientation_rad: deg.to_radians() });
         let settings = FitSettings { prior_weight: 0.01, refit, ..FitSettings::default() };
