@@ -72,6 +72,9 @@ pub struct FitOptions {
     /// The same for orientations, degrees. Needs --refit-mm.
     #[arg(long, requires_all = ["refit_mm", "init"])]
     pub refit_deg: Option<f64>,
+    /// With --refit-mm: fit only frames where every sensor is present.
+    #[arg(long, requires = "refit_mm")]
+    pub refit_complete_frames: bool,
 }
 
 impl FitOptions {
@@ -109,10 +112,11 @@ impl FitOptions {
                 translation_sigma_m: mm / 1000.0,
                 memory: self.anchor_memory,
             }),
-            refit: self
-                .refit_mm
-                .zip(self.refit_deg)
-                .map(|(mm, deg)| Refit { position_m: mm / 1000.0, orientation_rad: deg.to_radians() }),
+            refit: self.refit_mm.zip(self.refit_deg).map(|(mm, deg)| Refit {
+                position_m: mm / 1000.0,
+                orientation_rad: deg.to_radians(),
+                complete_frames_only: self.refit_complete_frames,
+            }),
             ..FitSettings::default()
         };
         if let Some((mm, deg)) = self.refit_mm.zip(self.refit_deg).filter(|&(m, d)| !(m >= 0.0 && d >= 0.0)) {
@@ -200,7 +204,11 @@ impl CheckpointRefit {
     pub fn of(est: &Estimator) -> Result<Option<Self>> {
         let Some(r) = est.config.refit else { return Ok(None) };
         let settings = FitSettings {
-            refit: Some(Refit { position_m: r.position_mm / 1000.0, orientation_rad: r.orientation_deg.to_radians() }),
+            refit: Some(Refit {
+                position_m: r.position_mm / 1000.0,
+                orientation_rad: r.orientation_deg.to_radians(),
+                complete_frames_only: r.complete_frames_only,
+            }),
             anchor: Some(Anchor {
                 rotation_sigma_rad: r.anchor_deg.to_radians(),
                 translation_sigma_m: r.anchor_mm / 1000.0,

@@ -92,6 +92,8 @@ pub struct Refit {
     pub position_m: f64,
     /// The largest orientation disagreement kept without a fit, radians (pos-only: not read).
     pub orientation_rad: f64,
+    /// Fit only frames where every sensor is present; the others keep their prediction.
+    pub complete_frames_only: bool,
 }
 
 /// The prediction term's standard deviations (its energy is
@@ -499,7 +501,9 @@ impl<'a> Fitter<'a> {
                 Some(refined) => predict(refined, &starts[t - 1], start, memory),
                 None => start.clone(),
             };
-            let fit = refit.is_none_or(|g| !self.agrees(&predicted, r, m, &offsets, &g));
+            let fit = refit.is_none_or(|g| {
+                !(g.complete_frames_only && m.iter().any(|&p| !p)) && !self.agrees(&predicted, r, m, &offsets, &g)
+            });
             out.push(if fit { self.fit_frame(Some(&predicted), r, m, &offsets) } else { predicted });
             fitted.push(fit);
         }

@@ -410,7 +410,11 @@ fn the_refit_gate_sees_a_sensor_off_by_more_than_its_bounds() {
     let ideal = read_all(&m, &r, std::slice::from_ref(&pose), &off);
     let mask = vec![true; r.len()];
     let f = Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings: FitSettings::default() };
-    let gate = |mm: f64, deg: f64| Refit { position_m: mm / 1000.0, orientation_rad: deg.to_radians() };
+    let gate = |mm: f64, deg: f64| Refit {
+        position_m: mm / 1000.0,
+        orientation_rad: deg.to_radians(),
+        complete_frames_only: false,
+    };
     assert!(f.agrees(&pose, &ideal, &mask, &off, &gate(1e-3, 1e-3)), "a body agrees with its own sensors");
     // One sensor 50 mm away: outside a 40 mm gate, inside a 60 mm one.
     let mut moved = ideal.clone();
@@ -453,7 +457,8 @@ fn a_refit_gate_fits_where_the_estimate_fails_and_keeps_it_elsewhere() {
     let mask = vec![true; r.len() * frames.len()];
     let knee_error = |p: &Pose, t: usize| joint_angle(&frames[t], p, knee);
     let gated = |mm: f64, deg: f64| {
-        let refit = Some(Refit { position_m: mm / 1000.0, orientation_rad: deg.to_radians() });
+        let refit =
+            Some(Refit { position_m: mm / 1000.0, orientation_rad: deg.to_radians(), complete_frames_only: false });
         let settings = FitSettings { prior_weight: 0.01, refit, ..FitSettings::default() };
         Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings }
     };
@@ -475,4 +480,14 @@ fn a_refit_gate_fits_where_the_estimate_fails_and_keeps_it_elsewhere() {
     assert!(none.iter().all(|&f| !f));
     let left = knee_error(&wide[20], 20);
     assert!(left > 0.3 && (left - knee_error(&learned[20], 20)).abs() < 1e-9, "{left} rad");
+    // Complete frames only: a frame that lacks a sensor keeps its prediction, and the first complete one is fitted.
+    let mut lossy = mask.clone();
+    (10..15).for_each(|t| lossy[t * r.len() + 2] = false);
+    let complete = Refit { position_m: 0.04, orientation_rad: 20f64.to_radians(), complete_frames_only: true };
+    let f =
+        Fitter { settings: FitSettings { refit: Some(complete), ..gated(40.0, 20.0).settings }, ..gated(40.0, 20.0) };
+    let (held, marks) = f.refine_marked(&learned, &ideal, &lossy, &off).unwrap();
+    assert!(marks[..15].iter().all(|&f| !f) && marks[15], "{marks:?}");
+    assert!((knee_error(&held[12], 12) - knee_error(&learned[12], 12)).abs() < 1e-9);
+    assert!(knee_error(&held[30], 30) < 0.05);
 }

@@ -247,6 +247,9 @@ pub struct RefitConfig {
     pub anchor_deg: f64,
     /// The same for the root translation, mm.
     pub anchor_mm: f64,
+    /// Fit only frames where every sensor is present (sidecars without it: every frame the gate opens on).
+    #[serde(default)]
+    pub complete_frames_only: bool,
 }
 
 /// Frame rates a checkpoint may declare, frames/s.
