@@ -501,9 +501,11 @@ impl<'a> Fitter<'a> {
                 Some(refined) => predict(refined, &starts[t - 1], start, memory),
                 None => start.clone(),
             };
-            let fit = refit.is_none_or(|g| {
-                !(g.complete_frames_only && m.iter().any(|&p| !p)) && !self.agrees(&predicted, r, m, &offsets, &g)
-            });
+            let fit = match refit {
+                None => true,
+                Some(g) if g.complete_frames_only && m.contains(&false) => false,
+                Some(g) => !self.agrees(&predicted, r, m, &offsets, &g),
+            };
             out.push(if fit { self.fit_frame(Some(&predicted), r, m, &offsets) } else { predicted });
             fitted.push(fit);
         }

@@ -407,10 +407,16 @@ mod tests {
         let with = |r: &str| SIDECAR.replacen("\"format\": 1", &format!("\"format\": 1, \"refit\": {r}"), 1);
         let good = r#"{"position_mm": 60, "orientation_deg": 30, "anchor_deg": 2, "anchor_mm": 4}"#;
         let c = ModelConfig::parse(&with(good), "c.json").unwrap();
-        assert_eq!(
-            c.refit,
-            Some(RefitConfig { position_mm: 60.0, orientation_deg: 30.0, anchor_deg: 2.0, anchor_mm: 4.0 })
-        );
+        let refit = RefitConfig {
+            position_mm: 60.0,
+            orientation_deg: 30.0,
+            anchor_deg: 2.0,
+            anchor_mm: 4.0,
+            complete_frames_only: false,
+        };
+        assert_eq!(c.refit, Some(refit), "complete_frames_only defaults to false");
+        let complete = with(&good.replace("}", r#", "complete_frames_only": true}"#));
+        assert!(ModelConfig::parse(&complete, "c.json").unwrap().refit.unwrap().complete_frames_only);
         assert_eq!(ModelConfig::parse(&serde_json::to_string(&c).unwrap(), "c.json").unwrap(), c);
         let err = ModelConfig::parse(&with(&good.replace("30", "-1")), "c.json").unwrap_err().to_string();
         assert!(
