@@ -4,8 +4,11 @@
 //! learned pose prior (a Gaussian mixture over the joint rotations, fitted to
 //! staged motion, as SMPLify's, or a VAE, as VPoser) and a shape regulariser, warm-started from the
 //! previous frame so that the fit is causal. `pos+ori` matches positions and
-//! orientations, `pos-only` positions alone (as MoSh fits markers). The
-//! gradients are the body and sensor crates' analytic ones; L-BFGS is argmin's.
+//! orientations, `pos-only` positions alone (as MoSh fits markers). The same
+//! fit refines a learned estimate: on every frame, held near it, or (a refit
+//! gate, what the shipped models run) only on the frames where the estimate
+//! disagrees with its sensors. The gradients are the body and sensor crates'
+//! analytic ones; L-BFGS is argmin's.
 
 pub mod fitter;
 pub mod mixture;
