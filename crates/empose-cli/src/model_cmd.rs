@@ -542,9 +542,22 @@ pub struct RecordingRun {
     pub no_refit: bool,
 }
 
+/// A recording's poses as [`estimate_recording`] made them.
+pub struct EstimatedRecording {
+    /// The estimator that ran.
+    pub est: Estimator,
+    /// One pose per recorded frame.
+    pub poses: Vec<Pose>,
+    /// The recording, at the frames the poses are of.
+    pub recording: Recording,
+    /// Their frame rate.
+    pub fps: f64,
+    /// With the checkpoint's refit: the share of frames fitted.
+    pub fitted: Option<f64>,
+}
+
 /// Poses estimated from a sensor recording by a checkpoint (offline or causal,
-/// refined where its config.json sets a refit, optionally smoothed), with the
-/// estimator, the recording and its frame rate.
+/// refined where its config.json sets a refit, optionally smoothed).
 pub fn estimate_recording(
     checkpoint: &Path,
     model: BodyModel,
@@ -553,7 +566,7 @@ pub fn estimate_recording(
     causal: bool,
     smooth: bool,
     how: RecordingRun,
-) -> Result<(Estimator, Vec<Pose>, Recording, f64)> {
+) -> Result<EstimatedRecording> {
     let est = how.running.apply(Estimator::load(checkpoint, model)?.bit_exact(how.bit_exact))?;
     let names = est.config.sensors.clone();
     let recorded = crate::open_recording(input)?;
@@ -567,9 +580,13 @@ pub fn estimate_recording(
         None => empose_synth::calibrated_offsets(&run, &names),
     };
     let refit = if how.no_refit { None } else { crate::fit_cmd::CheckpointRefit::of(&est)? };
-    let mut poses = match &refit {
-        Some(r) => empose_synth::PoseMethod::poses(&r.refined(&est), &readings, &mask, &offsets, causal)?,
-        None => empose_synth::estimate(&est, &readings, &mask, &offsets, causal)?,
+    let (mut poses, fitted) = match &refit {
+        Some(r) => {
+            let refined = r.refined(&est);
+            let poses = empose_synth::PoseMethod::poses(&refined, &readings, &mask, &offsets, causal)?;
+            (poses, Some(refined.fitted_share()))
+        }
+        None => (empose_synth::estimate(&est, &readings, &mask, &offsets, causal)?, None),
     };
     if smooth {
         poses = PoseSmoother::smooth(OneEuro::default(), rate.fps, &poses);
@@ -584,7 +601,7 @@ pub fn estimate_recording(
             recorded
         }
     };
-    Ok((est, poses, shown, rate.fps / step as f64))
+    Ok(EstimatedRecording { est, poses, recording: shown, fps: rate.fps / step as f64, fitted })
 }
 
 /// Estimated poses as a motion clip on `model` (shape: the mean over frames).
@@ -610,7 +627,7 @@ pub fn clip_of(model: &BodyModel, poses: &[Pose], fps: f64, source: String) -> M
 pub fn infer(a: &InferArgs) -> Result<()> {
     empose_io::check_output(&a.out, a.force)?;
     let start = Instant::now();
-    let (est, poses, _, fps) = estimate_recording(
+    let EstimatedRecording { est, poses, fps, fitted, .. } = estimate_recording(
         &a.checkpoint,
         BodyModel::load_or_default(a.model.as_deref())?,
         &a.input,
@@ -626,11 +643,12 @@ pub fn infer(a: &InferArgs) -> Result<()> {
     clip.write(&a.out)?;
     if a.json {
         return crate::print_json(
-            &json!({"out": a.out.display().to_string(), "frames": poses.len(), "frames_per_s": poses.len() as f64 / seconds.max(1e-9), "causal": a.causal}),
+            &json!({"out": a.out.display().to_string(), "frames": poses.len(), "frames_per_s": poses.len() as f64 / seconds.max(1e-9), "causal": a.causal, "fitted_frames_frac": fitted}),
         );
     }
+    let refit = fitted.map_or(String::new(), |f| format!(", refitted: {:.1}% of the frames fitted", 100.0 * f));
     eprintln!(
-        "wrote {} ({} frames, {:.0} frames/s)",
+        "wrote {} ({} frames, {:.0} frames/s{refit})",
         a.out.display(),
         poses.len(),
         poses.len() as f64 / seconds.max(1e-9)

@@ -115,15 +115,16 @@ fn clip_poses(m: &BodyModel, path: &Path) -> Result<(Vec<Pose>, f64)> {
 fn load(a: &RenderArgs) -> Result<Source> {
     if let Some(rec) = &a.recording {
         let checkpoint = a.checkpoint.as_deref().expect("clap: --recording requires --checkpoint");
-        let (est, poses, recording, fps) = crate::model_cmd::estimate_recording(
-            checkpoint,
-            empose_body::BodyModel::open_default(),
-            rec,
-            None,
-            a.causal,
-            false,
-            crate::model_cmd::RecordingRun { no_refit: a.no_refit, ..Default::default() },
-        )?;
+        let crate::model_cmd::EstimatedRecording { est, poses, recording, fps, .. } =
+            crate::model_cmd::estimate_recording(
+                checkpoint,
+                empose_body::BodyModel::open_default(),
+                rec,
+                None,
+                a.causal,
+                false,
+                crate::model_cmd::RecordingRun { no_refit: a.no_refit, ..Default::default() },
+            )?;
         let gt =
             recording.truth.with_context(|| format!("{}: no ground truth (poses) to draw next to", rec.display()))?;
         let m = est.model;

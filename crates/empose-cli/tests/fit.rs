@@ -124,7 +124,11 @@ fn a_checkpoints_refit_runs_in_eval_and_infer_and_can_be_left_out() {
     // infer writes the refined poses (those of `fit --init`), and with --no-refit the learned ones.
     let poses = |args: &[&str], name: &str| {
         let out = dir.path().join(name);
-        json(&[args, &["--out", out.to_str().unwrap(), "--json"][..]].concat());
+        let v = json(&[args, &["--out", out.to_str().unwrap(), "--json"][..]].concat());
+        if args[0] == "infer" {
+            // infer says whether, and how much, it refitted.
+            assert_eq!(v["fitted_frames_frac"].is_null(), args.contains(&"--no-refit") || args.contains(&TINY), "{v}");
+        }
         empose_motion::MotionClip::read(&out).unwrap().poses
     };
     let inferred = poses(&["infer", "--checkpoint", ck_s, "--input", rec_s, "--causal"], "inferred.npz");
