@@ -121,10 +121,9 @@ fn measure(seed: u64) -> Result<Demo> {
         let est = shipped(name, model.clone())?;
         let seq = EvalSequence::from_recording(&recording, &est.config.sensors, &model, synthesis.fps, false)?;
         let seqs = std::slice::from_ref(&seq);
-        let report = match crate::fit_cmd::CheckpointRefit::of(&est)? {
-            Some(r) => empose_synth::evaluate(&r.refined(&est), seqs, true, Some(OneEuro::default()))?,
-            None => empose_synth::evaluate(&est, seqs, true, Some(OneEuro::default()))?,
-        };
+        let refit = crate::fit_cmd::CheckpointRefit::of(&est)?;
+        let method = crate::fit_cmd::AsRun::new(&est, refit.as_ref());
+        let report = empose_synth::evaluate(&method, seqs, true, Some(OneEuro::default()))?;
         truth = seq.truth;
         rows.push(Row { sensors: est.rig.len(), report });
     }

@@ -279,7 +279,7 @@ fn offset_errors(rec: &Recording, subject: &Subject) -> Option<Vec<(f64, f64)>> 
         .iter()
         .zip(truth.means.iter().zip(&truth.rotations))
         .map(|(e, (t, r))| {
-            let angle = empose_body::rotation::log(&(r.transpose() * e.rotation)).norm();
+            let angle = empose_body::rotation::angle_between(r, &e.rotation);
             ((e.translation - t).norm() * 1000.0, angle.to_degrees())
         })
         .collect();

@@ -221,7 +221,7 @@ impl CheckpointRefit {
     }
 
     /// `est`'s estimates refined by this refit (pos+ori, the checkpoint's own sensors).
-    pub fn refined<'a>(&'a self, est: &'a Estimator) -> Refined<'a> {
+    fn refined<'a>(&'a self, est: &'a Estimator) -> Refined<'a> {
         let fitter = Fitter {
             model: &est.model,
             rig: &est.rig,
@@ -230,6 +230,46 @@ impl CheckpointRefit {
             settings: self.settings,
         };
         Refined::new(est, fitter)
+    }
+}
+
+/// A checkpoint as `empose` runs it: its estimates, refitted where its sidecar
+/// sets a refit (and `refit` is given), else as they are.
+pub struct AsRun<'a> {
+    est: &'a Estimator,
+    refined: Option<Refined<'a>>,
+}
+
+impl<'a> AsRun<'a> {
+    /// `est`, refined by `refit` where one is given.
+    pub fn new(est: &'a Estimator, refit: Option<&'a CheckpointRefit>) -> Self {
+        Self { est, refined: refit.map(|r| r.refined(est)) }
+    }
+
+    /// With a refit: the share of the frames estimated so far that it fitted.
+    pub fn fitted_share(&self) -> Option<f64> {
+        self.refined.as_ref().map(Refined::fitted_share)
+    }
+}
+
+impl PoseMethod for AsRun<'_> {
+    fn body_model(&self) -> &BodyModel {
+        &self.est.model
+    }
+    fn sensor_count(&self) -> usize {
+        self.est.rig.len()
+    }
+    fn poses(
+        &self,
+        readings: &[empose_sensors::SensorReading],
+        mask: &[bool],
+        offsets: &[empose_sensors::SensorOffset],
+        causal: bool,
+    ) -> anyhow::Result<Vec<Pose>> {
+        match &self.refined {
+            Some(r) => r.poses(readings, mask, offsets, causal),
+            None => self.est.poses(readings, mask, offsets, causal),
+        }
     }
 }
 

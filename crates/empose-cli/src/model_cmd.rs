@@ -374,20 +374,10 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             };
             let (clips, seqs) = seqs_for(&target)?;
             let refit = if a.no_refit { None } else { crate::fit_cmd::CheckpointRefit::of(&est)? };
-            let (report, clips) = match &refit {
-                Some(r) => {
-                    let refined = r.refined(&est);
-                    let report = empose_synth::evaluate(&refined, &seqs, a.causal, smooth)?;
-                    let clips = if a.json { clip_scores(&refined, &clips, &seqs, &report.poses)? } else { Vec::new() };
-                    fitted = Some(refined.fitted_share());
-                    (report, clips)
-                }
-                None => {
-                    let report = empose_synth::evaluate(&est, &seqs, a.causal, smooth)?;
-                    let clips = if a.json { clip_scores(&est, &clips, &seqs, &report.poses)? } else { Vec::new() };
-                    (report, clips)
-                }
-            };
+            let method = crate::fit_cmd::AsRun::new(&est, refit.as_ref());
+            let report = empose_synth::evaluate(&method, &seqs, a.causal, smooth)?;
+            let clips = if a.json { clip_scores(&method, &clips, &seqs, &report.poses)? } else { Vec::new() };
+            fitted = method.fitted_share();
             let causal = a.causal || est.config.arch.causal();
             (est.config.arch.name().to_string(), est.config.sensors.len(), causal, seqs, report, clips)
         }
@@ -580,14 +570,9 @@ pub fn estimate_recording(
         None => empose_synth::calibrated_offsets(&run, &names),
     };
     let refit = if how.no_refit { None } else { crate::fit_cmd::CheckpointRefit::of(&est)? };
-    let (mut poses, fitted) = match &refit {
-        Some(r) => {
-            let refined = r.refined(&est);
-            let poses = empose_synth::PoseMethod::poses(&refined, &readings, &mask, &offsets, causal)?;
-            (poses, Some(refined.fitted_share()))
-        }
-        None => (empose_synth::estimate(&est, &readings, &mask, &offsets, causal)?, None),
-    };
+    let method = crate::fit_cmd::AsRun::new(&est, refit.as_ref());
+    let mut poses = empose_synth::PoseMethod::poses(&method, &readings, &mask, &offsets, causal)?;
+    let fitted = method.fitted_share();
     if smooth {
         poses = PoseSmoother::smooth(OneEuro::default(), rate.fps, &poses);
     }

@@ -147,9 +147,8 @@ fn frame_errors(sets: &JointSets, (pp, pr): &(Vec<Vec3>, Vec<Mat3>), (tp, tr): &
     let b: Vec<Vec3> = sets.body.iter().map(|&j| tp[j]).collect();
     let fit = procrustes(&a, &b, true);
     let pa_m = sets.mpjpe.iter().map(|&j| (fit.apply(&pp[j]) - tp[j]).norm()).sum::<f64>() / sets.mpjpe.len() as f64;
-    let angle_deg =
-        sets.mpjae.iter().map(|&j| rotation::log(&(tr[j].transpose() * pr[j])).norm().to_degrees()).sum::<f64>()
-            / sets.mpjae.len() as f64;
+    let angle_deg = sets.mpjae.iter().map(|&j| rotation::angle_between(&tr[j], &pr[j]).to_degrees()).sum::<f64>()
+        / sets.mpjae.len() as f64;
     FrameErrors { joint_m, pa_m, angle_deg }
 }
 

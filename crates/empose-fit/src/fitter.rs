@@ -494,6 +494,7 @@ impl<'a> Fitter<'a> {
             return Ok((poses, vec![true; starts.len()]));
         }
         let memory = anchor.map_or(1.0, |a| a.memory);
+        let mut state = RigState::default();
         let mut out: Vec<Pose> = Vec::with_capacity(starts.len());
         let mut fitted = Vec::with_capacity(starts.len());
         for (t, ((r, m), start)) in frames.enumerate() {
@@ -504,7 +505,7 @@ impl<'a> Fitter<'a> {
             let fit = match refit {
                 None => true,
                 Some(g) if g.complete_frames_only && m.contains(&false) => false,
-                Some(g) => !self.agrees(&predicted, r, m, &offsets, &g),
+                Some(g) => !self.agrees_in(&predicted, r, m, &offsets, &g, &mut state),
             };
             out.push(if fit { self.fit_frame(Some(&predicted), r, m, &offsets) } else { predicted });
             fitted.push(fit);
@@ -522,13 +523,25 @@ impl<'a> Fitter<'a> {
         offsets: &[SensorOffset],
         gate: &Refit,
     ) -> bool {
-        let mut state = RigState::default();
-        self.rig.read(self.model, pose, offsets, &mut state);
+        self.agrees_in(pose, measured, mask, offsets, gate, &mut RigState::default())
+    }
+
+    /// [`Self::agrees`], the virtual sensors read into `state` (reused frame to frame).
+    fn agrees_in(
+        &self,
+        pose: &Pose,
+        measured: &[SensorReading],
+        mask: &[bool],
+        offsets: &[SensorOffset],
+        gate: &Refit,
+        state: &mut RigState,
+    ) -> bool {
+        self.rig.read(self.model, pose, offsets, state);
         (0..measured.len()).filter(|&i| usable(&measured[i], mask[i])).all(|i| {
             let (m, v) = (&measured[i], &state.readings[i]);
-            let angle = || rotation::log(&(m.rotation.transpose() * v.rotation)).norm();
             (m.position - v.position).norm() <= gate.position_m
-                && (self.method == FitMethod::PosOnly || angle() <= gate.orientation_rad)
+                && (self.method == FitMethod::PosOnly
+                    || rotation::angle_between(&m.rotation, &v.rotation) <= gate.orientation_rad)
         })
     }
 

@@ -344,7 +344,7 @@ fn knee_walk(m: &BodyModel) -> (usize, Vec<Pose>) {
 
 /// The angle between joint `j`'s rotations in `a` and `b`, radians.
 fn joint_angle(a: &Pose, b: &Pose, j: usize) -> f64 {
-    rotation::log(&(rotation::exp(&a.rotations[j]).transpose() * rotation::exp(&b.rotations[j]))).norm()
+    rotation::angle_between(&rotation::exp(&a.rotations[j]), &rotation::exp(&b.rotations[j]))
 }
 
 #[test]

@@ -128,6 +128,12 @@ pub fn slerp(a: &Vec3, b: &Vec3, t: f64) -> Vec3 {
     qa.try_slerp(&qb, t, 1e-12).unwrap_or(qa).scaled_axis()
 }
 
+/// The geodesic angle between rotations `a` and `b`, radians in [0, pi]: the
+/// angle of `a^T b`.
+pub fn angle_between(a: &Mat3, b: &Mat3) -> f64 {
+    log(&(a.transpose() * b)).norm()
+}
+
 /// [`slerp`] between rotation matrices.
 pub fn slerp_matrices(a: &Mat3, b: &Mat3, t: f64) -> Mat3 {
     // a * exp(t log(a^T b)): the geodesic, which is the shorter arc.
@@ -207,6 +213,18 @@ mod tests {
         v.push(axis * (std::f64::consts::PI - 1e-3));
         v.push(axis * std::f64::consts::PI);
         v
+    }
+
+    #[test]
+    fn the_angle_between_two_rotations_is_the_angle_of_their_difference() {
+        let a = exp(&Vec3::new(0.3, -0.2, 0.5));
+        let turn = Vec3::new(0.1, 0.4, -0.2);
+        let b = a * exp(&turn);
+        assert!((angle_between(&a, &b) - turn.norm()).abs() < 1e-12);
+        assert!((angle_between(&b, &a) - turn.norm()).abs() < 1e-12);
+        assert!(angle_between(&a, &a) < 1e-12);
+        let half_turn = exp(&Vec3::new(0.0, 0.0, std::f64::consts::PI));
+        assert!((angle_between(&Mat3::identity(), &half_turn) - std::f64::consts::PI).abs() < 1e-9);
     }
 
     #[test]

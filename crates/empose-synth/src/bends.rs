@@ -53,7 +53,7 @@ impl Turnable {
                         .readings
                         .iter()
                         .zip(&rest)
-                        .any(|(now, was)| rotation::log(&(was.rotation.transpose() * now.rotation)).norm() > 0.25)
+                        .any(|(now, was)| rotation::angle_between(&was.rotation, &now.rotation) > 0.25)
                 })
             })
             .collect();
