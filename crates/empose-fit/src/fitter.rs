@@ -505,7 +505,7 @@ impl<'a> Fitter<'a> {
             let fit = match refit {
                 None => true,
                 Some(g) if g.complete_frames_only && m.contains(&false) => false,
-                Some(g) => !self.agrees_in(&predicted, r, m, &offsets, &g, &mut state),
+                Some(g) => !self.agrees(&predicted, r, m, &offsets, &g, &mut state),
             };
             out.push(if fit { self.fit_frame(Some(&predicted), r, m, &offsets) } else { predicted });
             fitted.push(fit);
@@ -514,20 +514,9 @@ impl<'a> Fitter<'a> {
     }
 
     /// Whether every present sensor of `pose`'s body (with `offsets`) is within
-    /// `gate` of its reading `measured` (pos-only: positions alone).
+    /// `gate` of its reading `measured` (pos-only: positions alone); the virtual
+    /// sensors are read into `state`, which a refinement reuses frame to frame.
     pub fn agrees(
-        &self,
-        pose: &Pose,
-        measured: &[SensorReading],
-        mask: &[bool],
-        offsets: &[SensorOffset],
-        gate: &Refit,
-    ) -> bool {
-        self.agrees_in(pose, measured, mask, offsets, gate, &mut RigState::default())
-    }
-
-    /// [`Self::agrees`], the virtual sensors read into `state` (reused frame to frame).
-    fn agrees_in(
         &self,
         pose: &Pose,
         measured: &[SensorReading],

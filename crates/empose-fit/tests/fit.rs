@@ -415,23 +415,26 @@ fn the_refit_gate_sees_a_sensor_off_by_more_than_its_bounds() {
         orientation_rad: deg.to_radians(),
         complete_frames_only: false,
     };
-    assert!(f.agrees(&pose, &ideal, &mask, &off, &gate(1e-3, 1e-3)), "a body agrees with its own sensors");
+    assert!(
+        f.agrees(&pose, &ideal, &mask, &off, &gate(1e-3, 1e-3), &mut RigState::default()),
+        "a body agrees with its own sensors"
+    );
     // One sensor 50 mm away: outside a 40 mm gate, inside a 60 mm one.
     let mut moved = ideal.clone();
     moved[3].position += Vec3::new(0.0, 0.05, 0.0);
-    assert!(!f.agrees(&pose, &moved, &mask, &off, &gate(40.0, 20.0)));
-    assert!(f.agrees(&pose, &moved, &mask, &off, &gate(60.0, 20.0)));
+    assert!(!f.agrees(&pose, &moved, &mask, &off, &gate(40.0, 20.0), &mut RigState::default()));
+    assert!(f.agrees(&pose, &moved, &mask, &off, &gate(60.0, 20.0), &mut RigState::default()));
     // A missing sensor is not read.
     let mut absent = mask.clone();
     absent[3] = false;
-    assert!(f.agrees(&pose, &moved, &absent, &off, &gate(40.0, 20.0)));
+    assert!(f.agrees(&pose, &moved, &absent, &off, &gate(40.0, 20.0), &mut RigState::default()));
     // One sensor turned 25 degrees: outside a 20 degree gate, and not read by pos-only.
     let mut turned = ideal.clone();
     turned[5].rotation *= rotation::exp(&Vec3::new(0.0, 0.0, 25f64.to_radians()));
-    assert!(!f.agrees(&pose, &turned, &mask, &off, &gate(40.0, 20.0)));
-    assert!(f.agrees(&pose, &turned, &mask, &off, &gate(40.0, 30.0)));
+    assert!(!f.agrees(&pose, &turned, &mask, &off, &gate(40.0, 20.0), &mut RigState::default()));
+    assert!(f.agrees(&pose, &turned, &mask, &off, &gate(40.0, 30.0), &mut RigState::default()));
     let pos_only = Fitter { method: FitMethod::PosOnly, ..f.clone() };
-    assert!(pos_only.agrees(&pose, &turned, &mask, &off, &gate(40.0, 20.0)));
+    assert!(pos_only.agrees(&pose, &turned, &mask, &off, &gate(40.0, 20.0), &mut RigState::default()));
 }
 
 #[test]
