@@ -11,7 +11,7 @@ use serde_json::json;
 
 use empose_body::{BodyModel, Pose, Vec3};
 use empose_fit::{Anchor, FitMethod, FitSettings, Fitter, PosePrior, PriorSettings, Refit};
-use empose_model::Estimator;
+use empose_model::{Estimator, MAX_PERSISTENCE};
 use empose_motion::manifest::Quarantine;
 use empose_motion::split::Split;
 use empose_sensors::{Placement, SensorRig, Subject};
@@ -75,6 +75,14 @@ pub struct FitOptions {
     /// With --refit-mm: fit only frames where every sensor is present.
     #[arg(long, requires = "refit_mm")]
     pub refit_complete_frames: bool,
+    /// With --refit-mm: fit a frame only where it and the frames before it have
+    /// disagreed this many frames in a row (or right after a fitted frame).
+    #[arg(long, default_value_t = 1, requires = "refit_mm")]
+    pub refit_frames: usize,
+    /// With --refit-mm: ease each correction into the output through two
+    /// first-order lags of this time constant, frames, instead of taking it at once.
+    #[arg(long, requires = "refit_mm")]
+    pub refit_ease_frames: Option<f64>,
 }
 
 impl FitOptions {
@@ -116,6 +124,8 @@ impl FitOptions {
                 position_m: mm / 1000.0,
                 orientation_rad: deg.to_radians(),
                 complete_frames_only: self.refit_complete_frames,
+                persistence: self.refit_frames,
+                easing_frames: self.refit_ease_frames,
             }),
             ..FitSettings::default()
         };
@@ -124,6 +134,12 @@ impl FitOptions {
         }
         if let Some((deg, mm)) = self.anchor_deg.zip(self.anchor_mm).filter(|&(d, m)| !(d > 0.0 && m > 0.0)) {
             bail!("--anchor-deg and --anchor-mm must be > 0, found {deg} and {mm}");
+        }
+        if let Some(tau) = self.refit_ease_frames.filter(|&t| !(t.is_finite() && t > 0.0)) {
+            bail!("--refit-ease-frames must be a positive number of frames, found {tau}");
+        }
+        if !(1..=MAX_PERSISTENCE).contains(&self.refit_frames) {
+            bail!("--refit-frames must be 1 to {MAX_PERSISTENCE}, found {}", self.refit_frames);
         }
         if !(0.0..=1.0).contains(&self.anchor_memory) {
             bail!("--anchor-memory must be in [0, 1], found {}", self.anchor_memory);
@@ -208,6 +224,8 @@ impl CheckpointRefit {
                 position_m: r.position_mm / 1000.0,
                 orientation_rad: r.orientation_deg.to_radians(),
                 complete_frames_only: r.complete_frames_only,
+                persistence: r.persistence_frames,
+                easing_frames: r.easing_frames,
             }),
             anchor: Some(Anchor {
                 rotation_sigma_rad: r.anchor_deg.to_radians(),

@@ -30,6 +30,7 @@ use empose_math::procrustes::procrustes;
 use empose_sensors::loss::{usable, Norm};
 use empose_sensors::{LossConfig, Objective, RigState, SensorOffset, SensorReading, SensorRig};
 
+use crate::correction::{Correction, Easing};
 use crate::prior::PosePrior;
 use crate::FitError;
 
@@ -94,6 +95,15 @@ pub struct Refit {
     pub orientation_rad: f64,
     /// Fit only frames where every sensor is present; the others keep their prediction.
     pub complete_frames_only: bool,
+    /// k: a frame is fitted only where it and the k-1 frames before it all
+    /// disagree (1: every frame that disagrees), or where it disagrees right
+    /// after a fitted frame, so that one frame's error is not acted on while a
+    /// lasting disagreement is, k-1 frames later.
+    pub persistence: usize,
+    /// Ease each correction into the output ([`Easing`], time constant in
+    /// frames) instead of taking it in the frame it is fitted; none: at once.
+    /// The gate and the fits read the corrections as fitted.
+    pub easing_frames: Option<f64>,
 }
 
 /// The prediction term's standard deviations (its energy is
@@ -496,7 +506,9 @@ impl<'a> Fitter<'a> {
         let memory = anchor.map_or(1.0, |a| a.memory);
         let mut state = RigState::default();
         let mut out: Vec<Pose> = Vec::with_capacity(starts.len());
-        let mut fitted = Vec::with_capacity(starts.len());
+        let mut fitted: Vec<bool> = Vec::with_capacity(starts.len());
+        // Frames in a row, up to this one, whose predictions disagree with their sensors.
+        let mut disagreeing = 0usize;
         for (t, ((r, m), start)) in frames.enumerate() {
             let predicted = match out.last() {
                 Some(refined) => predict(refined, &starts[t - 1], start, memory),
@@ -505,10 +517,18 @@ impl<'a> Fitter<'a> {
             let fit = match refit {
                 None => true,
                 Some(g) if g.complete_frames_only && m.contains(&false) => false,
-                Some(g) => !self.agrees(&predicted, r, m, &offsets, &g, &mut state),
+                Some(g) => {
+                    let disagrees = !self.agrees(&predicted, r, m, &offsets, &g, &mut state);
+                    disagreeing = if disagrees { disagreeing + 1 } else { 0 };
+                    disagrees && (disagreeing >= g.persistence || fitted.last() == Some(&true))
+                }
             };
             out.push(if fit { self.fit_frame(Some(&predicted), r, m, &offsets) } else { predicted });
             fitted.push(fit);
+        }
+        if let (Some(tau), Some(first)) = (refit.and_then(|g| g.easing_frames), out.first()) {
+            let mut easing = Easing::new(tau, Correction::between(&starts[0], first));
+            out = out.iter().zip(starts).map(|(o, s)| easing.step(&Correction::between(s, o)).apply(s)).collect();
         }
         Ok((out, fitted))
     }
@@ -564,18 +584,7 @@ impl<'a> Fitter<'a> {
 /// `now + memory (refined - before)`. At `memory` 1 it is `refined` moved by the
 /// estimate's change from t-1 to t.
 pub fn predict(refined: &Pose, before: &Pose, now: &Pose, memory: f64) -> Pose {
-    let mut p = now.clone();
-    for (j, r) in p.rotations.iter_mut().enumerate() {
-        let (n, b, f) = (
-            rotation::exp(&now.rotations[j]),
-            rotation::exp(&before.rotations[j]),
-            rotation::exp(&refined.rotations[j]),
-        );
-        *r = rotation::log(&rotation::slerp_matrices(&n, &(n * b.transpose() * f), memory));
-    }
-    p.trans = now.trans + memory * (refined.trans - before.trans);
-    for ((b, r), o) in p.betas.iter_mut().zip(&refined.betas).zip(&before.betas) {
-        *b += memory * (r - o);
-    }
-    p
+    let mut kept = Correction::none(now);
+    kept.approach(&Correction::between(before, refined), memory);
+    kept.apply(now)
 }

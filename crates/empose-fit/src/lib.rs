@@ -10,11 +10,13 @@
 //! disagrees with its sensors. The gradients are the body and sensor crates'
 //! analytic ones; L-BFGS is argmin's.
 
+pub mod correction;
 pub mod fitter;
 pub mod mixture;
 pub mod prior;
 pub mod vae;
 
+pub use correction::{Correction, Easing};
 pub use fitter::{Anchor, FitMethod, FitSettings, Fitter, Refit};
 pub use prior::{MixturePrior, PosePrior, PriorSettings, VaePrior};
 

@@ -414,6 +414,8 @@ fn the_refit_gate_sees_a_sensor_off_by_more_than_its_bounds() {
         position_m: mm / 1000.0,
         orientation_rad: deg.to_radians(),
         complete_frames_only: false,
+        persistence: 1,
+        easing_frames: None,
     };
     assert!(
         f.agrees(&pose, &ideal, &mask, &off, &gate(1e-3, 1e-3), &mut RigState::default()),
@@ -460,8 +462,13 @@ fn a_refit_gate_fits_where_the_estimate_fails_and_keeps_it_elsewhere() {
     let mask = vec![true; r.len() * frames.len()];
     let knee_error = |p: &Pose, t: usize| joint_angle(&frames[t], p, knee);
     let gated = |mm: f64, deg: f64| {
-        let refit =
-            Some(Refit { position_m: mm / 1000.0, orientation_rad: deg.to_radians(), complete_frames_only: false });
+        let refit = Some(Refit {
+            position_m: mm / 1000.0,
+            orientation_rad: deg.to_radians(),
+            complete_frames_only: false,
+            persistence: 1,
+            easing_frames: None,
+        });
         let settings = FitSettings { prior_weight: 0.01, refit, ..FitSettings::default() };
         Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings }
     };
@@ -486,11 +493,114 @@ fn a_refit_gate_fits_where_the_estimate_fails_and_keeps_it_elsewhere() {
     // Complete frames only: a frame that lacks a sensor keeps its prediction, and the first complete one is fitted.
     let mut lossy = mask.clone();
     (10..15).for_each(|t| lossy[t * r.len() + 2] = false);
-    let complete = Refit { position_m: 0.04, orientation_rad: 20f64.to_radians(), complete_frames_only: true };
+    let complete = Refit {
+        position_m: 0.04,
+        orientation_rad: 20f64.to_radians(),
+        complete_frames_only: true,
+        persistence: 1,
+        easing_frames: None,
+    };
     let f =
         Fitter { settings: FitSettings { refit: Some(complete), ..gated(40.0, 20.0).settings }, ..gated(40.0, 20.0) };
     let (held, marks) = f.refine_marked(&learned, &ideal, &lossy, &off).unwrap();
     assert!(marks[..15].iter().all(|&f| !f) && marks[15], "{marks:?}");
     assert!((knee_error(&held[12], 12) - knee_error(&learned[12], 12)).abs() < 1e-9);
     assert!(knee_error(&held[30], 30) < 0.05);
+}
+
+#[test]
+fn a_lasting_gate_leaves_a_one_frame_glitch_and_takes_out_a_lasting_failure() {
+    let m = model();
+    let r = rig(&m, "12");
+    let pr = prior(&m);
+    let off = offsets(r.len());
+    // The learned estimate holds a knee 0.5 rad off on frame 5 alone, and from frame 10 on.
+    let (knee, frames) = knee_walk(&m);
+    let learned: Vec<Pose> = frames
+        .iter()
+        .enumerate()
+        .map(|(t, p)| {
+            let mut e = p.clone();
+            if t == 5 || t >= 10 {
+                e.rotations[knee] += Vec3::new(0.5, 0.0, 0.0);
+            }
+            e
+        })
+        .collect();
+    let ideal = read_all(&m, &r, &frames, &off);
+    let mask = vec![true; r.len() * frames.len()];
+    let knee_error = |p: &Pose, t: usize| joint_angle(&frames[t], p, knee);
+    let lasting = |k: usize| {
+        let refit = Refit {
+            position_m: 0.04,
+            orientation_rad: 20f64.to_radians(),
+            complete_frames_only: false,
+            persistence: k,
+            easing_frames: None,
+        };
+        let settings = FitSettings { prior_weight: 0.01, refit: Some(refit), ..FitSettings::default() };
+        Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings }
+    };
+    // At once (k = 1) the glitch is fitted, and the correction it carries into frame 6 is wrong there.
+    let (_, at_once) = lasting(1).refine_marked(&learned, &ideal, &mask, &off).unwrap();
+    assert!(at_once[5] && at_once[6], "{at_once:?}");
+    // With k = 3 the glitch is left as the estimate had it, and frames 6-9 are the estimate's own.
+    let (out, fitted) = lasting(3).refine_marked(&learned, &ideal, &mask, &off).unwrap();
+    assert!(fitted[..12].iter().all(|&f| !f), "{fitted:?}");
+    assert!((knee_error(&out[5], 5) - knee_error(&learned[5], 5)).abs() < 1e-9);
+    assert!((6..10).all(|t| knee_error(&out[t], t) < 1e-6));
+    // The failure that lasts is fitted on its third frame, and taken out.
+    assert!(fitted[12], "{fitted:?}");
+    let worst = (16..40).map(|t| knee_error(&out[t], t)).fold(0.0, f64::max);
+    assert!(worst < 0.05, "the knee after the failure: {worst} rad at worst");
+}
+
+#[test]
+fn an_eased_refit_takes_out_the_failure_with_far_less_jerk() {
+    let m = model();
+    let r = rig(&m, "12");
+    let pr = prior(&m);
+    let off = offsets(r.len());
+    let (knee, frames) = knee_walk(&m);
+    let learned: Vec<Pose> = frames
+        .iter()
+        .enumerate()
+        .map(|(t, p)| {
+            let mut e = p.clone();
+            if t >= 10 {
+                e.rotations[knee] += Vec3::new(0.5, 0.0, 0.0);
+            }
+            e
+        })
+        .collect();
+    let ideal = read_all(&m, &r, &frames, &off);
+    let mask = vec![true; r.len() * frames.len()];
+    let refit = |easing_frames: Option<f64>| {
+        let gate = Refit {
+            position_m: 0.04,
+            orientation_rad: 20f64.to_radians(),
+            complete_frames_only: false,
+            persistence: 1,
+            easing_frames,
+        };
+        let settings = FitSettings { prior_weight: 0.01, refit: Some(gate), ..FitSettings::default() };
+        let f = Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings };
+        f.refine_marked(&learned, &ideal, &mask, &off).unwrap()
+    };
+    let (at_once, fitted_at_once) = refit(None);
+    let (eased, fitted_eased) = refit(Some(4.0));
+    // The gate and the fits see the corrections as fitted: the same frames are fitted.
+    assert_eq!(fitted_at_once, fitted_eased);
+    // Before the failure the output is the estimate's.
+    assert!((0..10).all(|t| joint_angle(&eased[t], &learned[t], knee) < 1e-9));
+    // The largest third difference of the correction's angle at the knee: a step at once, a ramp eased.
+    let jerk = |out: &[Pose]| {
+        let a: Vec<f64> = (0..out.len()).map(|t| joint_angle(&out[t], &learned[t], knee)).collect();
+        a.windows(4).map(|w| (w[3] - 3.0 * w[2] + 3.0 * w[1] - w[0]).abs()).fold(0.0, f64::max)
+    };
+    let (sharp, smooth) = (jerk(&at_once), jerk(&eased));
+    assert!(smooth < 0.15 * sharp, "eased {smooth} against at once {sharp}");
+    // And the failure is still taken out: within 0.05 rad from 6 tau after it.
+    let worst = (34..frames.len()).map(|t| joint_angle(&frames[t], &eased[t], knee)).fold(0.0, f64::max);
+    assert!(worst < 0.05, "the knee after the failure: {worst} rad at worst ({} frames)", frames.len());
 }

@@ -250,6 +250,19 @@ pub struct RefitConfig {
     /// Fit only frames where every sensor is present (sidecars without it: every frame the gate opens on).
     #[serde(default)]
     pub complete_frames_only: bool,
+    /// A frame is fitted only once its prediction and the ones before it have
+    /// disagreed this many frames in a row, or right after a fitted frame
+    /// (sidecars without it: 1, every frame that disagrees).
+    #[serde(default = "one_frame")]
+    pub persistence_frames: usize,
+    /// Ease each correction into the output with this time constant, frames
+    /// (sidecars without it: none, each taken in the frame it is fitted).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub easing_frames: Option<f64>,
+}
+
+fn one_frame() -> usize {
+    1
 }
 
 /// Frame rates a checkpoint may declare, frames/s.
@@ -257,6 +270,9 @@ pub const FPS_RANGE: std::ops::RangeInclusive<f64> = 1.0..=1000.0;
 
 /// The most learned gradient steps a checkpoint may run per frame, trained or at inference.
 pub const MAX_STEPS: usize = 64;
+
+/// The most frames a refit's disagreement may be asked to last before a frame is fitted.
+pub const MAX_PERSISTENCE: usize = 1000;
 
 /// The sidecar format this code reads and writes.
 pub const FORMAT: u32 = 1;
@@ -358,6 +374,13 @@ impl ModelConfig {
                     return Err(err(format!("{name} = {v}: expected a positive number")));
                 }
             }
+            if let Some(tau) = r.easing_frames.filter(|&t| !(t.is_finite() && t > 0.0)) {
+                return Err(err(format!("refit.easing_frames = {tau}: expected a positive number of frames")));
+            }
+            if !(1..=MAX_PERSISTENCE).contains(&r.persistence_frames) {
+                let k = r.persistence_frames;
+                return Err(err(format!("refit.persistence_frames = {k}: expected 1 to {MAX_PERSISTENCE}")));
+            }
         }
         if c.arch.uses_lgd() && !(c.sizes.alpha.is_finite()) {
             return Err(err("sizes.alpha must be finite".into()));
@@ -413,10 +436,24 @@ mod tests {
             anchor_deg: 2.0,
             anchor_mm: 4.0,
             complete_frames_only: false,
+            persistence_frames: 1,
+            easing_frames: None,
         };
-        assert_eq!(c.refit, Some(refit), "complete_frames_only defaults to false");
+        assert_eq!(c.refit, Some(refit), "complete_frames_only defaults to false, persistence_frames to 1");
         let complete = with(&good.replace("}", r#", "complete_frames_only": true}"#));
         assert!(ModelConfig::parse(&complete, "c.json").unwrap().refit.unwrap().complete_frames_only);
+        let lasting = with(&good.replace("}", r#", "persistence_frames": 3}"#));
+        assert_eq!(ModelConfig::parse(&lasting, "c.json").unwrap().refit.unwrap().persistence_frames, 3);
+        let err = ModelConfig::parse(&with(&good.replace("}", r#", "persistence_frames": 0}"#)), "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("refit.persistence_frames = 0: expected 1 to 1000"), "{err}");
+        let eased = with(&good.replace("}", r#", "easing_frames": 8}"#));
+        assert_eq!(ModelConfig::parse(&eased, "c.json").unwrap().refit.unwrap().easing_frames, Some(8.0));
+        let err = ModelConfig::parse(&with(&good.replace("}", r#", "easing_frames": -2}"#)), "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("refit.easing_frames = -2: expected a positive number of frames"), "{err}");
         assert_eq!(ModelConfig::parse(&serde_json::to_string(&c).unwrap(), "c.json").unwrap(), c);
         let err = ModelConfig::parse(&with(&good.replace("30", "-1")), "c.json").unwrap_err().to_string();
         assert!(

@@ -21,7 +21,7 @@ pub mod shape;
 pub mod smooth;
 pub mod streams;
 
-pub use config::{Arch, Inputs, ModelConfig, OffsetModel, Reference, RefitConfig, Sizes};
+pub use config::{Arch, Inputs, ModelConfig, OffsetModel, Reference, RefitConfig, Sizes, MAX_PERSISTENCE};
 pub use estimator::{loss_config, rig_for, Estimator, Stream};
 pub use gradient::{joint_loss, LgdGradient};
 pub use input::{Normalised, Normaliser};
