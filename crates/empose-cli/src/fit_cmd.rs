@@ -232,6 +232,7 @@ impl CheckpointRefit {
                 translation_sigma_m: r.anchor_mm / 1000.0,
                 memory: 1.0,
             }),
+            prior_weight: r.prior_weight,
             ..FitSettings::default()
         };
         let prior = PosePrior::from_bytes("the shipped prior", DEFAULT_PRIOR)?.for_model(&est.model)?;

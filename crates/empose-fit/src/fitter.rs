@@ -474,7 +474,9 @@ impl<'a> Fitter<'a> {
     /// else 1), so the refinement keeps the estimate's motion and carries its
     /// corrections (still causal: frame t reads nothing after t). An anchor holds
     /// each fit near its prediction; a refit gate fits only the frames whose
-    /// prediction disagrees with a sensor and keeps the others as predicted.
+    /// prediction disagrees with a sensor (for as many frames in a row as its
+    /// persistence asks) and keeps the others as predicted, and may ease its
+    /// corrections into the output.
     pub fn refine(
         &self,
         starts: &[Pose],

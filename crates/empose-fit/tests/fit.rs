@@ -342,6 +342,34 @@ fn knee_walk(m: &BodyModel) -> (usize, Vec<Pose>) {
     (knee, frames)
 }
 
+/// The knee walk, and a learned estimate of it that holds the knee 0.5 rad off on the frames `off` names.
+fn knee_failing(m: &BodyModel, off: impl Fn(usize) -> bool) -> (usize, Vec<Pose>, Vec<Pose>) {
+    let (knee, frames) = knee_walk(m);
+    let learned = frames
+        .iter()
+        .enumerate()
+        .map(|(t, p)| {
+            let mut e = p.clone();
+            if off(t) {
+                e.rotations[knee] += Vec3::new(0.5, 0.0, 0.0);
+            }
+            e
+        })
+        .collect();
+    (knee, frames, learned)
+}
+
+/// A refit gate of `mm` and `deg` that fits at once, on every frame, with no easing.
+fn gate(mm: f64, deg: f64) -> Refit {
+    Refit {
+        position_m: mm / 1000.0,
+        orientation_rad: deg.to_radians(),
+        complete_frames_only: false,
+        persistence: 1,
+        easing_frames: None,
+    }
+}
+
 /// The angle between joint `j`'s rotations in `a` and `b`, radians.
 fn joint_angle(a: &Pose, b: &Pose, j: usize) -> f64 {
     rotation::angle_between(&rotation::exp(&a.rotations[j]), &rotation::exp(&b.rotations[j]))
@@ -410,13 +438,6 @@ fn the_refit_gate_sees_a_sensor_off_by_more_than_its_bounds() {
     let ideal = read_all(&m, &r, std::slice::from_ref(&pose), &off);
     let mask = vec![true; r.len()];
     let f = Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings: FitSettings::default() };
-    let gate = |mm: f64, deg: f64| Refit {
-        position_m: mm / 1000.0,
-        orientation_rad: deg.to_radians(),
-        complete_frames_only: false,
-        persistence: 1,
-        easing_frames: None,
-    };
     assert!(
         f.agrees(&pose, &ideal, &mask, &off, &gate(1e-3, 1e-3), &mut RigState::default()),
         "a body agrees with its own sensors"
@@ -446,30 +467,12 @@ fn a_refit_gate_fits_where_the_estimate_fails_and_keeps_it_elsewhere() {
     let pr = prior(&m);
     let off = offsets(r.len());
     // A walk of 40 frames; the learned estimate is right until frame 10, then holds a knee 0.5 rad off.
-    let (knee, frames) = knee_walk(&m);
-    let learned: Vec<Pose> = frames
-        .iter()
-        .enumerate()
-        .map(|(t, p)| {
-            let mut e = p.clone();
-            if t >= 10 {
-                e.rotations[knee] += Vec3::new(0.5, 0.0, 0.0);
-            }
-            e
-        })
-        .collect();
+    let (knee, frames, learned) = knee_failing(&m, |t| t >= 10);
     let ideal = read_all(&m, &r, &frames, &off);
     let mask = vec![true; r.len() * frames.len()];
     let knee_error = |p: &Pose, t: usize| joint_angle(&frames[t], p, knee);
     let gated = |mm: f64, deg: f64| {
-        let refit = Some(Refit {
-            position_m: mm / 1000.0,
-            orientation_rad: deg.to_radians(),
-            complete_frames_only: false,
-            persistence: 1,
-            easing_frames: None,
-        });
-        let settings = FitSettings { prior_weight: 0.01, refit, ..FitSettings::default() };
+        let settings = FitSettings { prior_weight: 0.01, refit: Some(gate(mm, deg)), ..FitSettings::default() };
         Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings }
     };
     let (out, fitted) = gated(40.0, 20.0).refine_marked(&learned, &ideal, &mask, &off).unwrap();
@@ -493,13 +496,7 @@ fn a_refit_gate_fits_where_the_estimate_fails_and_keeps_it_elsewhere() {
     // Complete frames only: a frame that lacks a sensor keeps its prediction, and the first complete one is fitted.
     let mut lossy = mask.clone();
     (10..15).for_each(|t| lossy[t * r.len() + 2] = false);
-    let complete = Refit {
-        position_m: 0.04,
-        orientation_rad: 20f64.to_radians(),
-        complete_frames_only: true,
-        persistence: 1,
-        easing_frames: None,
-    };
+    let complete = Refit { complete_frames_only: true, ..gate(40.0, 20.0) };
     let f =
         Fitter { settings: FitSettings { refit: Some(complete), ..gated(40.0, 20.0).settings }, ..gated(40.0, 20.0) };
     let (held, marks) = f.refine_marked(&learned, &ideal, &lossy, &off).unwrap();
@@ -515,29 +512,12 @@ fn a_lasting_gate_leaves_a_one_frame_glitch_and_takes_out_a_lasting_failure() {
     let pr = prior(&m);
     let off = offsets(r.len());
     // The learned estimate holds a knee 0.5 rad off on frame 5 alone, and from frame 10 on.
-    let (knee, frames) = knee_walk(&m);
-    let learned: Vec<Pose> = frames
-        .iter()
-        .enumerate()
-        .map(|(t, p)| {
-            let mut e = p.clone();
-            if t == 5 || t >= 10 {
-                e.rotations[knee] += Vec3::new(0.5, 0.0, 0.0);
-            }
-            e
-        })
-        .collect();
+    let (knee, frames, learned) = knee_failing(&m, |t| t == 5 || t >= 10);
     let ideal = read_all(&m, &r, &frames, &off);
     let mask = vec![true; r.len() * frames.len()];
     let knee_error = |p: &Pose, t: usize| joint_angle(&frames[t], p, knee);
     let lasting = |k: usize| {
-        let refit = Refit {
-            position_m: 0.04,
-            orientation_rad: 20f64.to_radians(),
-            complete_frames_only: false,
-            persistence: k,
-            easing_frames: None,
-        };
+        let refit = Refit { persistence: k, ..gate(40.0, 20.0) };
         let settings = FitSettings { prior_weight: 0.01, refit: Some(refit), ..FitSettings::default() };
         Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings }
     };
@@ -561,29 +541,12 @@ fn an_eased_refit_takes_out_the_failure_with_far_less_jerk() {
     let r = rig(&m, "12");
     let pr = prior(&m);
     let off = offsets(r.len());
-    let (knee, frames) = knee_walk(&m);
-    let learned: Vec<Pose> = frames
-        .iter()
-        .enumerate()
-        .map(|(t, p)| {
-            let mut e = p.clone();
-            if t >= 10 {
-                e.rotations[knee] += Vec3::new(0.5, 0.0, 0.0);
-            }
-            e
-        })
-        .collect();
+    let (knee, frames, learned) = knee_failing(&m, |t| t >= 10);
     let ideal = read_all(&m, &r, &frames, &off);
     let mask = vec![true; r.len() * frames.len()];
     let refit = |easing_frames: Option<f64>| {
-        let gate = Refit {
-            position_m: 0.04,
-            orientation_rad: 20f64.to_radians(),
-            complete_frames_only: false,
-            persistence: 1,
-            easing_frames,
-        };
-        let settings = FitSettings { prior_weight: 0.01, refit: Some(gate), ..FitSettings::default() };
+        let eased = Refit { easing_frames, ..gate(40.0, 20.0) };
+        let settings = FitSettings { prior_weight: 0.01, refit: Some(eased), ..FitSettings::default() };
         let f = Fitter { model: &m, rig: &r, prior: &pr, method: FitMethod::PosOri, settings };
         f.refine_marked(&learned, &ideal, &mask, &off).unwrap()
     };

@@ -259,6 +259,13 @@ pub struct RefitConfig {
     /// (sidecars without it: none, each taken in the frame it is fitted).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub easing_frames: Option<f64>,
+    /// lambda_p, the pose prior's weight in the fitted frames (sidecars without it: 0.1, the free fit's).
+    #[serde(default = "free_fit_prior_weight")]
+    pub prior_weight: f64,
+}
+
+fn free_fit_prior_weight() -> f64 {
+    0.1
 }
 
 fn one_frame() -> usize {
@@ -374,6 +381,9 @@ impl ModelConfig {
                     return Err(err(format!("{name} = {v}: expected a positive number")));
                 }
             }
+            if !(r.prior_weight.is_finite() && r.prior_weight >= 0.0) {
+                return Err(err(format!("refit.prior_weight = {}: expected a number >= 0", r.prior_weight)));
+            }
             if let Some(tau) = r.easing_frames.filter(|&t| !(t.is_finite() && t > 0.0)) {
                 return Err(err(format!("refit.easing_frames = {tau}: expected a positive number of frames")));
             }
@@ -438,8 +448,13 @@ mod tests {
             complete_frames_only: false,
             persistence_frames: 1,
             easing_frames: None,
+            prior_weight: 0.1,
         };
-        assert_eq!(c.refit, Some(refit), "complete_frames_only defaults to false, persistence_frames to 1");
+        assert_eq!(
+            c.refit,
+            Some(refit),
+            "complete_frames_only defaults to false, persistence_frames to 1, prior_weight to 0.1"
+        );
         let complete = with(&good.replace("}", r#", "complete_frames_only": true}"#));
         assert!(ModelConfig::parse(&complete, "c.json").unwrap().refit.unwrap().complete_frames_only);
         let lasting = with(&good.replace("}", r#", "persistence_frames": 3}"#));
@@ -454,6 +469,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("refit.easing_frames = -2: expected a positive number of frames"), "{err}");
+        let free = with(&good.replace("}", r#", "prior_weight": 0}"#));
+        assert_eq!(ModelConfig::parse(&free, "c.json").unwrap().refit.unwrap().prior_weight, 0.0);
+        let err = ModelConfig::parse(&with(&good.replace("}", r#", "prior_weight": -0.1}"#)), "c.json")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("refit.prior_weight = -0.1: expected a number >= 0"), "{err}");
         assert_eq!(ModelConfig::parse(&serde_json::to_string(&c).unwrap(), "c.json").unwrap(), c);
         let err = ModelConfig::parse(&with(&good.replace("30", "-1")), "c.json").unwrap_err().to_string();
         assert!(
