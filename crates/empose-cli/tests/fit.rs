@@ -142,4 +142,18 @@ fn a_checkpoints_refit_runs_in_eval_and_infer_and_can_be_left_out() {
     std::fs::write(ck.join("config.json"), config.to_string()).unwrap();
     let (ok, _, err) = empose(&["eval", "--checkpoint", ck_s, "--data", rec_s]);
     assert!(!ok && err.contains("config.json") && err.contains("refit.anchor_mm = 0"), "{err}");
+    // The sidecar's prior weight, persistence and easing are those of the flags, and they change the refit.
+    config["refit"] = serde_json::json!({"position_mm": 60, "orientation_deg": 30, "anchor_deg": 2, "anchor_mm": 4,
+        "prior_weight": 0.03, "persistence_frames": 2, "easing_frames": 4});
+    std::fs::write(ck.join("config.json"), config.to_string()).unwrap();
+    let set = json(&["eval", "--checkpoint", ck_s, "--data", rec_s, "--causal", "--json"]);
+    let more = ["--prior-weight", "0.03", "--refit-frames", "2", "--refit-ease-frames", "4"];
+    let hand = json(&[&["eval", "--data", rec_s, "--json"][..], &fit_args[..], &more[..]].concat());
+    assert!((mpjpe(&set) - mpjpe(&hand)).abs() < 1e-9, "{set} vs {hand}");
+    assert!(set["fitted_frames_frac"] == hand["fitted_frames_frac"] && mpjpe(&set) != mpjpe(&with), "{set}");
+    let (ok, _, err) = empose(&[&["fit", "--input", rec_s][..], &fit_args[..], &["--refit-frames", "0"][..]].concat());
+    assert!(!ok && err.contains("--refit-frames must be 1 to 1000, found 0"), "{err}");
+    let bad = ["--refit-ease-frames", "0"];
+    let (ok, _, err) = empose(&[&["fit", "--input", rec_s][..], &fit_args[..], &bad[..]].concat());
+    assert!(!ok && err.contains("--refit-ease-frames must be a positive number of frames, found 0"), "{err}");
 }
