@@ -248,9 +248,11 @@ def measure_model(a, measured, cmu_clips, name, ckpt, results, bench):
     if name.endswith("-seed2") or name.endswith(RECIPE_BANDAI_ONLY):  # in the cross-dataset table only, no speed
         return
     timed = measured(f"{name}-bench", ckpt, ["bench", "infer", "--checkpoint", ckpt, "--json"])
-    # `bench infer` times the default (backtracking) and every step in full; a pinned row runs the latter.
-    # (A bench measured before backtracking has no "full_steps": its figures are full steps.)
-    bench[name] = timed if name.endswith(AS_RUN) else timed.get("full_steps", timed)
+    # `bench infer` times the default and the checkpoint as trained (every step in full, the trained number
+    # of steps, each frame's own shape), which a pinned row runs. A bench measured before 2026-12-25's
+    # sixth session has "full_steps" instead (every step in full, the sidecar's number of them), the same
+    # for a checkpoint whose sidecar sets no inference steps; before backtracking it has neither.
+    bench[name] = timed if name.endswith(AS_RUN) else timed.get("as_trained", timed.get("full_steps", timed))
 
 
 def short_name(sensor):

@@ -8,7 +8,7 @@ use anyhow::{bail, Result};
 use serde_json::json;
 
 use empose_body::BodyModel;
-use empose_model::Estimator;
+use empose_model::{Estimator, ShapeMode};
 use empose_sensors::SensorReading;
 use empose_synth::{EvalSequence, Sensors, Synthesis};
 
@@ -41,9 +41,11 @@ fn print_infer(v: &serde_json::Value) {
         v["offline_frames"]
     );
     print_rows(v);
-    if v["full_steps"].is_object() {
-        println!("  the same with every learned step in full, as trained (no backtracking; timed in turn):");
-        print_rows(&v["full_steps"]);
+    if v["as_trained"].is_object() {
+        println!(
+            "  as trained: every learned step in full, as many as in training, each frame's own shape (timed in turn):"
+        );
+        print_rows(&v["as_trained"]);
     }
     if v["int8"].is_object() {
         println!(
@@ -139,13 +141,15 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
     let rec = synthesis.recording(&model, &sensors, &clip, 1)?;
     let seq = EvalSequence::from_recording(&rec, &est.config.sensors, &model, synthesis.fps, false)?;
     let est = est.with_offsets(seq.offsets.clone())?;
-    // The estimator as run, for LGD architectures the same with every learned
-    // step in full (no backtracking) and, with --int8, its int8 copy: their
+    // The estimator as run, for LGD architectures the same as the paper's models
+    // run (`eval --per-frame-shape --no-backtrack --lgd-steps N`, N as trained:
+    // the rows docs/results.md pins) and, with --int8, its int8 copy: their
     // timings alternate, so a ratio between them holds on a shared machine.
     let lgd = est.config.arch.uses_lgd();
     let mut variants = vec![est.clone()];
     if lgd {
-        variants.push(est.clone().backtracking(false));
+        let trained = est.config.sizes.iterations;
+        variants.push(est.clone().backtracking(false).shape(ShapeMode::PerFrame).lgd_steps_at_inference(trained)?);
     }
     if int8 {
         variants.push(est.clone().int8());
@@ -220,6 +224,8 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
             stream_rows.push(all.install(|| measure_streams(e, readings, mask, count))?);
         }
         rows.push(json!({
+            "lgd_steps": e.config.inference_steps(),
+            "complete_steps": e.config.complete_steps(),
             "offline_frames_per_s": blocked[k],
             "offline_bit_exact_frames_per_s": bit_exact[k],
             "offline_all_threads": {"threads": all.current_num_threads(), "frames_per_s": threaded[k]},
@@ -238,7 +244,7 @@ fn measure_infer(checkpoint: Option<&Path>, frames: usize, streams: &[usize], in
         v[key] = value.clone();
     }
     if lgd {
-        v["full_steps"] = rows[1].clone();
+        v["as_trained"] = rows[1].clone();
     }
     if let Some(q) = rows.get(1 + usize::from(lgd)) {
         v["int8"] = q.clone();

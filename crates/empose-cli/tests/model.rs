@@ -191,7 +191,7 @@ fn bench_infer_json() {
     assert!(v.get("int8").is_none() && v["streams"].as_array().unwrap().is_empty());
     // Many streams at once, and the int8 copy beside the weights as stored.
     let v = json(&["bench", "infer", "--checkpoint", TINY, "--frames", "100", "--streams", "1,3", "--int8", "--json"]);
-    for rows in [&v, &v["int8"], &v["full_steps"]] {
+    for rows in [&v, &v["int8"], &v["as_trained"]] {
         let streams = rows["streams"].as_array().unwrap();
         assert_eq!(streams.iter().map(|r| r["count"].as_u64().unwrap()).collect::<Vec<_>>(), vec![1, 3]);
         for r in streams {
@@ -200,6 +200,20 @@ fn bench_infer_json() {
         }
         assert!(rows["causal_latency_ms"]["median"].as_f64().unwrap() > 0.0);
     }
+    // A checkpoint run with more steps than it was trained with is timed as run and, beside it, as trained.
+    let dir = tempfile::tempdir().unwrap();
+    let tiny = std::path::Path::new(TINY);
+    std::fs::copy(tiny.join("weights.safetensors"), dir.path().join("weights.safetensors")).unwrap();
+    let mut config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tiny.join("config.json")).unwrap()).unwrap();
+    let trained = config["sizes"]["iterations"].as_u64().unwrap();
+    config["inference_iterations"] = serde_json::json!(trained + 1);
+    config["complete_iterations"] = serde_json::json!(trained + 2);
+    std::fs::write(dir.path().join("config.json"), config.to_string()).unwrap();
+    let v = json(&["bench", "infer", "--checkpoint", dir.path().to_str().unwrap(), "--frames", "30", "--json"]);
+    assert_eq!((v["lgd_steps"].as_u64(), v["complete_steps"].as_u64()), (Some(trained + 1), Some(trained + 2)), "{v}");
+    let t = &v["as_trained"];
+    assert_eq!((t["lgd_steps"].as_u64(), t["complete_steps"].as_u64()), (Some(trained), Some(trained)), "{t}");
     let (ok, _, err) = empose(&["bench", "infer", "--checkpoint", TINY, "--frames", "100", "--streams", "0"]);
     assert!(!ok && err.contains("--streams 0") && !err.contains("panicked"), "{err}");
     for few in ["0", "9"] {
