@@ -43,7 +43,13 @@ impl Correction {
 
     /// Moves this correction the share `s` of the way to `target` (per joint
     /// along the geodesic, `C exp(s log(C^T C_target))`; linearly elsewhere).
+    /// The whole way is `target` itself: a refinement that keeps all of its
+    /// correction (memory 1, the shipped refit) takes no log and exp per joint.
     pub fn approach(&mut self, target: &Correction, s: f64) {
+        if s == 1.0 {
+            self.clone_from(target);
+            return;
+        }
         for (c, t) in self.rotations.iter_mut().zip(&target.rotations) {
             *c = rotation::slerp_matrices(c, t, s);
         }
